@@ -1,0 +1,73 @@
+"""OMPL success and planning time on the paper's hard workspace and vision test workspaces.
+
+    python benchmarks/ompl.py [--n 100] [--timeout 5] [--planners rrtconnect rrt]
+
+Each query is a challenging start/goal pair (an obstacle centre between start and goal) with an
+end-effector goal (tolerance 0.04 m) whose goal configuration is known to be reachable from the
+start (a node of a random tree of certified motions; in cluttered vision workspaces random pairs
+are often in different free-space components, which no planner can solve). Planned with
+hybridmp.Planner; every success is re-checked by dense 0.0005-rad sampling. Prints success rate and median / p95 time per planner and scenario.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+# This file is named ompl.py: keep its folder off sys.path so `import ompl` finds the library.
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
+
+import numpy as np  # noqa: E402
+
+import hybridmp as hm  # noqa: E402
+from hybridmp.collision import interpolate  # noqa: E402
+from hybridmp.ompl_planner import OMPLOptions  # noqa: E402
+from hybridmp.scenarios import fixed_workspace, sample_queries, vision_split, vision_workspaces  # noqa: E402
+
+
+def queries(planner: hm.Planner, scenario: str, n: int, seed: int):
+    rng = np.random.default_rng(seed)
+    if scenario == "hard":
+        ws = fixed_workspace("hard")
+        return [(ws.obstacles, q) for q in sample_queries(planner.world(ws.obstacles), n, rng, reachable=True)]
+    _, test = vision_split(vision_workspaces(robot=planner.robot, seed=seed))
+    out = []
+    for i in range(n):
+        ws = test[i % len(test)]
+        out.append((ws.obstacles, sample_queries(planner.world(ws.obstacles), 1, rng, workspace=i,
+                                                 reachable=True)[0]))
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--n", type=int, default=100)
+    ap.add_argument("--timeout", type=float, default=5.0)
+    ap.add_argument("--planners", nargs="+", default=["rrtconnect", "rrt"])
+    ap.add_argument("--scenarios", nargs="+", default=["hard", "vision"])
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args()
+
+    print(f"{'scenario':8s} {'planner':11s} {'success':>8s} {'median s':>9s} {'p95 s':>8s} {'dense ok':>9s}")
+    for scenario in args.scenarios:
+        base = hm.Planner("widowx", seed=args.seed)
+        cases = queries(base, scenario, args.n, args.seed)
+        for name in args.planners:
+            planner = hm.Planner("widowx", ompl=OMPLOptions(planner=name), seed=args.seed)
+            times, ok, dense_ok = [], 0, 0
+            for obstacles, q in cases:
+                res = planner.plan(q.start, hm.EndEffectorGoal(tuple(q.goal)), obstacles, timeout=args.timeout)
+                times.append(res.time_total)
+                if res.success:
+                    ok += 1
+                    world = planner.world(obstacles)
+                    dense_ok += all(np.all(world.is_valid_batch(interpolate(a, b, 0.0005)))
+                                    for a, b in zip(res.path[:-1], res.path[1:]))
+            t = np.array(times)
+            print(f"{scenario:8s} {name:11s} {ok / len(cases):8.1%} {np.median(t):9.3f} "
+                  f"{np.percentile(t, 95):8.3f} {dense_ok:>4d}/{ok:<4d}", flush=True)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,576 @@
+"""Collision world on python-fcl: robot links from the URDF collision tags plus obstacles.
+
+State checks use FCL's collision test after a numpy broad phase (bounding spheres of the robot's
+primitives against each obstacle's exact box distance), so only pairs that may touch reach FCL.
+
+Motion checks are *certified*: :meth:`CollisionWorld.is_motion_valid` accepts a straight
+joint-space segment only if every configuration on it (not just samples) keeps at least
+``tolerance`` metres of clearance. It uses conservative advancement: at a configuration with
+clearance ``d`` to some pair, no point of the robot can move by more than ``d`` before the
+segment parameter advances by ``d / M``, where ``M`` bounds how far any point of the pair moves
+per unit of the segment (sum over joints of the joint's travel times the largest distance from
+the joint axis to the primitive). Each step is therefore provably free.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Sequence
+
+import fcl
+import numpy as np
+
+from .errors import InvalidConfigurationError, InvalidObstacleError, UnknownRobotError
+from .geometry import Box, MeshObstacle, Obstacle, as_obstacles
+from .robot import RobotModel
+
+log = logging.getLogger(__name__)
+
+DEFAULT_TOLERANCE = 1e-5
+"""Clearance (metres) below which the certified motion check reports a collision."""
+
+MAX_MOTION_ITERATIONS = 20_000
+"""Advancement steps after which a motion check gives up and rejects the segment."""
+
+
+@dataclass
+class CheckCounter:
+    """Running counts of collision work done by a :class:`CollisionWorld`."""
+
+    state_checks: int = 0
+    """Configurations tested by the state check (single or batched)."""
+    motion_checks: int = 0
+    """Segments tested by the certified motion check."""
+    motion_iterations: int = 0
+    """Conservative-advancement steps taken by the motion check (all segments)."""
+    narrowphase: int = 0
+    """Pairs handed to FCL (collide or distance)."""
+
+    def snapshot(self) -> "CheckCounter":
+        return CheckCounter(self.state_checks, self.motion_checks, self.motion_iterations, self.narrowphase)
+
+    def since(self, before: "CheckCounter") -> "CheckCounter":
+        return CheckCounter(self.state_checks - before.state_checks,
+                            self.motion_checks - before.motion_checks,
+                            self.motion_iterations - before.motion_iterations,
+                            self.narrowphase - before.narrowphase)
+
+
+@dataclass
+class _Primitive:
+    link: int
+    local_R: np.ndarray
+    local_t: np.ndarray
+    radius: float
+    geom: object
+    obj: fcl.CollisionObject
+    kind: str
+    dims: dict = field(default_factory=dict)  # box: size; cylinder: radius, length; sphere: radius
+
+
+@dataclass
+class _ObstacleGeom:
+    obj: fcl.CollisionObject
+    R: np.ndarray  # box frame rotation (identity for meshes: AABB)
+    center: np.ndarray
+    half: np.ndarray
+    source: Obstacle = field(repr=False)
+
+
+def _fcl_transform(R: np.ndarray, t: np.ndarray) -> fcl.Transform:
+    return fcl.Transform(np.ascontiguousarray(R), np.ascontiguousarray(t))
+
+
+def _mesh_bvh(vertices: np.ndarray, faces: np.ndarray) -> fcl.BVHModel:
+    model = fcl.BVHModel()
+    model.beginModel(len(vertices), len(faces))
+    model.addSubModel(np.asarray(vertices, float), np.asarray(faces, np.int32))
+    model.endModel()
+    return model
+
+
+def _load_mesh(urdf_dir: Path, filename: str, scale) -> "object":
+    import trimesh
+
+    name = filename
+    for prefix in ("file://", "package://"):
+        if name.startswith(prefix):
+            name = name[len(prefix):]
+    path = Path(name)
+    if not path.is_absolute():
+        path = urdf_dir / path
+    if not path.exists():
+        raise UnknownRobotError(f"collision mesh not found: {filename} (looked for {path})")
+    mesh = trimesh.load(str(path), force="mesh")
+    if scale is not None:
+        mesh.apply_scale(np.broadcast_to(np.asarray(scale, float), (3,)))
+    return mesh
+
+
+class CollisionWorld:
+    """A robot and a fixed set of obstacles, with state, clearance and motion checks.
+
+    Args:
+        robot: the robot model (its URDF collision tags give the link geometry).
+        obstacles: :class:`~hybridmp.Box`, :class:`~hybridmp.MeshObstacle` or ``trimesh.Trimesh``
+            objects, world frame.
+        self_collision: also test pairs of robot links that are neither rigidly joined nor
+            adjacent (one joint apart).
+        tolerance: clearance in metres below which a motion is rejected.
+        disabled_pairs: extra link-name pairs excluded from self-collision.
+
+    Raises:
+        InvalidObstacleError: an obstacle is degenerate or of an unknown type.
+    """
+
+    def __init__(
+        self,
+        robot: RobotModel,
+        obstacles: Sequence[Obstacle] | None = None,
+        *,
+        self_collision: bool = True,
+        tolerance: float = DEFAULT_TOLERANCE,
+        disabled_pairs: Sequence[tuple[str, str]] = (),
+    ) -> None:
+        if not tolerance > 0:
+            raise InvalidObstacleError(f"tolerance must be positive, got {tolerance}")
+        self.robot = robot
+        self.tolerance = float(tolerance)
+        self.max_motion_iterations = MAX_MOTION_ITERATIONS
+        self.counter = CheckCounter()
+        self._creq = fcl.CollisionRequest()
+        self._dreq = fcl.DistanceRequest()
+        self._primitives = self._build_robot_primitives(robot)
+        self.obstacles: tuple[Obstacle, ...] = as_obstacles(obstacles)
+        self._obstacles = [self._build_obstacle(o) for o in self.obstacles]
+        self._self_pairs = self._build_self_pairs(self_collision, disabled_pairs)
+        self._prepare_arrays()
+
+    # ------------------------------------------------------------------ construction
+    @staticmethod
+    def _build_robot_primitives(robot: RobotModel) -> list[_Primitive]:
+        prims: list[_Primitive] = []
+        urdf_dir = robot.urdf_path.parent
+        for link in robot.urdf.robot.links:
+            li = robot.link_index(link.name)
+            for c in link.collisions:
+                origin = np.eye(4) if c.origin is None else np.asarray(c.origin, float)
+                g = c.geometry
+                local_R, local_t = origin[:3, :3].copy(), origin[:3, 3].copy()
+                if g.box is not None:
+                    size = np.asarray(g.box.size, float)
+                    geom, radius, kind = fcl.Box(*size), 0.5 * float(np.linalg.norm(size)), "box"
+                    dims = {"size": size}
+                elif g.cylinder is not None:
+                    r, h = float(g.cylinder.radius), float(g.cylinder.length)
+                    geom, radius, kind = fcl.Cylinder(r, h), float(np.hypot(r, h / 2)), "cylinder"
+                    dims = {"radius": r, "length": h}
+                elif g.sphere is not None:
+                    r = float(g.sphere.radius)
+                    geom, radius, kind = fcl.Sphere(r), r, "sphere"
+                    dims = {"radius": r}
+                elif g.mesh is not None:
+                    mesh = _load_mesh(urdf_dir, g.mesh.filename, g.mesh.scale)
+                    centre = 0.5 * (mesh.bounds[0] + mesh.bounds[1])
+                    verts = np.asarray(mesh.vertices) - centre
+                    geom = _mesh_bvh(verts, np.asarray(mesh.faces))
+                    local_t = local_t + local_R @ centre
+                    radius, kind = float(np.linalg.norm(verts, axis=1).max()), "mesh"
+                    dims = {"vertices": verts, "faces": np.asarray(mesh.faces)}
+                else:
+                    raise UnknownRobotError(f"link {link.name!r} has a collision element without geometry")
+                prims.append(_Primitive(li, local_R, local_t, radius, geom,
+                                        fcl.CollisionObject(geom, fcl.Transform()), kind, dims))
+        if not prims:
+            raise UnknownRobotError(f"robot {robot.name!r} has no collision geometry")
+        return prims
+
+    @staticmethod
+    def _build_obstacle(o: Obstacle) -> _ObstacleGeom:
+        if isinstance(o, Box):
+            R = o.rotation
+            obj = fcl.CollisionObject(fcl.Box(*o.size), _fcl_transform(R, np.asarray(o.center)))
+            return _ObstacleGeom(obj, R, np.asarray(o.center), o.half_extents, o)
+        if isinstance(o, MeshObstacle):
+            verts = np.asarray(o.mesh.vertices, float)
+            obj = fcl.CollisionObject(_mesh_bvh(verts, np.asarray(o.mesh.faces)), fcl.Transform())
+            lo, hi = verts.min(axis=0), verts.max(axis=0)
+            return _ObstacleGeom(obj, np.eye(3), 0.5 * (lo + hi), 0.5 * (hi - lo), o)
+        raise InvalidObstacleError(f"unsupported obstacle type {type(o).__name__}")
+
+    def _build_self_pairs(self, enabled: bool, disabled: Sequence[tuple[str, str]]) -> list[tuple[int, int]]:
+        if not enabled:
+            return []
+        robot = self.robot
+        group = robot.rigid_groups()
+        # Rigid bodies one joint apart are adjacent: their geometry touches by design.
+        adjacent = set()
+        for parent, child, _active, _t in robot.joint_origins():
+            a, b = group[parent], group[child]
+            if a != b:
+                adjacent.add((min(a, b), max(a, b)))
+        skip = set()
+        for a, b in disabled:
+            ia, ib = robot.link_index(a), robot.link_index(b)
+            skip.add((min(ia, ib), max(ia, ib)))
+        pairs = []
+        for i, p in enumerate(self._primitives):
+            for j in range(i + 1, len(self._primitives)):
+                q = self._primitives[j]
+                ga, gb = group[p.link], group[q.link]
+                if ga == gb or (min(ga, gb), max(ga, gb)) in adjacent:
+                    continue
+                if (min(p.link, q.link), max(p.link, q.link)) in skip:
+                    continue
+                pairs.append((i, j))
+        return pairs
+
+    def _prepare_arrays(self) -> None:
+        robot = self.robot
+        P = len(self._primitives)
+        self._prim_link = np.array([p.link for p in self._primitives])
+        self._prim_local_t = np.array([p.local_t for p in self._primitives])
+        self._prim_local_R = np.array([p.local_R for p in self._primitives])
+        self._prim_local = np.zeros((P, 4, 4))
+        self._prim_local[:, :3, :3] = self._prim_local_R
+        self._prim_local[:, :3, 3] = self._prim_local_t
+        self._prim_local[:, 3, 3] = 1.0
+        self._prim_radius = np.array([p.radius for p in self._primitives])
+        # Motion bound: rate[p, j] >= distance from joint j's axis to any point of primitive p.
+        dof = robot.dof
+        rate = np.zeros((P, dof))
+        moves = np.zeros((P, dof), bool)
+        origins = robot.joint_origins()
+        child_of = {child: k for k, (_p, child, _a, _t) in enumerate(origins)}
+        travel = np.maximum(np.abs(robot.lower), np.abs(robot.upper))
+        for pi, prim in enumerate(self._primitives):
+            # Walk from the primitive's link to the root, accumulating the lever arm.
+            arm = float(np.linalg.norm(prim.local_t)) + prim.radius
+            link = prim.link
+            while link in child_of:
+                parent, _child, active, t = origins[child_of[link]]
+                if active >= 0:
+                    kind = robot._joints[child_of[link]].kind
+                    if kind == "revolute":
+                        rate[pi, active] = arm
+                    else:  # prismatic: every point moves by the joint travel
+                        rate[pi, active] = 1.0
+                        arm += travel[active]
+                    moves[pi, active] = True
+                arm += float(np.linalg.norm(t))
+                link = parent
+        self._rate = rate
+        # Robot-obstacle pairs, flattened as (primitive, obstacle).
+        n_obs = len(self._obstacles)
+        self._ro_prim = np.repeat(np.arange(P), n_obs)
+        self._ro_obs = np.tile(np.arange(n_obs), P)
+        self._obs_R = np.array([o.R for o in self._obstacles]).reshape(n_obs, 3, 3)
+        self._obs_center = np.array([o.center for o in self._obstacles]).reshape(n_obs, 3)
+        self._obs_half = np.array([o.half for o in self._obstacles]).reshape(n_obs, 3)
+        # Self pairs and their relative-motion rate: joints shared by both links move them rigidly.
+        sp = np.array(self._self_pairs, int).reshape(-1, 2)
+        self._sp_a, self._sp_b = sp[:, 0], sp[:, 1]
+        ma, mb = moves[self._sp_a], moves[self._sp_b]
+        self._sp_rate = rate[self._sp_a] * (ma & ~mb) + rate[self._sp_b] * (mb & ~ma)
+        self._sp_radius = self._prim_radius[self._sp_a] + self._prim_radius[self._sp_b]
+        self._ro_rate = rate[self._ro_prim]
+
+    # ------------------------------------------------------------------ geometry helpers
+    @property
+    def n_primitives(self) -> int:
+        """Number of collision primitives on the robot."""
+        return len(self._primitives)
+
+    @property
+    def n_self_pairs(self) -> int:
+        """Number of primitive pairs tested for self-collision."""
+        return len(self._self_pairs)
+
+    def primitive_poses(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """World rotations ``(N, P, 3, 3)`` and centres ``(N, P, 3)`` of the robot primitives
+        (``(P, 3, 3)`` and ``(P, 3)`` for a single ``(dof,)`` configuration)."""
+        T = self.robot.link_matrices(q)[..., self._prim_link, :, :] @ self._prim_local
+        return T[..., :3, :3], T[..., :3, 3]
+
+    def primitive_geometry(self) -> list[dict]:
+        """Each robot primitive as a dict: ``link`` (name), ``kind`` ("box", "cylinder",
+        "sphere" or "mesh"), its pose in the link frame (``R`` ``(3, 3)``, ``t`` ``(3,)``;
+        ``t`` is the primitive's centre) and its sizes (``size``; ``radius``, ``length``;
+        ``vertices``, ``faces`` centred on ``t``), metres. Same order as :meth:`primitive_poses`."""
+        return [{"link": self.robot.link_names[p.link], "kind": p.kind, "R": p.local_R, "t": p.local_t, **p.dims}
+                for p in self._primitives]
+
+    def _obstacle_lower_bounds(self, centers: np.ndarray) -> np.ndarray:
+        """Lower bounds ``(N, P, O)`` on the distance between each primitive and each obstacle."""
+        d = centers[..., :, None, :] - self._obs_center  # (N, P, O, 3)
+        local = np.einsum("...oi,oij->...oj", d, self._obs_R)
+        excess = np.maximum(np.abs(local) - self._obs_half, 0.0)
+        return np.sqrt(np.einsum("...k,...k->...", excess, excess)) - self._prim_radius[:, None]
+
+    def _self_lower_bounds(self, centers: np.ndarray) -> np.ndarray:
+        """Lower bounds ``(N, S)`` on the distance between the primitives of each self pair."""
+        diff = centers[..., self._sp_a, :] - centers[..., self._sp_b, :]
+        return np.sqrt(np.einsum("...k,...k->...", diff, diff)) - self._sp_radius
+
+    def _place(self, pi: int, R: np.ndarray, t: np.ndarray) -> fcl.CollisionObject:
+        obj = self._primitives[pi].obj
+        obj.setRotation(R)
+        obj.setTranslation(t)
+        return obj
+
+    def _collide(self, a: fcl.CollisionObject, b: fcl.CollisionObject) -> bool:
+        self.counter.narrowphase += 1
+        return fcl.collide(a, b, self._creq, fcl.CollisionResult()) > 0
+
+    def _distance(self, a: fcl.CollisionObject, b: fcl.CollisionObject) -> float:
+        self.counter.narrowphase += 1
+        d = fcl.distance(a, b, self._dreq, fcl.DistanceResult())
+        return max(float(d), 0.0)
+
+    # ------------------------------------------------------------------ state checks
+    def is_valid(self, q: np.ndarray) -> bool:
+        """True if configuration ``q`` ``(dof,)`` is within the joint limits and collision-free."""
+        q = self.robot.check_configuration(q)
+        return self._valid_one(q)
+
+    def _valid_one(self, q: np.ndarray) -> bool:
+        if (q < self.robot.lower).any() or (q > self.robot.upper).any():
+            return False
+        return bool(self._collision_free(q[None])[0])
+
+    def is_valid_batch(self, q: np.ndarray) -> np.ndarray:
+        """Validity ``(N,)`` of configurations ``q`` ``(N, dof)`` (limits and collisions)."""
+        q = self.robot.check_configuration(q, batch=True)
+        return self._valid_batch(q)
+
+    def in_collision_batch(self, q: np.ndarray) -> np.ndarray:
+        """Collision flags ``(N,)`` for configurations ``(N, dof)``, ignoring joint limits."""
+        q = self.robot.check_configuration(q, batch=True)
+        return ~self._collision_free(q)
+
+    def _valid_batch(self, q: np.ndarray) -> np.ndarray:
+        ok = np.all((q >= self.robot.lower) & (q <= self.robot.upper), axis=1)
+        if ok.any():
+            ok[ok] = self._collision_free(q[ok])
+        return ok
+
+    def _collision_free(self, q: np.ndarray) -> np.ndarray:
+        n = q.shape[0]
+        self.counter.state_checks += n
+        rots, centers = self.primitive_poses(q)
+        free = np.ones(n, bool)
+        cand_o = zip(*np.nonzero(self._obstacle_lower_bounds(centers) <= 0.0)) if self._obstacles else ()
+        cand_s = zip(*np.nonzero(self._self_lower_bounds(centers) <= 0.0)) if self._self_pairs else ()
+        for ci, pi, oi in cand_o:
+            if not free[ci]:
+                continue
+            if self._collide(self._place(pi, rots[ci, pi], centers[ci, pi]), self._obstacles[oi].obj):
+                free[ci] = False
+        for ci, si in cand_s:
+            if not free[ci]:
+                continue
+            a, b = self._self_pairs[si]
+            oa = self._place(a, rots[ci, a], centers[ci, a])
+            ob = self._place(b, rots[ci, b], centers[ci, b])
+            if self._collide(oa, ob):
+                free[ci] = False
+        return free
+
+    def clearance(self, q: np.ndarray) -> float:
+        """Smallest distance (metres) between the robot and any obstacle or non-adjacent link
+        of itself at ``q`` ``(dof,)``; 0.0 when in collision."""
+        q = self.robot.check_configuration(q)
+        rots, centers = self.primitive_poses(q)
+        lb_o = self._obstacle_lower_bounds(centers).reshape(-1)
+        lb_s = self._self_lower_bounds(centers)
+        d_o, d_s = self._exact_min(rots, centers, lb_o, lb_s)
+        return float(min(d_o.min(initial=np.inf), d_s.min(initial=np.inf)))
+
+    def _exact_min(self, rots, centers, lb_o, lb_s):
+        d_o, d_s = np.maximum(lb_o, 0.0), np.maximum(lb_s, 0.0)
+        best = np.inf
+        items = [(lb, 0, k) for k, lb in enumerate(lb_o)] + [(lb, 1, k) for k, lb in enumerate(lb_s)]
+        items.sort()
+        for lb, which, k in items:
+            if lb >= best:
+                break
+            if which == 0:
+                pi, oi = self._ro_prim[k], self._ro_obs[k]
+                d = self._distance(self._place(pi, rots[pi], centers[pi]), self._obstacles[oi].obj)
+                d_o[k] = d
+            else:
+                a, b = self._self_pairs[k]
+                d = self._distance(self._place(a, rots[a], centers[a]), self._place(b, rots[b], centers[b]))
+                d_s[k] = d
+            best = min(best, d)
+        return d_o, d_s
+
+    # ------------------------------------------------------------------ motion checks
+    def is_motion_valid(self, q0: np.ndarray, q1: np.ndarray) -> bool:
+        """Certified check of the straight joint-space segment ``q0 -> q1`` (each ``(dof,)``).
+
+        True only if both ends are within the joint limits and every configuration on the
+        segment keeps at least :attr:`tolerance` metres of clearance.
+        """
+        q0 = self.robot.check_configuration(q0, "q0")
+        q1 = self.robot.check_configuration(q1, "q1")
+        return self._motion_valid(q0, q1)
+
+    def is_motion_valid_batch(self, q0: np.ndarray, q1: np.ndarray) -> np.ndarray:
+        """Certified check of ``N`` segments at once: ``q0``, ``q1`` ``(N, dof)`` -> ``(N,)`` bool."""
+        q0 = self.robot.check_configuration(q0, "q0", batch=True)
+        q1 = self.robot.check_configuration(q1, "q1", batch=True)
+        if q0.shape != q1.shape:
+            raise InvalidConfigurationError(f"q0 and q1 must have the same shape, got {q0.shape} and {q1.shape}")
+        return self._motions_valid(q0, q1)
+
+    def _motion_valid(self, q0: np.ndarray, q1: np.ndarray) -> bool:
+        return bool(self._motions_valid(q0[None], q1[None])[0])
+
+    def _motions_valid(self, q0: np.ndarray, q1: np.ndarray) -> np.ndarray:
+        """Certify segments by covering ``s in [0, 1]`` with provably free intervals.
+
+        Each probe at parameter ``s`` with pair clearances ``d_k`` frees ``[s - r, s + r]``,
+        ``r = min_k d_k / rate_k``; uncovered remainders get a probe at their midpoint, level by
+        level, every level's probes batched through numpy. A probe with ``d_k < tolerance``
+        rejects its segment.
+        """
+        n = q0.shape[0]
+        self.counter.motion_checks += n
+        lim = self.robot
+        valid = lim.within_limits(q0) & lim.within_limits(q1)
+        valid = np.atleast_1d(valid).copy()
+        dq = q1 - q0
+        adq = np.abs(dq)
+        # Metres of motion per unit of segment parameter: robot-obstacle pairs, then self pairs.
+        rate = np.concatenate([adq @ self._ro_rate.T, adq @ self._sp_rate.T], axis=1)  # (n, pairs)
+        moving = rate > 0
+        tol = self.tolerance
+        # First level: the midpoints of a few equal pieces, more for longer motions.
+        pieces = np.clip(np.ceil(rate.max(axis=1, initial=0.0) / 0.05), 1, 32).astype(int)
+        seg, lo, hi = [], [], []
+        for i in np.flatnonzero(valid):
+            edges = np.linspace(0.0, 1.0, pieces[i] + 1)
+            seg.extend([i] * pieces[i])
+            lo.extend(edges[:-1])
+            hi.extend(edges[1:])
+        seg, lo, hi = np.array(seg, int), np.array(lo), np.array(hi)
+        static_checked = np.zeros(n, bool)
+        probes = 0
+        while len(seg):
+            if probes > self.max_motion_iterations * n:
+                log.debug("motion check gave up after %d probes; rejecting", probes)
+                valid[seg] = False
+                break
+            keep = valid[seg]
+            seg, lo, hi = seg[keep], lo[keep], hi[keep]
+            if not len(seg):
+                break
+            mid = 0.5 * (lo + hi)
+            probes += len(seg)
+            self.counter.motion_iterations += len(seg)
+            rots, centers = self.primitive_poses(q0[seg] + mid[:, None] * dq[seg])
+            lb = np.concatenate([self._obstacle_lower_bounds(centers).reshape(len(seg), -1),
+                                 self._self_lower_bounds(centers)], axis=1)
+            r_seg, m_seg = rate[seg], moving[seg]
+            with np.errstate(divide="ignore", invalid="ignore"):
+                ratio_lb = np.where(m_seg, np.maximum(lb, 0.0) / r_seg, np.inf)
+            order = np.argsort(ratio_lb, axis=1)
+            radius = np.full(len(seg), np.inf)
+            for p in range(len(seg)):
+                i = seg[p]
+                if not valid[i]:
+                    continue
+                if not static_checked[i]:
+                    # Pairs that never move relative to each other: test once per segment.
+                    static_checked[i] = True
+                    for k in np.flatnonzero(~m_seg[p] & (lb[p] < tol)):
+                        if self._pair_distance(k, rots[p], centers[p]) < tol:
+                            valid[i] = False
+                            break
+                    if not valid[i]:
+                        continue
+                # Branch and bound: lower bounds (lb <= d) prune the exact FCL distances.
+                best = np.inf
+                for k in order[p]:
+                    if ratio_lb[p, k] >= best:
+                        break
+                    d = self._pair_distance(k, rots[p], centers[p])
+                    if d < tol:
+                        valid[i] = False
+                        break
+                    best = min(best, d / r_seg[p, k])
+                radius[p] = best
+            # Remainders not covered by [mid - r, mid + r].
+            left_hi, right_lo = mid - radius, mid + radius
+            has_left, has_right = left_hi > lo, right_lo < hi
+            seg = np.concatenate([seg[has_left], seg[has_right]])
+            lo, hi = np.concatenate([lo[has_left], right_lo[has_right]]), np.concatenate([left_hi[has_left], hi[has_right]])
+        return valid
+
+    def _pair_distance(self, k: int, rots: np.ndarray, centers: np.ndarray) -> float:
+        """Exact distance of pair ``k`` (robot-obstacle pairs first, then self pairs)."""
+        n_ro = len(self._ro_prim)
+        if k < n_ro:
+            pi, oi = self._ro_prim[k], self._ro_obs[k]
+            return self._distance(self._place(pi, rots[pi], centers[pi]), self._obstacles[oi].obj)
+        a, b = self._self_pairs[k - n_ro]
+        return self._distance(self._place(a, rots[a], centers[a]), self._place(b, rots[b], centers[b]))
+
+    def is_motion_valid_sampled(self, q0: np.ndarray, q1: np.ndarray, resolution: float = 0.001) -> bool:
+        """Baseline motion check: state checks at joint-space spacing ``resolution`` (L2, rad).
+
+        Misses collisions between samples; use :meth:`is_motion_valid` for a guarantee.
+        """
+        q0 = self.robot.check_configuration(q0, "q0")
+        q1 = self.robot.check_configuration(q1, "q1")
+        return bool(np.all(self._valid_batch(interpolate(q0, q1, resolution))))
+
+    def path_is_valid(self, path: np.ndarray, *, certified: bool = True, resolution: float = 0.0005) -> bool:
+        """Check every segment of a ``(T, dof)`` waypoint path.
+
+        With ``certified=True`` each segment goes through :meth:`is_motion_valid`; otherwise
+        it is sampled densely at ``resolution`` (an independent re-check).
+        """
+        path = self.robot.check_configuration(path, "path", batch=True)
+        if len(path) == 1:
+            return bool(self._valid_batch(path)[0])
+        for a, b in zip(path[:-1], path[1:]):
+            ok = self._motion_valid(a, b) if certified else bool(np.all(self._valid_batch(interpolate(a, b, resolution))))
+            if not ok:
+                return False
+        return True
+
+    def first_invalid_segment(self, path: np.ndarray) -> int:
+        """Index of the first segment of ``path`` ``(T, dof)`` that fails the certified check,
+        or -1 if all pass."""
+        path = self.robot.check_configuration(path, "path", batch=True)
+        for i, (a, b) in enumerate(zip(path[:-1], path[1:])):
+            if not self._motion_valid(a, b):
+                return i
+        return -1
+
+    def with_obstacles(self, obstacles: Sequence[Obstacle] | None) -> "CollisionWorld":
+        """A new world with the same robot and settings but other obstacles."""
+        world = CollisionWorld.__new__(CollisionWorld)
+        world.__dict__.update(self.__dict__)
+        world.counter = CheckCounter()
+        world.obstacles = as_obstacles(obstacles)
+        world._obstacles = [self._build_obstacle(o) for o in world.obstacles]
+        world._primitives = [
+            _Primitive(p.link, p.local_R, p.local_t, p.radius, p.geom,
+                       fcl.CollisionObject(p.geom, fcl.Transform()), p.kind, p.dims)
+            for p in self._primitives
+        ]
+        world._prepare_arrays()
+        return world
+
+
+def interpolate(q0: np.ndarray, q1: np.ndarray, resolution: float) -> np.ndarray:
+    """Points ``(K, dof)`` from ``q0`` to ``q1`` inclusive, spaced at most ``resolution`` apart (L2)."""
+    length = float(np.linalg.norm(q1 - q0))
+    k = max(int(np.ceil(length / resolution)), 1)
+    s = np.linspace(0.0, 1.0, k + 1)[:, None]
+    return q0 + s * (q1 - q0)

@@ -1,0 +1,86 @@
+"""Batched inverse kinematics for task-space end-effector goals.
+
+Damped least squares on the task-space point (``robot.task_position``), run from many random
+seeds at once in numpy, with finite-difference Jacobians of the batched forward kinematics.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .robot import RobotModel
+
+
+@dataclass(frozen=True)
+class IKOptions:
+    """Settings of :func:`solve_ik`."""
+
+    seeds: int = 256
+    """Random start configurations tried at once."""
+    iterations: int = 60
+    """Damped-least-squares iterations."""
+    damping: float = 1e-3
+    """Levenberg damping (m^2) added to ``J J^T``."""
+    max_step: float = 0.3
+    """Largest joint change per iteration (L2, rad)."""
+    residual: float = 1e-4
+    """Task-space error (m) below which a seed counts as solved."""
+    fd_step: float = 1e-6
+    """Finite-difference step for the Jacobian (rad)."""
+
+
+def solve_ik(
+    robot: RobotModel,
+    target: np.ndarray,
+    rng: np.random.Generator,
+    *,
+    options: IKOptions | None = None,
+    seeds: np.ndarray | None = None,
+) -> np.ndarray:
+    """Configurations whose end-effector point reaches ``target``.
+
+    Args:
+        robot: the robot model.
+        target: task-space point ``(task_dim,)``, metres.
+        rng: generator for the random seeds.
+        options: solver settings.
+        seeds: optional extra start configurations ``(K, dof)``.
+
+    Returns:
+        ``(M, dof)`` distinct solutions within the joint limits with task error below
+        ``options.residual`` (``M`` may be 0).
+    """
+    opt = options or IKOptions()
+    target = np.asarray(target, float)
+    q = robot.random_configurations(opt.seeds, rng)
+    if seeds is not None and len(seeds):
+        q = np.vstack([np.asarray(seeds, float), q])
+    dof, k = robot.dof, robot.task_dim
+    eye = np.eye(dof)
+    for _ in range(opt.iterations):
+        err = target - robot.task_position(q)  # (N, k)
+        done = np.einsum("nk,nk->n", err, err) < opt.residual**2
+        if done.all():
+            break
+        act = ~done
+        qa = q[act]
+        probes = qa[:, None, :] + opt.fd_step * eye[None]  # (n, dof, dof)
+        fp = robot.task_position(probes.reshape(-1, dof)).reshape(-1, dof, k)
+        J = (fp - robot.task_position(qa)[:, None, :]).transpose(0, 2, 1) / opt.fd_step  # (n, k, dof)
+        JJt = J @ J.transpose(0, 2, 1) + opt.damping * np.eye(k)
+        dq = (J.transpose(0, 2, 1) @ np.linalg.solve(JJt, err[act][..., None]))[..., 0]
+        norm = np.linalg.norm(dq, axis=1, keepdims=True)
+        dq *= np.minimum(1.0, opt.max_step / np.maximum(norm, 1e-12))
+        q[act] = np.clip(qa + dq, robot.lower, robot.upper)
+    err = np.linalg.norm(target - robot.task_position(q), axis=1)
+    sol = q[err < opt.residual]
+    if len(sol) == 0:
+        return sol
+    # Drop near-duplicates (seeds that converged to the same solution).
+    keep = [0]
+    for i in range(1, len(sol)):
+        if np.min(np.linalg.norm(sol[keep] - sol[i], axis=1)) > 1e-3:
+            keep.append(i)
+    return sol[keep]

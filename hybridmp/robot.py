@@ -1,0 +1,446 @@
+"""Robot model: a URDF (loaded with yourdfpy) reduced to a fast, batched kinematic chain.
+
+The model keeps the URDF's link tree, chooses which joints are *active* (the configuration
+space) and which actuated joints are held at fixed values, and computes forward kinematics for
+``N`` configurations at once in numpy (and differentiably in torch, for training).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from typing import Mapping, Sequence
+
+import numpy as np
+
+from .errors import InvalidConfigurationError, UnknownRobotError
+
+log = logging.getLogger(__name__)
+
+_REVOLUTE = ("revolute", "continuous")
+
+
+@dataclass(frozen=True)
+class BundledRobot:
+    """Description of a robot shipped with hybridmp."""
+
+    urdf: str
+    """URDF path relative to the bundled ``robots/`` folder."""
+    ee_link: str
+    """Link that carries the end-effector reference point."""
+    ee_offset: tuple[float, float, float]
+    """End-effector reference point in ``ee_link``'s frame, metres."""
+    fixed_joints: tuple[tuple[str, float], ...] = ()
+    """Actuated joints held at a constant value (name, radians)."""
+    task_axes: tuple[int, ...] = (0, 1, 2)
+    """World axes of the task space (``(0, 2)`` = the XZ plane)."""
+
+
+BUNDLED_ROBOTS: dict[str, BundledRobot] = {
+    # The paper's planar 4-DoF WidowX: joint_1 (base yaw) held at 0, goals are (x, z).
+    "widowx": BundledRobot(
+        urdf="widowx/widowx.urdf",
+        ee_link="wrist_2_link",
+        ee_offset=(-0.02, 0.0, 0.035),
+        fixed_joints=(("joint_1", 0.0),),
+        task_axes=(0, 2),
+    ),
+    # A 2-DoF planar arm in the XZ plane, for fast tests.
+    "planar2": BundledRobot(
+        urdf="planar2/planar2.urdf", ee_link="tip_link", ee_offset=(0.0, 0.0, 0.0), task_axes=(0, 2)
+    ),
+}
+
+
+def bundled_robot_path(relative: str) -> Path:
+    """Absolute path of a file in the bundled robots folder (installed or in a checkout)."""
+    try:
+        base = Path(str(resources.files("hybridmp.robots")))
+    except ModuleNotFoundError:  # pragma: no cover - running from a bare checkout
+        base = Path(__file__).resolve().parents[1] / "robots"
+    path = base / relative
+    if not path.exists():
+        checkout = Path(__file__).resolve().parents[1] / "robots" / relative
+        if checkout.exists():
+            return checkout
+    return path
+
+
+def _axis_matrix(axis: np.ndarray) -> np.ndarray:
+    x, y, z = axis
+    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+
+
+@dataclass(frozen=True)
+class _Joint:
+    name: str
+    kind: str  # "revolute", "prismatic" or "fixed"
+    parent: int
+    child: int
+    origin_R: np.ndarray
+    origin_t: np.ndarray
+    axis: np.ndarray
+    active: int  # index into the configuration vector, or -1
+    value: float  # constant value for inactive joints
+
+
+class RobotModel:
+    """A kinematic chain loaded from a URDF.
+
+    Args:
+        urdf: path of a URDF file.
+        active_joints: names of the joints that make up the configuration, in order. Default:
+            every actuated (revolute, continuous, prismatic) joint not in ``fixed_joints``.
+        fixed_joints: actuated joints held at constant values, ``{name: value}`` (radians or
+            metres).
+        ee_link: link carrying the end-effector point. Default: the last link of the chain.
+        ee_offset: end-effector point in ``ee_link``'s frame, metres.
+        task_axes: world axes forming the task space of end-effector goals (``(0, 2)`` for a
+            planar arm in the XZ plane).
+        name: a label for messages and pictures.
+
+    Raises:
+        UnknownRobotError: the file is missing or unreadable, or a joint/link name is unknown.
+    """
+
+    def __init__(
+        self,
+        urdf: str | Path,
+        *,
+        active_joints: Sequence[str] | None = None,
+        fixed_joints: Mapping[str, float] | None = None,
+        ee_link: str | None = None,
+        ee_offset: Sequence[float] = (0.0, 0.0, 0.0),
+        task_axes: Sequence[int] = (0, 1, 2),
+        name: str | None = None,
+    ) -> None:
+        import yourdfpy
+
+        path = Path(urdf)
+        if not path.is_file():
+            raise UnknownRobotError(f"URDF file not found: {path}")
+        try:
+            self.urdf = yourdfpy.URDF.load(
+                str(path), build_scene_graph=False, load_meshes=False, load_collision_meshes=False
+            )
+        except Exception as exc:  # yourdfpy raises many kinds for malformed XML
+            raise UnknownRobotError(f"could not parse URDF {path}: {exc}") from exc
+        self.urdf_path = path.resolve()
+        self.name = name or self.urdf.robot.name or path.stem
+        fixed = {str(k): float(v) for k, v in (fixed_joints or {}).items()}
+
+        joints = list(self.urdf.robot.joints)
+        links = [link.name for link in self.urdf.robot.links]
+        children = {j.child for j in joints}
+        roots = [name for name in links if name not in children]
+        if len(roots) != 1:
+            raise UnknownRobotError(f"URDF {path} must have exactly one root link, found {roots}")
+        actuated = [j.name for j in joints if j.type in (*_REVOLUTE, "prismatic")]
+        for j in joints:
+            if j.mimic is not None:
+                raise UnknownRobotError(f"joint {j.name!r} is a mimic joint; mimic joints are not supported")
+            if j.type not in (*_REVOLUTE, "prismatic", "fixed"):
+                raise UnknownRobotError(f"joint {j.name!r} has unsupported type {j.type!r}")
+        for n in fixed:
+            if n not in actuated:
+                raise UnknownRobotError(f"fixed joint {n!r} is not an actuated joint of {path.name}; "
+                                        f"actuated joints: {actuated}")
+        if active_joints is None:
+            active = [n for n in actuated if n not in fixed]
+        else:
+            active = [str(n) for n in active_joints]
+            for n in active:
+                if n not in actuated:
+                    raise UnknownRobotError(f"active joint {n!r} is not an actuated joint of "
+                                            f"{path.name}; actuated joints: {actuated}")
+                if n in fixed:
+                    raise UnknownRobotError(f"joint {n!r} is both active and fixed")
+            if len(set(active)) != len(active):
+                raise UnknownRobotError(f"active_joints has duplicates: {active}")
+            missing = [n for n in actuated if n not in active and n not in fixed]
+            for n in missing:  # actuated joints nobody mentioned are held at 0
+                fixed[n] = 0.0
+        if not active:
+            raise UnknownRobotError(f"robot {self.name!r} has no active joints")
+
+        # Topological order: parents before children.
+        order: list[str] = [roots[0]]
+        by_parent: dict[str, list] = {}
+        for j in joints:
+            by_parent.setdefault(j.parent, []).append(j)
+        ordered_joints = []
+        frontier = [roots[0]]
+        while frontier:
+            parent = frontier.pop(0)
+            for j in by_parent.get(parent, []):
+                ordered_joints.append(j)
+                order.append(j.child)
+                frontier.append(j.child)
+        self.link_names: tuple[str, ...] = tuple(order)
+        self._link_index = {n: i for i, n in enumerate(order)}
+
+        self._joints: list[_Joint] = []
+        lower, upper = [0.0] * len(active), [0.0] * len(active)
+        for j in ordered_joints:
+            origin = np.eye(4) if j.origin is None else np.asarray(j.origin, float)
+            axis = np.array([1.0, 0.0, 0.0]) if j.axis is None else np.asarray(j.axis, float)
+            if j.type != "fixed":
+                norm = np.linalg.norm(axis)
+                if norm == 0:
+                    raise UnknownRobotError(f"joint {j.name!r} has a zero axis")
+                axis = axis / norm
+            kind = "revolute" if j.type in _REVOLUTE else j.type
+            idx = active.index(j.name) if j.name in active else -1
+            if idx >= 0:
+                if j.type == "continuous":
+                    lo, hi = -math.pi, math.pi
+                elif j.limit is None or j.limit.lower is None or j.limit.upper is None:
+                    raise UnknownRobotError(f"active joint {j.name!r} has no position limits")
+                else:
+                    lo, hi = float(j.limit.lower), float(j.limit.upper)
+                if not lo < hi:
+                    raise UnknownRobotError(f"joint {j.name!r} has empty limits [{lo}, {hi}]")
+                lower[idx], upper[idx] = lo, hi
+            self._joints.append(
+                _Joint(j.name, kind, self._link_index[j.parent], self._link_index[j.child],
+                       origin[:3, :3].copy(), origin[:3, 3].copy(), axis, idx,
+                       fixed.get(j.name, 0.0) if kind != "fixed" else 0.0)
+            )
+        self.joint_names: tuple[str, ...] = tuple(active)
+        self.fixed_joint_values: dict[str, float] = fixed
+        self.lower = np.array(lower)
+        self.upper = np.array(upper)
+        self.lower.flags.writeable = False
+        self.upper.flags.writeable = False
+
+        self.ee_link = ee_link or order[-1]
+        if self.ee_link not in self._link_index:
+            raise UnknownRobotError(f"ee_link {self.ee_link!r} is not a link of {path.name}; links: {order}")
+        self.ee_offset = np.asarray(ee_offset, float)
+        if self.ee_offset.shape != (3,) or not np.all(np.isfinite(self.ee_offset)):
+            raise UnknownRobotError(f"ee_offset must be three finite numbers, got {ee_offset!r}")
+        self.task_axes = tuple(int(a) for a in task_axes)
+        if not self.task_axes or any(a not in (0, 1, 2) for a in self.task_axes):
+            raise UnknownRobotError(f"task_axes must be a non-empty subset of (0, 1, 2), got {task_axes!r}")
+        # Joints on the path from the root to each link (indices into self._joints).
+        self._ancestors: list[list[int]] = [[] for _ in order]
+        for k, jt in enumerate(self._joints):
+            self._ancestors[jt.child] = self._ancestors[jt.parent] + [k]
+        self._build_chain()
+
+    # ------------------------------------------------------------------ construction helpers
+    @classmethod
+    def from_name(cls, name: str) -> "RobotModel":
+        """Load a bundled robot (``"widowx"`` or ``"planar2"``)."""
+        if name not in BUNDLED_ROBOTS:
+            raise UnknownRobotError(f"unknown robot {name!r}; bundled robots: {sorted(BUNDLED_ROBOTS)} "
+                                    "(or pass a URDF path)")
+        spec = BUNDLED_ROBOTS[name]
+        return cls(bundled_robot_path(spec.urdf), fixed_joints=dict(spec.fixed_joints),
+                   ee_link=spec.ee_link, ee_offset=spec.ee_offset, task_axes=spec.task_axes, name=name)
+
+    # ------------------------------------------------------------------ basic properties
+    @property
+    def dof(self) -> int:
+        """Number of active joints."""
+        return len(self.joint_names)
+
+    @property
+    def task_dim(self) -> int:
+        """Dimension of the task space (2 for the planar WidowX)."""
+        return len(self.task_axes)
+
+    def link_index(self, link: str) -> int:
+        """Index of ``link`` in :attr:`link_names` (the second axis of :meth:`link_transforms`)."""
+        try:
+            return self._link_index[link]
+        except KeyError:
+            raise UnknownRobotError(f"unknown link {link!r}; links: {list(self.link_names)}") from None
+
+    def link_ancestor_joints(self, link: str | int) -> list[tuple[int, str, np.ndarray]]:
+        """Active joints moving ``link``: list of ``(config index, kind, axis)`` root first."""
+        idx = link if isinstance(link, int) else self.link_index(link)
+        return [(self._joints[k].active, self._joints[k].kind, self._joints[k].axis)
+                for k in self._ancestors[idx] if self._joints[k].active >= 0]
+
+    def rigid_groups(self) -> list[int]:
+        """For each link, the id of the rigid body it belongs to (links joined by fixed or
+        held joints move together)."""
+        group = list(range(len(self.link_names)))
+        for jt in self._joints:
+            if jt.active < 0:
+                group[jt.child] = group[jt.parent]
+        return group
+
+    def parent_link(self, link: int) -> int:
+        """Index of the parent link of ``link`` (-1 for the root)."""
+        for jt in self._joints:
+            if jt.child == link:
+                return jt.parent
+        return -1
+
+    def joint_origins(self) -> list[tuple[int, int, int, np.ndarray]]:
+        """For each joint: ``(parent link, child link, active index, origin translation)``."""
+        return [(jt.parent, jt.child, jt.active, jt.origin_t) for jt in self._joints]
+
+    # ------------------------------------------------------------------ input checks
+    def check_configuration(self, q, what: str = "configuration", *, batch: bool = False) -> np.ndarray:
+        """Return ``q`` as a float array, raising :class:`InvalidConfigurationError` if its shape
+        is not ``(dof,)`` (or ``(N, dof)`` with ``batch=True``) or if it holds NaN/inf."""
+        try:
+            arr = np.asarray(q, dtype=float)
+        except (TypeError, ValueError) as exc:
+            raise InvalidConfigurationError(f"{what} must be numeric, got {q!r}") from exc
+        ok = arr.ndim == 2 and arr.shape[1] == self.dof if batch else arr.shape == (self.dof,)
+        if not ok:
+            want = f"(N, {self.dof})" if batch else f"({self.dof},)"
+            raise InvalidConfigurationError(
+                f"{what} must have shape {want} for {self.name} (joints {list(self.joint_names)}), "
+                f"got shape {arr.shape}")
+        if not np.all(np.isfinite(arr)):
+            raise InvalidConfigurationError(f"{what} contains NaN or inf: {arr.tolist()}")
+        return arr
+
+    def within_limits(self, q: np.ndarray, *, tol: float = 0.0) -> np.ndarray | bool:
+        """True where every joint of ``q`` (``(dof,)`` or ``(N, dof)``) is within its limits."""
+        q = np.asarray(q, float)
+        ok = np.all((q >= self.lower - tol) & (q <= self.upper + tol), axis=-1)
+        return bool(ok) if q.ndim == 1 else ok
+
+    def random_configurations(self, n: int, rng: np.random.Generator) -> np.ndarray:
+        """``(n, dof)`` configurations drawn uniformly within the joint limits."""
+        return rng.uniform(self.lower, self.upper, size=(n, self.dof))
+
+    # ------------------------------------------------------------------ kinematics (numpy)
+    def link_transforms(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """World rotations ``(N, L, 3, 3)`` and translations ``(N, L, 3)`` of every link.
+
+        ``q`` is ``(N, dof)`` (or ``(dof,)``, giving ``(L, 3, 3)`` and ``(L, 3)``); the link order
+        is :attr:`link_names`. No input checking: call :meth:`check_configuration` first.
+        """
+        T = self.link_matrices(q)
+        return T[..., :3, :3], T[..., :3, 3]
+
+    def link_matrices(self, q: np.ndarray) -> np.ndarray:
+        """Homogeneous world transforms ``(N, L, 4, 4)`` (or ``(L, 4, 4)``) of every link."""
+        q = np.asarray(q, float)
+        single = q.ndim == 1
+        if single:
+            q = q[None]
+        n = q.shape[0]
+        c = self._chain
+        values = np.empty((n, c["n_joints"]))
+        values[:, c["active_cols"]] = q[:, c["active_idx"]]
+        values[:, c["const_cols"]] = c["const_values"]
+        # origin @ [R(angle) | axis * travel] = A + sin B + (1 - cos) C + travel D, per joint.
+        angle = values * c["is_rev"]
+        joint_T = (c["A"] + np.sin(angle)[..., None, None] * c["B"]
+                   + (1.0 - np.cos(angle))[..., None, None] * c["C"])
+        if c["has_prismatic"]:
+            joint_T = joint_T + (values * c["is_pri"])[..., None, None] * c["D"]
+        T = np.empty((n, len(self.link_names), 4, 4))
+        T[:, 0] = np.eye(4)
+        for j, (parent, child) in enumerate(c["links"]):
+            T[:, child] = T[:, parent] @ joint_T[:, j]
+        return T[0] if single else T
+
+    def _build_chain(self) -> None:
+        J = len(self._joints)
+        origin = np.zeros((J, 4, 4))
+        K = np.zeros((J, 3, 3))
+        axis = np.zeros((J, 3))
+        for k, jt in enumerate(self._joints):
+            origin[k, :3, :3], origin[k, :3, 3], origin[k, 3, 3] = jt.origin_R, jt.origin_t, 1.0
+            axis[k] = jt.axis if jt.kind != "fixed" else 0.0
+            K[k] = _axis_matrix(axis[k])
+        active_cols = [k for k, jt in enumerate(self._joints) if jt.active >= 0]
+        const_cols = [k for k, jt in enumerate(self._joints) if jt.active < 0]
+        K4 = np.zeros((J, 4, 4))
+        K4[:, :3, :3] = K
+        D = np.zeros((J, 4, 4))
+        D[:, :3, 3] = np.einsum("jab,jb->ja", origin[:, :3, :3], axis)
+        is_pri = np.array([jt.kind == "prismatic" for jt in self._joints], float)
+        self._chain = {
+            "A": origin,
+            "B": origin @ K4,
+            "C": origin @ K4 @ K4,
+            "D": D * is_pri[:, None, None],
+            "has_prismatic": bool(is_pri.any()),
+            "is_pri": is_pri,
+            "n_joints": J,
+            "is_rev": np.array([jt.kind == "revolute" for jt in self._joints], float),
+            "active_cols": np.array(active_cols, int),
+            "active_idx": np.array([self._joints[k].active for k in active_cols], int),
+            "const_cols": np.array(const_cols, int),
+            "const_values": np.array([self._joints[k].value for k in const_cols], float),
+            "links": [(jt.parent, jt.child) for jt in self._joints],
+        }
+
+    def link_pose(self, q: np.ndarray, link: str) -> np.ndarray:
+        """``(4, 4)`` (or ``(N, 4, 4)``) homogeneous world transform of ``link``."""
+        R, t = self.link_transforms(q)
+        i = self.link_index(link)
+        T = np.zeros(R.shape[:-3] + (4, 4))
+        T[..., :3, :3] = R[..., i, :, :]
+        T[..., :3, 3] = t[..., i, :]
+        T[..., 3, 3] = 1.0
+        return T
+
+    def ee_position(self, q: np.ndarray) -> np.ndarray:
+        """World position ``(3,)`` or ``(N, 3)`` of the end-effector point, metres."""
+        R, t = self.link_transforms(q)
+        i = self._link_index[self.ee_link]
+        return t[..., i, :] + R[..., i, :, :] @ self.ee_offset
+
+    def task_position(self, q: np.ndarray) -> np.ndarray:
+        """End-effector point in task space: ``(task_dim,)`` or ``(N, task_dim)``, metres."""
+        return self.ee_position(q)[..., list(self.task_axes)]
+
+    # ------------------------------------------------------------------ kinematics (torch)
+    def ee_position_torch(self, q):
+        """Differentiable end-effector position: torch ``(N, dof)`` -> ``(N, 3)``, metres.
+
+        Follows the dtype and device of ``q``.
+        """
+        import torch
+
+        n = q.shape[0]
+        dtype, device = q.dtype, q.device
+        eye = torch.eye(3, dtype=dtype, device=device)
+        Rs: list = [None] * len(self.link_names)
+        ts: list = [None] * len(self.link_names)
+        Rs[0] = eye.expand(n, 3, 3)
+        ts[0] = torch.zeros(n, 3, dtype=dtype, device=device)
+        needed = set(self._ancestors[self._link_index[self.ee_link]])
+        for k, jt in enumerate(self._joints):
+            if k not in needed:
+                continue
+            oR = torch.as_tensor(jt.origin_R, dtype=dtype, device=device)
+            ot = torch.as_tensor(jt.origin_t, dtype=dtype, device=device)
+            Rp, tp = Rs[jt.parent], ts[jt.parent]
+            tc = tp + Rp @ ot
+            value = q[:, jt.active] if jt.active >= 0 else torch.full((n,), jt.value, dtype=dtype, device=device)
+            if jt.kind == "revolute":
+                K = torch.as_tensor(_axis_matrix(jt.axis), dtype=dtype, device=device)
+                s, c = torch.sin(value)[:, None, None], torch.cos(value)[:, None, None]
+                local = eye + s * K + (1.0 - c) * (K @ K)
+                Rc = Rp @ (oR @ local)
+            else:
+                Rc = Rp @ oR
+                if jt.kind == "prismatic":
+                    tc = tc + (Rc @ torch.as_tensor(jt.axis, dtype=dtype, device=device)) * value[:, None]
+            Rs[jt.child], ts[jt.child] = Rc, tc
+        i = self._link_index[self.ee_link]
+        offset = torch.as_tensor(self.ee_offset, dtype=dtype, device=device)
+        return ts[i] + Rs[i] @ offset
+
+    def task_position_torch(self, q):
+        """Differentiable task-space end-effector point: torch ``(N, dof)`` -> ``(N, task_dim)``."""
+        return self.ee_position_torch(q)[:, list(self.task_axes)]
+
+    def __repr__(self) -> str:
+        return (f"RobotModel(name={self.name!r}, dof={self.dof}, joints={list(self.joint_names)}, "
+                f"ee_link={self.ee_link!r})")

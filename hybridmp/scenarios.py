@@ -1,0 +1,320 @@
+"""The paper's workspaces: fixed ``simple`` and ``hard``, the random ``vision`` family, the
+challenging-query sampler and the 55x111 occupancy image.
+
+Box convention. The paper's authors stored each box as ``(center_x, center_z, side_x, side_z,
+theta)`` and multiplied each side by 0.7 when loading, then passed it to the simulator as a
+*half* extent. hybridmp keeps the simulator's (collision) reading: the box's full size along its
+own x axis is ``2 * 0.7 * side_x`` (likewise z), its thickness along y is 0.02 m, and it is
+rotated by ``theta`` about the world y axis (``rpy=(0, theta, 0)``). Occupancy images are drawn
+from exactly the same boxes, so what the policy sees is what the collision checker tests.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .collision import CollisionWorld
+from .errors import InvalidOptionError
+from .geometry import Box, MeshObstacle, Obstacle
+from .robot import RobotModel
+
+SIDE_SCALE = 0.7
+"""Factor the authors applied to every stored side length."""
+THICKNESS = 0.02
+"""Full box thickness along y (m)."""
+
+IMAGE_SHAPE = (55, 111)
+"""(rows, columns) of the occupancy image."""
+IMAGE_X = (-0.5, 0.5)
+"""World x range (m) covered by the image columns, left to right."""
+IMAGE_Z = (0.0, 0.5)
+"""World z range (m) covered by the image rows, bottom to top (row 0 is the top, z = 0.5)."""
+
+GOAL_TOLERANCE = 0.04
+"""Distance (m) of the end-effector point to the goal that counts as reached."""
+
+# Obstacle figures of the paper's fixed workspaces: (center_x, center_z, side_x, side_z, theta).
+_FIXED = {
+    "simple": [
+        (0.07594453562484582, 0.40132549314536625, 0.08972291045787252, 0.02132579099750269, 0.5073497407407829),
+    ],
+    "hard": [
+        (-0.015600530314605725, 0.3815686931312881, 0.06051720874926647, 0.031595362424980254, 0.44640866069928176),
+        (-0.2639301407596243, 0.19137343346711688, 0.06620918769422199, 0.07311964687027067, 0.49666947854374277),
+        (0.12125023443611699, 0.3316286907276146, 0.03453702324022941, 0.013662605269010942, 1.0425917443644306),
+    ],
+}
+
+# Vision generator figures (paper, supplementary).
+_VISION_PIVOT = np.array([0.0, 0.125])
+_VISION_REF = np.array([0.355, 0.078])
+_VISION_RADIUS = (0.2, 0.3)
+_VISION_SIDE = (0.01, 0.1)
+_VISION_COUNTS = (2, 3, 4, 5)
+_VISION_COUNT_P = (0.05, 0.5, 0.4, 0.05)
+VISION_SIZE = 1000
+"""Number of vision workspaces; the first 800 are for training, the last 200 for testing."""
+VISION_TRAIN = 800
+
+
+def paper_box(center_x: float, center_z: float, side_x: float, side_z: float, theta: float) -> Box:
+    """A :class:`Box` from the authors' stored figures (see the module docstring)."""
+    return Box(center=(center_x, 0.0, center_z),
+               size=(2 * SIDE_SCALE * side_x, THICKNESS, 2 * SIDE_SCALE * side_z),
+               rpy=(0.0, theta, 0.0))
+
+
+@dataclass(frozen=True)
+class Workspace:
+    """A fixed set of obstacles (the ``F`` of the paper's workspace ``W = (F, c0, g)``)."""
+
+    name: str
+    obstacles: tuple[Obstacle, ...]
+    params: tuple[tuple[float, ...], ...] = ()
+    """The stored ``(center_x, center_z, side_x, side_z, theta)`` of each box, if any."""
+
+    @property
+    def obstacle_centers(self) -> np.ndarray:
+        """``(O, 2)`` obstacle centres in the XZ plane (m)."""
+        out = []
+        for o in self.obstacles:
+            c = np.asarray(o.center) if isinstance(o, Box) else np.asarray(o.mesh.bounds).mean(axis=0)
+            out.append((c[0], c[2]))
+        return np.array(out, float).reshape(-1, 2)
+
+    def image(self, *, supersample: int = 4) -> np.ndarray:
+        """The 55x111 grey-scale occupancy image (float32 in [0, 1], see :func:`occupancy_image`)."""
+        return occupancy_image(self.obstacles, supersample=supersample)
+
+
+@dataclass(frozen=True)
+class Query:
+    """A start configuration and an end-effector goal (with one configuration reaching it)."""
+
+    start: np.ndarray
+    """``(dof,)`` start configuration (rad)."""
+    goal_config: np.ndarray
+    """``(dof,)`` a valid configuration whose end-effector point is :attr:`goal`."""
+    goal: np.ndarray
+    """``(task_dim,)`` goal point in task space (m)."""
+    workspace: int = 0
+    """Index of the workspace (for the vision family)."""
+
+
+def fixed_workspace(name: str) -> Workspace:
+    """The paper's ``"simple"`` (one box) or ``"hard"`` (three boxes, a narrow passage) workspace."""
+    if name not in _FIXED:
+        raise InvalidOptionError(f"unknown fixed workspace {name!r}; choose 'simple' or 'hard'")
+    params = tuple(_FIXED[name])
+    return Workspace(name, tuple(paper_box(*p) for p in params), params)
+
+
+def vision_workspaces(
+    n: int = VISION_SIZE,
+    *,
+    seed: int = 0,
+    robot: RobotModel | None = None,
+    min_free_fraction: float = 0.05,
+) -> list[Workspace]:
+    """The paper's random obstacle configurations.
+
+    Each box centre lies at a distance ``U(0.2, 0.3)`` from ``(x=0, z=0.125)`` along a ray at an
+    angle ``U(0, pi)`` measured (counter-clockwise in the XZ plane, toward +z) from the
+    direction of ``(0.355, 0.078) - (0, 0.125)``; stored sides ``U(0.01, 0.1)``; rotation
+    ``U(0, pi/2)``; 2/3/4/5 boxes with probabilities 0.05/0.5/0.4/0.05. With ``robot`` given, a
+    configuration that leaves fewer than ``min_free_fraction`` of random robot configurations
+    collision-free (e.g. a box through the fixed base) is redrawn.
+
+    Returns ``n`` workspaces named ``vision-<i>``; by convention the first 800 train, the rest test.
+    """
+    if n <= 0:
+        raise InvalidOptionError(f"n must be positive, got {n}")
+    rng = np.random.default_rng(seed)
+    d = _VISION_REF - _VISION_PIVOT
+    base_angle = math.atan2(d[1], d[0])
+    world = CollisionWorld(robot) if robot is not None else None
+    probe = robot.random_configurations(200, np.random.default_rng(seed + 1)) if robot is not None else None
+    out: list[Workspace] = []
+    while len(out) < n:
+        count = int(rng.choice(_VISION_COUNTS, p=_VISION_COUNT_P))
+        params = []
+        for _ in range(count):
+            r = rng.uniform(*_VISION_RADIUS)
+            a = base_angle + rng.uniform(0.0, math.pi)
+            cx, cz = _VISION_PIVOT + r * np.array([math.cos(a), math.sin(a)])
+            sx, sz = rng.uniform(*_VISION_SIDE, size=2)
+            params.append((float(cx), float(cz), float(sx), float(sz), float(rng.uniform(0.0, math.pi / 2))))
+        boxes = tuple(paper_box(*p) for p in params)
+        if world is not None:
+            free = world.with_obstacles(boxes).is_valid_batch(probe).mean()
+            if free < min_free_fraction:
+                continue
+        out.append(Workspace(f"vision-{len(out)}", boxes, tuple(params)))
+    return out
+
+
+def vision_split(workspaces: list[Workspace]) -> tuple[list[Workspace], list[Workspace]]:
+    """Split the vision family 80/20: (train, test)."""
+    k = int(round(len(workspaces) * VISION_TRAIN / VISION_SIZE))
+    return workspaces[:k], workspaces[k:]
+
+
+def is_challenging(start_task: np.ndarray, goal: np.ndarray, centers: np.ndarray,
+                   *, min_distance: float = GOAL_TOLERANCE) -> bool:
+    """The paper's test: start and goal further apart than ``min_distance`` and some obstacle
+    centre ``o`` with ``|o - s| <= |g - s|`` and ``|o - g| <= |g - s|`` (all in task space)."""
+    span = float(np.linalg.norm(goal - start_task))
+    if span <= min_distance or len(centers) == 0:
+        return False
+    return bool(np.any((np.linalg.norm(centers - start_task, axis=1) <= span)
+                       & (np.linalg.norm(centers - goal, axis=1) <= span)))
+
+
+def sample_queries(
+    world: CollisionWorld,
+    n: int,
+    rng: np.random.Generator,
+    *,
+    centers: np.ndarray | None = None,
+    challenging: bool = True,
+    reachable: bool = False,
+    workspace: int = 0,
+    max_tries: int = 200_000,
+) -> list[Query]:
+    """Draw ``n`` queries with valid start and goal configurations (rejection sampling).
+
+    With ``challenging=True`` (the paper's rule) an obstacle centre must lie between start and
+    goal (see :func:`is_challenging`); ``centers`` defaults to the world's box centres. With
+    ``reachable=True`` the goal configuration is a node of a random tree grown from the start
+    with certified motions (:func:`reachable_configurations`), so a path is known to exist —
+    the paper's queries come from feasible trajectories; random pairs in cluttered vision
+    workspaces often lie in different free-space components.
+    Raises :class:`InvalidOptionError` if ``max_tries`` candidates yield too few queries.
+    """
+    robot = world.robot
+    if centers is None:
+        centers = Workspace("w", world.obstacles).obstacle_centers
+    out: list[Query] = []
+    tries = 0
+    while len(out) < n:
+        if tries >= max_tries:
+            raise InvalidOptionError(f"found only {len(out)} of {n} queries in {max_tries} tries")
+        batch = robot.random_configurations(256, rng)
+        valid = batch[world.is_valid_batch(batch)]
+        tries += 128
+        if len(valid) < 2:
+            continue
+        if reachable:
+            for s in valid[:4]:
+                goals = reachable_configurations(world, s, rng)
+                st, gt = robot.task_position(s), robot.task_position(goals)
+                ok = [k for k in range(len(goals))
+                      if (is_challenging(st, gt[k], centers) if challenging
+                          else np.linalg.norm(gt[k] - st) > GOAL_TOLERANCE)]
+                tries += 1
+                if ok:
+                    k = ok[int(rng.integers(len(ok)))]
+                    out.append(Query(s.copy(), goals[k].copy(), gt[k].copy(), workspace))
+                    if len(out) == n:
+                        break
+            continue
+        half = len(valid) // 2
+        starts, goals = valid[:half], valid[half: 2 * half]
+        s_task, g_task = robot.task_position(starts), robot.task_position(goals)
+        for s, g, st, gt in zip(starts, goals, s_task, g_task):
+            ok = (is_challenging(st, gt, centers) if challenging
+                  else np.linalg.norm(gt - st) > GOAL_TOLERANCE)
+            if ok:
+                out.append(Query(s.copy(), g.copy(), gt.copy(), workspace))
+                if len(out) == n:
+                    break
+    return out
+
+
+def reachable_configurations(
+    world: CollisionWorld,
+    start: np.ndarray,
+    rng: np.random.Generator,
+    *,
+    rounds: int = 12,
+    batch: int = 64,
+    step: float = 0.5,
+) -> np.ndarray:
+    """Nodes ``(K, dof)`` of a random tree grown from ``start`` (RRT-style, batched).
+
+    Each round draws ``batch`` random configurations, steers the nearest tree node toward each
+    by at most ``step`` rad and keeps the extensions whose straight motion passes the certified
+    check, so every returned node is connected to ``start`` by a valid path.
+    """
+    robot = world.robot
+    nodes = [np.asarray(start, float)]
+    tree = np.asarray(start, float)[None]
+    for _ in range(rounds):
+        target = robot.random_configurations(batch, rng)
+        d2 = ((target[:, None, :] - tree[None]) ** 2).sum(-1)
+        near = tree[np.argmin(d2, axis=1)]
+        delta = target - near
+        length = np.linalg.norm(delta, axis=1, keepdims=True)
+        new = near + delta * np.minimum(1.0, step / np.maximum(length, 1e-12))
+        ok = world.is_motion_valid_batch(near, new)
+        if ok.any():
+            nodes.extend(new[ok])
+            tree = np.asarray(nodes)
+    return tree[1:] if len(tree) > 1 else tree
+
+
+def occupancy_image(obstacles, *, supersample: int = 4, shape: tuple[int, int] = IMAGE_SHAPE) -> np.ndarray:
+    """Grey-scale occupancy image of the XZ section (y = 0) of ``obstacles``.
+
+    Returns a float32 array of ``shape`` (55 rows over z in [0, 0.5] top to bottom, 111 columns
+    over x in [-0.5, 0.5]) whose pixels hold the fraction of the pixel covered by obstacles,
+    estimated on a ``supersample x supersample`` grid of points per pixel.
+    """
+    if supersample < 1:
+        raise InvalidOptionError(f"supersample must be >= 1, got {supersample}")
+    rows, cols = shape
+    dx = (IMAGE_X[1] - IMAGE_X[0]) / cols
+    dz = (IMAGE_Z[1] - IMAGE_Z[0]) / rows
+    offs = (np.arange(supersample) + 0.5) / supersample
+    xs = IMAGE_X[0] + (np.arange(cols)[:, None] + offs[None]).reshape(-1) * dx
+    zs = IMAGE_Z[1] - (np.arange(rows)[:, None] + offs[None]).reshape(-1) * dz
+    X, Z = np.meshgrid(xs, zs)
+    pts = np.stack([X, np.zeros_like(X), Z], axis=-1)
+    inside = np.zeros(X.shape, bool)
+    for o in obstacles:
+        if isinstance(o, Box):
+            inside |= o.contains(pts)
+        elif isinstance(o, MeshObstacle):
+            inside |= o.mesh.contains(pts.reshape(-1, 3)).reshape(X.shape)
+    img = inside.reshape(rows, supersample, cols, supersample).mean(axis=(1, 3))
+    return img.astype(np.float32)
+
+
+def pixel_centers(shape: tuple[int, int] = IMAGE_SHAPE) -> tuple[np.ndarray, np.ndarray]:
+    """World ``(x, z)`` of each pixel centre: two arrays of ``shape`` (m)."""
+    rows, cols = shape
+    dx = (IMAGE_X[1] - IMAGE_X[0]) / cols
+    dz = (IMAGE_Z[1] - IMAGE_Z[0]) / rows
+    x = IMAGE_X[0] + (np.arange(cols) + 0.5) * dx
+    z = IMAGE_Z[1] - (np.arange(rows) + 0.5) * dz
+    return np.meshgrid(x, z)
+
+
+@dataclass
+class ScenarioSet:
+    """A named scenario: its workspaces (one for simple/hard, many for vision)."""
+
+    name: str
+    workspaces: list[Workspace] = field(default_factory=list)
+
+
+def load_scenario(name: str, *, robot: RobotModel | None = None, seed: int = 0) -> ScenarioSet:
+    """``"simple"``, ``"hard"`` or ``"vision"`` (1000 seeded workspaces)."""
+    if name in _FIXED:
+        return ScenarioSet(name, [fixed_workspace(name)])
+    if name == "vision":
+        return ScenarioSet(name, vision_workspaces(seed=seed, robot=robot))
+    raise InvalidOptionError(f"unknown scenario {name!r}; choose 'simple', 'hard' or 'vision'")

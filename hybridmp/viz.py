@@ -1,0 +1,630 @@
+"""Pictures of planning scenes in the world XZ plane (matplotlib, Agg only).
+
+The robots hybridmp plans for move in the world XZ plane, so a scene is drawn looking along the
+world y axis: x to the right, z up, both in metres. Every 3-D shape (robot collision primitive or
+obstacle) is drawn as the convex hull of its projection on XZ.
+
+Only matplotlib's object-oriented API is used (:class:`matplotlib.figure.Figure` with a
+:class:`~matplotlib.backends.backend_agg.FigureCanvasAgg`): no pyplot, no global state, safe to
+call from threads and headless machines.
+
+Main entry points:
+
+* :func:`draw_scene` -- a :class:`~matplotlib.figure.Figure` of obstacles, the arm, a path and
+  the start/goal;
+* :func:`save_png` / :func:`save_gif` -- the same written to disk (a still, or an animation of the
+  arm moving along a path);
+* :func:`image_figure` -- a grey-scale occupancy image with world-coordinate axes;
+* :func:`xz_outline` -- the XZ outline polygon of one primitive.
+"""
+
+from __future__ import annotations
+
+import itertools
+import logging
+import math
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from matplotlib import colormaps
+from matplotlib.axes import Axes
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+from matplotlib.patches import Circle, Patch, Polygon
+
+from .errors import InvalidConfigurationError, InvalidOptionError
+from .geometry import Box, MeshObstacle
+
+if TYPE_CHECKING:  # pragma: no cover
+    from .collision import CollisionWorld
+    from .robot import RobotModel
+
+log = logging.getLogger(__name__)
+
+__all__ = [
+    "DPI",
+    "FIGSIZE",
+    "GIF_DPI",
+    "OBSTACLE_COLOR",
+    "TRACE_STEP",
+    "draw_scene",
+    "image_figure",
+    "save_gif",
+    "save_png",
+    "xz_outline",
+]
+
+FIGSIZE: tuple[float, float] = (8.0, 4.4)
+"""Default figure size of :func:`draw_scene`, inches (at :data:`DPI`: 960 x 528 pixels)."""
+DPI: int = 120
+"""Default resolution of :func:`draw_scene` and :func:`save_png`, dots per inch."""
+GIF_DPI: int = 80
+"""Default resolution of :func:`save_gif` frames, dots per inch."""
+OBSTACLE_COLOR = "#a0a0a0"
+"""Fill colour of obstacles (RGB 160, 160, 160)."""
+OBSTACLE_EDGE = "#505050"
+LINK_EDGE = "#202020"
+START_COLOR = "#2ca02c"
+GOAL_COLOR = "#d62728"
+TRACE_COLOR = "#1f3a93"
+TRACE_STEP = 0.01
+"""Joint-space spacing (L2 norm, radians) at which paths are interpolated for the trace."""
+DEFAULT_BOUNDS = ((-0.5, 0.5), (0.0, 0.55))
+_CIRCLE_POINTS = 24  # per cylinder cap
+_SPHERE_POINTS = 48
+
+# z-orders: obstacles < goal < ghosts < trace < arm < markers
+_Z_OBSTACLE, _Z_GOAL, _Z_GHOST, _Z_TRACE, _Z_ARM, _Z_MARKER = 1.0, 1.5, 2.0, 3.0, 4.0, 5.0
+
+
+# ---------------------------------------------------------------------------------- geometry
+def _convex_hull(points: np.ndarray) -> np.ndarray:
+    """Convex hull of ``(M, 2)`` points, counter-clockwise, no repeated first point: ``(K, 2)``.
+
+    Andrew's monotone chain; collinear points on the boundary are dropped. Fewer than three
+    distinct points (or all collinear) give the distinct extreme points (``K`` = 1 or 2).
+    """
+    pts = np.unique(np.asarray(points, float).reshape(-1, 2), axis=0)  # sorted by x, then z
+    if len(pts) <= 2:
+        return pts
+
+    def cross(o: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
+        return (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
+
+    lower: list[np.ndarray] = []
+    for p in pts:
+        while len(lower) >= 2 and cross(lower[-2], lower[-1], p) <= 0.0:
+            lower.pop()
+        lower.append(p)
+    upper: list[np.ndarray] = []
+    for p in pts[::-1]:
+        while len(upper) >= 2 and cross(upper[-2], upper[-1], p) <= 0.0:
+            upper.pop()
+        upper.append(p)
+    hull = np.array(lower[:-1] + upper[:-1])
+    return hull if len(hull) >= 2 else pts[[0, -1]]
+
+
+def _circle(n: int) -> np.ndarray:
+    a = np.linspace(0.0, 2.0 * math.pi, n, endpoint=False)
+    return np.stack([np.cos(a), np.sin(a)], axis=1)
+
+
+def xz_outline(kind: str, dims: Mapping[str, Any], R: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Outline of a 3-D primitive projected on the world XZ plane.
+
+    Args:
+        kind: ``"box"``, ``"cylinder"``, ``"sphere"`` or ``"mesh"`` (as in
+            :meth:`CollisionWorld.primitive_geometry`).
+        dims: sizes in metres: ``size`` ``(3,)`` full side lengths (box); ``radius`` and
+            ``length`` along the local z axis (cylinder); ``radius`` (sphere); ``vertices``
+            ``(V, 3)`` relative to the primitive centre (mesh).
+        R: ``(3, 3)`` world rotation of the primitive.
+        t: ``(3,)`` world position of the primitive centre, metres.
+
+    Returns:
+        ``(K, 2)`` polygon ``(x, z)`` in metres, counter-clockwise: the convex hull of the
+        projected shape (box: its 8 corners; cylinder: two 24-point cap circles; sphere: a
+        48-point circle; mesh: its vertices).
+
+    Raises:
+        InvalidOptionError: unknown ``kind`` or missing/invalid sizes.
+    """
+    R = np.asarray(R, float).reshape(3, 3)
+    t = np.asarray(t, float).reshape(3)
+    try:
+        if kind == "box":
+            half = 0.5 * np.asarray(dims["size"], float).reshape(3)
+            signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], float)
+            local = signs * half
+        elif kind == "cylinder":
+            r, h = float(dims["radius"]), float(dims["length"])
+            ring = r * _circle(_CIRCLE_POINTS)
+            local = np.concatenate([
+                np.column_stack([ring, np.full(len(ring), -0.5 * h)]),
+                np.column_stack([ring, np.full(len(ring), 0.5 * h)]),
+            ])
+        elif kind == "sphere":
+            # The projection of a sphere is a circle whatever its orientation.
+            r = float(dims["radius"])
+            return _convex_hull(t[[0, 2]] + r * _circle(_SPHERE_POINTS))
+        elif kind == "mesh":
+            local = np.asarray(dims["vertices"], float).reshape(-1, 3)
+        else:
+            raise InvalidOptionError(f"unknown primitive kind {kind!r}; expected box, cylinder, sphere or mesh")
+    except (KeyError, TypeError, ValueError) as exc:
+        if isinstance(exc, InvalidOptionError):
+            raise
+        raise InvalidOptionError(f"bad sizes for a {kind!r} primitive: {dict(dims)!r} ({exc})") from exc
+    world = local @ R.T + t
+    return _convex_hull(world[:, [0, 2]])
+
+
+def _obstacle_outline(obstacle: Any) -> np.ndarray:
+    """``(K, 2)`` XZ hull of an obstacle (a :class:`Box` or :class:`MeshObstacle`)."""
+    if isinstance(obstacle, Box):
+        return _convex_hull(obstacle.corners()[:, [0, 2]])
+    if isinstance(obstacle, MeshObstacle):
+        return _convex_hull(np.asarray(obstacle.mesh.vertices, float)[:, [0, 2]])
+    raise InvalidOptionError(f"cannot draw obstacle of type {type(obstacle).__name__}")
+
+
+# ---------------------------------------------------------------------------------- paths
+def _densify(path: np.ndarray, step: float = TRACE_STEP) -> tuple[np.ndarray, np.ndarray]:
+    """Interpolate a ``(T, dof)`` joint path so consecutive points are at most ``step`` apart.
+
+    Returns the points ``(K, dof)`` and their joint-space arc length ``(K,)`` (radians, L2).
+    """
+    if len(path) == 1:
+        return path.copy(), np.zeros(1)
+    pieces = [path[:1]]
+    for a, b in itertools.pairwise(path):
+        k = max(math.ceil(float(np.linalg.norm(b - a)) / step), 1)
+        s = np.linspace(0.0, 1.0, k + 1)[1:, None]
+        pieces.append(a + s * (b - a))
+    fine = np.concatenate(pieces)
+    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(fine, axis=0), axis=1))])
+    return fine, arc
+
+
+def _arc_length(path: np.ndarray) -> np.ndarray:
+    """Cumulative joint-space arc length ``(T,)`` of a ``(T, dof)`` path (radians, L2)."""
+    return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(path, axis=0), axis=1))])
+
+
+def _at_arc(path: np.ndarray, arc: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """Configurations ``(len(s), dof)`` at arc lengths ``s`` along ``path`` (linear in joints)."""
+    return np.stack([np.interp(s, arc, path[:, j]) for j in range(path.shape[1])], axis=1)
+
+
+def _frame_count(length: float, max_frames: int) -> int:
+    """Frames of an animation of a path of joint-space length ``length`` (radians).
+
+    ``max_frames`` for any path longer than ``(max_frames - 1) * TRACE_STEP``; shorter paths get
+    one frame per :data:`TRACE_STEP` (at least 2); a zero-length path gets 1.
+    """
+    if length <= 0.0:
+        return 1
+    return int(min(max_frames, max(2, math.ceil(length / TRACE_STEP) + 1)))
+
+
+def _check_path(robot: RobotModel, path: Any) -> np.ndarray:
+    path = robot.check_configuration(path, "path", batch=True)
+    if len(path) == 0:
+        raise InvalidConfigurationError("path must have at least one waypoint, got shape "
+                                        f"{path.shape}")
+    return path
+
+
+# ---------------------------------------------------------------------------------- robot helpers
+def _ee_xz(robot: RobotModel, q: np.ndarray) -> np.ndarray:
+    """End-effector point in the XZ plane, ``(2,)`` or ``(N, 2)`` metres."""
+    if robot.task_axes == (0, 2):
+        return robot.task_position(q)
+    return robot.ee_position(q)[..., [0, 2]]
+
+
+def _task_to_xz(robot: RobotModel, position: np.ndarray) -> np.ndarray:
+    """A task-space point ``(task_dim,)`` (or an XZ point ``(2,)``) as ``(x, z)`` metres."""
+    axes = robot.task_axes
+    if position.shape == (len(axes),) and 0 in axes and 2 in axes:
+        return position[[axes.index(0), axes.index(2)]]
+    if position.shape == (2,):
+        return position
+    if position.shape == (3,):
+        return position[[0, 2]]
+    raise InvalidConfigurationError(
+        f"task-space goal must have shape ({len(axes)},) for {robot.name} (task axes {axes}), "
+        f"got shape {position.shape}")
+
+
+class _ArmDrawer:
+    """Precomputed drawing data of a world's robot: which primitives, which link colours."""
+
+    def __init__(self, world: CollisionWorld) -> None:
+        self.world = world
+        self.robot = world.robot
+        self.geometry = world.primitive_geometry()
+        links: list[str] = []
+        for g in self.geometry:
+            if g["link"] not in links:
+                links.append(g["link"])
+        links.sort(key=self.robot.link_index)
+        self.links = links
+        cmap = colormaps["tab10"]
+        self.colors = {name: cmap(i % cmap.N) for i, name in enumerate(links)}
+        self.moving = np.array([bool(self.robot.link_ancestor_joints(g["link"])) for g in self.geometry])
+
+    def outlines(self, q: np.ndarray) -> list[np.ndarray]:
+        """XZ outline ``(K, 2)`` of every primitive at configuration ``q`` ``(dof,)``."""
+        rots, centres = self.world.primitive_poses(q)
+        return [xz_outline(g["kind"], g, rots[i], centres[i]) for i, g in enumerate(self.geometry)]
+
+    def draw(self, ax: Axes, q: np.ndarray, *, alpha: float = 1.0, zorder: float = _Z_ARM,
+             label: bool = False, moving_only: bool = False, edgecolor: Any = LINK_EDGE,
+             fill: bool = True, linewidth: float = 0.8) -> list[Polygon]:
+        """Add the arm at ``q`` as one filled polygon per primitive; returns the patches."""
+        patches = []
+        labelled: set[str] = set()
+        for i, (g, xy) in enumerate(zip(self.geometry, self.outlines(q))):
+            if moving_only and not self.moving[i]:
+                continue
+            name = g["link"]
+            lab = name if label and name not in labelled else None
+            labelled.add(name)
+            face = self.colors[name] if fill else "none"
+            patch = Polygon(xy, closed=True, facecolor=face, edgecolor=edgecolor, linewidth=linewidth,
+                            alpha=alpha, zorder=zorder, label=lab)
+            ax.add_patch(patch)
+            patches.append(patch)
+        return patches
+
+    def joint_points(self, q: np.ndarray) -> np.ndarray:
+        """``(J, 2)`` XZ positions of the active joints (origins of the links they drive), metres."""
+        T = self.robot.link_matrices(q)
+        idx = [child for _parent, child, active, _t in self.robot.joint_origins() if active >= 0]
+        return T[idx][:, [0, 2], 3]
+
+
+# ---------------------------------------------------------------------------------- goals
+def _parse_goal(robot: RobotModel, goal: Any, tolerance: float, goal_space: str
+                ) -> tuple[str, np.ndarray, float]:
+    """Classify ``goal`` as ``("joint", q (dof,), 0)`` or ``("task", xz (2,), radius)``."""
+    if goal_space not in ("auto", "joint", "task"):
+        raise InvalidOptionError(f"goal_space must be 'auto', 'joint' or 'task', got {goal_space!r}")
+    if hasattr(goal, "position") and hasattr(goal, "tolerance"):
+        position = np.asarray(goal.position, float).reshape(-1)
+        radius = float(goal.tolerance)
+        kind = "task"
+    else:
+        try:
+            position = np.asarray(goal, float)
+        except (TypeError, ValueError) as exc:
+            raise InvalidConfigurationError(f"goal must be numeric, got {goal!r}") from exc
+        radius = float(tolerance)
+        kind = goal_space
+        if kind == "auto":
+            n = position.shape[0] if position.ndim == 1 else -1
+            # A length that fits both (a 2-DoF planar arm) is read as a joint goal.
+            kind = "joint" if n == robot.dof else "task"
+    if kind == "joint":
+        return "joint", robot.check_configuration(position, "goal"), 0.0
+    if not np.all(np.isfinite(position)):
+        raise InvalidConfigurationError(f"goal contains NaN or inf: {position.tolist()}")
+    if not (math.isfinite(radius) and radius >= 0.0):
+        raise InvalidOptionError(f"goal tolerance must be a finite non-negative number, got {radius}")
+    return "task", _task_to_xz(robot, position), radius
+
+
+# ---------------------------------------------------------------------------------- figures
+def _new_axes(figsize: tuple[float, float], dpi: float) -> tuple[Figure, Axes]:
+    fig = Figure(figsize=figsize, dpi=dpi, layout="constrained")
+    FigureCanvasAgg(fig)
+    return fig, fig.add_subplot()
+
+
+def _check_bounds(bounds: Any) -> np.ndarray:
+    try:
+        b = np.asarray(bounds, float)
+    except (TypeError, ValueError) as exc:
+        raise InvalidOptionError(f"bounds must be ((xmin, xmax), (zmin, zmax)), got {bounds!r}") from exc
+    if b.shape != (2, 2) or not np.all(np.isfinite(b)) or not np.all(b[:, 0] < b[:, 1]):
+        raise InvalidOptionError(f"bounds must be ((xmin, xmax), (zmin, zmax)) with min < max, got {bounds!r}")
+    return b
+
+
+def _setup_axes(ax: Axes, bounds: np.ndarray, title: str | None) -> None:
+    ax.set_xlim(*bounds[0])
+    ax.set_ylim(*bounds[1])
+    ax.set_aspect("equal", adjustable="box")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("z [m]")
+    ax.grid(True, color="0.92", linewidth=0.6, zorder=0)
+    ax.set_axisbelow(True)
+    if title:
+        ax.set_title(title)
+
+
+def _draw_static(ax: Axes, world: CollisionWorld, arm: _ArmDrawer, *, start: np.ndarray | None,
+                 goal: Any, goal_tolerance: float, goal_space: str) -> None:
+    """Obstacles, the start marker and the goal."""
+    for i, obstacle in enumerate(world.obstacles):
+        ax.add_patch(Polygon(_obstacle_outline(obstacle), closed=True, facecolor=OBSTACLE_COLOR,
+                             edgecolor=OBSTACLE_EDGE, linewidth=1.0, zorder=_Z_OBSTACLE,
+                             label="obstacle" if i == 0 else None))
+    robot = world.robot
+    if goal is not None:
+        kind, value, radius = _parse_goal(robot, goal, goal_tolerance, goal_space)
+        if kind == "joint":
+            arm.draw(ax, value, alpha=0.35, zorder=_Z_GOAL, moving_only=True, edgecolor=GOAL_COLOR,
+                     fill=False, linewidth=1.0)
+            gx, gz = _ee_xz(robot, value)
+            ax.plot([gx], [gz], marker="*", markersize=12, color=GOAL_COLOR, linestyle="none",
+                    zorder=_Z_MARKER, label="goal")
+        else:
+            ax.add_patch(Circle(tuple(value), radius, facecolor=GOAL_COLOR, alpha=0.18, edgecolor="none",
+                                zorder=_Z_GOAL))
+            ax.add_patch(Circle(tuple(value), radius, facecolor="none", edgecolor=GOAL_COLOR, linewidth=1.5,
+                                zorder=_Z_MARKER, label=f"goal (±{radius:.3g} m)"))
+            ax.plot([value[0]], [value[1]], marker="+", markersize=8, color=GOAL_COLOR, linestyle="none",
+                    zorder=_Z_MARKER)
+    if start is not None:
+        sx, sz = _ee_xz(robot, start)
+        ax.plot([sx], [sz], marker="o", markersize=8, color=START_COLOR, markeredgecolor="black",
+                linestyle="none", zorder=_Z_MARKER, label="start")
+
+
+def _finish_legend(ax: Axes, extra: Sequence[Any] = ()) -> None:
+    handles, labels = ax.get_legend_handles_labels()
+    for h in extra:
+        handles.append(h)
+        labels.append(h.get_label())
+    if handles:
+        ax.legend(handles, labels, loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0,
+                  fontsize=7, frameon=True)
+
+
+def draw_scene(
+    world: CollisionWorld,
+    *,
+    q: Any = None,
+    path: Any = None,
+    start: Any = None,
+    goal: Any = None,
+    goal_tolerance: float = 0.04,
+    goal_space: str = "auto",
+    ax: Axes | None = None,
+    title: str | None = None,
+    ghosts: int = 6,
+    bounds: Sequence[Sequence[float]] = DEFAULT_BOUNDS,
+    figsize: tuple[float, float] = FIGSIZE,
+    dpi: float = DPI,
+) -> Figure:
+    """Draw a planning scene in the world XZ plane.
+
+    Args:
+        world: the robot and obstacles.
+        q: configuration ``(dof,)`` (radians) at which the arm is drawn solid. Default: ``start``,
+            else the first waypoint of ``path``; no arm if all three are None.
+        path: joint path ``(T, dof)``, radians. Drawn as the end-effector trace (the path is
+            interpolated every :data:`TRACE_STEP` radians before forward kinematics) plus
+            ``ghosts`` translucent arms spread evenly along it (by joint-space arc length, the
+            last one at the end of the path).
+        start: start configuration ``(dof,)``; a green marker at its end-effector point.
+            Default: the first waypoint of ``path``.
+        goal: a joint goal ``(dof,)`` (red star at its end-effector point and a faint red arm),
+            or a task-space goal: a point ``(task_dim,)`` metres (radius ``goal_tolerance``) or
+            any object with ``.position`` and ``.tolerance`` -- a red disc of that radius.
+        goal_tolerance: radius (metres) of a task-space goal given as a plain point.
+        goal_space: ``"auto"`` (a goal of length ``dof`` is a joint goal, anything else a task
+            goal -- so for a 2-DoF arm a plain length-2 goal is a joint goal), ``"joint"`` or
+            ``"task"``.
+        ax: draw into these axes (its figure is returned) instead of a new figure.
+        title: axes title.
+        ghosts: number of ghost arms along ``path`` (0 for none).
+        bounds: ``((xmin, xmax), (zmin, zmax))`` plot limits, metres.
+        figsize: size in inches of a new figure.
+        dpi: resolution of a new figure (also used by :func:`save_png`), so that
+            ``ax.transData`` maps metres to the pixels of the saved image.
+
+    Returns:
+        The :class:`~matplotlib.figure.Figure` (with an Agg canvas when created here).
+
+    Raises:
+        InvalidConfigurationError: ``q``, ``start``, ``path`` or ``goal`` has a bad shape or
+            holds NaN/inf.
+        InvalidOptionError: bad ``bounds``, ``ghosts`` or ``goal_space``.
+    """
+    robot = world.robot
+    b = _check_bounds(bounds)
+    if isinstance(ghosts, bool) or not isinstance(ghosts, (int, np.integer)) or ghosts < 0:
+        raise InvalidOptionError(f"ghosts must be a non-negative integer, got {ghosts!r}")
+    path_arr = None if path is None else _check_path(robot, path)
+    start_arr = robot.check_configuration(start, "start") if start is not None else (
+        path_arr[0] if path_arr is not None else None)
+    q_arr = robot.check_configuration(q, "q") if q is not None else start_arr
+
+    if ax is None:
+        fig, ax = _new_axes(figsize, dpi)
+    else:
+        fig = ax.figure
+    _setup_axes(ax, b, title)
+    arm = _ArmDrawer(world)
+    _draw_static(ax, world, arm, start=start_arr, goal=goal, goal_tolerance=goal_tolerance,
+                 goal_space=goal_space)
+
+    extra: list[Any] = []
+    if path_arr is not None:
+        fine, arc = _densify(path_arr)
+        trace = _ee_xz(robot, fine)
+        ax.plot(trace[:, 0], trace[:, 1], color=TRACE_COLOR, linewidth=1.6, zorder=_Z_TRACE,
+                label="end-effector path")
+        if ghosts and arc[-1] > 0.0:
+            at = _at_arc(path_arr, _arc_length(path_arr), arc[-1] * np.arange(1, ghosts + 1) / ghosts)
+            for g in at:
+                arm.draw(ax, g, alpha=0.18, zorder=_Z_GHOST, moving_only=True)
+            extra.append(Patch(facecolor="0.5", alpha=0.25, edgecolor=LINK_EDGE, label="arm along path"))
+    if q_arr is not None:
+        arm.draw(ax, q_arr, label=True)
+        joints = arm.joint_points(q_arr)
+        ax.plot(joints[:, 0], joints[:, 1], "o", color="black", markersize=2.5, zorder=_Z_ARM + 0.1)
+    _finish_legend(ax, extra)
+    log.debug("drew scene: %d obstacles, path %s, q %s", len(world.obstacles),
+              None if path_arr is None else path_arr.shape, q_arr)
+    return fig
+
+
+def save_png(world: CollisionWorld, file: str | Path, *, dpi: float = DPI, **kwargs: Any) -> Path:
+    """Draw a scene with :func:`draw_scene` (``**kwargs`` are passed on) and write it as a PNG.
+
+    The image is ``figsize * dpi`` pixels (960 x 528 by default). Returns the path written.
+    """
+    if "ax" in kwargs:
+        raise InvalidOptionError("save_png draws its own figure; do not pass ax")
+    out = Path(file)
+    fig = draw_scene(world, dpi=dpi, **kwargs)
+    fig.savefig(out, dpi=dpi, format="png")
+    log.info("wrote %s", out)
+    return out
+
+
+def save_gif(
+    world: CollisionWorld,
+    path: Any,
+    file: str | Path,
+    *,
+    fps: float = 15,
+    max_frames: int = 60,
+    goal: Any = None,
+    goal_tolerance: float = 0.04,
+    goal_space: str = "auto",
+    title: str | None = None,
+    bounds: Sequence[Sequence[float]] = DEFAULT_BOUNDS,
+    figsize: tuple[float, float] = FIGSIZE,
+    dpi: float = GIF_DPI,
+) -> Path:
+    """Write an animated GIF of the arm moving along ``path``.
+
+    The ``(T, dof)`` joint path (radians) is resampled evenly in joint-space arc length to
+    ``n`` frames: ``max_frames``, or fewer for a path shorter than ``(max_frames - 1) * 0.01``
+    radians (one frame per 0.01 rad, at least 2; a path that does not move gives 1 frame).
+    Each frame shows the obstacles, the start marker, the goal, the end-effector trace so far
+    and the arm; frames are rendered with Agg and written with Pillow, looping forever.
+
+    Args:
+        world: the robot and obstacles.
+        path: joint path ``(T, dof)``, radians.
+        file: output file.
+        fps: frames per second (> 0).
+        max_frames: most frames (>= 1).
+        goal, goal_tolerance, goal_space, title, bounds, figsize: as in :func:`draw_scene`.
+        dpi: frame resolution (frames are ``figsize * dpi`` pixels).
+
+    Returns:
+        The path written.
+
+    Raises:
+        InvalidConfigurationError: bad ``path`` or ``goal`` shape.
+        InvalidOptionError: bad ``fps``, ``max_frames`` or ``bounds``.
+    """
+    from PIL import Image
+
+    robot = world.robot
+    path_arr = _check_path(robot, path)
+    if not (isinstance(fps, (int, float, np.number)) and math.isfinite(fps) and fps > 0):
+        raise InvalidOptionError(f"fps must be a positive number, got {fps!r}")
+    if isinstance(max_frames, bool) or not isinstance(max_frames, (int, np.integer)) or max_frames < 1:
+        raise InvalidOptionError(f"max_frames must be a positive integer, got {max_frames!r}")
+    b = _check_bounds(bounds)
+
+    arc = _arc_length(path_arr)
+    n = _frame_count(float(arc[-1]), int(max_frames))
+    s_frames = np.linspace(0.0, arc[-1], n)
+    frames_q = _at_arc(path_arr, arc, s_frames)
+    fine, fine_arc = _densify(path_arr)
+    trace = _ee_xz(robot, fine)
+    frames_ee = _ee_xz(robot, frames_q)
+
+    fig, ax = _new_axes(figsize, dpi)
+    _setup_axes(ax, b, None)
+    arm = _ArmDrawer(world)
+    _draw_static(ax, world, arm, start=path_arr[0], goal=goal, goal_tolerance=goal_tolerance,
+                 goal_space=goal_space)
+    (line,) = ax.plot([], [], color=TRACE_COLOR, linewidth=1.6, zorder=_Z_TRACE, label="end-effector path")
+    patches = arm.draw(ax, frames_q[0], label=True)
+    (joint_dots,) = ax.plot([], [], "o", color="black", markersize=2.5, zorder=_Z_ARM + 0.1)
+    heading = ax.set_title("")
+    _finish_legend(ax)
+
+    images = []
+    for k in range(n):
+        q = frames_q[k]
+        for patch, xy in zip(patches, arm.outlines(q)):
+            patch.set_xy(xy)
+        upto = trace[fine_arc <= s_frames[k] + 1e-12]
+        upto = np.vstack([upto, frames_ee[k][None]])
+        line.set_data(upto[:, 0], upto[:, 1])
+        jp = arm.joint_points(q)
+        joint_dots.set_data(jp[:, 0], jp[:, 1])
+        heading.set_text(f"{title + '  ' if title else ''}frame {k + 1}/{n}")
+        fig.canvas.draw()
+        rgb = np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()
+        images.append(Image.fromarray(rgb))
+    out = Path(file)
+    # GIF stores frame delays in hundredths of a second.
+    duration = max(round(100.0 / float(fps)), 1) * 10
+    images[0].save(out, format="GIF", save_all=True, append_images=images[1:], duration=duration, loop=0)
+    log.info("wrote %s (%d frames, %d ms each)", out, n, duration)
+    return out
+
+
+def image_figure(
+    image: Any,
+    *,
+    extent: Sequence[Sequence[float]] = ((-0.5, 0.5), (0.0, 0.5)),
+    ax: Axes | None = None,
+    title: str | None = None,
+    figsize: tuple[float, float] = (6.0, 3.6),
+    dpi: float = DPI,
+) -> Figure:
+    """Show a grey-scale occupancy image with world-coordinate axes.
+
+    Args:
+        image: 2-D array ``(H, W)`` (for example a workspace's 55 x 111 occupancy image); row 0
+            is the top of the picture (largest z), column 0 the left (smallest x). Values in
+            ``[0, 1]`` are shown with 0 white (free) and 1 black (occupied); other ranges are
+            scaled to their min/max.
+        extent: ``((xmin, xmax), (zmin, zmax))`` in metres covered by the outer edges of the
+            image's pixels.
+        ax: draw into these axes instead of a new figure.
+        title: axes title.
+        figsize, dpi: size (inches) and resolution of a new figure.
+
+    Returns:
+        The :class:`~matplotlib.figure.Figure`.
+
+    Raises:
+        InvalidOptionError: ``image`` is not a finite 2-D numeric array, or ``extent`` is bad.
+    """
+    try:
+        img = np.asarray(image, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise InvalidOptionError(f"image must be a 2-D numeric array, got {type(image).__name__}") from exc
+    if img.ndim != 2 or img.size == 0 or not np.all(np.isfinite(img)):
+        raise InvalidOptionError(f"image must be a non-empty finite 2-D array, got shape {img.shape}")
+    e = _check_bounds(extent)
+    lo, hi = (0.0, 1.0) if img.min() >= 0.0 and img.max() <= 1.0 else (float(img.min()), float(img.max()))
+    if ax is None:
+        fig, ax = _new_axes(figsize, dpi)
+    else:
+        fig = ax.figure
+    ax.imshow(img, cmap="gray_r", vmin=lo, vmax=hi if hi > lo else lo + 1.0, origin="upper",
+              extent=(e[0, 0], e[0, 1], e[1, 0], e[1, 1]), interpolation="nearest")
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("z [m]")
+    if title:
+        ax.set_title(title)
+    return fig

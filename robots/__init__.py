@@ -1,0 +1,1 @@
+"""Robot descriptions bundled with hybridmp (installed as ``hybridmp.robots``)."""

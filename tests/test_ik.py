@@ -1,0 +1,23 @@
+import numpy as np
+
+from hybridmp.ik import solve_ik
+
+
+def test_ik_reaches_reachable_points(widowx, rng):
+    targets = widowx.task_position(widowx.random_configurations(5, rng))
+    for t in targets:
+        sols = solve_ik(widowx, t, rng)
+        assert len(sols) > 0
+        assert np.all(np.linalg.norm(widowx.task_position(sols) - t, axis=1) < 1e-4)
+        assert np.all(widowx.within_limits(sols))
+
+
+def test_ik_finds_nothing_out_of_reach(widowx, rng):
+    assert len(solve_ik(widowx, np.array([2.0, 0.3]), rng)) == 0
+
+
+def test_ik_planar2(planar2, rng):
+    t = planar2.task_position(np.array([0.3, -0.5]))
+    sols = solve_ik(planar2, t, rng)
+    assert len(sols) >= 1  # elbow up and/or elbow down
+    assert np.all(np.linalg.norm(planar2.task_position(sols) - t, axis=1) < 1e-4)

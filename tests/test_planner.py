@@ -1,0 +1,178 @@
+import numpy as np
+import pytest
+import trimesh
+
+import hybridmp as hm
+from hybridmp.collision import interpolate
+from hybridmp.ompl_planner import OMPLOptions
+from hybridmp.scenarios import fixed_workspace, sample_queries
+
+
+@pytest.fixture(scope="module")
+def planner():
+    return hm.Planner(robot="widowx", seed=0)
+
+
+HARD = fixed_workspace("hard").obstacles
+
+
+def _check_success(planner, res, start, goal, obstacles):
+    assert res.success and res.source == "ompl" and res.reason == ""
+    assert res.path.ndim == 2 and res.path.shape[1] == 4
+    assert np.array_equal(res.path[0], start)
+    world = planner.world(obstacles)
+    assert world.path_is_valid(res.path)
+    for a, b in zip(res.path[:-1], res.path[1:]):
+        assert np.all(world.is_valid_batch(interpolate(a, b, 0.0005)))
+    if isinstance(goal, hm.EndEffectorGoal):
+        assert goal.distance(planner.robot.task_position(res.path[-1])) <= goal.tolerance
+    else:
+        assert np.array_equal(res.path[-1], goal)
+    assert res.time_total > 0 and res.state_checks > 0 and res.motion_checks > 0
+
+
+def test_plan_joint_goal(planner):
+    q = sample_queries(planner.world(HARD), 1, np.random.default_rng(0))[0]
+    res = planner.plan(q.start, q.goal_config, HARD, timeout=5.0)
+    _check_success(planner, res, q.start, q.goal_config, HARD)
+    assert np.array_equal(res.goal_config, q.goal_config)
+    dense = res.interpolated(0.025)
+    assert np.all(np.linalg.norm(np.diff(dense, axis=0), axis=1) <= 0.025 + 1e-12)
+    assert res.length > 0
+
+
+def test_plan_end_effector_goal(planner):
+    q = sample_queries(planner.world(HARD), 1, np.random.default_rng(1))[0]
+    goal = hm.EndEffectorGoal(tuple(q.goal))
+    res = planner.plan(q.start, goal, HARD, timeout=5.0)
+    _check_success(planner, res, q.start, goal, HARD)
+
+
+def test_plan_with_mesh_obstacle(planner):
+    mesh = trimesh.creation.box(extents=(0.1, 0.1, 0.05))
+    mesh.apply_translation((0.15, 0.0, 0.38))
+    q = sample_queries(planner.world([mesh]), 1, np.random.default_rng(3))[0]
+    start, goal = q.start, q.goal_config
+    res = planner.plan(start, goal, [mesh], timeout=5.0)
+    _check_success(planner, res, start, goal, [mesh])
+
+
+def test_start_already_at_goal(planner):
+    q = np.zeros(4)
+    goal = hm.EndEffectorGoal(tuple(planner.robot.task_position(q)))
+    res = planner.plan(q, goal, [], timeout=1.0)
+    assert res.success and res.source == "trivial" and res.path.shape == (1, 4)
+
+
+def test_no_path_in_time_is_a_failed_result():
+    # RRT with no goal bias and a 1 mm range cannot hit an exact joint goal 5 rad away in 0.2 s.
+    slow = hm.Planner(robot="widowx", ompl=OMPLOptions(planner="rrt", goal_bias=0.0, range=0.001))
+    start, goal = np.array([0.43, -0.72, -1.6, -2.53]), np.array([-1.53, -0.05, -1.11, 2.47])
+    res = slow.plan(start, goal, HARD, timeout=0.2)
+    assert not res.success and res.source == "none" and "no path" in res.reason
+    assert res.path.shape == (0, 4) and res.goal_config is None
+    assert 0.15 < res.time_total < 2.0
+
+
+# ---------------------------------------------------------------------------- bad input
+def test_bad_start_shape(planner):
+    with pytest.raises(hm.InvalidConfigurationError, match="shape"):
+        planner.plan(np.zeros(3), np.zeros(4), [])
+    with pytest.raises(hm.InvalidConfigurationError, match="shape"):
+        planner.plan(np.zeros((1, 4)), np.zeros(4), [])
+
+
+def test_nan_and_inf(planner):
+    with pytest.raises(hm.InvalidConfigurationError, match="NaN"):
+        planner.plan([0.0, np.nan, 0.0, 0.0], np.zeros(4), [])
+    with pytest.raises(hm.InvalidConfigurationError, match="inf"):
+        planner.plan(np.zeros(4), [0.0, 0.0, np.inf, 0.0], [])
+    with pytest.raises(hm.InvalidConfigurationError, match="NaN"):
+        hm.EndEffectorGoal((np.nan, 0.2))
+
+
+def test_outside_joint_limits(planner):
+    with pytest.raises(hm.JointLimitError, match="joint_2"):
+        planner.plan([2.0, 0.0, 0.0, 0.0], np.zeros(4), [])
+    with pytest.raises(hm.JointLimitError, match="goal"):
+        planner.plan(np.zeros(4), [0.0, 0.0, 0.0, 3.0], [])
+
+
+def test_start_or_goal_in_collision(planner):
+    q = np.zeros(4)
+    block = [hm.Box(center=planner.robot.ee_position(q), size=(0.05, 0.05, 0.05))]
+    other = np.array([1.0, -0.5, 0.3, 0.0])
+    with pytest.raises(hm.CollisionError, match="start"):
+        planner.plan(q, other, block)
+    with pytest.raises(hm.CollisionError, match="goal"):
+        planner.plan(other, q, block)
+    folded = np.array([1.571, 1.571, 1.745, 0.0])  # the arm folds into its own base
+    assert not planner.world([]).is_valid(folded)
+    with pytest.raises(hm.CollisionError):
+        planner.plan(folded, q, [])
+
+
+def test_end_effector_goal_in_collision(planner):
+    goal_point = planner.robot.task_position(np.zeros(4))
+    block = [hm.Box(center=(goal_point[0], 0.0, goal_point[1]), size=(0.2, 0.3, 0.2))]
+    with pytest.raises(hm.CollisionError, match="reachable only"):
+        planner.plan(np.array([-1.0, 0.0, 0.0, 0.0]), hm.EndEffectorGoal(tuple(goal_point)), block)
+
+
+def test_unreachable_end_effector_goal(planner):
+    with pytest.raises(hm.UnreachableGoalError):
+        planner.plan(np.zeros(4), hm.EndEffectorGoal((1.5, 0.2)), [])
+    with pytest.raises(hm.InvalidConfigurationError, match=r"shape \(2,\)"):
+        planner.plan(np.zeros(4), hm.EndEffectorGoal((0.1, 0.0, 0.2)), [])
+
+
+def test_bad_goal_tolerance():
+    with pytest.raises(hm.InvalidOptionError):
+        hm.EndEffectorGoal((0.2, 0.2), tolerance=0.0)
+    with pytest.raises(hm.InvalidOptionError):
+        hm.EndEffectorGoal((0.2, 0.2), tolerance=-1.0)
+
+
+def test_degenerate_boxes(planner):
+    with pytest.raises(hm.InvalidObstacleError):
+        planner.plan(np.zeros(4), np.ones(4) * 0.1, [hm.Box(center=(0, 0, 0.5), size=(0, 0.1, 0.1))])
+    with pytest.raises(hm.InvalidObstacleError):
+        planner.plan(np.zeros(4), np.ones(4) * 0.1, [{"center": (0, 0, 0.5)}])
+
+
+def test_unknown_robot():
+    with pytest.raises(hm.UnknownRobotError, match="bundled"):
+        hm.Planner(robot="kuka")
+    with pytest.raises(hm.UnknownRobotError, match="not found"):
+        hm.Planner(robot="/nonexistent/robot.urdf")
+
+
+def test_non_positive_timeout(planner):
+    for t in (0.0, -1.0, float("nan"), float("inf"), "soon"):
+        with pytest.raises(hm.InvalidOptionError, match="timeout"):
+            planner.plan(np.zeros(4), np.ones(4) * 0.1, [], timeout=t)
+
+
+def test_all_errors_share_one_base():
+    for exc in (hm.InvalidConfigurationError, hm.JointLimitError, hm.CollisionError, hm.UnreachableGoalError,
+                hm.InvalidObstacleError, hm.InvalidOptionError, hm.UnknownRobotError):
+        assert issubclass(exc, hm.HybridMPError) and issubclass(exc, ValueError)
+
+
+def test_planar2_robot():
+    planner = hm.Planner(robot="planar2")
+    assert planner.robot.dof == 2
+    res = planner.plan(np.array([-1.0, 0.5]), np.array([1.0, -0.5]), [hm.Box((0.0, 0.0, 0.5), (0.05, 0.1, 0.05))],
+                       timeout=2.0)
+    assert res.success
+    assert planner.world([hm.Box((0.0, 0.0, 0.5), (0.05, 0.1, 0.05))]).path_is_valid(res.path)
+
+
+def test_custom_urdf_path():
+    from hybridmp.robot import bundled_robot_path
+
+    planner = hm.Planner(robot=bundled_robot_path("widowx/widowx.urdf"), fixed_joints={"joint_1": 0.0},
+                         ee_link="wrist_2_link", ee_offset=(-0.02, 0, 0.035), task_axes=(0, 2))
+    assert planner.robot.dof == 4
+    np.testing.assert_allclose(planner.robot.task_position(np.zeros(4)),
+                               hm.Planner("widowx").robot.task_position(np.zeros(4)))

@@ -1,0 +1,110 @@
+import numpy as np
+import pytest
+import torch
+import yourdfpy
+
+from hybridmp.errors import InvalidConfigurationError, UnknownRobotError
+from hybridmp.robot import BUNDLED_ROBOTS, RobotModel, bundled_robot_path
+
+
+@pytest.mark.parametrize("name", sorted(BUNDLED_ROBOTS))
+def test_fk_matches_yourdfpy(name, rng):
+    robot = RobotModel.from_name(name)
+    ref = yourdfpy.URDF.load(str(robot.urdf_path))
+    actuated = list(ref.actuated_joint_names)
+    q = robot.random_configurations(60, rng)
+    T = robot.link_matrices(q)
+    worst = 0.0
+    for i in range(len(q)):
+        cfg = np.array([robot.fixed_joint_values.get(n, 0.0) for n in actuated])
+        for j, n in enumerate(robot.joint_names):
+            cfg[actuated.index(n)] = q[i, j]
+        ref.update_cfg(cfg)
+        for li, link in enumerate(robot.link_names):
+            worst = max(worst, np.abs(ref.get_transform(link) - T[i, li]).max())
+    assert worst < 1e-9
+
+
+def test_widowx_planar_setting(widowx):
+    assert widowx.joint_names == ("joint_2", "joint_3", "joint_4", "joint_5")
+    assert widowx.fixed_joint_values == {"joint_1": 0.0}
+    assert widowx.dof == 4 and widowx.task_axes == (0, 2)
+    np.testing.assert_allclose(widowx.lower, [-1.571, -1.571, -1.745, -2.617])
+    np.testing.assert_allclose(widowx.upper, [1.571, 1.571, 1.745, 2.617])
+
+
+def test_widowx_ee_point_at_zero(widowx):
+    # joint_1..5 = 0: the forearm points along +x (joint_3's pitch of ~pi/2).
+    # wrist_2 origin = (0.04825 + 0.14203 + 0.0715, 0, 0.125 + 0.14203); the ee point
+    # (-0.02, 0, 0.035) in wrist_2 maps to (+0.035 in x, +0.02 in z) after the 90-degree pitch.
+    p = widowx.ee_position(np.zeros(4))
+    c, s = np.cos(1.570795), np.sin(1.570795)
+
+    def pitch(v):  # rotation by joint_3's pitch about y
+        return np.array([c * v[0] + s * v[2], v[1], -s * v[0] + c * v[2]])
+
+    wrist_2 = np.array([0.04825, 0.0, 0.125 + 0.14203]) + pitch([0.0, 0.0, 0.14203 + 0.0715])
+    expected = wrist_2 + pitch([-0.02, 0.0, 0.035])
+    np.testing.assert_allclose(p, expected, atol=1e-12)
+    np.testing.assert_allclose(widowx.task_position(np.zeros(4)), expected[[0, 2]], atol=1e-12)
+
+
+def test_batched_fk_equals_single(widowx, rng):
+    q = widowx.random_configurations(10, rng)
+    batched = widowx.ee_position(q)
+    for i in range(10):
+        np.testing.assert_allclose(widowx.ee_position(q[i]), batched[i], atol=1e-14)
+
+
+def test_torch_fk_matches_numpy_and_is_differentiable(widowx, rng):
+    q = widowx.random_configurations(16, rng)
+    qt = torch.tensor(q, dtype=torch.float64, requires_grad=True)
+    p = widowx.task_position_torch(qt)
+    np.testing.assert_allclose(p.detach().numpy(), widowx.task_position(q), atol=1e-12)
+    p.sum().backward()
+    # finite-difference check of the gradient of sum(task position)
+    eps = 1e-6
+    fd = np.zeros_like(q)
+    for j in range(widowx.dof):
+        dq = np.zeros(widowx.dof)
+        dq[j] = eps
+        fd[:, j] = (widowx.task_position(q + dq).sum(1) - widowx.task_position(q - dq).sum(1)) / (2 * eps)
+    np.testing.assert_allclose(qt.grad.numpy(), fd, atol=1e-6)
+
+
+def test_unknown_robot_name():
+    with pytest.raises(UnknownRobotError, match="bundled robots"):
+        RobotModel.from_name("ur5")
+
+
+def test_custom_urdf_options():
+    path = bundled_robot_path(BUNDLED_ROBOTS["widowx"].urdf)
+    robot = RobotModel(path, active_joints=["joint_1", "joint_2"], ee_link="wrist_2_link")
+    assert robot.dof == 2
+    # joints not named are held at 0
+    assert robot.fixed_joint_values == {"joint_3": 0.0, "joint_4": 0.0, "joint_5": 0.0}
+    with pytest.raises(UnknownRobotError, match="not an actuated joint"):
+        RobotModel(path, active_joints=["joint_9"])
+    with pytest.raises(UnknownRobotError, match="ee_link"):
+        RobotModel(path, ee_link="gripper")
+    with pytest.raises(UnknownRobotError, match="not found"):
+        RobotModel(path.parent / "missing.urdf")
+
+
+def test_malformed_urdf(tmp_path):
+    bad = tmp_path / "bad.urdf"
+    bad.write_text("<robot name='x'><link name='a'/><joint name='j' type='revolute'>")
+    with pytest.raises(UnknownRobotError):
+        RobotModel(bad)
+
+
+def test_check_configuration_shapes(widowx):
+    with pytest.raises(InvalidConfigurationError, match=r"shape \(4,\)"):
+        widowx.check_configuration(np.zeros(5))
+    with pytest.raises(InvalidConfigurationError, match="NaN"):
+        widowx.check_configuration([0.0, np.nan, 0.0, 0.0])
+    with pytest.raises(InvalidConfigurationError, match="inf"):
+        widowx.check_configuration([0.0, np.inf, 0.0, 0.0])
+    with pytest.raises(InvalidConfigurationError, match="numeric"):
+        widowx.check_configuration(["a", "b", "c", "d"])
+    assert widowx.check_configuration(np.zeros((3, 4)), batch=True).shape == (3, 4)

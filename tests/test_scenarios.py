@@ -1,0 +1,133 @@
+import math
+
+import fcl
+import numpy as np
+import pytest
+
+from hybridmp.collision import CollisionWorld
+from hybridmp.errors import InvalidOptionError
+from hybridmp.geometry import Box
+from hybridmp.scenarios import (
+    IMAGE_SHAPE,
+    fixed_workspace,
+    is_challenging,
+    load_scenario,
+    occupancy_image,
+    paper_box,
+    pixel_centers,
+    sample_queries,
+    vision_split,
+    vision_workspaces,
+)
+
+
+def test_fixed_workspaces_box_convention():
+    simple, hard = fixed_workspace("simple"), fixed_workspace("hard")
+    assert len(simple.obstacles) == 1 and len(hard.obstacles) == 3
+    box = simple.obstacles[0]
+    cx, cz, sx, sz, theta = simple.params[0]
+    assert box.center == pytest.approx((cx, 0.0, cz))
+    assert box.size == pytest.approx((2 * 0.7 * sx, 0.02, 2 * 0.7 * sz))
+    assert box.rpy == pytest.approx((0.0, theta, 0.0))
+    with pytest.raises(InvalidOptionError):
+        fixed_workspace("medium")
+    with pytest.raises(InvalidOptionError):
+        load_scenario("maze")
+
+
+def test_paper_box_rotation_about_y():
+    b = paper_box(0.0, 0.3, 0.05, 0.01, math.pi / 2)
+    # rotated by 90 degrees about y, the long side (along the box x) points along world z
+    corners = b.corners()
+    assert np.ptp(corners[:, 2]) == pytest.approx(0.07)
+    assert np.ptp(corners[:, 0]) == pytest.approx(0.014)
+
+
+def test_vision_generator_follows_the_paper():
+    ws = vision_workspaces(1000, seed=0)
+    assert len(ws) == 1000
+    again = vision_workspaces(5, seed=0)
+    assert [w.params for w in again] == [w.params for w in ws[:5]]
+    assert vision_workspaces(5, seed=1)[0].params != ws[0].params
+    train, test = vision_split(ws)
+    assert len(train) == 800 and len(test) == 200
+    counts = np.array([len(w.obstacles) for w in ws])
+    assert set(counts) <= {2, 3, 4, 5}
+    assert 0.42 < np.mean(counts == 3) < 0.58 and 0.32 < np.mean(counts == 4) < 0.48
+    ref = np.array([0.355, 0.078]) - np.array([0.0, 0.125])
+    base = math.atan2(ref[1], ref[0])
+    for w in ws[:200]:
+        for cx, cz, sx, sz, theta in w.params:
+            v = np.array([cx, cz - 0.125])
+            assert 0.2 <= np.linalg.norm(v) <= 0.3
+            angle = (math.atan2(v[1], v[0]) - base) % (2 * math.pi)
+            assert 0.0 <= angle <= math.pi + 1e-12
+            assert 0.01 <= sx <= 0.1 and 0.01 <= sz <= 0.1 and 0.0 <= theta <= math.pi / 2
+
+
+def test_vision_workspaces_leave_the_arm_room(widowx):
+    ws = vision_workspaces(20, seed=3, robot=widowx)
+    q = widowx.random_configurations(200, np.random.default_rng(0))
+    for w in ws:
+        assert CollisionWorld(widowx, w.obstacles).is_valid_batch(q).mean() >= 0.05
+
+
+def test_challenging_queries(hard_world):
+    rng = np.random.default_rng(5)
+    qs = sample_queries(hard_world, 50, rng)
+    centers = np.array([[b.center[0], b.center[2]] for b in hard_world.obstacles])
+    robot = hard_world.robot
+    for q in qs:
+        assert hard_world.is_valid(q.start) and hard_world.is_valid(q.goal_config)
+        s = robot.task_position(q.start)
+        np.testing.assert_allclose(robot.task_position(q.goal_config), q.goal)
+        span = np.linalg.norm(q.goal - s)
+        assert span > 0.04
+        assert np.any((np.linalg.norm(centers - s, axis=1) <= span) & (np.linalg.norm(centers - q.goal, axis=1) <= span))
+    # the rule itself
+    assert is_challenging(np.array([0.0, 0.0]), np.array([1.0, 0.0]), np.array([[0.5, 0.1]]))
+    assert not is_challenging(np.array([0.0, 0.0]), np.array([1.0, 0.0]), np.array([[1.5, 0.0]]))
+    assert not is_challenging(np.array([0.0, 0.0]), np.array([0.03, 0.0]), np.array([[0.01, 0.0]]))
+
+
+@pytest.mark.parametrize("name", ["simple", "hard"])
+def test_image_agrees_with_collision_geometry(name):
+    ws = fixed_workspace(name)
+    img = occupancy_image(ws.obstacles, supersample=1)
+    assert img.shape == IMAGE_SHAPE == (55, 111)
+    X, Z = pixel_centers()
+    probe = fcl.CollisionObject(fcl.Sphere(1e-6), fcl.Transform())
+    boxes = [fcl.CollisionObject(fcl.Box(*b.size), fcl.Transform(b.rotation, np.asarray(b.center))) for b in ws.obstacles]
+    occupied = 0
+    for i in range(IMAGE_SHAPE[0]):
+        for j in range(IMAGE_SHAPE[1]):
+            probe.setTranslation(np.array([X[i, j], 0.0, Z[i, j]]))
+            hit = any(fcl.collide(probe, b, fcl.CollisionRequest(), fcl.CollisionResult()) for b in boxes)
+            assert hit == (img[i, j] == 1.0), (i, j)
+            occupied += hit
+    assert occupied > 5
+
+
+def test_grey_image_and_orientation():
+    # a box in the top-left corner of the region shows in the image's top-left corner
+    box = Box(center=(-0.45, 0.0, 0.45), size=(0.05, 0.02, 0.05))
+    img = occupancy_image([box])
+    assert img.dtype == np.float32 and 0.0 <= img.min() and img.max() <= 1.0
+    assert img[4:7, 4:7].min() == 1.0 and img[0, 0] == 0.0 and img[-10:, -10:].sum() == 0.0
+    assert ((img > 0) & (img < 1)).any()  # partial pixels on the edges are grey
+    # area is preserved: covered fraction * region area = box cross-section
+    assert img.sum() * (1.0 / 111) * (0.5 / 55) == pytest.approx(0.05 * 0.05, rel=0.05)
+
+
+def test_reachable_queries_are_solvable(widowx):
+    from hybridmp.ompl_planner import OMPLPlanner
+    from hybridmp.scenarios import reachable_configurations
+
+    ws = vision_split(vision_workspaces(robot=widowx, seed=0))[1][0]
+    world = CollisionWorld(widowx, ws.obstacles)
+    rng = np.random.default_rng(0)
+    start = sample_queries(world, 1, rng)[0].start
+    nodes = reachable_configurations(world, start, rng)
+    assert len(nodes) > 20 and np.all(world.is_valid_batch(nodes))
+    for q in sample_queries(world, 3, rng, reachable=True):
+        assert OMPLPlanner(world).plan(q.start, q.goal_config, timeout=5.0).success

@@ -39,12 +39,10 @@ def main() -> None:
     out.mkdir(parents=True, exist_ok=True)
     world = planner.world(obstacles)
     path = result.path if result.success else None
-    png = save_png(world, out / "quickstart.png", path=path, start=query.start, goal=goal,
-                   title=f"hard workspace: {result.source}, {result.time_total * 1000:.0f} ms")
-    print(f"wrote {png}")
+    save_png(world, out / "quickstart.png", path=path, start=query.start, goal=goal,
+             title=f"hard workspace: {result.source}, {result.time_total * 1000:.0f} ms")
     if result.success:
-        gif = save_gif(world, result.path, out / "quickstart.gif", goal=goal)
-        print(f"wrote {gif}")
+        save_gif(world, result.path, out / "quickstart.gif", goal=goal)
 
 
 if __name__ == "__main__":

@@ -15,15 +15,15 @@ the joint axis to the primitive). Each step is therefore provably free.
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass, field
-from pathlib import Path
+from dataclasses import dataclass
 from typing import Sequence
 
 import fcl
 import numpy as np
 
-from .errors import InvalidConfigurationError, InvalidObstacleError, UnknownRobotError
-from .geometry import Box, MeshObstacle, Obstacle, as_obstacles
+from .collision_geometry import build_obstacle, build_robot_primitives
+from .errors import InvalidConfigurationError, InvalidObstacleError
+from .geometry import Box, Obstacle, as_obstacles
 from .robot import RobotModel
 
 log = logging.getLogger(__name__)
@@ -56,57 +56,6 @@ class CheckCounter:
                             self.motion_checks - before.motion_checks,
                             self.motion_iterations - before.motion_iterations,
                             self.narrowphase - before.narrowphase)
-
-
-@dataclass
-class _Primitive:
-    link: int
-    local_R: np.ndarray
-    local_t: np.ndarray
-    radius: float
-    geom: object
-    obj: fcl.CollisionObject
-    kind: str
-    dims: dict = field(default_factory=dict)  # box: size; cylinder: radius, length; sphere: radius
-
-
-@dataclass
-class _ObstacleGeom:
-    obj: fcl.CollisionObject
-    R: np.ndarray  # box frame rotation (identity for meshes: AABB)
-    center: np.ndarray
-    half: np.ndarray
-    source: Obstacle = field(repr=False)
-
-
-def _fcl_transform(R: np.ndarray, t: np.ndarray) -> fcl.Transform:
-    return fcl.Transform(np.ascontiguousarray(R), np.ascontiguousarray(t))
-
-
-def _mesh_bvh(vertices: np.ndarray, faces: np.ndarray) -> fcl.BVHModel:
-    model = fcl.BVHModel()
-    model.beginModel(len(vertices), len(faces))
-    model.addSubModel(np.asarray(vertices, float), np.asarray(faces, np.int32))
-    model.endModel()
-    return model
-
-
-def _load_mesh(urdf_dir: Path, filename: str, scale) -> "object":
-    import trimesh
-
-    name = filename
-    for prefix in ("file://", "package://"):
-        if name.startswith(prefix):
-            name = name[len(prefix):]
-    path = Path(name)
-    if not path.is_absolute():
-        path = urdf_dir / path
-    if not path.exists():
-        raise UnknownRobotError(f"collision mesh not found: {filename} (looked for {path})")
-    mesh = trimesh.load(str(path), force="mesh")
-    if scale is not None:
-        mesh.apply_scale(np.broadcast_to(np.asarray(scale, float), (3,)))
-    return mesh
 
 
 class CollisionWorld:
@@ -142,64 +91,13 @@ class CollisionWorld:
         self.counter = CheckCounter()
         self._creq = fcl.CollisionRequest()
         self._dreq = fcl.DistanceRequest()
-        self._primitives = self._build_robot_primitives(robot)
+        self._primitives = build_robot_primitives(robot)
         self.obstacles: tuple[Obstacle, ...] = as_obstacles(obstacles)
-        self._obstacles = [self._build_obstacle(o) for o in self.obstacles]
+        self._obstacles = [build_obstacle(o) for o in self.obstacles]
         self._self_pairs = self._build_self_pairs(self_collision, disabled_pairs)
         self._prepare_arrays()
 
     # ------------------------------------------------------------------ construction
-    @staticmethod
-    def _build_robot_primitives(robot: RobotModel) -> list[_Primitive]:
-        prims: list[_Primitive] = []
-        urdf_dir = robot.urdf_path.parent
-        for link in robot.urdf.robot.links:
-            li = robot.link_index(link.name)
-            for c in link.collisions:
-                origin = np.eye(4) if c.origin is None else np.asarray(c.origin, float)
-                g = c.geometry
-                local_R, local_t = origin[:3, :3].copy(), origin[:3, 3].copy()
-                if g.box is not None:
-                    size = np.asarray(g.box.size, float)
-                    geom, radius, kind = fcl.Box(*size), 0.5 * float(np.linalg.norm(size)), "box"
-                    dims = {"size": size}
-                elif g.cylinder is not None:
-                    r, h = float(g.cylinder.radius), float(g.cylinder.length)
-                    geom, radius, kind = fcl.Cylinder(r, h), float(np.hypot(r, h / 2)), "cylinder"
-                    dims = {"radius": r, "length": h}
-                elif g.sphere is not None:
-                    r = float(g.sphere.radius)
-                    geom, radius, kind = fcl.Sphere(r), r, "sphere"
-                    dims = {"radius": r}
-                elif g.mesh is not None:
-                    mesh = _load_mesh(urdf_dir, g.mesh.filename, g.mesh.scale)
-                    centre = 0.5 * (mesh.bounds[0] + mesh.bounds[1])
-                    verts = np.asarray(mesh.vertices) - centre
-                    geom = _mesh_bvh(verts, np.asarray(mesh.faces))
-                    local_t = local_t + local_R @ centre
-                    radius, kind = float(np.linalg.norm(verts, axis=1).max()), "mesh"
-                    dims = {"vertices": verts, "faces": np.asarray(mesh.faces)}
-                else:
-                    raise UnknownRobotError(f"link {link.name!r} has a collision element without geometry")
-                prims.append(_Primitive(li, local_R, local_t, radius, geom,
-                                        fcl.CollisionObject(geom, fcl.Transform()), kind, dims))
-        if not prims:
-            raise UnknownRobotError(f"robot {robot.name!r} has no collision geometry")
-        return prims
-
-    @staticmethod
-    def _build_obstacle(o: Obstacle) -> _ObstacleGeom:
-        if isinstance(o, Box):
-            R = o.rotation
-            obj = fcl.CollisionObject(fcl.Box(*o.size), _fcl_transform(R, np.asarray(o.center)))
-            return _ObstacleGeom(obj, R, np.asarray(o.center), o.half_extents, o)
-        if isinstance(o, MeshObstacle):
-            verts = np.asarray(o.mesh.vertices, float)
-            obj = fcl.CollisionObject(_mesh_bvh(verts, np.asarray(o.mesh.faces)), fcl.Transform())
-            lo, hi = verts.min(axis=0), verts.max(axis=0)
-            return _ObstacleGeom(obj, np.eye(3), 0.5 * (lo + hi), 0.5 * (hi - lo), o)
-        raise InvalidObstacleError(f"unsupported obstacle type {type(o).__name__}")
-
     def _build_self_pairs(self, enabled: bool, disabled: Sequence[tuple[str, str]]) -> list[tuple[int, int]]:
         if not enabled:
             return []
@@ -238,6 +136,7 @@ class CollisionWorld:
         self._prim_local[:, :3, 3] = self._prim_local_t
         self._prim_local[:, 3, 3] = 1.0
         self._prim_radius = np.array([p.radius for p in self._primitives])
+        self._prim_half = np.array([p.half_extents for p in self._primitives])
         # Motion bound: rate[p, j] >= distance from joint j's axis to any point of primitive p.
         dof = robot.dof
         rate = np.zeros((P, dof))
@@ -309,25 +208,76 @@ class CollisionWorld:
         excess = np.maximum(np.abs(local) - self._obs_half, 0.0)
         return np.sqrt(np.einsum("...k,...k->...", excess, excess)) - self._prim_radius[:, None]
 
-    def _self_lower_bounds(self, centers: np.ndarray) -> np.ndarray:
-        """Lower bounds ``(N, S)`` on the distance between the primitives of each self pair."""
-        diff = centers[..., self._sp_a, :] - centers[..., self._sp_b, :]
-        return np.sqrt(np.einsum("...k,...k->...", diff, diff)) - self._sp_radius
+    def _self_lower_bounds(self, rots: np.ndarray, centers: np.ndarray) -> np.ndarray:
+        """Lower bounds ``(N, S)`` on the distance between the primitives of each self pair:
+        the larger of (each centre's distance to the other's bounding box) minus its radius."""
+        a, b = self._sp_a, self._sp_b
+        diff = centers[..., b, :] - centers[..., a, :]  # (N, S, 3)
+        in_a = np.einsum("...k,...kj->...j", diff, rots[..., a, :, :])
+        in_b = np.einsum("...k,...kj->...j", -diff, rots[..., b, :, :])
+        ea = np.maximum(np.abs(in_a) - self._prim_half[a], 0.0)
+        eb = np.maximum(np.abs(in_b) - self._prim_half[b], 0.0)
+        lb_a = np.sqrt(np.einsum("...k,...k->...", ea, ea)) - self._prim_radius[b]
+        lb_b = np.sqrt(np.einsum("...k,...k->...", eb, eb)) - self._prim_radius[a]
+        return np.maximum(lb_a, lb_b)
 
-    def _place(self, pi: int, R: np.ndarray, t: np.ndarray) -> fcl.CollisionObject:
-        obj = self._primitives[pi].obj
-        obj.setRotation(R)
-        obj.setTranslation(t)
-        return obj
-
-    def _collide(self, a: fcl.CollisionObject, b: fcl.CollisionObject) -> bool:
+    def _collide_ro(self, pi: int, R: np.ndarray, t: np.ndarray, oi: int) -> bool:
+        """Exact collision test of robot primitive ``pi`` at ``(R, t)`` against obstacle ``oi``."""
         self.counter.narrowphase += 1
-        return fcl.collide(a, b, self._creq, fcl.CollisionResult()) > 0
+        p, o = self._primitives[pi], self._obstacles[oi]
+        p.obj.setRotation(R)
+        p.obj.setTranslation(t)
+        if fcl.collide(p.obj, o.obj, self._creq, fcl.CollisionResult()) > 0:
+            return True
+        # FCL primitives detect containment themselves; mesh-based shapes only see surfaces
+        if p.kind == "mesh" or not isinstance(o.source, Box):
+            return o.contains(t) or p.contains(o.probe, R, t)
+        return False
 
-    def _distance(self, a: fcl.CollisionObject, b: fcl.CollisionObject) -> float:
+    def _collide_ss(self, a: int, Ra: np.ndarray, ta: np.ndarray, b: int, Rb: np.ndarray, tb: np.ndarray) -> bool:
+        """Exact collision test of two robot primitives."""
         self.counter.narrowphase += 1
-        d = fcl.distance(a, b, self._dreq, fcl.DistanceResult())
-        return max(float(d), 0.0)
+        pa, pb = self._primitives[a], self._primitives[b]
+        pa.obj.setRotation(Ra)
+        pa.obj.setTranslation(ta)
+        pb.obj.setRotation(Rb)
+        pb.obj.setTranslation(tb)
+        if fcl.collide(pa.obj, pb.obj, self._creq, fcl.CollisionResult()) > 0:
+            return True
+        if pa.kind == "mesh" or pb.kind == "mesh":
+            return pa.contains(tb, Ra, ta) or pb.contains(ta, Rb, tb)
+        return False
+
+    def _distance_ro(self, pi: int, R: np.ndarray, t: np.ndarray, oi: int, lb: float) -> float:
+        """Lower bound (exact for boxes) on the distance of primitive ``pi`` to obstacle ``oi``;
+        0.0 when they touch. ``lb`` is the cheap bound (containment is impossible when > 0)."""
+        self.counter.narrowphase += 1
+        p, o = self._primitives[pi], self._obstacles[oi]
+        p.dist_obj.setRotation(R)
+        p.dist_obj.setTranslation(t)
+        d = fcl.distance(p.dist_obj, o.dist_obj, self._dreq, fcl.DistanceResult())
+        if d <= 0.0:
+            return 0.0
+        # surfaces apart; one inside the other is possible only if the bounding spheres overlap
+        if lb <= 0.0 and self._collide_ro(pi, R, t, oi):
+            return 0.0
+        return float(d)
+
+    def _distance_ss(self, a: int, Ra: np.ndarray, ta: np.ndarray, b: int, Rb: np.ndarray, tb: np.ndarray,
+                     lb: float) -> float:
+        """Lower bound on the distance between two robot primitives; 0.0 when they touch."""
+        self.counter.narrowphase += 1
+        pa, pb = self._primitives[a], self._primitives[b]
+        pa.dist_obj.setRotation(Ra)
+        pa.dist_obj.setTranslation(ta)
+        pb.dist_obj.setRotation(Rb)
+        pb.dist_obj.setTranslation(tb)
+        d = fcl.distance(pa.dist_obj, pb.dist_obj, self._dreq, fcl.DistanceResult())
+        if d <= 0.0:
+            return 0.0
+        if lb <= 0.0 and self._collide_ss(a, Ra, ta, b, Rb, tb):
+            return 0.0
+        return float(d)
 
     # ------------------------------------------------------------------ state checks
     def is_valid(self, q: np.ndarray) -> bool:
@@ -362,19 +312,15 @@ class CollisionWorld:
         rots, centers = self.primitive_poses(q)
         free = np.ones(n, bool)
         cand_o = zip(*np.nonzero(self._obstacle_lower_bounds(centers) <= 0.0)) if self._obstacles else ()
-        cand_s = zip(*np.nonzero(self._self_lower_bounds(centers) <= 0.0)) if self._self_pairs else ()
+        cand_s = zip(*np.nonzero(self._self_lower_bounds(rots, centers) <= 0.0)) if self._self_pairs else ()
         for ci, pi, oi in cand_o:
-            if not free[ci]:
-                continue
-            if self._collide(self._place(pi, rots[ci, pi], centers[ci, pi]), self._obstacles[oi].obj):
+            if free[ci] and self._collide_ro(pi, rots[ci, pi], centers[ci, pi], oi):
                 free[ci] = False
         for ci, si in cand_s:
             if not free[ci]:
                 continue
             a, b = self._self_pairs[si]
-            oa = self._place(a, rots[ci, a], centers[ci, a])
-            ob = self._place(b, rots[ci, b], centers[ci, b])
-            if self._collide(oa, ob):
+            if self._collide_ss(a, rots[ci, a], centers[ci, a], b, rots[ci, b], centers[ci, b]):
                 free[ci] = False
         return free
 
@@ -384,7 +330,7 @@ class CollisionWorld:
         q = self.robot.check_configuration(q)
         rots, centers = self.primitive_poses(q)
         lb_o = self._obstacle_lower_bounds(centers).reshape(-1)
-        lb_s = self._self_lower_bounds(centers)
+        lb_s = self._self_lower_bounds(rots, centers)
         d_o, d_s = self._exact_min(rots, centers, lb_o, lb_s)
         return float(min(d_o.min(initial=np.inf), d_s.min(initial=np.inf)))
 
@@ -397,13 +343,9 @@ class CollisionWorld:
             if lb >= best:
                 break
             if which == 0:
-                pi, oi = self._ro_prim[k], self._ro_obs[k]
-                d = self._distance(self._place(pi, rots[pi], centers[pi]), self._obstacles[oi].obj)
-                d_o[k] = d
+                d = d_o[k] = self._pair_distance(k, rots, centers, lb)
             else:
-                a, b = self._self_pairs[k]
-                d = self._distance(self._place(a, rots[a], centers[a]), self._place(b, rots[b], centers[b]))
-                d_s[k] = d
+                d = d_s[k] = self._pair_distance(len(self._ro_prim) + k, rots, centers, lb)
             best = min(best, d)
         return d_o, d_s
 
@@ -473,7 +415,7 @@ class CollisionWorld:
             self.counter.motion_iterations += len(seg)
             rots, centers = self.primitive_poses(q0[seg] + mid[:, None] * dq[seg])
             lb = np.concatenate([self._obstacle_lower_bounds(centers).reshape(len(seg), -1),
-                                 self._self_lower_bounds(centers)], axis=1)
+                                 self._self_lower_bounds(rots, centers)], axis=1)
             r_seg, m_seg = rate[seg], moving[seg]
             with np.errstate(divide="ignore", invalid="ignore"):
                 ratio_lb = np.where(m_seg, np.maximum(lb, 0.0) / r_seg, np.inf)
@@ -487,7 +429,7 @@ class CollisionWorld:
                     # Pairs that never move relative to each other: test once per segment.
                     static_checked[i] = True
                     for k in np.flatnonzero(~m_seg[p] & (lb[p] < tol)):
-                        if self._pair_distance(k, rots[p], centers[p]) < tol:
+                        if self._pair_distance(k, rots[p], centers[p], lb[p, k]) < tol:
                             valid[i] = False
                             break
                     if not valid[i]:
@@ -497,7 +439,7 @@ class CollisionWorld:
                 for k in order[p]:
                     if ratio_lb[p, k] >= best:
                         break
-                    d = self._pair_distance(k, rots[p], centers[p])
+                    d = self._pair_distance(k, rots[p], centers[p], lb[p, k])
                     if d < tol:
                         valid[i] = False
                         break
@@ -510,14 +452,14 @@ class CollisionWorld:
             lo, hi = np.concatenate([lo[has_left], right_lo[has_right]]), np.concatenate([left_hi[has_left], hi[has_right]])
         return valid
 
-    def _pair_distance(self, k: int, rots: np.ndarray, centers: np.ndarray) -> float:
-        """Exact distance of pair ``k`` (robot-obstacle pairs first, then self pairs)."""
+    def _pair_distance(self, k: int, rots: np.ndarray, centers: np.ndarray, lb: float) -> float:
+        """Distance lower bound of pair ``k`` (robot-obstacle pairs first, then self pairs)."""
         n_ro = len(self._ro_prim)
         if k < n_ro:
-            pi, oi = self._ro_prim[k], self._ro_obs[k]
-            return self._distance(self._place(pi, rots[pi], centers[pi]), self._obstacles[oi].obj)
+            pi = self._ro_prim[k]
+            return self._distance_ro(pi, rots[pi], centers[pi], self._ro_obs[k], lb)
         a, b = self._self_pairs[k - n_ro]
-        return self._distance(self._place(a, rots[a], centers[a]), self._place(b, rots[b], centers[b]))
+        return self._distance_ss(a, rots[a], centers[a], b, rots[b], centers[b], lb)
 
     def is_motion_valid_sampled(self, q0: np.ndarray, q1: np.ndarray, resolution: float = 0.001) -> bool:
         """Baseline motion check: state checks at joint-space spacing ``resolution`` (L2, rad).
@@ -558,12 +500,8 @@ class CollisionWorld:
         world.__dict__.update(self.__dict__)
         world.counter = CheckCounter()
         world.obstacles = as_obstacles(obstacles)
-        world._obstacles = [self._build_obstacle(o) for o in world.obstacles]
-        world._primitives = [
-            _Primitive(p.link, p.local_R, p.local_t, p.radius, p.geom,
-                       fcl.CollisionObject(p.geom, fcl.Transform()), p.kind, p.dims)
-            for p in self._primitives
-        ]
+        world._obstacles = [build_obstacle(o) for o in world.obstacles]
+        world._primitives = [p.copy() for p in self._primitives]
         world._prepare_arrays()
         return world
 

@@ -400,11 +400,7 @@ class RobotModel:
         return self.ee_position(q)[..., list(self.task_axes)]
 
     # ------------------------------------------------------------------ kinematics (torch)
-    def ee_position_torch(self, q):
-        """Differentiable end-effector position: torch ``(N, dof)`` -> ``(N, 3)``, metres.
-
-        Follows the dtype and device of ``q``.
-        """
+    def _frames_torch(self, q, needed: set[int] | None = None):
         import torch
 
         n = q.shape[0]
@@ -414,9 +410,8 @@ class RobotModel:
         ts: list = [None] * len(self.link_names)
         Rs[0] = eye.expand(n, 3, 3)
         ts[0] = torch.zeros(n, 3, dtype=dtype, device=device)
-        needed = set(self._ancestors[self._link_index[self.ee_link]])
         for k, jt in enumerate(self._joints):
-            if k not in needed:
+            if needed is not None and k not in needed:
                 continue
             oR = torch.as_tensor(jt.origin_R, dtype=dtype, device=device)
             ot = torch.as_tensor(jt.origin_t, dtype=dtype, device=device)
@@ -433,9 +428,26 @@ class RobotModel:
                 if jt.kind == "prismatic":
                     tc = tc + (Rc @ torch.as_tensor(jt.axis, dtype=dtype, device=device)) * value[:, None]
             Rs[jt.child], ts[jt.child] = Rc, tc
+        return Rs, ts
+
+    def ee_position_torch(self, q):
+        """Differentiable end-effector position: torch ``(N, dof)`` -> ``(N, 3)``, metres.
+
+        Follows the dtype and device of ``q``.
+        """
+        import torch
+
         i = self._link_index[self.ee_link]
-        offset = torch.as_tensor(self.ee_offset, dtype=dtype, device=device)
+        Rs, ts = self._frames_torch(q, set(self._ancestors[i]))
+        offset = torch.as_tensor(self.ee_offset, dtype=q.dtype, device=q.device)
         return ts[i] + Rs[i] @ offset
+
+    def link_origins_torch(self, q):
+        """Differentiable world origins of every link: torch ``(N, dof)`` -> ``(N, L, 3)``, metres."""
+        import torch
+
+        _, ts = self._frames_torch(q)
+        return torch.stack(ts, dim=1)
 
     def task_position_torch(self, q):
         """Differentiable task-space end-effector point: torch ``(N, dof)`` -> ``(N, task_dim)``."""

@@ -185,3 +185,14 @@ def test_motion_check_shapes(simple_world):
         simple_world.is_motion_valid(np.zeros(4), np.zeros(3))
     with pytest.raises(InvalidConfigurationError):
         simple_world.is_motion_valid_batch(np.zeros((2, 4)), np.zeros((3, 4)))
+
+
+def test_clearance_of_axis_aligned_boxes_is_not_overestimated(planar2):
+    # python-fcl 0.7's box-box distance over-estimates some axis-aligned pairs (fcl issue
+    # #508: here it says 0.076 m for a 0.047 m gap); the world must give the exact gap.
+    # planar2 at q = 0 stands upright: its top link is a 0.03-wide box ending at z = 0.45.
+    lid = Box(center=(0.049, 0.0, 0.586), size=(0.041, 0.089, 0.181))
+    world = CollisionWorld(planar2, [lid], self_collision=False)
+    gap_x = (0.049 - 0.041 / 2) - 0.015
+    gap_z = (0.586 - 0.181 / 2) - 0.45
+    assert world.clearance(np.zeros(2)) == pytest.approx(np.hypot(gap_x, gap_z), abs=1e-9)

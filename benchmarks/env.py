@@ -11,13 +11,14 @@ step; the NEXT_STEP reset slots (a finished sub-env's next step, which only rese
 counted apart. Each configuration runs twice: with cold query pools (every reset in a workspace
 not seen yet samples fresh queries, about 4 ms: the first minutes of training) and with the
 pools pre-filled by ``prefill_queries()`` (the steady state of a long run, where resets mostly
-take queries drawn ahead; like training from a fixed query set). Run it on an idle core (``taskset -c 0``): absolute figures vary on a shared
-machine.
+take queries drawn ahead; like training from a fixed query set). Run it on an idle core
+(``taskset -c 0``): absolute figures vary on a shared machine.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 from pathlib import Path
@@ -27,11 +28,11 @@ sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__)
 # training/ lives in the checkout, not in the installed package.
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-import numpy as np
+import numpy as np  # noqa: E402
 
-from hybridmp.robot import RobotModel
-from hybridmp.scenarios import vision_split, vision_workspaces
-from training.gym_env import MotionPlanningVectorEnv
+from hybridmp.robot import RobotModel  # noqa: E402
+from hybridmp.scenarios import vision_split, vision_workspaces  # noqa: E402
+from training.gym_env import MotionPlanningVectorEnv  # noqa: E402
 
 
 def measure(env: MotionPlanningVectorEnv, seconds: float, seed: int, prefill: bool) -> dict:
@@ -63,7 +64,7 @@ def measure(env: MotionPlanningVectorEnv, seconds: float, seed: int, prefill: bo
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--seconds", type=float, default=3.0, help="timed stepping per configuration")
+    ap.add_argument("--seconds", type=float, default=3.0, help="timed stepping per measurement")
     ap.add_argument("--vision-workspaces", type=int, default=800,
                     help="vision training workspaces the episodes spread over")
     ap.add_argument("--batches", type=int, nargs="+", default=[16, 256])
@@ -71,6 +72,7 @@ def main() -> None:
     args = ap.parse_args()
 
     robot = RobotModel.from_name("widowx")
+    print(f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs (other work on this core skews the figures)")
     t = time.perf_counter()
     train, _test = vision_split(vision_workspaces(robot=robot))
     vision = train[: args.vision_workspaces]
@@ -91,7 +93,8 @@ def main() -> None:
                       f"transitions/s ({r['steps/s']:6,.1f} batched steps/s; {r['episodes']} episodes "
                       f"ended; free/goal/collision {free:.1%}/{goal:.1%}/{coll:.1%}; "
                       f"{r['resets']} reset slots)")
-            print(f"{'':6s} ({len(env.workspaces)} workspaces, env built in {built:.1f} s)")
+            print(f"{'':6s} ({len(env.workspaces)} workspaces, env built in {built:.1f} s; "
+                  f"load average {os.getloadavg()[0]:.2f})")
 
 
 if __name__ == "__main__":

@@ -417,7 +417,7 @@ class CollisionWorld:
             lb = np.concatenate([self._obstacle_lower_bounds(centers).reshape(len(seg), -1),
                                  self._self_lower_bounds(rots, centers)], axis=1)
             r_seg, m_seg = rate[seg], moving[seg]
-            with np.errstate(divide="ignore", invalid="ignore"):
+            with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
                 ratio_lb = np.where(m_seg, np.maximum(lb, 0.0) / r_seg, np.inf)
             order = np.argsort(ratio_lb, axis=1)
             radius = np.full(len(seg), np.inf)
@@ -451,6 +451,18 @@ class CollisionWorld:
             seg = np.concatenate([seg[has_left], seg[has_right]])
             lo, hi = np.concatenate([lo[has_left], right_lo[has_right]]), np.concatenate([left_hi[has_left], hi[has_right]])
         return valid
+
+    def clearance_lower_bound_batch(self, q: np.ndarray) -> np.ndarray:
+        """Cheap lower bounds ``(N,)`` on :meth:`clearance` for ``(N, dof)`` configurations (m),
+        from bounding spheres and boxes only (no FCL); <= 0 where contact is possible."""
+        q = self.robot.check_configuration(q, batch=True)
+        rots, centers = self.primitive_poses(q)
+        lb = np.full(len(q), np.inf)
+        if self._obstacles:
+            lb = np.minimum(lb, self._obstacle_lower_bounds(centers).reshape(len(q), -1).min(axis=1))
+        if self._self_pairs:
+            lb = np.minimum(lb, self._self_lower_bounds(rots, centers).min(axis=1))
+        return lb
 
     def _pair_distance(self, k: int, rots: np.ndarray, centers: np.ndarray, lb: float) -> float:
         """Distance lower bound of pair ``k`` (robot-obstacle pairs first, then self pairs)."""

@@ -442,6 +442,14 @@ class RobotModel:
         offset = torch.as_tensor(self.ee_offset, dtype=q.dtype, device=q.device)
         return ts[i] + Rs[i] @ offset
 
+    def link_frames_torch(self, q):
+        """Differentiable world frames of every link: rotations ``(N, L, 3, 3)`` and origins
+        ``(N, L, 3)`` (torch), metres."""
+        import torch
+
+        Rs, ts = self._frames_torch(q)
+        return torch.stack(Rs, dim=1), torch.stack(ts, dim=1)
+
     def link_origins_torch(self, q):
         """Differentiable world origins of every link: torch ``(N, dof)`` -> ``(N, L, 3)``, metres."""
         import torch

@@ -4,9 +4,9 @@
 
 Steps :class:`training.gym_env.MotionPlanningVectorEnv` (one batched ``BatchEnv`` step per call,
 certified motion checks, gymnasium's NEXT_STEP autoreset drawing fresh challenging queries) with
-uniform random actions, at batch 16 and 256, in the ``hard`` workspace and in the vision
-workspaces (the 800 training workspaces by default, each episode in a random one, as in
-training; the occupancy image in the observation). A *transition* is one sub-env taking one MDP
+uniform random actions, at batch 16 and 256, in the ``hard`` workspace, in one vision workspace,
+and across the vision workspaces (the 800 training workspaces by default, each episode in a
+random one, as in training; the occupancy image in the observation). A *transition* is one sub-env taking one MDP
 step; the NEXT_STEP reset slots (a finished sub-env's next step, which only resets it) are
 counted apart. Each configuration runs twice: with cold query pools (every reset in a workspace
 not seen yet samples fresh queries, about 4 ms: the first minutes of training) and with the
@@ -78,8 +78,10 @@ def main() -> None:
     vision = train[: args.vision_workspaces]
     print(f"{len(vision)} vision workspaces ready in {time.perf_counter() - t:.1f} s")
 
-    setups = [("hard", {}), ("vision", {"workspaces": vision, "image": True})]
-    for name, kw in setups:
+    setups = [("hard", "hard", {}),
+              ("vision", "vision, 1 workspace", {"workspaces": vision[:1], "image": True}),
+              ("vision", f"vision, {len(vision)} workspaces", {"workspaces": vision, "image": True})]
+    for name, label, kw in setups:
         for n in args.batches:
             t = time.perf_counter()
             env = MotionPlanningVectorEnv(n, name, robot=robot, seed=args.seed, **kw)
@@ -89,11 +91,11 @@ def main() -> None:
                 r = measure(env, args.seconds, args.seed, prefill)
                 free, goal, coll = r["classes"]
                 pools = "pre-filled" if prefill else "cold"
-                print(f"{name:6s} batch {n:4d}, query pools {pools:10s}: {r['transitions/s']:7,.0f} "
+                print(f"{label:22s} batch {n:4d}, query pools {pools:10s}: {r['transitions/s']:7,.0f} "
                       f"transitions/s ({r['steps/s']:6,.1f} batched steps/s; {r['episodes']} episodes "
                       f"ended; free/goal/collision {free:.1%}/{goal:.1%}/{coll:.1%}; "
                       f"{r['resets']} reset slots)")
-            print(f"{'':6s} ({len(env.workspaces)} workspaces, env built in {built:.1f} s; "
+            print(f"{'':22s} ({len(env.workspaces)} workspaces, env built in {built:.1f} s; "
                   f"load average {os.getloadavg()[0]:.2f})")
 
 

@@ -175,6 +175,7 @@ class CollisionWorld:
         self._sp_rate = rate[self._sp_a] * (ma & ~mb) + rate[self._sp_b] * (mb & ~ma)
         self._sp_radius = self._prim_radius[self._sp_a] + self._prim_radius[self._sp_b]
         self._ro_rate = rate[self._ro_prim]
+        self._group = _ObstacleGroup([self._obstacles])
 
     # ------------------------------------------------------------------ geometry helpers
     @property
@@ -223,8 +224,11 @@ class CollisionWorld:
 
     def _collide_ro(self, pi: int, R: np.ndarray, t: np.ndarray, oi: int) -> bool:
         """Exact collision test of robot primitive ``pi`` at ``(R, t)`` against obstacle ``oi``."""
+        return self._collide_geom(pi, R, t, self._obstacles[oi])
+
+    def _collide_geom(self, pi: int, R: np.ndarray, t: np.ndarray, o) -> bool:
         self.counter.narrowphase += 1
-        p, o = self._primitives[pi], self._obstacles[oi]
+        p = self._primitives[pi]
         p.obj.setRotation(R)
         p.obj.setTranslation(t)
         if fcl.collide(p.obj, o.obj, self._creq, fcl.CollisionResult()) > 0:
@@ -251,15 +255,18 @@ class CollisionWorld:
     def _distance_ro(self, pi: int, R: np.ndarray, t: np.ndarray, oi: int, lb: float) -> float:
         """Lower bound (exact for boxes) on the distance of primitive ``pi`` to obstacle ``oi``;
         0.0 when they touch. ``lb`` is the cheap bound (containment is impossible when > 0)."""
+        return self._distance_geom(pi, R, t, self._obstacles[oi], lb)
+
+    def _distance_geom(self, pi: int, R: np.ndarray, t: np.ndarray, o, lb: float) -> float:
         self.counter.narrowphase += 1
-        p, o = self._primitives[pi], self._obstacles[oi]
+        p = self._primitives[pi]
         p.dist_obj.setRotation(R)
         p.dist_obj.setTranslation(t)
         d = fcl.distance(p.dist_obj, o.dist_obj, self._dreq, fcl.DistanceResult())
         if d <= 0.0:
             return 0.0
         # surfaces apart; one inside the other is possible only if the bounding spheres overlap
-        if lb <= 0.0 and self._collide_ro(pi, R, t, oi):
+        if lb <= 0.0 and self._collide_geom(pi, R, t, o):
             return 0.0
         return float(d)
 
@@ -371,15 +378,20 @@ class CollisionWorld:
     def _motion_valid(self, q0: np.ndarray, q1: np.ndarray) -> bool:
         return bool(self._motions_valid(q0[None], q1[None])[0])
 
-    def _motions_valid(self, q0: np.ndarray, q1: np.ndarray) -> np.ndarray:
+    def _motions_valid(self, q0: np.ndarray, q1: np.ndarray, group: "_ObstacleGroup | None" = None,
+                       row_group: np.ndarray | None = None) -> np.ndarray:
         """Certify segments by covering ``s in [0, 1]`` with provably free intervals.
 
         Each probe at parameter ``s`` with pair clearances ``d_k`` frees ``[s - r, s + r]``,
         ``r = min_k d_k / rate_k``; uncovered remainders get a probe at their midpoint, level by
         level, every level's probes batched through numpy. A probe with ``d_k < tolerance``
-        rejects its segment.
+        rejects its segment. ``group``/``row_group`` give each row its own obstacle set (one
+        batched check across several workspaces, see :class:`WorldGroup`).
         """
         n = q0.shape[0]
+        if group is None:
+            group, row_group = self._group, np.zeros(n, int)
+        n_ro = group.n_obstacles * self.n_primitives
         self.counter.motion_checks += n
         lim = self.robot
         valid = lim.within_limits(q0) & lim.within_limits(q1)
@@ -387,7 +399,7 @@ class CollisionWorld:
         dq = q1 - q0
         adq = np.abs(dq)
         # Metres of motion per unit of segment parameter: robot-obstacle pairs, then self pairs.
-        rate = np.concatenate([adq @ self._ro_rate.T, adq @ self._sp_rate.T], axis=1)  # (n, pairs)
+        rate = np.concatenate([adq @ group.rate(self._rate).T, adq @ self._sp_rate.T], axis=1)  # (n, pairs)
         moving = rate > 0
         tol = self.tolerance
         # First level: the midpoints of a few equal pieces, more for longer motions.
@@ -414,7 +426,8 @@ class CollisionWorld:
             probes += len(seg)
             self.counter.motion_iterations += len(seg)
             rots, centers = self.primitive_poses(q0[seg] + mid[:, None] * dq[seg])
-            lb = np.concatenate([self._obstacle_lower_bounds(centers).reshape(len(seg), -1),
+            g_seg = row_group[seg]
+            lb = np.concatenate([group.lower_bounds(centers, g_seg, self._prim_radius).reshape(len(seg), -1),
                                  self._self_lower_bounds(rots, centers)], axis=1)
             r_seg, m_seg = rate[seg], moving[seg]
             with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
@@ -429,7 +442,7 @@ class CollisionWorld:
                     # Pairs that never move relative to each other: test once per segment.
                     static_checked[i] = True
                     for k in np.flatnonzero(~m_seg[p] & (lb[p] < tol)):
-                        if self._pair_distance(k, rots[p], centers[p], lb[p, k]) < tol:
+                        if self._group_distance(group, g_seg[p], n_ro, k, rots[p], centers[p], lb[p, k]) < tol:
                             valid[i] = False
                             break
                     if not valid[i]:
@@ -439,7 +452,7 @@ class CollisionWorld:
                 for k in order[p]:
                     if ratio_lb[p, k] >= best:
                         break
-                    d = self._pair_distance(k, rots[p], centers[p], lb[p, k])
+                    d = self._group_distance(group, g_seg[p], n_ro, k, rots[p], centers[p], lb[p, k])
                     if d < tol:
                         valid[i] = False
                         break
@@ -463,6 +476,15 @@ class CollisionWorld:
         if self._self_pairs:
             lb = np.minimum(lb, self._self_lower_bounds(rots, centers).min(axis=1))
         return lb
+
+    def _group_distance(self, group: "_ObstacleGroup", g: int, n_ro: int, k: int, rots: np.ndarray,
+                        centers: np.ndarray, lb: float) -> float:
+        """Distance lower bound of pair ``k`` for a row whose obstacles are ``group``'s set ``g``."""
+        if k < n_ro:
+            pi, oi = divmod(k, group.n_obstacles)
+            return self._distance_geom(pi, rots[pi], centers[pi], group.geoms[g][oi], lb)
+        a, b = self._self_pairs[k - n_ro]
+        return self._distance_ss(a, rots[a], centers[a], b, rots[b], centers[b], lb)
 
     def _pair_distance(self, k: int, rots: np.ndarray, centers: np.ndarray, lb: float) -> float:
         """Distance lower bound of pair ``k`` (robot-obstacle pairs first, then self pairs)."""
@@ -524,3 +546,66 @@ def interpolate(q0: np.ndarray, q1: np.ndarray, resolution: float) -> np.ndarray
     k = max(int(np.ceil(length / resolution)), 1)
     s = np.linspace(0.0, 1.0, k + 1)[:, None]
     return q0 + s * (q1 - q0)
+
+
+class _ObstacleGroup:
+    """Obstacle sets of several worlds padded to one count, for batched lower bounds."""
+
+    def __init__(self, sets: list[list]) -> None:
+        self.geoms = sets
+        self.n_obstacles = max((len(g) for g in sets), default=0)
+        W, O = len(sets), self.n_obstacles
+        self.center = np.full((W, O, 3), 1e9)  # padding: far away, never near the robot
+        self.R = np.tile(np.eye(3), (W, O, 1, 1))
+        self.half = np.zeros((W, O, 3))
+        for w, geoms in enumerate(sets):
+            for o, g in enumerate(geoms):
+                self.center[w, o], self.R[w, o], self.half[w, o] = g.center, g.R, g.half
+
+    def rate(self, prim_rate: np.ndarray) -> np.ndarray:
+        """Motion rates ``(P * O, dof)`` of the robot-obstacle pairs (primitive-major)."""
+        return np.repeat(prim_rate, self.n_obstacles, axis=0)
+
+    def lower_bounds(self, centers: np.ndarray, rows: np.ndarray, radius: np.ndarray) -> np.ndarray:
+        """``(K, P, O)`` lower bounds for primitive centres ``(K, P, 3)`` of rows in sets ``rows``."""
+        d = centers[:, :, None, :] - self.center[rows][:, None]  # (K, P, O, 3)
+        local = np.einsum("kpoi,koij->kpoj", d, self.R[rows])
+        excess = np.maximum(np.abs(local) - self.half[rows][:, None], 0.0)
+        return np.sqrt(np.einsum("...k,...k->...", excess, excess)) - radius[:, None]
+
+
+class WorldGroup:
+    """Several collision worlds of one robot (e.g. vision workspaces) checked in one batch.
+
+    Args:
+        worlds: worlds made from one another with :meth:`CollisionWorld.with_obstacles` (same
+            robot, self-collision pairs and tolerance).
+    """
+
+    def __init__(self, worlds: Sequence[CollisionWorld]) -> None:
+        worlds = list(worlds)
+        if not worlds:
+            raise InvalidObstacleError("WorldGroup needs at least one world")
+        base = worlds[0]
+        for w in worlds[1:]:
+            if w.robot is not base.robot or w._self_pairs != base._self_pairs or w.tolerance != base.tolerance:
+                raise InvalidObstacleError("WorldGroup worlds must share one robot, self pairs and tolerance "
+                                           "(build them with CollisionWorld.with_obstacles)")
+        self.worlds = worlds
+        self._group = _ObstacleGroup([w._obstacles for w in worlds])
+
+    def __len__(self) -> int:
+        return len(self.worlds)
+
+    def is_motion_valid_batch(self, world_index: np.ndarray, q0: np.ndarray, q1: np.ndarray) -> np.ndarray:
+        """Certified checks of segments ``q0 -> q1`` ``(N, dof)``, row ``i`` in world
+        ``world_index[i]``; same result as each world's :meth:`CollisionWorld.is_motion_valid_batch`."""
+        base = self.worlds[0]
+        q0 = base.robot.check_configuration(q0, "q0", batch=True)
+        q1 = base.robot.check_configuration(q1, "q1", batch=True)
+        world_index = np.asarray(world_index, int).reshape(-1)
+        if q0.shape != q1.shape or len(world_index) != len(q0):
+            raise InvalidConfigurationError("q0, q1 and world_index must describe the same number of segments")
+        if np.any(world_index < 0) or np.any(world_index >= len(self.worlds)):
+            raise InvalidConfigurationError(f"world_index must be in [0, {len(self.worlds)})")
+        return base._motions_valid(q0, q1, self._group, world_index)

@@ -196,3 +196,24 @@ def test_clearance_of_axis_aligned_boxes_is_not_overestimated(planar2):
     gap_x = (0.049 - 0.041 / 2) - 0.015
     gap_z = (0.586 - 0.181 / 2) - 0.45
     assert world.clearance(np.zeros(2)) == pytest.approx(np.hypot(gap_x, gap_z), abs=1e-9)
+
+
+def test_world_group_matches_each_world(widowx):
+    from hybridmp.collision import WorldGroup
+    from hybridmp.scenarios import vision_workspaces
+
+    base = CollisionWorld(widowx)
+    worlds = [base.with_obstacles(ws.obstacles) for ws in vision_workspaces(6, seed=2, robot=widowx)]
+    worlds.append(base.with_obstacles([]))  # a world with no obstacles pads the group
+    group = WorldGroup(worlds)
+    rng = np.random.default_rng(4)
+    idx = rng.integers(len(worlds), size=300)
+    q0 = widowx.random_configurations(300, rng)
+    d = rng.normal(size=q0.shape)
+    q1 = np.clip(q0 + 0.1 * d / np.linalg.norm(d, axis=1, keepdims=True), widowx.lower, widowx.upper)
+    got = group.is_motion_valid_batch(idx, q0, q1)
+    want = np.array([worlds[i].is_motion_valid(a, b) for i, a, b in zip(idx, q0, q1)])
+    np.testing.assert_array_equal(got, want)
+    assert 0 < got.sum() < len(got)
+    with pytest.raises(InvalidObstacleError, match="share one robot"):
+        WorldGroup([base, CollisionWorld(widowx, self_collision=False)])

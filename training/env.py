@@ -21,7 +21,7 @@ from typing import Sequence
 
 import numpy as np
 
-from hybridmp.collision import CollisionWorld
+from hybridmp.collision import CollisionWorld, WorldGroup
 from hybridmp.errors import CollisionError, JointLimitError
 from hybridmp.scenarios import Workspace
 
@@ -66,7 +66,7 @@ def normalize_actions(actions: np.ndarray, step_size: float) -> np.ndarray:
 
 
 def step_transitions(
-    worlds: CollisionWorld | Sequence[CollisionWorld],
+    worlds: CollisionWorld | Sequence[CollisionWorld] | WorldGroup,
     q: np.ndarray,
     actions: np.ndarray,
     goals: np.ndarray,
@@ -78,7 +78,8 @@ def step_transitions(
     """One batched MDP step (a pure function of its inputs).
 
     Args:
-        worlds: one collision world, or a list indexed by ``world_index`` (vision).
+        worlds: one collision world, or a list (or a :class:`WorldGroup`, checked in one
+            batch) indexed by ``world_index`` (vision).
         q: ``(N, dof)`` current joints.
         actions: ``(N, dof)`` joint directions (rescaled to ``config.step_size`` if ``normalize``).
         goals: ``(N, task_dim)`` goal points (m).
@@ -89,6 +90,9 @@ def step_transitions(
         ``q_next (N, dof)`` (joints after truncation), ``classes (N,)`` (FREE/GOAL/COLLISION),
         ``rewards (N,)`` and ``truncated (N,)`` (rad of motion cut off at the limits).
     """
+    group = None
+    if isinstance(worlds, WorldGroup):
+        group, worlds = worlds, worlds.worlds
     if isinstance(worlds, CollisionWorld):
         worlds, world_index = [worlds], np.zeros(len(q), int)
     elif world_index is None:
@@ -101,10 +105,13 @@ def step_transitions(
     raw = q + a
     q_next = np.clip(raw, robot.lower, robot.upper)
     truncated = np.linalg.norm(raw - q_next, axis=-1)
-    valid = np.empty(len(q), bool)
-    for w in np.unique(world_index):
-        rows = np.flatnonzero(world_index == w)
-        valid[rows] = worlds[w].is_motion_valid_batch(q[rows], q_next[rows])
+    if group is not None:
+        valid = group.is_motion_valid_batch(world_index, q, q_next)
+    else:
+        valid = np.empty(len(q), bool)
+        for w in np.unique(world_index):
+            rows = np.flatnonzero(world_index == w)
+            valid[rows] = worlds[w].is_motion_valid_batch(q[rows], q_next[rows])
     dist = np.linalg.norm(robot.task_position(q_next) - goals, axis=-1)
     classes = np.where(~valid, COLLISION, np.where(dist <= config.goal_tolerance, GOAL, FREE))
     rewards = np.choose(classes, [config.free_reward, config.goal_reward, config.collision_reward]).astype(float)
@@ -137,6 +144,10 @@ class BatchEnv:
             raise ValueError("BatchEnv needs at least one collision world")
         self.worlds = list(worlds)
         self.robot = self.worlds[0].robot
+        try:  # one batched motion check across workspaces when the worlds allow it
+            self._checker: WorldGroup | list[CollisionWorld] = WorldGroup(self.worlds)
+        except ValueError:
+            self._checker = self.worlds
         self.config = config or EnvConfig()
         self.images = images
         self.q = np.empty((0, self.robot.dof))
@@ -240,7 +251,7 @@ class BatchEnv:
         next_joints = self.q.copy()
         if active.any():
             rows = np.flatnonzero(active)
-            q_next, cls, rew, cut = step_transitions(self.worlds, self.q[rows], actions[rows], self.goals[rows],
+            q_next, cls, rew, cut = step_transitions(self._checker, self.q[rows], actions[rows], self.goals[rows],
                                                      self.config, world_index=self.workspace[rows])
             # a colliding step does not move the arm (the episode ends before it)
             moved = cls != COLLISION

@@ -554,10 +554,10 @@ class _ObstacleGroup:
     def __init__(self, sets: list[list]) -> None:
         self.geoms = sets
         self.n_obstacles = max((len(g) for g in sets), default=0)
-        W, O = len(sets), self.n_obstacles
-        self.center = np.full((W, O, 3), 1e9)  # padding: far away, never near the robot
-        self.R = np.tile(np.eye(3), (W, O, 1, 1))
-        self.half = np.zeros((W, O, 3))
+        shape = (len(sets), self.n_obstacles)
+        self.center = np.full((*shape, 3), 1e9)  # padding: far away, never near the robot
+        self.R = np.tile(np.eye(3), (*shape, 1, 1))
+        self.half = np.zeros((*shape, 3))
         for w, geoms in enumerate(sets):
             for o, g in enumerate(geoms):
                 self.center[w, o], self.R[w, o], self.half[w, o] = g.center, g.R, g.half

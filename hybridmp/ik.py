@@ -6,7 +6,7 @@ seeds at once in numpy, with finite-difference Jacobians of the batched forward 
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -84,3 +84,45 @@ def solve_ik(
         if np.min(np.linalg.norm(sol[keep] - sol[i], axis=1)) > 1e-3:
             keep.append(i)
     return sol[keep]
+
+
+def goal_configurations(
+    world,
+    goal,
+    rng: np.random.Generator,
+    *,
+    options: IKOptions | None = None,
+    max_count: int = 32,
+) -> tuple[np.ndarray, bool]:
+    """Collision-free IK solutions inside an end-effector goal region.
+
+    Solves for the goal point itself; if every solution there is blocked, tries up to four
+    random points inside the tolerance disk (part of it may be free).
+
+    Args:
+        world: a :class:`~hybridmp.collision.CollisionWorld` (robot and obstacles).
+        goal: an :class:`~hybridmp.goals.EndEffectorGoal`.
+        rng: generator for the IK seeds.
+        options: IK settings.
+        max_count: most solutions returned.
+
+    Returns:
+        ``(solutions (K, dof), reached)``: valid solutions (``K`` may be 0) and whether any
+        configuration within the joint limits reached a target at all (False: unreachable).
+    """
+    robot = world.robot
+    opt = options or IKOptions()
+    target = np.asarray(goal.position, float)
+    sols = solve_ik(robot, target, rng, options=opt)
+    reached = len(sols) > 0
+    valid = sols[world.is_valid_batch(sols)] if reached else sols
+    for _ in range(4):
+        if len(valid):
+            break
+        offset = rng.normal(size=target.shape)
+        offset *= goal.tolerance * 0.9 * rng.uniform() ** (1 / target.size) / np.linalg.norm(offset)
+        more = solve_ik(robot, target + offset, rng, options=replace(opt, seeds=64))
+        reached = reached or len(more) > 0
+        if len(more):
+            valid = more[world.is_valid_batch(more)]
+    return valid[:max_count], reached

@@ -22,7 +22,7 @@ from .errors import (
 )
 from .geometry import Obstacle, as_obstacles
 from .goals import EndEffectorGoal
-from .ik import IKOptions, solve_ik
+from .ik import IKOptions, goal_configurations
 from .ompl_planner import OMPLOptions, OMPLPlanner
 from .robot import BUNDLED_ROBOTS, RobotModel
 
@@ -188,21 +188,8 @@ class Planner:
             raise InvalidConfigurationError(
                 f"end-effector goal position must have shape ({self.robot.task_dim},) for {self.robot.name} "
                 f"(task axes {self.robot.task_axes}), got {target.shape}")
-        sols = solve_ik(self.robot, target, self._rng, options=self.ik_options)
-        reached = len(sols) > 0
-        valid = sols[world.is_valid_batch(sols)] if reached else sols
-        if len(valid) == 0:
-            # The exact point may be blocked while part of the tolerance disk is free.
-            for _ in range(4):
-                offset = self._rng.normal(size=target.shape)
-                offset *= goal.tolerance * 0.9 * self._rng.uniform() ** (1 / target.size) / np.linalg.norm(offset)
-                more = solve_ik(self.robot, target + offset, self._rng,
-                                options=IKOptions(**{**self.ik_options.__dict__, "seeds": 64}))
-                reached = reached or len(more) > 0
-                if len(more):
-                    valid = more[world.is_valid_batch(more)]
-                    if len(valid):
-                        break
+        valid, reached = goal_configurations(world, goal, self._rng, options=self.ik_options,
+                                             max_count=self.ompl_options.goal_samples)
         if not reached:
             raise UnreachableGoalError(
                 f"no configuration within the joint limits of {self.robot.name} puts the end effector at "
@@ -210,7 +197,7 @@ class Planner:
         if len(valid) == 0:
             raise CollisionError(f"the end-effector goal {np.round(target, 4).tolist()} is reachable only by "
                                  "configurations in collision")
-        return valid[: self.ompl_options.goal_samples]
+        return valid
 
     # ------------------------------------------------------------------ planning
     def plan(

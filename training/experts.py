@@ -19,13 +19,14 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, fields
 
 import numpy as np
 
 from hybridmp.collision import CollisionWorld
 from hybridmp.goals import EndEffectorGoal
-from hybridmp.ik import IKOptions, solve_ik
+from hybridmp.ik import IKOptions
+from hybridmp.ik import goal_configurations as ik_goal_configurations
 from hybridmp.ompl_planner import OMPLOptions, OMPLPlanner
 
 from .env import FREE, GOAL, EnvConfig, step_transitions
@@ -236,26 +237,13 @@ def goal_configurations(world: CollisionWorld, goal: EndEffectorGoal, rng: np.ra
     """Valid IK solutions ``(K, dof)`` for ``goal``, or None when the goal is unreachable or
     blocked.
 
-    The same procedure as :meth:`hybridmp.Planner.goal_configurations` (batched IK from random
-    seeds, collision filter; if the exact point is blocked, points inside the tolerance disk),
-    drawing from ``rng`` and without building a planner; at most ``planner_options.goal_samples``.
+    :func:`hybridmp.ik.goal_configurations` (the procedure :class:`hybridmp.Planner` uses),
+    drawing from ``rng``; at most ``planner_options.goal_samples``.
     """
-    robot = world.robot
-    opt = ik_options or IKOptions()
-    target = np.asarray(goal.position, float)
-    sols = solve_ik(robot, target, rng, options=opt)
-    valid = sols[world.is_valid_batch(sols)] if len(sols) else sols
-    tries = 0
-    while len(valid) == 0 and tries < 4:
-        tries += 1
-        offset = rng.normal(size=target.shape)
-        offset *= goal.tolerance * 0.9 * rng.uniform() ** (1 / target.size) / np.linalg.norm(offset)
-        more = solve_ik(robot, target + offset, rng, options=replace(opt, seeds=64))
-        if len(more):
-            valid = more[world.is_valid_batch(more)]
-    if len(valid) == 0:
-        return None
-    return valid[: (planner_options or OMPLOptions()).goal_samples]
+    valid, _reached = ik_goal_configurations(world, goal, rng, options=ik_options,
+                                             max_count=(planner_options or OMPLOptions()).goal_samples)
+    return valid if len(valid) else None
+
 
 
 def expert_path(

@@ -139,7 +139,12 @@ def collect_transitions(
     per = np.full(len(workspace_ids), n // len(workspace_ids))
     per[: n - per.sum()] += 1
     out: dict[str, list] = {k: [] for k in ("joints", "actions", "goals", "classes", "rewards", "workspace")}
-    for w, k in zip(workspace_ids, per):
+    chunks = []
+    for w, k in zip(workspace_ids, per):  # at most 20k transitions per call bounds the memory
+        while k > 0:
+            chunks.append((w, min(k, 20_000)))
+            k -= 20_000
+    for w, k in chunks:
         if k == 0:
             continue
         world = worlds[w]
@@ -169,7 +174,7 @@ def _near_contact_samples(world: CollisionWorld, n: int, rng: np.random.Generato
     got: list[np.ndarray] = []
     count = 0
     for _ in range(10_000):
-        q = _valid_samples(world, 4 * (n - count) + 16, rng)
+        q = _valid_samples(world, min(4 * (n - count) + 16, 20_000), rng)
         q = q[world.clearance_lower_bound_batch(q) < near]
         got.append(q)
         count += len(q)
@@ -182,8 +187,8 @@ def _valid_samples(world: CollisionWorld, n: int, rng: np.random.Generator) -> n
     robot = world.robot
     got: list[np.ndarray] = []
     count = 0
-    for _ in range(1000):
-        q = robot.random_configurations(max(2 * (n - count), 64), rng)
+    for _ in range(100_000):
+        q = robot.random_configurations(min(max(2 * (n - count), 64), 20_000), rng)
         q = q[world.is_valid_batch(q)]
         got.append(q)
         count += len(q)

@@ -9,7 +9,8 @@ joint-space segment only if every configuration on it (not just samples) keeps a
 clearance ``d`` to some pair, no point of the robot can move by more than ``d`` before the
 segment parameter advances by ``d / M``, where ``M`` bounds how far any point of the pair moves
 per unit of the segment (sum over joints of the joint's travel times the largest distance from
-the joint axis to the primitive). Each step is therefore provably free.
+the joint axis to the primitive). Each step is therefore provably free (the algorithm lives in
+:mod:`hybridmp.motion_check`; distances come from :mod:`hybridmp.collision_geometry`).
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ import numpy as np
 from .collision_geometry import build_obstacle, build_robot_primitives
 from .errors import InvalidConfigurationError, InvalidObstacleError
 from .geometry import Box, Obstacle, as_obstacles
+from .motion_check import ObstacleGroup, WorldGroup, certify_segments  # noqa: F401 - WorldGroup re-exported
 from .robot import RobotModel
 
 log = logging.getLogger(__name__)
@@ -175,7 +177,7 @@ class CollisionWorld:
         self._sp_rate = rate[self._sp_a] * (ma & ~mb) + rate[self._sp_b] * (mb & ~ma)
         self._sp_radius = self._prim_radius[self._sp_a] + self._prim_radius[self._sp_b]
         self._ro_rate = rate[self._ro_prim]
-        self._group = _ObstacleGroup([self._obstacles])
+        self._group = ObstacleGroup([self._obstacles])
 
     # ------------------------------------------------------------------ geometry helpers
     @property
@@ -378,92 +380,8 @@ class CollisionWorld:
     def _motion_valid(self, q0: np.ndarray, q1: np.ndarray) -> bool:
         return bool(self._motions_valid(q0[None], q1[None])[0])
 
-    def _motions_valid(self, q0: np.ndarray, q1: np.ndarray, group: "_ObstacleGroup | None" = None,
-                       row_group: np.ndarray | None = None) -> np.ndarray:
-        """Certify segments by covering ``s in [0, 1]`` with provably free intervals.
-
-        Each probe at parameter ``s`` with pair clearances ``d_k`` frees ``[s - r, s + r]``,
-        ``r = min_k d_k / rate_k``; uncovered remainders get a probe at their midpoint, level by
-        level, every level's probes batched through numpy. A probe with ``d_k < tolerance``
-        rejects its segment. ``group``/``row_group`` give each row its own obstacle set (one
-        batched check across several workspaces, see :class:`WorldGroup`).
-        """
-        n = q0.shape[0]
-        if group is None:
-            group, row_group = self._group, np.zeros(n, int)
-        n_ro = group.n_obstacles * self.n_primitives
-        self.counter.motion_checks += n
-        lim = self.robot
-        valid = lim.within_limits(q0) & lim.within_limits(q1)
-        valid = np.atleast_1d(valid).copy()
-        dq = q1 - q0
-        adq = np.abs(dq)
-        # Metres of motion per unit of segment parameter: robot-obstacle pairs, then self pairs.
-        rate = np.concatenate([adq @ group.rate(self._rate).T, adq @ self._sp_rate.T], axis=1)  # (n, pairs)
-        moving = rate > 0
-        tol = self.tolerance
-        # First level: the midpoints of a few equal pieces, more for longer motions.
-        pieces = np.clip(np.ceil(rate.max(axis=1, initial=0.0) / 0.05), 1, 32).astype(int)
-        seg, lo, hi = [], [], []
-        for i in np.flatnonzero(valid):
-            edges = np.linspace(0.0, 1.0, pieces[i] + 1)
-            seg.extend([i] * pieces[i])
-            lo.extend(edges[:-1])
-            hi.extend(edges[1:])
-        seg, lo, hi = np.array(seg, int), np.array(lo), np.array(hi)
-        static_checked = np.zeros(n, bool)
-        probes = 0
-        while len(seg):
-            if probes > self.max_motion_iterations * n:
-                log.debug("motion check gave up after %d probes; rejecting", probes)
-                valid[seg] = False
-                break
-            keep = valid[seg]
-            seg, lo, hi = seg[keep], lo[keep], hi[keep]
-            if not len(seg):
-                break
-            mid = 0.5 * (lo + hi)
-            probes += len(seg)
-            self.counter.motion_iterations += len(seg)
-            rots, centers = self.primitive_poses(q0[seg] + mid[:, None] * dq[seg])
-            g_seg = row_group[seg]
-            lb = np.concatenate([group.lower_bounds(centers, g_seg, self._prim_radius).reshape(len(seg), -1),
-                                 self._self_lower_bounds(rots, centers)], axis=1)
-            r_seg, m_seg = rate[seg], moving[seg]
-            with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-                ratio_lb = np.where(m_seg, np.maximum(lb, 0.0) / r_seg, np.inf)
-            order = np.argsort(ratio_lb, axis=1)
-            radius = np.full(len(seg), np.inf)
-            for p in range(len(seg)):
-                i = seg[p]
-                if not valid[i]:
-                    continue
-                if not static_checked[i]:
-                    # Pairs that never move relative to each other: test once per segment.
-                    static_checked[i] = True
-                    for k in np.flatnonzero(~m_seg[p] & (lb[p] < tol)):
-                        if self._group_distance(group, g_seg[p], n_ro, k, rots[p], centers[p], lb[p, k]) < tol:
-                            valid[i] = False
-                            break
-                    if not valid[i]:
-                        continue
-                # Branch and bound: lower bounds (lb <= d) prune the exact FCL distances.
-                best = np.inf
-                for k in order[p]:
-                    if ratio_lb[p, k] >= best:
-                        break
-                    d = self._group_distance(group, g_seg[p], n_ro, k, rots[p], centers[p], lb[p, k])
-                    if d < tol:
-                        valid[i] = False
-                        break
-                    best = min(best, d / r_seg[p, k])
-                radius[p] = best
-            # Remainders not covered by [mid - r, mid + r].
-            left_hi, right_lo = mid - radius, mid + radius
-            has_left, has_right = left_hi > lo, right_lo < hi
-            seg = np.concatenate([seg[has_left], seg[has_right]])
-            lo, hi = np.concatenate([lo[has_left], right_lo[has_right]]), np.concatenate([left_hi[has_left], hi[has_right]])
-        return valid
+    def _motions_valid(self, q0: np.ndarray, q1: np.ndarray, group=None, row_group=None) -> np.ndarray:
+        return certify_segments(self, q0, q1, group, row_group)
 
     def clearance_lower_bound_batch(self, q: np.ndarray) -> np.ndarray:
         """Cheap lower bounds ``(N,)`` on :meth:`clearance` for ``(N, dof)`` configurations (m),
@@ -477,7 +395,7 @@ class CollisionWorld:
             lb = np.minimum(lb, self._self_lower_bounds(rots, centers).min(axis=1))
         return lb
 
-    def _group_distance(self, group: "_ObstacleGroup", g: int, n_ro: int, k: int, rots: np.ndarray,
+    def _group_distance(self, group: "ObstacleGroup", g: int, n_ro: int, k: int, rots: np.ndarray,
                         centers: np.ndarray, lb: float) -> float:
         """Distance lower bound of pair ``k`` for a row whose obstacles are ``group``'s set ``g``."""
         if k < n_ro:
@@ -547,65 +465,3 @@ def interpolate(q0: np.ndarray, q1: np.ndarray, resolution: float) -> np.ndarray
     s = np.linspace(0.0, 1.0, k + 1)[:, None]
     return q0 + s * (q1 - q0)
 
-
-class _ObstacleGroup:
-    """Obstacle sets of several worlds padded to one count, for batched lower bounds."""
-
-    def __init__(self, sets: list[list]) -> None:
-        self.geoms = sets
-        self.n_obstacles = max((len(g) for g in sets), default=0)
-        shape = (len(sets), self.n_obstacles)
-        self.center = np.full((*shape, 3), 1e9)  # padding: far away, never near the robot
-        self.R = np.tile(np.eye(3), (*shape, 1, 1))
-        self.half = np.zeros((*shape, 3))
-        for w, geoms in enumerate(sets):
-            for o, g in enumerate(geoms):
-                self.center[w, o], self.R[w, o], self.half[w, o] = g.center, g.R, g.half
-
-    def rate(self, prim_rate: np.ndarray) -> np.ndarray:
-        """Motion rates ``(P * O, dof)`` of the robot-obstacle pairs (primitive-major)."""
-        return np.repeat(prim_rate, self.n_obstacles, axis=0)
-
-    def lower_bounds(self, centers: np.ndarray, rows: np.ndarray, radius: np.ndarray) -> np.ndarray:
-        """``(K, P, O)`` lower bounds for primitive centres ``(K, P, 3)`` of rows in sets ``rows``."""
-        d = centers[:, :, None, :] - self.center[rows][:, None]  # (K, P, O, 3)
-        local = np.einsum("kpoi,koij->kpoj", d, self.R[rows])
-        excess = np.maximum(np.abs(local) - self.half[rows][:, None], 0.0)
-        return np.sqrt(np.einsum("...k,...k->...", excess, excess)) - radius[:, None]
-
-
-class WorldGroup:
-    """Several collision worlds of one robot (e.g. vision workspaces) checked in one batch.
-
-    Args:
-        worlds: worlds made from one another with :meth:`CollisionWorld.with_obstacles` (same
-            robot, self-collision pairs and tolerance).
-    """
-
-    def __init__(self, worlds: Sequence[CollisionWorld]) -> None:
-        worlds = list(worlds)
-        if not worlds:
-            raise InvalidObstacleError("WorldGroup needs at least one world")
-        base = worlds[0]
-        for w in worlds[1:]:
-            if w.robot is not base.robot or w._self_pairs != base._self_pairs or w.tolerance != base.tolerance:
-                raise InvalidObstacleError("WorldGroup worlds must share one robot, self pairs and tolerance "
-                                           "(build them with CollisionWorld.with_obstacles)")
-        self.worlds = worlds
-        self._group = _ObstacleGroup([w._obstacles for w in worlds])
-
-    def __len__(self) -> int:
-        return len(self.worlds)
-
-    def is_motion_valid_batch(self, world_index: np.ndarray, q0: np.ndarray, q1: np.ndarray) -> np.ndarray:
-        """Certified checks of segments ``q0 -> q1`` ``(N, dof)``, row ``i`` in world
-        ``world_index[i]``; same result as each world's :meth:`CollisionWorld.is_motion_valid_batch`."""
-        base = self.worlds[0]
-        q0 = base.robot.check_configuration(q0, "q0", batch=True)
-        q1 = base.robot.check_configuration(q1, "q1", batch=True)
-        world_index = np.asarray(world_index, int).reshape(-1)
-        if q0.shape != q1.shape or len(world_index) != len(q0):
-            raise InvalidConfigurationError("q0, q1 and world_index must describe the same number of segments")
-        if np.any(world_index < 0) or np.any(world_index >= len(self.worlds)):
-            raise InvalidConfigurationError(f"world_index must be in [0, {len(self.worlds)})")
-        return base._motions_valid(q0, q1, self._group, world_index)

@@ -152,14 +152,16 @@ class CollisionWorld:
             link = prim.link
             while link in child_of:
                 parent, _child, active, t = origins[child_of[link]]
+                joint = robot._joints[child_of[link]]
                 if active >= 0:
-                    kind = robot._joints[child_of[link]].kind
-                    if kind == "revolute":
+                    if joint.kind == "revolute":
                         rate[pi, active] = arm
-                    else:  # prismatic: every point moves by the joint travel
+                    else:  # prismatic: every point moves at unit speed; the arm grows by the travel
                         rate[pi, active] = 1.0
                         arm += travel[active]
                     moves[pi, active] = True
+                elif joint.kind == "prismatic":  # a held prismatic joint still offsets the child
+                    arm += abs(joint.value)
                 arm += float(np.linalg.norm(t))
                 link = parent
         self._rate = rate
@@ -267,8 +269,9 @@ class CollisionWorld:
         d = fcl.distance(p.dist_obj, o.dist_obj, self._dreq, fcl.DistanceResult())
         if d <= 0.0:
             return 0.0
-        # surfaces apart; one inside the other is possible only if the bounding spheres overlap
-        if lb <= 0.0 and self._collide_geom(pi, R, t, o):
+        # Surfaces apart: the shapes are disjoint unless one holds the other, which needs the
+        # bounding spheres to overlap. Test against the enclosing polytope the distance used.
+        if lb <= 0.0 and (o.contains(t) or p.contains(o.probe, R, t)):
             return 0.0
         return float(d)
 
@@ -284,7 +287,7 @@ class CollisionWorld:
         d = fcl.distance(pa.dist_obj, pb.dist_obj, self._dreq, fcl.DistanceResult())
         if d <= 0.0:
             return 0.0
-        if lb <= 0.0 and self._collide_ss(a, Ra, ta, b, Rb, tb):
+        if lb <= 0.0 and (pa.contains(tb, Ra, ta) or pb.contains(ta, Rb, tb)):
             return 0.0
         return float(d)
 
@@ -400,6 +403,8 @@ class CollisionWorld:
         """Distance lower bound of pair ``k`` for a row whose obstacles are ``group``'s set ``g``."""
         if k < n_ro:
             pi, oi = divmod(k, group.n_obstacles)
+            if oi >= len(group.geoms[g]):  # padding of a world with fewer obstacles
+                return np.inf
             return self._distance_geom(pi, rots[pi], centers[pi], group.geoms[g][oi], lb)
         a, b = self._self_pairs[k - n_ro]
         return self._distance_ss(a, rots[a], centers[a], b, rots[b], centers[b], lb)

@@ -2,7 +2,8 @@
 
 A segment ``q0 -> q1`` is accepted only if every configuration on it keeps the world's
 ``tolerance`` of clearance. For each pair (robot primitive vs obstacle, or two non-adjacent
-links) a probe at parameter ``s`` with distance lower bound ``d`` frees ``[s - d/M, s + d/M]``,
+links) a probe at parameter ``s`` with distance lower bound ``d`` frees
+``[s - (d - tol)/M, s + (d - tol)/M]`` (probes closer than ``2 tol`` reject the segment),
 where ``M`` bounds how far any point of the pair can move per unit of ``s`` (joint travel times
 the largest distance from each joint axis to the primitive). Probes are placed level by level
 until ``[0, 1]`` is covered; every level is one batched numpy computation, and cheap lower
@@ -31,8 +32,8 @@ def certify_segments(world, q0: np.ndarray, q1: np.ndarray, group: "ObstacleGrou
     """Certify segments by covering ``s in [0, 1]`` with provably free intervals.
 
     Each probe at parameter ``s`` with pair clearances ``d_k`` frees ``[s - r, s + r]``,
-    ``r = min_k d_k / rate_k``; uncovered remainders get a probe at their midpoint, level by
-    level, every level's probes batched through numpy. A probe with ``d_k < tolerance``
+    ``r = min_k (d_k - tolerance) / rate_k``; uncovered remainders get a probe at their midpoint, level by
+    level, every level's probes batched through numpy. A probe with ``d_k < 2 tolerance``
     rejects its segment. ``group``/``row_group`` give each row its own obstacle set (one
     batched check across several workspaces, see :class:`WorldGroup`).
     """
@@ -79,7 +80,7 @@ def certify_segments(world, q0: np.ndarray, q1: np.ndarray, group: "ObstacleGrou
                              world._self_lower_bounds(rots, centers)], axis=1)
         r_seg, m_seg = rate[seg], moving[seg]
         with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-            ratio_lb = np.where(m_seg, np.maximum(lb, 0.0) / r_seg, np.inf)
+            ratio_lb = np.where(m_seg, np.maximum(lb - tol, 0.0) / r_seg, np.inf)
         order = np.argsort(ratio_lb, axis=1)
         radius = np.full(len(seg), np.inf)
         for p in range(len(seg)):
@@ -101,10 +102,10 @@ def certify_segments(world, q0: np.ndarray, q1: np.ndarray, group: "ObstacleGrou
                 if ratio_lb[p, k] >= best:
                     break
                 d = world._group_distance(group, g_seg[p], n_ro, k, rots[p], centers[p], lb[p, k])
-                if d < tol:
+                if d < 2.0 * tol:  # too close to certify tol everywhere with progress
                     valid[i] = False
                     break
-                best = min(best, d / r_seg[p, k])
+                best = min(best, (d - tol) / r_seg[p, k])
             radius[p] = best
         # Remainders not covered by [mid - r, mid + r].
         left_hi, right_lo = mid - radius, mid + radius

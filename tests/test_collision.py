@@ -217,3 +217,65 @@ def test_world_group_matches_each_world(widowx):
     assert 0 < got.sum() < len(got)
     with pytest.raises(InvalidObstacleError, match="share one robot"):
         WorldGroup([base, CollisionWorld(widowx, self_collision=False)])
+
+
+def _urdf(tmp_path, body: str):
+    path = tmp_path / "r.urdf"
+    path.write_text(f"<robot name='r'>{body}</robot>")
+    from hybridmp.robot import RobotModel
+
+    return path, RobotModel
+
+
+_LIMIT = "<limit lower='-3' upper='3' effort='1' velocity='1'/>"
+
+
+def test_held_prismatic_joint_counts_in_the_motion_bound(tmp_path):
+    # base -j1 (revolute about y)- a -slide (prismatic along z, held at 0.5)- b [small box]
+    path, RobotModel = _urdf(tmp_path, f"""
+        <link name='base'/><link name='a'/>
+        <link name='b'><collision><geometry><box size='0.01 0.01 0.01'/></geometry></collision></link>
+        <joint name='j1' type='revolute'><parent link='base'/><child link='a'/><axis xyz='0 1 0'/>{_LIMIT}</joint>
+        <joint name='slide' type='prismatic'><parent link='a'/><child link='b'/><axis xyz='0 0 1'/>{_LIMIT}</joint>""")
+    robot = RobotModel(path, fixed_joints={"slide": 0.5})
+    box = Box(center=(0.5 * np.sin(0.2), 0.0, 0.5 * np.cos(0.2)), size=(0.05, 0.05, 0.05))
+    world = CollisionWorld(robot, [box])
+    assert not world.is_valid(np.array([0.2]))
+    assert not world.is_motion_valid(np.array([0.0]), np.array([1.0]))
+
+
+def test_obstacle_inside_the_cylinder_enclosure_is_not_missed(tmp_path):
+    # a 20 um cube just outside a cylinder but inside its enclosing 24-gon prism
+    path, RobotModel = _urdf(tmp_path, f"""
+        <link name='base'/>
+        <link name='a'><collision><origin xyz='0 0 0.3'/><geometry><cylinder radius='0.02' length='0.1'/></geometry></collision></link>
+        <joint name='j1' type='revolute'><parent link='base'/><child link='a'/><axis xyz='0 1 0'/>{_LIMIT}</joint>""")
+    robot = RobotModel(path)
+    a = np.radians(7.5)
+    world = CollisionWorld(robot, [Box(center=(0.02002 * np.cos(a), 0.02002 * np.sin(a), 0.3), size=(2e-5,) * 3)])
+    assert not world.is_valid(np.array([3.5e-4]))
+    assert not world.is_motion_valid(np.array([-3.5e-4]), np.array([3.5e-4]))
+    assert world.clearance(np.array([0.0])) <= 2e-5
+
+
+def test_accepted_segments_keep_the_tolerance(widowx):
+    world = CollisionWorld(widowx, fixed_workspace("hard").obstacles, tolerance=0.02)
+    rng = np.random.default_rng(8)
+    q0 = widowx.random_configurations(3000, rng)
+    q0 = q0[world.is_valid_batch(q0)][:400]
+    d = rng.normal(size=q0.shape)
+    q1 = np.clip(q0 + 0.3 * d / np.linalg.norm(d, axis=1, keepdims=True), widowx.lower, widowx.upper)
+    ok = world.is_motion_valid_batch(q0, q1)
+    assert 20 < ok.sum() < len(ok)
+    worst = min(world.clearance(x) for a, b in zip(q0[ok][:40], q1[ok][:40]) for x in interpolate(a, b, 0.02))
+    assert worst >= 0.02
+
+
+def test_world_group_with_an_empty_world_and_no_self_pairs(widowx):
+    from hybridmp.collision import WorldGroup
+
+    w0 = CollisionWorld(widowx, [], self_collision=False)
+    w1 = w0.with_obstacles([Box((0.3, 0.0, 0.1), (0.05, 0.05, 0.05))])
+    got = WorldGroup([w0, w1]).is_motion_valid_batch([0, 1], np.zeros((2, 4)), np.full((2, 4), 0.1))
+    np.testing.assert_array_equal(got, [w0.is_motion_valid(np.zeros(4), np.full(4, 0.1)),
+                                        w1.is_motion_valid(np.zeros(4), np.full(4, 0.1))])

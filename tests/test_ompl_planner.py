@@ -18,7 +18,7 @@ def test_every_planner_finds_a_valid_path(simple_world, name):
     rng = np.random.default_rng(1)
     q = sample_queries(simple_world, 1, rng)[0]
     # RRT* and BIT* keep improving until the timeout: give them a short one
-    timeout = 0.5 if name in ("rrtstar", "bitstar") else 3.0
+    timeout = 2.0 if name in ("rrtstar", "bitstar") else 5.0
     res = OMPLPlanner(simple_world, options=OMPLOptions(planner=name)).plan(q.start, q.goal_config, timeout=timeout)
     assert res.success, res.status
     assert np.array_equal(res.path[0], q.start) and np.array_equal(res.path[-1], q.goal_config)

@@ -293,7 +293,25 @@ class _Episodes:
         return a
 
 
-class MotionPlanningEnv(gymnasium.Env):
+class _EpisodesView:
+    """Accessors shared by the single and the vector env (both hold ``self._ep``)."""
+
+    _ep: "_Episodes"
+
+    @property
+    def robot(self) -> RobotModel:
+        return self._ep.robot
+
+    @property
+    def config(self) -> EnvConfig:
+        return self._ep.config
+
+    @property
+    def workspaces(self) -> list[Workspace]:
+        return self._ep.workspaces
+
+
+class MotionPlanningEnv(_EpisodesView, gymnasium.Env):
     """The paper's planning MDP for one episode at a time.
 
     Args:
@@ -341,18 +359,6 @@ class MotionPlanningEnv(gymnasium.Env):
         self._finished = True
 
     # ------------------------------------------------------------------ accessors
-    @property
-    def robot(self) -> RobotModel:
-        return self._ep.robot
-
-    @property
-    def config(self) -> EnvConfig:
-        return self._ep.config
-
-    @property
-    def workspaces(self) -> list[Workspace]:
-        return self._ep.workspaces
-
     @property
     def batch(self) -> BatchEnv:
         """The underlying batch of one."""
@@ -405,7 +411,7 @@ class MotionPlanningEnv(gymnasium.Env):
         return self._ep.observation(0), float(rew[0]), bool(term[0]), bool(trunc[0]), info
 
 
-class MotionPlanningVectorEnv(VectorEnv):
+class MotionPlanningVectorEnv(_EpisodesView, VectorEnv):
     """``num_envs`` episodes of the planning MDP in one :class:`~training.env.BatchEnv`.
 
     One :meth:`step` is one batched MDP step (one certified motion check call per workspace in
@@ -458,18 +464,6 @@ class MotionPlanningVectorEnv(VectorEnv):
             self._np_random, self._np_random_seed = seeding.np_random(seed)
             self.action_space.seed(seed)
         self._autoreset = np.zeros(self.num_envs, bool)
-
-    @property
-    def robot(self) -> RobotModel:
-        return self._ep.robot
-
-    @property
-    def config(self) -> EnvConfig:
-        return self._ep.config
-
-    @property
-    def workspaces(self) -> list[Workspace]:
-        return self._ep.workspaces
 
     @property
     def batch(self) -> BatchEnv:

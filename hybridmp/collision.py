@@ -213,13 +213,18 @@ class CollisionWorld:
         excess = np.maximum(np.abs(local) - self._obs_half, 0.0)
         return np.sqrt(np.einsum("...k,...k->...", excess, excess)) - self._prim_radius[:, None]
 
+    def _self_sphere_bounds(self, centers: np.ndarray) -> np.ndarray:
+        """Cheapest lower bounds ``(N, S)`` for self pairs: centre distance minus both radii."""
+        diff = centers[..., self._sp_a, :] - centers[..., self._sp_b, :]
+        return np.sqrt(np.einsum("...k,...k->...", diff, diff)) - self._sp_radius
+
     def _self_lower_bounds(self, rots: np.ndarray, centers: np.ndarray) -> np.ndarray:
         """Lower bounds ``(N, S)`` on the distance between the primitives of each self pair:
         the larger of (each centre's distance to the other's bounding box) minus its radius."""
         a, b = self._sp_a, self._sp_b
         diff = centers[..., b, :] - centers[..., a, :]  # (N, S, 3)
-        in_a = np.einsum("...k,...kj->...j", diff, rots[..., a, :, :])
-        in_b = np.einsum("...k,...kj->...j", -diff, rots[..., b, :, :])
+        in_a = np.matmul(diff[..., None, :], rots[..., a, :, :])[..., 0, :]
+        in_b = np.matmul(-diff[..., None, :], rots[..., b, :, :])[..., 0, :]
         ea = np.maximum(np.abs(in_a) - self._prim_half[a], 0.0)
         eb = np.maximum(np.abs(in_b) - self._prim_half[b], 0.0)
         lb_a = np.sqrt(np.einsum("...k,...k->...", ea, ea)) - self._prim_radius[b]
@@ -324,7 +329,8 @@ class CollisionWorld:
         rots, centers = self.primitive_poses(q)
         free = np.ones(n, bool)
         cand_o = zip(*np.nonzero(self._obstacle_lower_bounds(centers) <= 0.0)) if self._obstacles else ()
-        cand_s = zip(*np.nonzero(self._self_lower_bounds(rots, centers) <= 0.0)) if self._self_pairs else ()
+        # FCL's collide is cheap: the sphere bound is enough to pick the self pairs to test
+        cand_s = zip(*np.nonzero(self._self_sphere_bounds(centers) <= 0.0)) if self._self_pairs else ()
         for ci, pi, oi in cand_o:
             if free[ci] and self._collide_ro(pi, rots[ci, pi], centers[ci, pi], oi):
                 free[ci] = False

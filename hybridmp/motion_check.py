@@ -53,13 +53,13 @@ def certify_segments(world, q0: np.ndarray, q1: np.ndarray, group: "ObstacleGrou
     tol = world.tolerance
     # First level: the midpoints of a few equal pieces, more for longer motions.
     pieces = np.clip(np.ceil(rate.max(axis=1, initial=0.0) / 0.05), 1, 32).astype(int)
-    seg, lo, hi = [], [], []
-    for i in np.flatnonzero(valid):
-        edges = np.linspace(0.0, 1.0, pieces[i] + 1)
-        seg.extend([i] * pieces[i])
-        lo.extend(edges[:-1])
-        hi.extend(edges[1:])
-    seg, lo, hi = np.array(seg, int), np.array(lo), np.array(hi)
+    rows = np.flatnonzero(valid)
+    count = pieces[rows]
+    seg = np.repeat(rows, count)
+    per = np.repeat(count, count)
+    offset = np.arange(len(seg)) - np.repeat(np.cumsum(count) - count, count)
+    lo, hi = offset / per, (offset + 1) / per
+    hi[offset + 1 == per] = 1.0  # exact ends
     static_checked = np.zeros(n, bool)
     probes = 0
     while len(seg):
@@ -79,8 +79,8 @@ def certify_segments(world, q0: np.ndarray, q1: np.ndarray, group: "ObstacleGrou
         lb = np.concatenate([group.lower_bounds(centers, g_seg, world._prim_radius).reshape(len(seg), -1),
                              world._self_lower_bounds(rots, centers)], axis=1)
         r_seg, m_seg = rate[seg], moving[seg]
-        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-            ratio_lb = np.where(m_seg, np.maximum(lb - tol, 0.0) / r_seg, np.inf)
+        ratio_lb = np.maximum(lb - tol, 0.0) / np.where(m_seg, r_seg, 1.0)
+        ratio_lb[~m_seg] = np.inf
         order = np.argsort(ratio_lb, axis=1)
         radius = np.full(len(seg), np.inf)
         for p in range(len(seg)):

@@ -165,21 +165,14 @@ class CollisionWorld:
                 arm += float(np.linalg.norm(t))
                 link = parent
         self._rate = rate
-        # Robot-obstacle pairs, flattened as (primitive, obstacle).
-        n_obs = len(self._obstacles)
-        self._ro_prim = np.repeat(np.arange(P), n_obs)
-        self._ro_obs = np.tile(np.arange(n_obs), P)
-        self._obs_R = np.array([o.R for o in self._obstacles]).reshape(n_obs, 3, 3)
-        self._obs_center = np.array([o.center for o in self._obstacles]).reshape(n_obs, 3)
-        self._obs_half = np.array([o.half for o in self._obstacles]).reshape(n_obs, 3)
+        # Robot-obstacle pairs are flattened primitive-major: pair k = (k // O, k % O).
+        self._group = ObstacleGroup([self._obstacles])
         # Self pairs and their relative-motion rate: joints shared by both links move them rigidly.
         sp = np.array(self._self_pairs, int).reshape(-1, 2)
         self._sp_a, self._sp_b = sp[:, 0], sp[:, 1]
         ma, mb = moves[self._sp_a], moves[self._sp_b]
         self._sp_rate = rate[self._sp_a] * (ma & ~mb) + rate[self._sp_b] * (mb & ~ma)
         self._sp_radius = self._prim_radius[self._sp_a] + self._prim_radius[self._sp_b]
-        self._ro_rate = rate[self._ro_prim]
-        self._group = ObstacleGroup([self._obstacles])
 
     # ------------------------------------------------------------------ geometry helpers
     @property
@@ -208,10 +201,7 @@ class CollisionWorld:
 
     def _obstacle_lower_bounds(self, centers: np.ndarray) -> np.ndarray:
         """Lower bounds ``(N, P, O)`` on the distance between each primitive and each obstacle."""
-        d = centers[..., :, None, :] - self._obs_center  # (N, P, O, 3)
-        local = np.einsum("...oi,oij->...oj", d, self._obs_R)
-        excess = np.maximum(np.abs(local) - self._obs_half, 0.0)
-        return np.sqrt(np.einsum("...k,...k->...", excess, excess)) - self._prim_radius[:, None]
+        return self._group.lower_bounds(centers, self._prim_radius)
 
     def _self_sphere_bounds(self, centers: np.ndarray) -> np.ndarray:
         """Cheapest lower bounds ``(N, S)`` for self pairs: centre distance minus both radii."""
@@ -231,11 +221,8 @@ class CollisionWorld:
         lb_b = np.sqrt(np.einsum("...k,...k->...", eb, eb)) - self._prim_radius[a]
         return np.maximum(lb_a, lb_b)
 
-    def _collide_ro(self, pi: int, R: np.ndarray, t: np.ndarray, oi: int) -> bool:
-        """Exact collision test of robot primitive ``pi`` at ``(R, t)`` against obstacle ``oi``."""
-        return self._collide_geom(pi, R, t, self._obstacles[oi])
-
     def _collide_geom(self, pi: int, R: np.ndarray, t: np.ndarray, o) -> bool:
+        """Exact collision test of robot primitive ``pi`` at ``(R, t)`` against obstacle ``o``."""
         self.counter.narrowphase += 1
         p = self._primitives[pi]
         p.obj.setRotation(R)
@@ -261,12 +248,9 @@ class CollisionWorld:
             return pa.contains(tb, Ra, ta) or pb.contains(ta, Rb, tb)
         return False
 
-    def _distance_ro(self, pi: int, R: np.ndarray, t: np.ndarray, oi: int, lb: float) -> float:
-        """Lower bound (exact for boxes) on the distance of primitive ``pi`` to obstacle ``oi``;
-        0.0 when they touch. ``lb`` is the cheap bound (containment is impossible when > 0)."""
-        return self._distance_geom(pi, R, t, self._obstacles[oi], lb)
-
     def _distance_geom(self, pi: int, R: np.ndarray, t: np.ndarray, o, lb: float) -> float:
+        """Lower bound (exact for boxes) on the distance of primitive ``pi`` to obstacle ``o``;
+        0.0 when they touch. ``lb`` is the cheap bound (containment is impossible when > 0)."""
         self.counter.narrowphase += 1
         p = self._primitives[pi]
         p.dist_obj.setRotation(R)
@@ -332,7 +316,7 @@ class CollisionWorld:
         # FCL's collide is cheap: the sphere bound is enough to pick the self pairs to test
         cand_s = zip(*np.nonzero(self._self_sphere_bounds(centers) <= 0.0)) if self._self_pairs else ()
         for ci, pi, oi in cand_o:
-            if free[ci] and self._collide_ro(pi, rots[ci, pi], centers[ci, pi], oi):
+            if free[ci] and self._collide_geom(pi, rots[ci, pi], centers[ci, pi], self._obstacles[oi]):
                 free[ci] = False
         for ci, si in cand_s:
             if not free[ci]:
@@ -360,10 +344,11 @@ class CollisionWorld:
         for lb, which, k in items:
             if lb >= best:
                 break
+            n_ro = len(lb_o)
             if which == 0:
-                d = d_o[k] = self._pair_distance(k, rots, centers, lb)
+                d = d_o[k] = self._group_distance(self._group, 0, n_ro, k, rots, centers, lb)
             else:
-                d = d_s[k] = self._pair_distance(len(self._ro_prim) + k, rots, centers, lb)
+                d = d_s[k] = self._group_distance(self._group, 0, n_ro, n_ro + k, rots, centers, lb)
             best = min(best, d)
         return d_o, d_s
 
@@ -412,15 +397,6 @@ class CollisionWorld:
             if oi >= len(group.geoms[g]):  # padding of a world with fewer obstacles
                 return np.inf
             return self._distance_geom(pi, rots[pi], centers[pi], group.geoms[g][oi], lb)
-        a, b = self._self_pairs[k - n_ro]
-        return self._distance_ss(a, rots[a], centers[a], b, rots[b], centers[b], lb)
-
-    def _pair_distance(self, k: int, rots: np.ndarray, centers: np.ndarray, lb: float) -> float:
-        """Distance lower bound of pair ``k`` (robot-obstacle pairs first, then self pairs)."""
-        n_ro = len(self._ro_prim)
-        if k < n_ro:
-            pi = self._ro_prim[k]
-            return self._distance_ro(pi, rots[pi], centers[pi], self._ro_obs[k], lb)
         a, b = self._self_pairs[k - n_ro]
         return self._distance_ss(a, rots[a], centers[a], b, rots[b], centers[b], lb)
 

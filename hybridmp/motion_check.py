@@ -76,7 +76,7 @@ def certify_segments(world, q0: np.ndarray, q1: np.ndarray, group: "ObstacleGrou
         world.counter.motion_iterations += len(seg)
         rots, centers = world.primitive_poses(q0[seg] + mid[:, None] * dq[seg])
         g_seg = row_group[seg]
-        lb = np.concatenate([group.lower_bounds(centers, g_seg, world._prim_radius).reshape(len(seg), -1),
+        lb = np.concatenate([group.lower_bounds(centers, world._prim_radius, g_seg).reshape(len(seg), -1),
                              world._self_lower_bounds(rots, centers)], axis=1)
         r_seg, m_seg = rate[seg], moving[seg]
         ratio_lb = np.maximum(lb - tol, 0.0) / np.where(m_seg, r_seg, 1.0)
@@ -133,11 +133,20 @@ class ObstacleGroup:
         """Motion rates ``(P * O, dof)`` of the robot-obstacle pairs (primitive-major)."""
         return np.repeat(prim_rate, self.n_obstacles, axis=0)
 
-    def lower_bounds(self, centers: np.ndarray, rows: np.ndarray, radius: np.ndarray) -> np.ndarray:
-        """``(K, P, O)`` lower bounds for primitive centres ``(K, P, 3)`` of rows in sets ``rows``."""
-        d = centers[:, :, None, :] - self.center[rows][:, None]  # (K, P, O, 3)
-        local = np.einsum("kpoi,koij->kpoj", d, self.R[rows])
-        excess = np.maximum(np.abs(local) - self.half[rows][:, None], 0.0)
+    def lower_bounds(self, centers: np.ndarray, radius: np.ndarray, rows: np.ndarray | None = None) -> np.ndarray:
+        """Lower bounds ``(..., P, O)`` on primitive-obstacle distances: each primitive centre's
+        distance to the obstacle's box minus the primitive's bounding ``radius`` ``(P,)``.
+
+        ``centers`` is ``(..., P, 3)``; without ``rows`` every configuration uses set 0, with
+        ``rows`` ``(K,)`` configuration ``k`` of ``centers (K, P, 3)`` uses set ``rows[k]``.
+        """
+        if rows is None:
+            c, R, h = self.center[0], self.R[0], self.half[0]
+        else:
+            c, R, h = self.center[rows][:, None], self.R[rows][:, None], self.half[rows][:, None]
+        d = centers[..., :, None, :] - c  # (..., P, O, 3)
+        local = np.matmul(d[..., None, :], R)[..., 0, :]
+        excess = np.maximum(np.abs(local) - h, 0.0)
         return np.sqrt(np.einsum("...k,...k->...", excess, excess)) - radius[:, None]
 
 

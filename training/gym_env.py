@@ -310,6 +310,22 @@ class _EpisodesView:
     def workspaces(self) -> list[Workspace]:
         return self._ep.workspaces
 
+    @property
+    def batch(self) -> BatchEnv:
+        """The underlying :class:`BatchEnv` (one row per episode: 1 or ``num_envs``)."""
+        return self._ep.batch
+
+    def precompute_images(self) -> None:
+        """Draw every workspace's occupancy image now (otherwise at each workspace's first use)."""
+        self._ep.precompute_images()
+
+    def prefill_queries(self, per_workspace: int = QUERY_CHUNK) -> None:
+        """Draw ``per_workspace`` queries ahead for every workspace (from ``self.np_random``),
+        so that the next resets take them instead of sampling. Resets otherwise sample
+        :data:`QUERY_CHUNK` at a time, at a workspace's first use and whenever its queries run
+        out; a seeded reset discards what was drawn ahead."""
+        self._ep.prefill_queries(int(per_workspace), self.np_random)
+
 
 class MotionPlanningEnv(_EpisodesView, gymnasium.Env):
     """The paper's planning MDP for one episode at a time.
@@ -360,11 +376,6 @@ class MotionPlanningEnv(_EpisodesView, gymnasium.Env):
 
     # ------------------------------------------------------------------ accessors
     @property
-    def batch(self) -> BatchEnv:
-        """The underlying batch of one."""
-        return self._ep.batch
-
-    @property
     def joints(self) -> np.ndarray:
         """Current joints ``(dof,)`` (float64)."""
         return self._ep.batch.q[0].copy()
@@ -373,17 +384,6 @@ class MotionPlanningEnv(_EpisodesView, gymnasium.Env):
     def goal(self) -> np.ndarray:
         """Current goal point ``(task_dim,)`` (float64)."""
         return self._ep.batch.goals[0].copy()
-
-    def precompute_images(self) -> None:
-        """Draw every workspace's occupancy image now (otherwise at each workspace's first use)."""
-        self._ep.precompute_images()
-
-    def prefill_queries(self, per_workspace: int = QUERY_CHUNK) -> None:
-        """Draw ``per_workspace`` queries ahead for every workspace (from ``self.np_random``),
-        so that the next resets take them instead of sampling. Resets otherwise sample
-        :data:`QUERY_CHUNK` at a time, at a workspace's first use and whenever its queries run
-        out; a seeded reset discards what was drawn ahead."""
-        self._ep.prefill_queries(int(per_workspace), self.np_random)
 
     # ------------------------------------------------------------------ gymnasium API
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
@@ -464,22 +464,6 @@ class MotionPlanningVectorEnv(_EpisodesView, VectorEnv):
             self._np_random, self._np_random_seed = seeding.np_random(seed)
             self.action_space.seed(seed)
         self._autoreset = np.zeros(self.num_envs, bool)
-
-    @property
-    def batch(self) -> BatchEnv:
-        """The underlying batch of ``num_envs`` episodes."""
-        return self._ep.batch
-
-    def precompute_images(self) -> None:
-        """Draw every workspace's occupancy image now (otherwise at each workspace's first use)."""
-        self._ep.precompute_images()
-
-    def prefill_queries(self, per_workspace: int = QUERY_CHUNK) -> None:
-        """Draw ``per_workspace`` queries ahead for every workspace (from ``self.np_random``),
-        so that the next resets take them instead of sampling. Resets otherwise sample
-        :data:`QUERY_CHUNK` at a time, at a workspace's first use and whenever its queries run
-        out; a seeded reset discards what was drawn ahead."""
-        self._ep.prefill_queries(int(per_workspace), self.np_random)
 
     def _common_info(self, info: dict) -> dict:
         b = self._ep.batch

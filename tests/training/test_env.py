@@ -154,11 +154,13 @@ def test_goal_step_against_a_limit_pays_the_penalty(hard_world):
     assert rew == pytest.approx(1.0 - 0.05 * 0.015, abs=1e-12)
 
 
-def _box_hit_at_end(world, rng, tries=4000):
-    """A 0.025-rad step and a 3 mm cube that is clear of the arm at the start and hit at the end."""
+def _corner_cube_cases(world, rng, *, cube=0.003, inset=0.001, at=(0.5, 0.5), prims=None, tries=6000):
+    """Candidate (world with a small cube, q0, direction, q1) for a random 0.025-rad step: the
+    cube sits ``inset`` inside a corner of a box primitive of the arm at a segment parameter
+    drawn from ``at``."""
     robot = world.robot
     geo = world.primitive_geometry()
-    boxes = [i for i, g in enumerate(geo) if g["kind"] == "box"]
+    boxes = prims or [i for i, g in enumerate(geo) if g["kind"] == "box"]
     signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], float)
     for _ in range(tries):
         q0 = rng.uniform(robot.lower + 0.05, robot.upper - 0.05)
@@ -166,11 +168,15 @@ def _box_hit_at_end(world, rng, tries=4000):
         q1 = q0 + normalize_actions(d[None], STEP)[0]
         pi = boxes[rng.integers(len(boxes))]
         corner = signs[rng.integers(8)] * 0.5 * geo[pi]["size"]
-        R, c = world.primitive_poses(q1)
+        R, c = world.primitive_poses(q0 + rng.uniform(*at) * (q1 - q0))
         inward = -(R[pi] @ np.sign(corner))
-        cube = Box(center=c[pi] + R[pi] @ corner + 0.001 * inward / np.linalg.norm(inward),
-                   size=(0.003, 0.003, 0.003))
-        w = world.with_obstacles([cube])
+        box = Box(center=c[pi] + R[pi] @ corner + inset * inward / np.linalg.norm(inward), size=(cube,) * 3)
+        yield world.with_obstacles([box]), q0, d, q1
+
+
+def _box_hit_at_end(world, rng, tries=4000):
+    """A 0.025-rad step and a 3 mm cube that is clear of the arm at the start and hit at the end."""
+    for w, q0, d, q1 in _corner_cube_cases(world, rng, at=(1.0, 1.0), tries=tries):
         if w.is_valid(q0) and not w.is_valid(q1):
             return w, q0, d, q1
     raise AssertionError("no end-hit case found")
@@ -192,22 +198,8 @@ def _thin_box_between_ends(world, rng, *, cube=0.003, inset=0.001, at=(0.5, 0.5)
                            coarse=None, tries=6000):
     """A 0.025-rad step (as the env takes it) and a small cube that a corner of the arm clips
     between the step's two ends: free at both ends, hit in between (dense 0.0005-rad sampling
-    collides). The cube sits ``inset`` inside a corner of a box primitive at a segment parameter
-    drawn from ``at``; with ``coarse`` sampling at that spacing must also miss it."""
-    robot = world.robot
-    geo = world.primitive_geometry()
-    boxes = prims or [i for i, g in enumerate(geo) if g["kind"] == "box"]
-    signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], float)
-    for _ in range(tries):
-        q0 = rng.uniform(robot.lower + 0.05, robot.upper - 0.05)
-        d = rng.normal(size=robot.dof)
-        q1 = q0 + normalize_actions(d[None], STEP)[0]
-        pi = boxes[rng.integers(len(boxes))]
-        corner = signs[rng.integers(8)] * 0.5 * geo[pi]["size"]
-        R, c = world.primitive_poses(q0 + rng.uniform(*at) * (q1 - q0))
-        inward = -(R[pi] @ np.sign(corner))
-        box = Box(center=c[pi] + R[pi] @ corner + inset * inward / np.linalg.norm(inward), size=(cube,) * 3)
-        w = world.with_obstacles([box])
+    collides). With ``coarse``, sampling at that spacing must also miss it."""
+    for w, q0, d, q1 in _corner_cube_cases(world, rng, cube=cube, inset=inset, at=at, prims=prims, tries=tries):
         if not (w.is_valid(q0) and w.is_valid(q1)):
             continue
         if coarse is not None and not w.is_motion_valid_sampled(q0, q1, resolution=coarse):

@@ -79,7 +79,8 @@ def certify_segments(world, q0: np.ndarray, q1: np.ndarray, group: "ObstacleGrou
         lb = np.concatenate([group.lower_bounds(centers, world._prim_radius, g_seg).reshape(len(seg), -1),
                              world._self_lower_bounds(rots, centers)], axis=1)
         r_seg, m_seg = rate[seg], moving[seg]
-        ratio_lb = np.maximum(lb - tol, 0.0) / np.where(m_seg, r_seg, 1.0)
+        with np.errstate(over="ignore"):  # a vanishing rate gives +inf: that pair never limits
+            ratio_lb = np.maximum(lb - tol, 0.0) / np.where(m_seg, r_seg, 1.0)
         ratio_lb[~m_seg] = np.inf
         order = np.argsort(ratio_lb, axis=1)
         radius = np.full(len(seg), np.inf)

@@ -16,8 +16,8 @@ the joint axis to the primitive). Each step is therefore provably free (the algo
 from __future__ import annotations
 
 import logging
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import fcl
 import numpy as np
@@ -50,10 +50,10 @@ class CheckCounter:
     narrowphase: int = 0
     """Pairs handed to FCL (collide or distance)."""
 
-    def snapshot(self) -> "CheckCounter":
+    def snapshot(self) -> CheckCounter:
         return CheckCounter(self.state_checks, self.motion_checks, self.motion_iterations, self.narrowphase)
 
-    def since(self, before: "CheckCounter") -> "CheckCounter":
+    def since(self, before: CheckCounter) -> CheckCounter:
         return CheckCounter(self.state_checks - before.state_checks,
                             self.motion_checks - before.motion_checks,
                             self.motion_iterations - before.motion_iterations,
@@ -184,6 +184,11 @@ class CollisionWorld:
     def n_self_pairs(self) -> int:
         """Number of primitive pairs tested for self-collision."""
         return len(self._self_pairs)
+
+    @property
+    def self_pairs(self) -> list[tuple[int, int]]:
+        """Primitive index pairs tested for self-collision (indices as in :meth:`primitive_geometry`)."""
+        return list(self._self_pairs)
 
     def primitive_poses(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """World rotations ``(N, P, 3, 3)`` and centres ``(N, P, 3)`` of the robot primitives
@@ -389,7 +394,7 @@ class CollisionWorld:
             lb = np.minimum(lb, self._self_lower_bounds(rots, centers).min(axis=1))
         return lb
 
-    def _group_distance(self, group: "ObstacleGroup", g: int, n_ro: int, k: int, rots: np.ndarray,
+    def _group_distance(self, group: ObstacleGroup, g: int, n_ro: int, k: int, rots: np.ndarray,
                         centers: np.ndarray, lb: float) -> float:
         """Distance lower bound of pair ``k`` for a row whose obstacles are ``group``'s set ``g``."""
         if k < n_ro:
@@ -433,7 +438,7 @@ class CollisionWorld:
                 return i
         return -1
 
-    def with_obstacles(self, obstacles: Sequence[Obstacle] | None) -> "CollisionWorld":
+    def with_obstacles(self, obstacles: Sequence[Obstacle] | None) -> CollisionWorld:
         """A new world with the same robot and settings but other obstacles."""
         world = CollisionWorld.__new__(CollisionWorld)
         world.__dict__.update(self.__dict__)

@@ -5,19 +5,22 @@
 ``r~`` is linear over the network's inputs and the class probabilities, trained with MSE.
 Both are smooth in the action, so the DDPG-MP actor update can differentiate through them.
 
-Inputs. The network sees the goal ``g``, the joints ``c_t``, the scaled action ``a_t`` (the
-0.025-rad step), the truncated next joints ``c_{t+1} = clip(c_t + a_t)``, the truncated length
-(the limit penalty's argument) and — with ``fk_features`` (default) — forward-kinematics
-features computed differentiably in torch: the XZ origins of every link at ``c_{t+1}``, the
-end-effector offset ``FK(c_{t+1}) - g`` and its norm. The goal class is a sharp threshold on
-that norm, which a 4x100 MLP struggles to learn from raw joints. For vision the context adds an
-embedding of the occupancy image from the paper's conv encoder, trained jointly here and then
-frozen (its per-workspace embeddings can be cached).
+Inputs (:class:`training.features.TransitionFeatures`): the goal ``g``, the joints ``c_t``, the
+scaled action ``a_t`` (the 0.025-rad step), the truncated next joints ``c_{t+1}``, the truncated
+length (the limit penalty's argument), forward-kinematics points of the arm at ``c_{t+1}`` and
+the end-effector offset to ``g`` (the goal class is a sharp threshold on its norm, which a 4x100
+MLP struggles to learn from raw joints), the workspace image's signed distance field read over
+the arm (per primitive, at ``c_{t+1}`` and mid-step) and the signed distances of the
+self-collision pairs. All are differentiable in the action. Simple and hard models hold their
+fixed workspace's field; vision models take each row's field and, with ``encoder="joint"``, an
+embedding of the image from the paper's conv encoder, trained jointly here (then frozen: its
+per-workspace embeddings can be cached).
 
-Data: random single-step transitions from random valid configurations with random directions
-(the authors used 1M); goals are random valid end-effector points, and a share
-(``near_goal_fraction``) is drawn close to the arm's next end-effector point so the goal class
-is not vanishingly rare. Labels come from the environment's true step (certified motion check).
+Data: random single-step transitions (the authors used 1M) from valid configurations, half of
+them close to contact (a collision within 0.05 rad in a random direction), with random
+directions; goals are random valid end-effector points, a share (``near_goal_fraction``) drawn
+close to the arm's next end-effector point so the goal class is not vanishingly rare. Labels
+come from the environment's true step (certified motion check).
 
     python -m training.reward_model --scenario {simple,hard,vision} [--transitions 1000000]
 """
@@ -36,11 +39,13 @@ import numpy as np
 import torch
 from torch import nn
 
-from hybridmp.collision import CollisionWorld
+from hybridmp.image_features import signed_distance_field
 from hybridmp.robot import RobotModel
-from hybridmp.scenarios import fixed_workspace, vision_split, vision_workspaces
+from hybridmp.scenarios import fixed_workspace
 
-from .env import CLASS_NAMES, COLLISION, FREE, GOAL, EnvConfig, step_transitions
+from .env import CLASS_NAMES, COLLISION, FREE, GOAL, EnvConfig
+from .features import TransitionFeatures
+from .transitions import collect_transitions, load_data, save_data, world_list
 
 log = logging.getLogger("training.reward_model")
 
@@ -65,10 +70,11 @@ class RewardModelConfig:
     near_goal_radius: float = 0.08
     """Radius (m) of that neighbourhood."""
     near_contact_fraction: float = 0.5
-    """Share of start configurations drawn close to contact (the world's cheap clearance lower
-    bound below ``near_contact``), where collisions happen; the rest are uniform."""
-    near_contact: float = 0.03
-    """Clearance (m) that counts as close to contact."""
+    """Share of start configurations drawn close to contact, where collisions happen: valid
+    configurations with a colliding configuration within ``near_contact`` rad in a random
+    direction. The rest are uniform over valid configurations."""
+    near_contact: float = 0.05
+    """Joint-space radius (rad, L2) of that contact probe."""
     hidden: int = 100
     """Width of the classifier's hidden layers."""
     layers: int = 4
@@ -78,8 +84,19 @@ class RewardModelConfig:
     embed_dim: int = 64
     """Vision only: width of the image embedding fed to the classifier (projected from the
     encoder's 512)."""
+    encoder: str = "joint"
+    """Vision only: ``joint`` trains the paper's conv encoder with the classifier; ``none`` drops it."""
+    image_features: bool = True
+    """Add the workspace image's signed distance field read at points covering the arm
+    (per-primitive minimum at the next and the mid-step joints; see hybridmp.image_features)."""
+    self_features: bool = True
+    """Add the signed distances of the self-collision primitive pairs (sections in the task plane)."""
+    outline_spacing: float = 0.01
+    """Spacing (m) of the points covering each primitive's section."""
     lr: float = 1e-3
-    """Adam learning rate."""
+    """Adam learning rate (initial)."""
+    lr_final: float = 0.03
+    """Final learning rate as a fraction of ``lr`` (cosine decay over the updates; 1 keeps it constant)."""
     weight_decay: float = 1e-4
     """L2 weight decay."""
     grad_clip: float = 5.0
@@ -100,101 +117,14 @@ class RewardModelConfig:
     def __post_init__(self) -> None:
         if self.scenario not in SCENARIOS:
             raise ValueError(f"unknown scenario {self.scenario!r}; choose from {SCENARIOS}")
+        if self.encoder not in ("joint", "none"):
+            raise ValueError(f"unknown encoder {self.encoder!r}; choose 'joint' or 'none'")
+        if not 0 < self.lr_final <= 1:
+            raise ValueError(f"lr_final must be in (0, 1], got {self.lr_final}")
 
     @property
     def effective_batch(self) -> int:
         return self.batch_size or (2000 if self.scenario == "vision" else 10_000)
-
-
-# ---------------------------------------------------------------------------- data
-def _world_list(robot: RobotModel, scenario: str, seed: int) -> tuple[list[CollisionWorld], np.ndarray | None, int]:
-    """Worlds, vision images (or None) and the number of training workspaces."""
-    base = CollisionWorld(robot)
-    if scenario == "vision":
-        ws = vision_workspaces(robot=robot, seed=seed)
-        train, _ = vision_split(ws)
-        images = np.stack([w.image() for w in ws]).astype(np.float32)
-        return [base.with_obstacles(w.obstacles) for w in ws], images, len(train)
-    return [base.with_obstacles(fixed_workspace(scenario).obstacles)], None, 1
-
-
-def collect_transitions(
-    worlds: list[CollisionWorld],
-    workspace_ids: np.ndarray,
-    n: int,
-    rng: np.random.Generator,
-    *,
-    env: EnvConfig,
-    near_goal_fraction: float,
-    near_goal_radius: float,
-    near_contact_fraction: float = 0.0,
-    near_contact: float = 0.03,
-) -> dict[str, np.ndarray]:
-    """``n`` random single-step transitions spread evenly over ``workspace_ids``.
-
-    Returns arrays ``joints (n, dof)``, ``actions (n, dof)`` (scaled 0.025 steps), ``goals
-    (n, task_dim)``, ``classes (n,)``, ``rewards (n,)``, ``workspace (n,)``.
-    """
-    robot = worlds[0].robot
-    per = np.full(len(workspace_ids), n // len(workspace_ids))
-    per[: n - per.sum()] += 1
-    out: dict[str, list] = {k: [] for k in ("joints", "actions", "goals", "classes", "rewards", "workspace")}
-    chunks = []
-    for w, k in zip(workspace_ids, per):  # at most 20k transitions per call bounds the memory
-        while k > 0:
-            chunks.append((w, min(k, 20_000)))
-            k -= 20_000
-    for w, k in chunks:
-        if k == 0:
-            continue
-        world = worlds[w]
-        starts = _valid_samples(world, 2 * k, rng)
-        q, goal_q = starts[:k], starts[k:]
-        n_near = int(round(near_contact_fraction * k))
-        if n_near:
-            q[:n_near] = _near_contact_samples(world, n_near, rng, near_contact)
-        d = rng.normal(size=q.shape)
-        a = env.step_size * d / np.linalg.norm(d, axis=1, keepdims=True)
-        goals = robot.task_position(goal_q)
-        near = rng.random(k) < near_goal_fraction
-        if near.any():
-            nxt = robot.task_position(np.clip(q[near] + a[near], robot.lower, robot.upper))
-            ang = rng.uniform(0, 2 * np.pi, near.sum())
-            rad = near_goal_radius * np.sqrt(rng.random(near.sum()))
-            goals[near] = nxt + rad[:, None] * np.stack([np.cos(ang), np.sin(ang)], axis=1)[:, : robot.task_dim]
-        _, cls, rew, _ = step_transitions(world, q, a, goals, env, normalize=False)
-        for key, val in (("joints", q), ("actions", a), ("goals", goals), ("classes", cls), ("rewards", rew),
-                         ("workspace", np.full(k, w))):
-            out[key].append(val)
-    return {k: np.concatenate(v) for k, v in out.items()}
-
-
-def _near_contact_samples(world: CollisionWorld, n: int, rng: np.random.Generator, near: float) -> np.ndarray:
-    """Valid configurations whose cheap clearance lower bound is below ``near`` (m)."""
-    got: list[np.ndarray] = []
-    count = 0
-    for _ in range(10_000):
-        q = _valid_samples(world, min(4 * (n - count) + 16, 20_000), rng)
-        q = q[world.clearance_lower_bound_batch(q) < near]
-        got.append(q)
-        count += len(q)
-        if count >= n:
-            return np.concatenate(got)[:n]
-    raise RuntimeError("could not find configurations close to contact")
-
-
-def _valid_samples(world: CollisionWorld, n: int, rng: np.random.Generator) -> np.ndarray:
-    robot = world.robot
-    got: list[np.ndarray] = []
-    count = 0
-    for _ in range(100_000):
-        q = robot.random_configurations(min(max(2 * (n - count), 64), 20_000), rng)
-        q = q[world.is_valid_batch(q)]
-        got.append(q)
-        count += len(q)
-        if count >= n:
-            return np.concatenate(got)[:n]
-    raise RuntimeError("workspace has almost no valid configurations")
 
 
 # ---------------------------------------------------------------------------- model
@@ -213,49 +143,25 @@ class ImageEncoder(nn.Module):
         return self.fc(self.conv(images[:, None]))
 
 
-def _primitive_points(robot: RobotModel) -> tuple[np.ndarray, np.ndarray]:
-    """Link index and link-frame position of three points per moving collision primitive: its
-    centre and the two ends of its longest axis (features that expose the arm's shape)."""
-    world = CollisionWorld(robot)
-    moving = {robot.link_names[i] for i in range(len(robot.link_names)) if robot.link_ancestor_joints(i)}
-    links, pts = [], []
-    for g in world.primitive_geometry():
-        if g["link"] not in moving:
-            continue
-        if g["kind"] == "box":
-            axis = int(np.argmax(g["size"]))
-            half = 0.5 * g["size"][axis]
-        elif g["kind"] == "cylinder":
-            axis, half = 2, 0.5 * g["length"]
-        else:
-            axis, half = 2, 0.0
-        e = g["R"][:, axis] * half
-        li = robot.link_index(g["link"])
-        for p in (g["t"], g["t"] + e, g["t"] - e):
-            links.append(li)
-            pts.append(p)
-    return np.array(links, int), np.array(pts, float)
-
-
 class TransitionModel(nn.Module):
     """``p~`` (class logits) and ``r~`` (reward) of a transition ``(goal, c_t, a_t[, image])``."""
 
     def __init__(self, robot: RobotModel, config: RewardModelConfig) -> None:
         super().__init__()
         self.robot = robot
-        self.fk_features = config.fk_features
         self.vision = config.scenario == "vision"
-        dof, k = robot.dof, robot.task_dim
-        n_in = k + 3 * dof + 1
-        self._points = _primitive_points(robot) if config.fk_features else None
-        if self.fk_features:
-            n_in += k * len(robot.link_names) + k * len(self._points[0]) + k + 1
-        self.register_buffer("lower", torch.tensor(robot.lower, dtype=torch.float32))
-        self.register_buffer("upper", torch.tensor(robot.upper, dtype=torch.float32))
+        self.featurizer = TransitionFeatures(robot, fk=config.fk_features, field=config.image_features,
+                                             self_distance=config.self_features, spacing=config.outline_spacing)
+        self.image_features = config.image_features
+        if self.image_features and not self.vision:  # the scenario's one fixed workspace: its field lives here
+            image = fixed_workspace(config.scenario).image()
+            self.register_buffer("fixed_field", torch.as_tensor(signed_distance_field(image))[None])
+        n_in = self.featurizer.n_out
         self.register_buffer("mean", torch.zeros(n_in))
         self.register_buffer("std", torch.ones(n_in))
         self.n_in = n_in
-        if self.vision:
+        self.use_encoder = self.vision and config.encoder != "none"
+        if self.use_encoder:
             self.encoder = ImageEncoder()
             self.project = nn.Sequential(nn.Linear(512, config.embed_dim), nn.ELU())
             n_net = n_in + config.embed_dim
@@ -270,43 +176,37 @@ class TransitionModel(nn.Module):
         self.classifier = nn.Sequential(*layers)
         self.reward_head = nn.Linear(n_net + 3, 1)
 
-    def features(self, goal: torch.Tensor, joints: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        """Raw (unnormalised) input features ``(N, n_in)``; differentiable in ``action``."""
-        raw = joints + action
-        nxt = torch.maximum(torch.minimum(raw, self.upper), self.lower)
-        trunc = torch.linalg.vector_norm(raw - nxt + 1e-12, dim=1, keepdim=True)
-        parts = [goal, joints, action, nxt, trunc]
-        if self.fk_features:
-            axes = list(self.robot.task_axes)
-            R, t = self.robot.link_frames_torch(nxt.double())
-            links, local = self._points
-            pts = t[:, links] + torch.einsum("nkij,kj->nki", R[:, links], torch.as_tensor(local, dtype=R.dtype))
-            ee = self.robot.task_position_torch(nxt.double()).float()
-            off = ee - goal
-            parts += [t[:, :, axes].float().flatten(1), pts[:, :, axes].float().flatten(1), off,
-                      torch.linalg.vector_norm(off + 1e-12, dim=1, keepdim=True)]
-        return torch.cat(parts, dim=1)
+    def features(self, goal: torch.Tensor, joints: torch.Tensor, action: torch.Tensor,
+                 fields: torch.Tensor | None = None, index: torch.Tensor | None = None) -> torch.Tensor:
+        """Raw (unnormalised) input features ``(N, n_in)`` (:class:`training.features.TransitionFeatures`);
+        differentiable in ``action``. With ``image_features`` also pass ``fields`` ``(K, 55, 111)``
+        (:func:`image_fields` of the workspaces' images) and ``index`` ``(N,)``: each row's field
+        (vision only: simple and hard models hold their fixed workspace's field)."""
+        if self.image_features and not self.vision:
+            fields, index = self.fixed_field, torch.zeros(len(goal), dtype=torch.long, device=goal.device)
+        return self.featurizer(goal, joints, action, fields, index)
 
     def embed(self, images: torch.Tensor) -> torch.Tensor:
         """Vision: ``(B, 55, 111)`` -> ``(B, embed_dim)`` image embeddings."""
         return self.project(self.encoder(images))
 
-    def forward(self, goal, joints, action, embedding=None) -> tuple[torch.Tensor, torch.Tensor]:
+    def forward(self, goal, joints, action, embedding=None, fields=None, index=None) -> tuple[torch.Tensor, torch.Tensor]:
         """Class logits ``(N, 3)`` (free, goal, collision) and predicted reward ``(N,)``."""
-        return self.forward_features((self.features(goal, joints, action) - self.mean) / self.std, embedding)
+        x = (self.features(goal, joints, action, fields, index) - self.mean) / self.std
+        return self.forward_features(x, embedding)
 
     def forward_features(self, x: torch.Tensor, embedding=None) -> tuple[torch.Tensor, torch.Tensor]:
         """Logits and reward from normalised features ``x`` ``(N, n_in)`` (see :meth:`features`)."""
-        if self.vision:
+        if self.use_encoder:
             x = torch.cat([x, embedding], dim=1)
         logits = self.classifier(x)
         probs = torch.softmax(logits, dim=1)
         reward = self.reward_head(torch.cat([x, probs], dim=1))[:, 0]
         return logits, reward
 
-    def p_free(self, goal, joints, action, embedding=None) -> torch.Tensor:
+    def p_free(self, goal, joints, action, embedding=None, fields=None, index=None) -> torch.Tensor:
         """``p~``: probability that the transition is free (the episode goes on)."""
-        logits, _ = self.forward(goal, joints, action, embedding)
+        logits, _ = self.forward(goal, joints, action, embedding, fields, index)
         return torch.softmax(logits, dim=1)[:, FREE]
 
 
@@ -340,18 +240,27 @@ def _vision_batch(data, by_class_ws, size, k_ws, train_ws, rng, balanced: bool):
 
 def _forward_batch(model, X, T, idx, images_t):
     emb = None
-    if model.vision:
+    if model.use_encoder:
         ws = T["workspace"][idx]
         uniq, inv = torch.unique(ws, return_inverse=True)
         emb = model.embed(images_t[uniq])[inv]
     return model.forward_features(X[idx], emb)
 
 
-def _normalised_features(model: "TransitionModel", T: dict, chunk: int = 50_000) -> torch.Tensor:
+def _raw_features(model: TransitionModel, T: dict, fields: torch.Tensor | None, chunk: int = 20_000) -> torch.Tensor:
     with torch.no_grad():
-        parts = [model.features(T["goals"][i:i + chunk], T["joints"][i:i + chunk], T["actions"][i:i + chunk])
-                 for i in range(0, len(T["classes"]), chunk)]
-        return (torch.cat(parts) - model.mean) / model.std
+        return torch.cat([model.features(T["goals"][i:i + chunk], T["joints"][i:i + chunk], T["actions"][i:i + chunk],
+                                         fields, T["workspace"][i:i + chunk])
+                          for i in range(0, len(T["classes"]), chunk)])
+
+
+def _normalised_features(model: TransitionModel, T: dict, fields: torch.Tensor | None) -> torch.Tensor:
+    return (_raw_features(model, T, fields) - model.mean) / model.std
+
+
+def image_fields(images: np.ndarray) -> torch.Tensor:
+    """Signed distance fields ``(K, H, W)`` (m) of occupancy images ``(K, H, W)``."""
+    return torch.as_tensor(np.stack([signed_distance_field(im) for im in images]))
 
 
 def evaluate(model: TransitionModel, data: dict[str, np.ndarray], images: np.ndarray | None = None,
@@ -360,22 +269,23 @@ def evaluate(model: TransitionModel, data: dict[str, np.ndarray], images: np.nda
     model.eval()
     T = _tensors(data)
     images_t = torch.as_tensor(images) if images is not None else None
+    fields = image_fields(images) if model.image_features else None
     preds, rewards = [], []
     with torch.no_grad():
-        X = _normalised_features(model, T)
+        X = _normalised_features(model, T, fields)
         emb_all = None
-        if model.vision:
+        if model.use_encoder:
             emb_all = torch.cat([model.embed(images_t[i: i + 256]) for i in range(0, len(images_t), 256)])
         for i in range(0, len(T["classes"]), chunk):
             sl = slice(i, i + chunk)
-            emb = emb_all[T["workspace"][sl]] if model.vision else None
+            emb = emb_all[T["workspace"][sl]] if model.use_encoder else None
             logits, rew = model.forward_features(X[sl], emb)
             preds.append(logits.argmax(1))
             rewards.append(rew)
     pred = torch.cat(preds).numpy()
     rew = torch.cat(rewards).numpy()
     true = data["classes"]
-    out: dict = {"n": int(len(true)), "accuracy": float((pred == true).mean()),
+    out: dict = {"n": len(true), "accuracy": float((pred == true).mean()),
                  "reward_mse": float(np.mean((rew - data["rewards"]) ** 2))}
     confusion = np.zeros((3, 3), int)
     np.add.at(confusion, (true, pred), 1)
@@ -389,24 +299,34 @@ def evaluate(model: TransitionModel, data: dict[str, np.ndarray], images: np.nda
     return out
 
 
-def train(config: RewardModelConfig, *, out_dir: Path | None = None) -> tuple[TransitionModel, dict]:
-    """Collect data, train ``p~`` then ``r~``, evaluate on held-out data, save weights + metrics."""
+def train(config: RewardModelConfig, *, out_dir: Path | None = None,
+          data_cache: Path | None = None) -> tuple[TransitionModel, dict]:
+    """Collect data (or load it from ``data_cache``), train ``p~`` then ``r~``, evaluate on
+    held-out data, save weights + metrics to ``out_dir``."""
     t0 = time.perf_counter()
     rng = np.random.default_rng(config.seed)
     robot = RobotModel.from_name(config.robot)
     env = EnvConfig()
-    worlds, images, n_train_ws = _world_list(robot, config.scenario, config.seed)
+    worlds, images, n_train_ws = world_list(robot, config.scenario, config.seed)
     train_ws = np.arange(n_train_ws)
     log.info("collecting %d training transitions (%s, %d workspaces)", config.transitions, config.scenario,
              n_train_ws)
     kw = dict(env=env, near_goal_fraction=config.near_goal_fraction, near_goal_radius=config.near_goal_radius,
               near_contact_fraction=config.near_contact_fraction, near_contact=config.near_contact)
-    data = collect_transitions(worlds, train_ws, config.transitions, rng, **kw)
-    holdout = {"train_workspaces": collect_transitions(worlds, train_ws, config.holdout // (2 if images is not None else 1),
-                                                       rng, **kw)}
-    if images is not None:
-        holdout["unseen_workspaces"] = collect_transitions(worlds, np.arange(n_train_ws, len(worlds)),
-                                                           config.holdout // 2, rng, **kw)
+    cached = load_data(data_cache, config) if data_cache is not None else None
+    if cached is not None:
+        data, holdout = cached
+        log.info("loaded the transitions from %s", data_cache)
+    else:
+        data = collect_transitions(worlds, train_ws, config.transitions, rng, **kw)
+        vision = config.scenario == "vision"
+        n_hold = config.holdout // (2 if vision else 1)
+        holdout = {"train_workspaces": collect_transitions(worlds, train_ws, n_hold, rng, **kw)}
+        if vision:
+            holdout["unseen_workspaces"] = collect_transitions(worlds, np.arange(n_train_ws, len(worlds)),
+                                                               config.holdout // 2, rng, **kw)
+        if data_cache is not None:
+            save_data(data_cache, config, data, holdout)
     counts = np.bincount(data["classes"], minlength=3)
     log.info("collected in %.0f s; class counts free/goal/collision = %s", time.perf_counter() - t0, counts.tolist())
 
@@ -414,14 +334,15 @@ def train(config: RewardModelConfig, *, out_dir: Path | None = None) -> tuple[Tr
         torch.manual_seed(config.seed)
         model = TransitionModel(robot, config)
     T = _tensors(data)
+    fields = image_fields(images) if model.image_features else None
     with torch.no_grad():
-        f = torch.cat([model.features(T["goals"][i:i + 50_000], T["joints"][i:i + 50_000],
-                                      T["actions"][i:i + 50_000]) for i in range(0, len(T["classes"]), 50_000)])
+        f = _raw_features(model, T, fields)
         model.mean.copy_(f.mean(0))
         model.std.copy_(f.std(0).clamp_min(1e-6))
         X = (f - model.mean) / model.std
         del f
     images_t = torch.as_tensor(images) if images is not None else None
+    rng = np.random.default_rng([config.seed, 1])  # batches: the same whether the data was collected or loaded
     by_class = [np.flatnonzero(data["classes"] == c) for c in (FREE, GOAL, COLLISION)]
     by_class_ws = None
     if model.vision:
@@ -438,6 +359,7 @@ def train(config: RewardModelConfig, *, out_dir: Path | None = None) -> tuple[Tr
 
     cls_params = [p for n, p in model.named_parameters() if not n.startswith("reward_head")]
     opt = torch.optim.Adam(cls_params, lr=config.lr, weight_decay=config.weight_decay)
+    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, config.steps, eta_min=config.lr * config.lr_final)
     ce = nn.CrossEntropyLoss()
     history = []
     for step in range(1, config.steps + 1):
@@ -448,6 +370,7 @@ def train(config: RewardModelConfig, *, out_dir: Path | None = None) -> tuple[Tr
         loss.backward()
         nn.utils.clip_grad_norm_(cls_params, config.grad_clip)
         opt.step()
+        sched.step()
         if step % config.log_every == 0 or step == config.steps:
             acc = (logits.argmax(1) == T["classes"][idx]).float().mean().item()
             history.append({"step": step, "losses/classifier": loss.item(), "charts/balanced_accuracy": acc})
@@ -509,6 +432,31 @@ def load(path: str | Path) -> TransitionModel:
     return model
 
 
+def evaluate_saved(path: str | Path, *, n: int = 200_000, seed: int = 1,
+                   near_contact_fraction: float | None = None) -> dict:
+    """Metrics of saved weights on ``n`` fresh held-out transitions drawn with ``seed`` (and the
+    training's sampler, or another share of near-contact starts). Vision: half from training
+    workspaces, half from the unseen test workspaces."""
+    model = load(path)
+    blob = torch.load(path, map_location="cpu", weights_only=False)
+    config = RewardModelConfig(**blob["config"])
+    if near_contact_fraction is None:
+        near_contact_fraction = config.near_contact_fraction
+    rng = np.random.default_rng(seed)
+    worlds, images, n_train_ws = world_list(model.robot, config.scenario, config.seed)
+    kw = dict(env=EnvConfig(), near_goal_fraction=config.near_goal_fraction, near_goal_radius=config.near_goal_radius,
+              near_contact_fraction=near_contact_fraction, near_contact=config.near_contact)
+    out = {"near_contact_fraction": near_contact_fraction, "seed": seed}
+    if config.scenario != "vision":
+        out["train_workspaces"] = evaluate(model, collect_transitions(worlds, np.arange(1), n, rng, **kw), images)
+    else:
+        out["train_workspaces"] = evaluate(model, collect_transitions(worlds, np.arange(n_train_ws), n // 2, rng, **kw),
+                                           images)
+        out["unseen_workspaces"] = evaluate(
+            model, collect_transitions(worlds, np.arange(n_train_ws, len(worlds)), n // 2, rng, **kw), images)
+    return out
+
+
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description="Pretrain the DDPG-MP reward/transition model.")
     ap.add_argument("--scenario", choices=SCENARIOS, default="hard")
@@ -518,14 +466,32 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--reward-steps", type=int, default=RewardModelConfig.reward_steps)
     ap.add_argument("--batch-size", type=int, default=0)
     ap.add_argument("--no-fk-features", action="store_true")
+    ap.add_argument("--encoder", choices=("joint", "none"), default=RewardModelConfig.encoder,
+                    help="vision: train the paper's conv encoder jointly, or drop it")
+    ap.add_argument("--no-image-features", action="store_true",
+                    help="vision: no signed-distance-field features read at the arm")
+    ap.add_argument("--no-self-features", action="store_true",
+                    help="no signed distances of the self-collision pairs")
+    ap.add_argument("--near-contact-fraction", type=float, default=RewardModelConfig.near_contact_fraction)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", type=Path, default=WEIGHTS_DIR)
+    ap.add_argument("--data-cache", type=Path, default=None,
+                    help="folder for the collected transitions (reused by runs with the same collection settings)")
+    ap.add_argument("--evaluate", type=Path, default=None, metavar="WEIGHTS",
+                    help="only evaluate saved weights on fresh held-out transitions (--seed, --holdout, "
+                         "--near-contact-fraction pick them)")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s", datefmt="%H:%M:%S")
+    if args.evaluate is not None:
+        print(json.dumps(evaluate_saved(args.evaluate, n=args.holdout, seed=args.seed,
+                                        near_contact_fraction=args.near_contact_fraction), indent=1))
+        return
     config = RewardModelConfig(scenario=args.scenario, transitions=args.transitions, holdout=args.holdout,
                                steps=args.steps, reward_steps=args.reward_steps, batch_size=args.batch_size,
-                               fk_features=not args.no_fk_features, seed=args.seed)
-    _, metrics = train(config, out_dir=args.out)
+                               fk_features=not args.no_fk_features, encoder=args.encoder,
+                               image_features=not args.no_image_features, self_features=not args.no_self_features,
+                               near_contact_fraction=args.near_contact_fraction, seed=args.seed)
+    _, metrics = train(config, out_dir=args.out, data_cache=args.data_cache)
     print(json.dumps({k: v for k, v in metrics.items()}, indent=1))
 
 

@@ -1,3 +1,5 @@
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
@@ -50,3 +52,91 @@ def test_load_rejects_other_files(tmp_path):
 def test_unknown_scenario():
     with pytest.raises(ValueError, match="unknown scenario"):
         RewardModelConfig(scenario="maze")
+
+
+def test_vision_field_features_agree_with_fcl(widowx):
+    """The signed distance read over the arm is below a pixel plus half the point spacing (the
+    image's and the outline's resolution) where FCL finds an obstacle collision, and positive
+    where FCL's clearance exceeds 2 cm."""
+    from hybridmp.collision import CollisionWorld
+    from hybridmp.scenarios import vision_workspaces
+    from training.reward_model import TransitionModel, image_fields
+
+    model = TransitionModel(widowx, RewardModelConfig(scenario="vision", encoder="none"))
+    ws = vision_workspaces(4, robot=widowx, seed=5)
+    fields = image_fields(np.stack([w.image() for w in ws]))
+    free_robot = CollisionWorld(widowx)
+    rng = np.random.default_rng(0)
+    q = widowx.random_configurations(4000, rng)
+    q = q[free_robot.is_valid_batch(q)]
+    hits = clear = 0
+    for k, w in enumerate(ws):
+        world = CollisionWorld(widowx, w.obstacles)
+        d = model.featurizer.field_minima(torch.as_tensor(q), fields, torch.full((len(q),), k))[:, -1].numpy()
+        coll = world.in_collision_batch(q)
+        assert d[coll].max() < 1.0 / 111 + 0.005
+        assert np.median(d[coll]) < 0
+        far = np.array([world.clearance(x) > 0.02 for x in q[~coll][:300]])
+        assert d[~coll][:300][far].min() > 0
+        hits, clear = hits + coll.sum(), clear + far.sum()
+    assert hits > 20 and clear > 100
+
+
+def test_vision_model_is_differentiable_in_the_action(widowx):
+    from hybridmp.scenarios import vision_workspaces
+    from training.reward_model import TransitionModel, image_fields
+
+    model = TransitionModel(widowx, RewardModelConfig(scenario="vision", encoder="joint"))
+    ws = vision_workspaces(2, robot=widowx, seed=5)
+    images = np.stack([w.image() for w in ws])
+    fields = image_fields(images)
+    index = torch.tensor([0, 1, 1])
+    emb = model.embed(torch.as_tensor(images))[index]
+    action = torch.full((3, 4), 0.0125, requires_grad=True)
+    model.p_free(torch.full((3, 2), 0.2), torch.zeros(3, 4), action, emb, fields, index).sum().backward()
+    assert torch.isfinite(action.grad).all() and action.grad.abs().sum() > 0
+    with pytest.raises(ValueError, match="field features need"):
+        model.p_free(torch.full((3, 2), 0.2), torch.zeros(3, 4), action, emb)
+
+
+def test_transition_cache_is_reused_and_rejected_when_stale(tmp_path, caplog):
+    import logging
+
+    from training.transitions import data_path as _data_path
+
+    config = RewardModelConfig(scenario="simple", transitions=3000, holdout=1000, steps=5, reward_steps=2,
+                               batch_size=300, log_every=1000)
+    _, first = train(config, data_cache=tmp_path)
+    path = _data_path(tmp_path, config)
+    assert path.exists() and not list(tmp_path.glob("*.tmp*"))
+    with caplog.at_level(logging.INFO, logger="training.reward_model"):
+        _, again = train(config, data_cache=tmp_path)
+    assert "loaded the transitions" in caplog.text
+    assert again["train_workspaces"]["confusion"] == first["train_workspaces"]["confusion"]
+    # other collection settings use another file; a corrupt file is collected again, with a warning
+    other = dataclasses.replace(config, seed=1)
+    assert _data_path(tmp_path, other) != path
+    path.write_bytes(path.read_bytes()[:100])
+    caplog.clear()
+    with caplog.at_level(logging.INFO, logger="training.reward_model"):
+        train(config, data_cache=tmp_path)
+    assert "ignoring unreadable transition cache" in caplog.text
+    assert "loaded the transitions" not in caplog.text
+
+
+def test_near_contact_starts_are_valid_and_collide_more_often(widowx, hard_world):
+    from training.env import EnvConfig, step_transitions
+    from training.transitions import _near_contact_samples, _valid_samples
+
+    rng = np.random.default_rng(2)
+    near = _near_contact_samples(hard_world, 1500, rng, 0.05)
+    uniform = _valid_samples(hard_world, 1500, rng)
+    assert near.shape == (1500, 4) and hard_world.is_valid_batch(near).all()
+
+    def collision_share(q):
+        d = rng.normal(size=q.shape)
+        a = 0.025 * d / np.linalg.norm(d, axis=1, keepdims=True)
+        _, cls, _, _ = step_transitions(hard_world, q, a, np.zeros((len(q), 2)), EnvConfig(), normalize=False)
+        return (cls == COLLISION).mean()
+
+    assert collision_share(near) > 3 * collision_share(uniform) and collision_share(near) > 0.1

@@ -13,8 +13,8 @@ the model):
 - ``field`` (needs the workspace's signed distance field): the field's minimum over points
   covering each moving primitive and over the whole arm, at the next and the mid-step joints.
 - ``self``: for every primitive pair the collision world tests for self-collision, the signed
-  distance of the closest outline point of one primitive to the other's section rectangle
-  (both ways, the smaller kept), at the next joints.
+  distance between the two primitives' rectangles in the task plane (exact when separated,
+  minus the penetration depth when overlapping), at the next and the mid-step joints.
 """
 
 from __future__ import annotations
@@ -27,8 +27,6 @@ from hybridmp.collision import CollisionWorld
 from hybridmp.image_features import arm_outline_points, primitive_sections, sample_field
 from hybridmp.robot import RobotModel
 
-SELF_SPACING = 0.025
-"""Spacing (m) of the outline points used for the self-distance features."""
 
 
 def _axis_points(robot: RobotModel) -> tuple[np.ndarray, np.ndarray]:
@@ -81,31 +79,14 @@ class TransitionFeatures(nn.Module):
         if not pairs:
             self.self_distance = False
             return 0
-        # separated planar sections are closest at a corner of one of them: a coarse grid (which
-        # keeps the corners) gives exact distances there and the sign of shallow overlaps
-        links, local, prim = arm_outline_points(robot, spacing=SELF_SPACING, moving_only=False)
-        point_ids, rect_ids, pair_ids = [], [], []
-        keep = [(a, b) for a, b in pairs if sections[a]["planar"] or sections[b]["planar"]]
-        pairs = keep
-        for p, (a, b) in enumerate(pairs):
-            for src, dst in ((a, b), (b, a)):
-                if not sections[dst]["planar"]:
-                    continue  # distances to the rectangle of a primitive turning out of the plane would be wrong
-                ids = np.flatnonzero(prim == src)
-                point_ids.append(ids)
-                rect_ids.append(np.full(len(ids), dst))
-                pair_ids.append(np.full(len(ids), p))
-        self._self_point_links = torch.as_tensor(links)
-        self.register_buffer("_self_point_local", torch.tensor(local), persistent=False)
-        self._self_points = torch.as_tensor(np.concatenate(point_ids))
-        self._self_rects = torch.as_tensor(np.concatenate(rect_ids))
-        self._self_pair = torch.as_tensor(np.concatenate(pair_ids))
         self._rect_links = torch.as_tensor([s["link"] for s in sections])
-        self.register_buffer("_rect_t", torch.tensor(np.stack([s["t"] for s in sections])), persistent=False)
-        self.register_buffer("_rect_axes", torch.tensor(np.stack([s["axes"] for s in sections])), persistent=False)
-        self.register_buffer("_rect_half", torch.tensor(np.stack([s["half"] for s in sections])), persistent=False)
+        self.register_buffer("_box_t", torch.tensor(np.stack([s["t"] for s in sections])), persistent=False)
+        self.register_buffer("_box_axes", torch.tensor(np.stack([s["axes3"] for s in sections])), persistent=False)
+        self.register_buffer("_box_half", torch.tensor(np.stack([s["half3"] for s in sections])), persistent=False)
+        self._pair_a = torch.as_tensor([a for a, _ in pairs])
+        self._pair_b = torch.as_tensor([b for _, b in pairs])
         self.n_pairs = len(pairs)
-        return self.n_pairs
+        return 2 * self.n_pairs
 
     # ------------------------------------------------------------------ groups
     def field_minima(self, q: torch.Tensor, fields: torch.Tensor, index: torch.Tensor, frames=None) -> torch.Tensor:
@@ -120,21 +101,45 @@ class TransitionFeatures(nn.Module):
         per = per.scatter_reduce(1, self._field_prim.expand(len(q), -1), d, reduce="amin")
         return torch.cat([per, per.min(dim=1, keepdim=True).values], dim=1)
 
-    def self_distances(self, q: torch.Tensor, frames=None) -> torch.Tensor:
-        """Signed section distances ``(N, n_pairs)`` (m) of the self-collision pairs at ``q``
-        (exact for two separated planar sections: the closest points include a corner)."""
+    def rectangles(self, q: torch.Tensor, frames=None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Each primitive's projection on the task plane as a rectangle at ``q``: centres
+        ``(N, S, 2)``, unit axes ``(N, S, 2, 2)`` and half extents ``(N, S, 2)`` (m). Exact for
+        boxes with one axis in the plane (every WidowX primitive: a section for the links the
+        pitch joints move, the roll-turned box of the last link); a bounding rectangle otherwise."""
         R, t = frames if frames is not None else self.robot.link_frames_torch(q.double())
-        li = self._self_point_links
-        pts = t[:, li] + torch.einsum("npij,pj->npi", R[:, li], self._self_point_local)  # (N, P, 3)
         rl = self._rect_links
-        centre = t[:, rl] + torch.einsum("nsij,sj->nsi", R[:, rl], self._rect_t)  # (N, S, 3)
-        axes = torch.einsum("nsij,skj->nski", R[:, rl], self._rect_axes)  # (N, S, 2, 3)
-        # project every point on the axes of every section once: (N, P, S, 2)
-        proj = torch.einsum("npi,nski->npsk", pts, axes) - torch.einsum("nsi,nski->nsk", centre, axes)[:, None]
-        uv = proj[:, self._self_points, self._self_rects].abs() - self._rect_half[self._self_rects]  # (N, M, 2)
-        d = torch.linalg.vector_norm(uv.clamp_min(0) + 1e-12, dim=2) + uv.max(dim=2).values.clamp_max(0)
-        out = torch.full((len(q), self.n_pairs), float("inf"), dtype=d.dtype, device=d.device)
-        return out.scatter_reduce(1, self._self_pair.expand(len(q), -1), d, reduce="amin").float()
+        centre = (t[:, rl] + torch.einsum("nsij,sj->nsi", R[:, rl], self._box_t))[..., self.axes]
+        axes3 = torch.einsum("nsij,skj->nski", R[:, rl], self._box_axes)[..., self.axes]  # (N, S, 3, 2)
+        # the local axis closest to the plane gives the first rectangle axis
+        k = torch.linalg.vector_norm(axes3, dim=3).argmax(dim=2)
+        u = torch.take_along_dim(axes3, k[..., None, None].expand(-1, -1, 1, 2), dim=2)[:, :, 0]
+        u = u / torch.linalg.vector_norm(u, dim=2, keepdim=True)
+        v = torch.stack([-u[..., 1], u[..., 0]], dim=2)
+        axes = torch.stack([u, v], dim=2)  # (N, S, 2, 2)
+        half = torch.einsum("nski,nsli->nskl", axes3, axes).abs().mul(self._box_half[None, :, :, None]).sum(2)
+        return centre, axes, half
+
+    def self_distances(self, q: torch.Tensor, frames=None) -> torch.Tensor:
+        """Signed distances ``(N, n_pairs)`` (m) between the plane projections of the
+        self-collision pairs at ``q``: the exact distance when separated (closest points
+        include a corner), minus the penetration depth (separating-axis test) when overlapping."""
+        c, ax, h = self.rectangles(q, frames)
+        a, b = self._pair_a, self._pair_b
+        ca, cb, axa, axb, ha, hb = c[:, a], c[:, b], ax[:, a], ax[:, b], h[:, a], h[:, b]
+        normals = torch.cat([axa, axb], dim=2)  # (N, M, 4, 2)
+        ra = torch.einsum("nmki,nmji->nmjk", axa, normals).abs().mul(ha[:, :, None]).sum(3)
+        rb = torch.einsum("nmki,nmji->nmjk", axb, normals).abs().mul(hb[:, :, None]).sum(3)
+        gap = torch.einsum("nmi,nmji->nmj", cb - ca, normals).abs() - ra - rb
+        sat = gap.max(dim=2).values  # < 0: overlapping, by this depth
+
+        def corners_to(cs, axs, hs, ct, axt, ht):
+            signs = torch.tensor([[1, 1], [1, -1], [-1, 1], [-1, -1]], dtype=cs.dtype, device=cs.device)
+            pts = cs[:, :, None] + torch.einsum("jk,nmki->nmji", signs * 1.0, axs * hs[..., None])
+            local = torch.einsum("nmji,nmki->nmjk", pts - ct[:, :, None], axt).abs() - ht[:, :, None]
+            return torch.linalg.vector_norm(local.clamp_min(0) + 1e-12, dim=3).min(dim=2).values
+
+        sep = torch.minimum(corners_to(ca, axa, ha, cb, axb, hb), corners_to(cb, axb, hb, ca, axa, ha))
+        return torch.where(sat < 0, sat, sep).float()
 
     def forward(self, goal: torch.Tensor, joints: torch.Tensor, action: torch.Tensor,
                 fields: torch.Tensor | None = None, index: torch.Tensor | None = None) -> torch.Tensor:
@@ -145,6 +150,7 @@ class TransitionFeatures(nn.Module):
         nxt = torch.maximum(torch.minimum(raw, self.upper), self.lower)
         trunc = torch.linalg.vector_norm(raw - nxt + 1e-12, dim=1, keepdim=True)
         parts = [goal, joints, action, nxt, trunc]
+        mid = torch.maximum(torch.minimum(joints + 0.5 * action, self.upper), self.lower)
         frames = self.robot.link_frames_torch(nxt.double()) if (self.fk or self.field or self.self_distance) else None
         if self.fk:
             R, t = frames
@@ -156,8 +162,7 @@ class TransitionFeatures(nn.Module):
         if self.field:
             if fields is None or index is None:
                 raise ValueError("field features need the workspaces' fields and each row's index")
-            mid = torch.maximum(torch.minimum(joints + 0.5 * action, self.upper), self.lower)
             parts += [self.field_minima(nxt, fields, index, frames), self.field_minima(mid, fields, index)]
         if self.self_distance:
-            parts.append(self.self_distances(nxt, frames))
+            parts += [self.self_distances(nxt, frames), self.self_distances(mid)]
         return torch.cat(parts, dim=1)

@@ -17,13 +17,12 @@ def test_self_distances_agree_with_fcl(widowx):
     d = feats.self_distances(torch.as_tensor(q)).numpy().min(axis=1)
     valid = world.is_valid_batch(q)
     assert 100 < (~valid).sum() < 2900
-    assert np.all(d[valid] > 0)  # never claims a contact FCL does not find
-    assert np.mean(d[~valid] <= 0) > 0.95 and d[~valid].max() < 0.01
+    assert np.all(d[~valid] < 0)  # every self-collision FCL finds reads as an overlap
+    assert np.all(d[valid] > -1e-4)  # and no overlap deeper than FCL's contact tolerance where it finds none
     clearance = np.array([world.clearance(x) for x in q[valid][:200]])
-    # separated planar sections: exact up to the enclosing meshes of the cylinders (and the
-    # one primitive that rolls out of the plane, seen through a 2.5 cm grid)
-    assert np.abs(d[valid][:200] - clearance).max() < 0.006
-    assert np.median(np.abs(d[valid][:200] - clearance)) < 1e-4
+    # exact for planar sections; the projection of the rolled last box may read a few mm closer
+    assert np.all(d[valid][:200] <= clearance + 1e-6)
+    assert np.median(clearance - d[valid][:200]) < 1e-6 and np.max(clearance - d[valid][:200]) < 0.006
 
 
 def test_features_are_differentiable_and_sized(widowx):

@@ -8,13 +8,15 @@ the model):
 - ``base``: goal, joints, scaled action, truncated next joints ``clip(c_t + a_t)``, truncated
   length (the limit penalty's argument).
 - ``fk``: link origins and three points per moving primitive (centre, both ends of its longest
-  axis) at the next joints, the end-effector offset to the goal and its norm (the goal class is
-  a sharp threshold on that norm).
+  axis) at the next joints, the end-effector offset to the goal, its norm and a smooth step
+  ``tanh((norm - goal_tolerance) / sharpness)`` (the goal class is a sharp threshold on it).
 - ``field`` (needs the workspace's signed distance field): the field's minimum over points
-  covering each moving primitive and over the whole arm, at the next and the mid-step joints.
+  covering each moving primitive and over the whole arm (also as a smooth step at 0), at the next
+  and the mid-step joints.
 - ``self``: for every primitive pair the collision world tests for self-collision, the signed
   distance between the two primitives' rectangles in the task plane (exact when separated,
-  minus the penetration depth when overlapping), at the next and the mid-step joints.
+  minus the penetration depth when overlapping), their minimum and a smooth step of it at 0, at
+  the next and the mid-step joints.
 """
 
 from __future__ import annotations
@@ -46,9 +48,12 @@ class TransitionFeatures(nn.Module):
     """Feature rows ``(N, n_out)`` of transitions; see the module docstring for the groups."""
 
     def __init__(self, robot: RobotModel, *, fk: bool = True, field: bool = False, self_distance: bool = False,
-                 spacing: float = 0.01) -> None:
+                 spacing: float = 0.01, sharpness: float = 0.002, goal_tolerance: float = 0.04) -> None:
         super().__init__()
+        if not sharpness > 0:
+            raise ValueError(f"sharpness must be > 0, got {sharpness}")
         self.robot = robot
+        self.sharpness, self.goal_tolerance = sharpness, goal_tolerance
         self.fk, self.field, self.self_distance = fk, field, self_distance
         dof, k = robot.dof, robot.task_dim
         self.axes = list(robot.task_axes)
@@ -59,13 +64,13 @@ class TransitionFeatures(nn.Module):
             links, local = _axis_points(robot)
             self._fk_links = torch.as_tensor(links)
             self.register_buffer("_fk_local", torch.tensor(local), persistent=False)
-            n += k * len(robot.link_names) + k * len(links) + k + 1
+            n += k * len(robot.link_names) + k * len(links) + k + 2
         if field:
             links, local, prim = arm_outline_points(robot, spacing=spacing)
             self._field_links, self._field_prim = torch.as_tensor(links), torch.as_tensor(prim)
             self.register_buffer("_field_local", torch.tensor(local), persistent=False)
             self.n_prims = int(prim.max()) + 1
-            n += 2 * (self.n_prims + 1)
+            n += 2 * (self.n_prims + 2)
         if self_distance:
             n += self._init_self_pairs()
         self.n_out = n
@@ -86,7 +91,12 @@ class TransitionFeatures(nn.Module):
         self._pair_a = torch.as_tensor([a for a, _ in pairs])
         self._pair_b = torch.as_tensor([b for _, b in pairs])
         self.n_pairs = len(pairs)
-        return 2 * self.n_pairs
+        return 2 * (self.n_pairs + 2)
+
+    def _sharp(self, d: torch.Tensor) -> torch.Tensor:
+        """``tanh(d / sharpness)``: a smooth step at a class boundary (contact, goal radius),
+        which a small MLP cannot carve out of a raw distance scaled by its spread."""
+        return torch.tanh(d / self.sharpness)
 
     # ------------------------------------------------------------------ groups
     def field_minima(self, q: torch.Tensor, fields: torch.Tensor, index: torch.Tensor, frames=None) -> torch.Tensor:
@@ -157,12 +167,16 @@ class TransitionFeatures(nn.Module):
             li = self._fk_links
             pts = t[:, li] + torch.einsum("nkij,kj->nki", R[:, li], self._fk_local)
             off = self.robot.task_position_torch(nxt.double()).float() - goal
-            parts += [t[:, :, self.axes].float().flatten(1), pts[:, :, self.axes].float().flatten(1), off,
-                      torch.linalg.vector_norm(off + 1e-12, dim=1, keepdim=True)]
+            dist = torch.linalg.vector_norm(off + 1e-12, dim=1, keepdim=True)
+            parts += [t[:, :, self.axes].float().flatten(1), pts[:, :, self.axes].float().flatten(1), off, dist,
+                      self._sharp(dist - self.goal_tolerance)]
         if self.field:
             if fields is None or index is None:
                 raise ValueError("field features need the workspaces' fields and each row's index")
-            parts += [self.field_minima(nxt, fields, index, frames), self.field_minima(mid, fields, index)]
+            for f in (self.field_minima(nxt, fields, index, frames), self.field_minima(mid, fields, index)):
+                parts += [f, self._sharp(f[:, -1:])]
         if self.self_distance:
-            parts += [self.self_distances(nxt, frames), self.self_distances(mid)]
+            for d in (self.self_distances(nxt, frames), self.self_distances(mid)):
+                low = d.min(dim=1, keepdim=True).values
+                parts += [d, low, self._sharp(low)]
         return torch.cat(parts, dim=1)

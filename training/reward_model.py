@@ -93,6 +93,8 @@ class RewardModelConfig:
     """Add the signed distances of the self-collision primitive pairs (sections in the task plane)."""
     outline_spacing: float = 0.01
     """Spacing (m) of the points covering each primitive's section."""
+    sharpness: float = 0.002
+    """Width (m) of the smooth steps ``tanh(d / sharpness)`` added at the contact and goal boundaries."""
     lr: float = 1e-3
     """Adam learning rate (initial)."""
     lr_final: float = 0.03
@@ -151,7 +153,8 @@ class TransitionModel(nn.Module):
         self.robot = robot
         self.vision = config.scenario == "vision"
         self.featurizer = TransitionFeatures(robot, fk=config.fk_features, field=config.image_features,
-                                             self_distance=config.self_features, spacing=config.outline_spacing)
+                                             self_distance=config.self_features, spacing=config.outline_spacing,
+                                             sharpness=config.sharpness, goal_tolerance=EnvConfig().goal_tolerance)
         self.image_features = config.image_features
         if self.image_features and not self.vision:  # the scenario's one fixed workspace: its field lives here
             image = fixed_workspace(config.scenario).image()

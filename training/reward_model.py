@@ -272,7 +272,7 @@ def evaluate(model: TransitionModel, data: dict[str, np.ndarray], images: np.nda
     model.eval()
     T = _tensors(data)
     images_t = torch.as_tensor(images) if images is not None else None
-    fields = image_fields(images) if model.image_features else None
+    fields = image_fields(images) if model.vision and model.image_features else None
     preds, rewards = [], []
     with torch.no_grad():
         X = _normalised_features(model, T, fields)
@@ -337,7 +337,7 @@ def train(config: RewardModelConfig, *, out_dir: Path | None = None,
         torch.manual_seed(config.seed)
         model = TransitionModel(robot, config)
     T = _tensors(data)
-    fields = image_fields(images) if model.image_features else None
+    fields = image_fields(images) if model.vision and model.image_features else None
     with torch.no_grad():
         f = _raw_features(model, T, fields)
         model.mean.copy_(f.mean(0))

@@ -140,3 +140,32 @@ def test_near_contact_starts_are_valid_and_collide_more_often(widowx, hard_world
         return (cls == COLLISION).mean()
 
     assert collision_share(near) > 3 * collision_share(uniform) and collision_share(near) > 0.1
+
+
+@pytest.mark.parametrize("scenario", ["simple", "hard", "vision"])
+def test_shipped_weights_load_with_their_config_and_metrics(scenario):
+    import json
+
+    from training.reward_model import WEIGHTS_DIR
+
+    model = load(WEIGHTS_DIR / f"reward_{scenario}.pt")
+    meta = json.loads((WEIGHTS_DIR / f"reward_{scenario}.json").read_text())
+    assert meta["config"]["scenario"] == scenario and meta["config"]["seed"] == 0
+    m = meta["metrics"]["unseen_workspaces" if scenario == "vision" else "train_workspaces"]
+    assert m["n"] >= 50_000 and m["goal_recall"] > 0.9
+    assert model.featurizer.n_out == model.n_in
+
+
+def test_shipped_hard_model_classifies_fresh_transitions(widowx, hard_world):
+    """The shipped hard model on 4,000 fresh transitions from the training sampler (seed 7)."""
+    from training.env import EnvConfig
+    from training.reward_model import WEIGHTS_DIR, evaluate
+    from training.transitions import collect_transitions
+
+    model = load(WEIGHTS_DIR / "reward_hard.pt")
+    data = collect_transitions([hard_world], np.arange(1), 4000, np.random.default_rng(7), env=EnvConfig(),
+                               near_goal_fraction=0.5, near_goal_radius=0.08, near_contact_fraction=0.5,
+                               near_contact=0.05)
+    m = evaluate(model, data)
+    assert m["collision_count"] > 200 and m["goal_count"] > 200
+    assert m["collision_recall"] > 0.9 and m["goal_recall"] > 0.9 and m["free_precision"] > 0.98

@@ -128,7 +128,7 @@ def sample_field(fields, index, points):
     beyond the image read the nearest border pixel. Returns ``(N, P)`` distances (m).
     """
 
-    K, H, W = fields.shape
+    _, H, W = fields.shape
     dz, dx = _pixel_size((H, W))
     col = (points[..., 0] - IMAGE_X[0]) / dx - 0.5
     row = (IMAGE_Z[1] - points[..., 1]) / dz - 0.5

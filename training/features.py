@@ -30,7 +30,6 @@ from hybridmp.image_features import arm_outline_points, primitive_sections, samp
 from hybridmp.robot import RobotModel
 
 
-
 def _axis_points(robot: RobotModel) -> tuple[np.ndarray, np.ndarray]:
     """Link index and link-frame position of three points per moving primitive section: its
     centre and the two ends of its longest in-plane axis."""

@@ -13,6 +13,7 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -155,7 +156,7 @@ def load_data(cache: Path, config) -> tuple[dict, dict] | None:
         with np.load(path) as z:
             meta = json.loads(str(z["meta"]))
             arrays = {k: z[k] for k in z.files if k != "meta"}
-    except Exception as exc:  # corrupt file: say so and collect again
+    except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile) as exc:  # corrupt: collect again
         log.warning("ignoring unreadable transition cache %s (%s)", path, exc)
         return None
     if meta != {k: getattr(config, k) for k in DATA_KEYS}:

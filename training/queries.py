@@ -313,7 +313,8 @@ def _differences(found: dict, expected: dict) -> list[str]:
 
 
 # ---------------------------------------------------------------------------------- npz i/o
-def _write_npz(path: Path, meta: dict, arrays: dict[str, np.ndarray]) -> None:
+def write_npz(path: Path, meta: dict, arrays: dict[str, np.ndarray]) -> None:
+    """Write ``arrays`` and the JSON record ``meta`` to ``path`` via a temporary file and a rename."""
     tmp = _tmp(path)
     with open(tmp, "wb") as f:
         np.savez(f, meta=np.array(json.dumps(meta, sort_keys=True)), **arrays)
@@ -322,7 +323,8 @@ def _write_npz(path: Path, meta: dict, arrays: dict[str, np.ndarray]) -> None:
     os.replace(tmp, path)
 
 
-def _read_npz(path: Path) -> tuple[dict, dict[str, np.ndarray]]:
+def read_npz(path: Path) -> tuple[dict, dict[str, np.ndarray]]:
+    """The metadata record and arrays of a file from :func:`write_npz` (QueryCacheError if corrupt)."""
     try:
         with np.load(path, allow_pickle=False) as z:
             meta = json.loads(str(z["meta"][()]))
@@ -380,7 +382,7 @@ def load(path: str | os.PathLike, config: QueryConfig, *, robot: str | RobotMode
     robot = resolve_robot(robot)
     if not path.is_file():
         raise QueryCacheError(f"cache file {path} does not exist")
-    meta, arrays = _read_npz(path)
+    meta, arrays = read_npz(path)
     expected = metadata(config, robot)
     diff = _differences(meta, expected)
     if diff:
@@ -525,7 +527,7 @@ def _chunk_meta(config: QueryConfig, robot: RobotModel, task: dict) -> dict:
 
 
 def _read_chunk(path: Path, config: QueryConfig, robot: RobotModel, task: dict) -> QuerySplit:
-    meta, arrays = _read_npz(path)
+    meta, arrays = read_npz(path)
     diff = _differences(meta, _chunk_meta(config, robot, task))
     if diff:
         raise QueryCacheError(f"chunk file {path} was made for something else: " + "; ".join(diff))
@@ -582,7 +584,7 @@ def build(
         draws += int(out.pop("draws"))
         sp = QuerySplit(**out)
         if final is not None:
-            _write_npz(_chunk_path(final, index), _chunk_meta(config, robot, task), _split_arrays(sp, "chunk"))
+            write_npz(_chunk_path(final, index), _chunk_meta(config, robot, task), _split_arrays(sp, "chunk"))
         done[index] = sp
         bar.update(len(sp))
 
@@ -626,7 +628,7 @@ def build(
         arrays = {}
         for s in SPLITS:
             arrays.update(_split_arrays(qs.split(s), s))
-        _write_npz(final, metadata(config, robot), arrays)
+        write_npz(final, metadata(config, robot), arrays)
         if not keep_chunks:
             for task in tasks:
                 for p in (_chunk_path(final, task["index"]), _tmp(_chunk_path(final, task["index"]))):

@@ -316,7 +316,7 @@ def train(config: RewardModelConfig, *, out_dir: Path | None = None,
              n_train_ws)
     kw = dict(env=env, near_goal_fraction=config.near_goal_fraction, near_goal_radius=config.near_goal_radius,
               near_contact_fraction=config.near_contact_fraction, near_contact=config.near_contact)
-    cached = load_data(data_cache, config) if data_cache is not None else None
+    cached = load_data(data_cache, config, robot) if data_cache is not None else None
     if cached is not None:
         data, holdout = cached
         log.info("loaded the transitions from %s", data_cache)
@@ -329,7 +329,7 @@ def train(config: RewardModelConfig, *, out_dir: Path | None = None,
             holdout["unseen_workspaces"] = collect_transitions(worlds, np.arange(n_train_ws, len(worlds)),
                                                                config.holdout // 2, rng, **kw)
         if data_cache is not None:
-            save_data(data_cache, config, data, holdout)
+            save_data(data_cache, config, robot, data, holdout)
     counts = np.bincount(data["classes"], minlength=3)
     log.info("collected in %.0f s; class counts free/goal/collision = %s", time.perf_counter() - t0, counts.tolist())
 

@@ -4,8 +4,8 @@
 contact: a colliding configuration within ``near_contact`` rad in a random direction), random
 0.025-rad directions and goals (a share near the next end-effector point), and labels each
 transition with the environment's true step (certified motion check). The cache stores
-collected arrays in one npz per collection setting (``config`` is any object with the fields
-of ``DATA_KEYS``), written to a temporary file first and renamed.
+collected arrays in one npz per collection setting and robot (``config`` is any object with the
+fields of ``DATA_KEYS``), with the npz I/O and robot record of :mod:`training.queries`.
 """
 
 from __future__ import annotations
@@ -13,7 +13,6 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
-import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -23,6 +22,7 @@ from hybridmp.robot import RobotModel
 from hybridmp.scenarios import fixed_workspace, vision_split, vision_workspaces
 
 from .env import EnvConfig, step_transitions
+from .queries import QueryCacheError, read_npz, robot_record, write_npz
 
 log = logging.getLogger("training.reward_model")
 
@@ -127,40 +127,44 @@ def _valid_samples(world: CollisionWorld, n: int, rng: np.random.Generator) -> n
 
 
 DATA_KEYS = ("scenario", "robot", "transitions", "holdout", "near_goal_fraction", "near_goal_radius",
-              "near_contact_fraction", "near_contact", "seed")
+             "near_contact_fraction", "near_contact", "seed")
+"""The fields of a config that decide the collected transitions (and so name the cache file)."""
+_KIND = "hybridmp.training.transitions"
 
 
-def data_path(cache: Path, config) -> Path:
-    key = json.dumps({k: getattr(config, k) for k in DATA_KEYS}, sort_keys=True)
+def _metadata(config, robot: RobotModel) -> dict:
+    return {"kind": _KIND, "settings": {k: getattr(config, k) for k in DATA_KEYS}, "robot": robot_record(robot)}
+
+
+def data_path(cache: Path, config, robot: RobotModel) -> Path:
+    """The cache file of ``config``'s collection settings for ``robot`` in ``cache``."""
+    key = json.dumps(_metadata(config, robot), sort_keys=True)
     return Path(cache) / f"transitions_{config.scenario}_{hashlib.sha256(key.encode()).hexdigest()[:12]}.npz"
 
 
-def save_data(cache: Path, config, data: dict, holdout: dict) -> None:
-    path = data_path(cache, config)
+def save_data(cache: Path, config, robot: RobotModel, data: dict, holdout: dict) -> None:
+    """Store the training and held-out transitions (written to a temporary file, then renamed)."""
+    path = data_path(cache, config, robot)
     path.parent.mkdir(parents=True, exist_ok=True)
     arrays = {f"train/{k}": v for k, v in data.items()}
     for name, d in holdout.items():
         arrays.update({f"{name}/{k}": v for k, v in d.items()})
-    meta = json.dumps({k: getattr(config, k) for k in DATA_KEYS}, sort_keys=True)
-    tmp = path.with_name(path.name + ".tmp.npz")
-    np.savez(tmp, meta=np.array(meta), **arrays)
-    tmp.replace(path)  # never a partial file under the final name
+    write_npz(path, _metadata(config, robot), arrays)
 
 
-def load_data(cache: Path, config) -> tuple[dict, dict] | None:
-    """Cached transitions for ``config``'s collection settings, or None (missing or mismatched)."""
-    path = data_path(cache, config)
+def load_data(cache: Path, config, robot: RobotModel) -> tuple[dict, dict] | None:
+    """Cached transitions for ``config``'s collection settings, or None (missing, corrupt or
+    made with other settings or another robot: a warning says which)."""
+    path = data_path(cache, config, robot)
     if not path.exists():
         return None
     try:
-        with np.load(path) as z:
-            meta = json.loads(str(z["meta"]))
-            arrays = {k: z[k] for k in z.files if k != "meta"}
-    except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile) as exc:  # corrupt: collect again
-        log.warning("ignoring unreadable transition cache %s (%s)", path, exc)
+        meta, arrays = read_npz(path)
+    except QueryCacheError as exc:
+        log.warning("ignoring unreadable transition cache: %s", exc)
         return None
-    if meta != {k: getattr(config, k) for k in DATA_KEYS}:
-        log.warning("ignoring transition cache %s made with other settings", path)
+    if meta != json.loads(json.dumps(_metadata(config, robot))):
+        log.warning("ignoring transition cache %s made with other settings or another robot", path)
         return None
     groups: dict[str, dict] = {}
     for k, v in arrays.items():

@@ -102,12 +102,14 @@ def test_vision_model_is_differentiable_in_the_action(widowx):
 def test_transition_cache_is_reused_and_rejected_when_stale(tmp_path, caplog):
     import logging
 
+    from hybridmp.robot import RobotModel
     from training.transitions import data_path as _data_path
 
     config = RewardModelConfig(scenario="simple", transitions=3000, holdout=1000, steps=5, reward_steps=2,
                                batch_size=300, log_every=1000)
     _, first = train(config, data_cache=tmp_path)
-    path = _data_path(tmp_path, config)
+    robot = RobotModel.from_name("widowx")
+    path = _data_path(tmp_path, config, robot)
     assert path.exists() and not list(tmp_path.glob("*.tmp*"))
     with caplog.at_level(logging.INFO, logger="training.reward_model"):
         _, again = train(config, data_cache=tmp_path)
@@ -115,7 +117,8 @@ def test_transition_cache_is_reused_and_rejected_when_stale(tmp_path, caplog):
     assert again["train_workspaces"]["confusion"] == first["train_workspaces"]["confusion"]
     # other collection settings use another file; a corrupt file is collected again, with a warning
     other = dataclasses.replace(config, seed=1)
-    assert _data_path(tmp_path, other) != path
+    assert _data_path(tmp_path, other, robot) != path
+    assert _data_path(tmp_path, config, RobotModel.from_name("planar2")) != path
     path.write_bytes(path.read_bytes()[:100])
     caplog.clear()
     with caplog.at_level(logging.INFO, logger="training.reward_model"):

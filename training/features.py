@@ -159,8 +159,10 @@ class TransitionFeatures(nn.Module):
         nxt = torch.maximum(torch.minimum(raw, self.upper), self.lower)
         trunc = torch.linalg.vector_norm(raw - nxt + 1e-12, dim=1, keepdim=True)
         parts = [goal, joints, action, nxt, trunc]
-        mid = torch.maximum(torch.minimum(joints + 0.5 * action, self.upper), self.lower)
         frames = self.robot.link_frames_torch(nxt.double()) if (self.fk or self.field or self.self_distance) else None
+        if self.field or self.self_distance:  # both groups also look at the mid-step joints
+            mid = torch.maximum(torch.minimum(joints + 0.5 * action, self.upper), self.lower)
+            mid_frames = self.robot.link_frames_torch(mid.double())
         if self.fk:
             R, t = frames
             li = self._fk_links
@@ -172,10 +174,10 @@ class TransitionFeatures(nn.Module):
         if self.field:
             if fields is None or index is None:
                 raise ValueError("field features need the workspaces' fields and each row's index")
-            for f in (self.field_minima(nxt, fields, index, frames), self.field_minima(mid, fields, index)):
+            for f in (self.field_minima(nxt, fields, index, frames), self.field_minima(mid, fields, index, mid_frames)):
                 parts += [f, self._sharp(f[:, -1:])]
         if self.self_distance:
-            for d in (self.self_distances(nxt, frames), self.self_distances(mid)):
+            for d in (self.self_distances(nxt, frames), self.self_distances(mid, mid_frames)):
                 low = d.min(dim=1, keepdim=True).values
                 parts += [d, low, self._sharp(low)]
         return torch.cat(parts, dim=1)

@@ -151,6 +151,7 @@ class TransitionModel(nn.Module):
     def __init__(self, robot: RobotModel, config: RewardModelConfig) -> None:
         super().__init__()
         self.robot = robot
+        self.config = config
         self.vision = config.scenario == "vision"
         self.featurizer = TransitionFeatures(robot, fk=config.fk_features, field=config.image_features,
                                              self_distance=config.self_features, spacing=config.outline_spacing,
@@ -188,6 +189,11 @@ class TransitionModel(nn.Module):
         if self.image_features and not self.vision:
             fields, index = self.fixed_field, torch.zeros(len(goal), dtype=torch.long, device=goal.device)
         return self.featurizer(goal, joints, action, fields, index)
+
+    def workspace_fields(self, images: np.ndarray) -> torch.Tensor | None:
+        """The ``fields`` argument of :meth:`features` for workspaces with these images
+        ``(K, 55, 111)``: their signed distance fields (vision), or None (not needed)."""
+        return image_fields(images) if self.vision and self.image_features else None
 
     def embed(self, images: torch.Tensor) -> torch.Tensor:
         """Vision: ``(B, 55, 111)`` -> ``(B, embed_dim)`` image embeddings."""
@@ -272,7 +278,7 @@ def evaluate(model: TransitionModel, data: dict[str, np.ndarray], images: np.nda
     model.eval()
     T = _tensors(data)
     images_t = torch.as_tensor(images) if images is not None else None
-    fields = image_fields(images) if model.vision and model.image_features else None
+    fields = model.workspace_fields(images)
     preds, rewards = [], []
     with torch.no_grad():
         X = _normalised_features(model, T, fields)
@@ -302,6 +308,24 @@ def evaluate(model: TransitionModel, data: dict[str, np.ndarray], images: np.nda
     return out
 
 
+def _collect_holdout(worlds: list, n_train_ws: int, n: int, rng: np.random.Generator, kw: dict) -> dict:
+    """Held-out transitions by name: ``train_workspaces`` (all ``n`` for one fixed workspace;
+    vision: half) and, for vision, ``unseen_workspaces`` from the test workspaces (the other half)."""
+    if len(worlds) == n_train_ws:
+        return {"train_workspaces": collect_transitions(worlds, np.arange(n_train_ws), n, rng, **kw)}
+    return {"train_workspaces": collect_transitions(worlds, np.arange(n_train_ws), n // 2, rng, **kw),
+            "unseen_workspaces": collect_transitions(worlds, np.arange(n_train_ws, len(worlds)), n // 2, rng, **kw)}
+
+
+def _collection_settings(config: RewardModelConfig, near_contact_fraction: float | None = None) -> dict:
+    """Keyword arguments of :func:`collect_transitions` for ``config`` (optionally another
+    share of near-contact starts)."""
+    if near_contact_fraction is None:
+        near_contact_fraction = config.near_contact_fraction
+    return dict(env=EnvConfig(), near_goal_fraction=config.near_goal_fraction, near_goal_radius=config.near_goal_radius,
+                near_contact_fraction=near_contact_fraction, near_contact=config.near_contact)
+
+
 def train(config: RewardModelConfig, *, out_dir: Path | None = None,
           data_cache: Path | None = None) -> tuple[TransitionModel, dict]:
     """Collect data (or load it from ``data_cache``), train ``p~`` then ``r~``, evaluate on
@@ -309,25 +333,18 @@ def train(config: RewardModelConfig, *, out_dir: Path | None = None,
     t0 = time.perf_counter()
     rng = np.random.default_rng(config.seed)
     robot = RobotModel.from_name(config.robot)
-    env = EnvConfig()
     worlds, images, n_train_ws = world_list(robot, config.scenario, config.seed)
     train_ws = np.arange(n_train_ws)
     log.info("collecting %d training transitions (%s, %d workspaces)", config.transitions, config.scenario,
              n_train_ws)
-    kw = dict(env=env, near_goal_fraction=config.near_goal_fraction, near_goal_radius=config.near_goal_radius,
-              near_contact_fraction=config.near_contact_fraction, near_contact=config.near_contact)
+    kw = _collection_settings(config)
     cached = load_data(data_cache, config, robot) if data_cache is not None else None
     if cached is not None:
         data, holdout = cached
         log.info("loaded the transitions from %s", data_cache)
     else:
         data = collect_transitions(worlds, train_ws, config.transitions, rng, **kw)
-        vision = config.scenario == "vision"
-        n_hold = config.holdout // (2 if vision else 1)
-        holdout = {"train_workspaces": collect_transitions(worlds, train_ws, n_hold, rng, **kw)}
-        if vision:
-            holdout["unseen_workspaces"] = collect_transitions(worlds, np.arange(n_train_ws, len(worlds)),
-                                                               config.holdout // 2, rng, **kw)
+        holdout = _collect_holdout(worlds, n_train_ws, config.holdout, rng, kw)
         if data_cache is not None:
             save_data(data_cache, config, robot, data, holdout)
     counts = np.bincount(data["classes"], minlength=3)
@@ -337,7 +354,7 @@ def train(config: RewardModelConfig, *, out_dir: Path | None = None,
         torch.manual_seed(config.seed)
         model = TransitionModel(robot, config)
     T = _tensors(data)
-    fields = image_fields(images) if model.vision and model.image_features else None
+    fields = model.workspace_fields(images)
     with torch.no_grad():
         f = _raw_features(model, T, fields)
         model.mean.copy_(f.mean(0))
@@ -441,23 +458,12 @@ def evaluate_saved(path: str | Path, *, n: int = 200_000, seed: int = 1,
     training's sampler, or another share of near-contact starts). Vision: half from training
     workspaces, half from the unseen test workspaces."""
     model = load(path)
-    blob = torch.load(path, map_location="cpu", weights_only=False)
-    config = RewardModelConfig(**blob["config"])
-    if near_contact_fraction is None:
-        near_contact_fraction = config.near_contact_fraction
-    rng = np.random.default_rng(seed)
+    config = model.config
+    kw = _collection_settings(config, near_contact_fraction)
     worlds, images, n_train_ws = world_list(model.robot, config.scenario, config.seed)
-    kw = dict(env=EnvConfig(), near_goal_fraction=config.near_goal_fraction, near_goal_radius=config.near_goal_radius,
-              near_contact_fraction=near_contact_fraction, near_contact=config.near_contact)
-    out = {"near_contact_fraction": near_contact_fraction, "seed": seed}
-    if config.scenario != "vision":
-        out["train_workspaces"] = evaluate(model, collect_transitions(worlds, np.arange(1), n, rng, **kw), images)
-    else:
-        out["train_workspaces"] = evaluate(model, collect_transitions(worlds, np.arange(n_train_ws), n // 2, rng, **kw),
-                                           images)
-        out["unseen_workspaces"] = evaluate(
-            model, collect_transitions(worlds, np.arange(n_train_ws, len(worlds)), n // 2, rng, **kw), images)
-    return out
+    held = _collect_holdout(worlds, n_train_ws, n, np.random.default_rng(seed), kw)
+    return {"near_contact_fraction": kw["near_contact_fraction"], "seed": seed,
+            **{name: evaluate(model, d, images) for name, d in held.items()}}
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -472,7 +478,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--encoder", choices=("joint", "none"), default=RewardModelConfig.encoder,
                     help="vision: train the paper's conv encoder jointly, or drop it")
     ap.add_argument("--no-image-features", action="store_true",
-                    help="vision: no signed-distance-field features read at the arm")
+                    help="no features of the workspace image's signed distance field read at the arm")
     ap.add_argument("--no-self-features", action="store_true",
                     help="no signed distances of the self-collision pairs")
     ap.add_argument("--near-contact-fraction", type=float, default=RewardModelConfig.near_contact_fraction)

@@ -3,7 +3,8 @@
 State ``s_t = (w, c_t)``: the context ``w`` (the goal point ``g``; for vision also the workspace's
 occupancy image) and the joints ``c_t``. An action is a joint-space direction, rescaled to a step
 of :attr:`EnvConfig.step_size` (L2, rad). Joint moves past a limit are truncated; the truncated
-length times :attr:`EnvConfig.limit_penalty` is subtracted from the reward. Each transition is
+length in steps times :attr:`EnvConfig.limit_penalty` (0.05, the authors' value) is subtracted
+from the reward. Each transition is
 ``free``, ``goal`` (end-effector point within :attr:`EnvConfig.goal_tolerance` of ``g``) or
 ``collision``, decided with the certified motion check (no tunnelling between samples);
 rewards are -0.01 / +1 / -1. An episode ends on goal or collision, or is truncated at its step
@@ -15,54 +16,33 @@ Everything is batched: ``N`` episodes step together, numpy arrays in and out.
 
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 
 from hybridmp.collision import CollisionWorld, WorldGroup
 from hybridmp.errors import CollisionError, JointLimitError
+from hybridmp.mdp import (
+    CLASS_NAMES,
+    COLLISION,
+    FREE,
+    GOAL,
+    MDPConfig,
+    goal_reached,
+    next_joints,
+    normalize,
+    rewards,
+)
 from hybridmp.scenarios import Workspace
 
-FREE, GOAL, COLLISION = 0, 1, 2
-"""Transition classes."""
-CLASS_NAMES = ("free", "goal", "collision")
-
-
-@dataclass(frozen=True)
-class EnvConfig:
-    """Environment settings (the paper's values by default)."""
-
-    step_size: float = 0.025
-    """L2 length of one joint-space step (rad)."""
-    goal_tolerance: float = 0.04
-    """End-effector distance to the goal (m) that counts as reached."""
-    free_reward: float = -0.01
-    """Reward of a free-space step (the paper's -epsilon)."""
-    goal_reward: float = 1.0
-    """Reward of a step that reaches the goal."""
-    collision_reward: float = -1.0
-    """Reward of a step that collides."""
-    limit_penalty: float = 0.05
-    """Penalty per rad of motion truncated at the joint limits."""
-    max_steps_factor: float = 1.5
-    """Step cap as a multiple of the expert path's step count."""
-    max_steps: int = 200
-    """Step cap for queries without an expert path."""
-
-    def __post_init__(self) -> None:
-        if not self.step_size > 0 or not self.goal_tolerance > 0:
-            raise ValueError("step_size and goal_tolerance must be positive")
-        if self.max_steps < 1 or not self.max_steps_factor > 0:
-            raise ValueError("max_steps and max_steps_factor must be positive")
+EnvConfig = MDPConfig
+"""The environment's settings: :class:`hybridmp.mdp.MDPConfig` (one definition for the trainer
+and the planner)."""
 
 
 def normalize_actions(actions: np.ndarray, step_size: float) -> np.ndarray:
-    """Rescale directions ``(N, dof)`` to L2 length ``step_size``; zero actions stay zero."""
-    actions = np.asarray(actions, float)
-    norm = np.linalg.norm(actions, axis=-1, keepdims=True)
-    return np.where(norm > 1e-12, actions * (step_size / np.maximum(norm, 1e-12)), 0.0)
+    """Steps ``(N, dof)`` of L2 length ``step_size`` along raw actions (zero actions stay zero)."""
+    return step_size * normalize(actions)
 
 
 def step_transitions(
@@ -73,7 +53,6 @@ def step_transitions(
     config: EnvConfig,
     *,
     world_index: np.ndarray | None = None,
-    normalize: bool = True,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """One batched MDP step (a pure function of its inputs).
 
@@ -81,7 +60,8 @@ def step_transitions(
         worlds: one collision world, or a list (or a :class:`WorldGroup`, checked in one
             batch) indexed by ``world_index`` (vision).
         q: ``(N, dof)`` current joints.
-        actions: ``(N, dof)`` joint directions (rescaled to ``config.step_size`` if ``normalize``).
+        actions: ``(N, dof)`` joint directions (the one action convention: unit directions;
+            any non-zero vector is normalised, :func:`hybridmp.mdp.next_joints`).
         goals: ``(N, task_dim)`` goal points (m).
         config: environment settings.
         world_index: ``(N,)`` world of each row when ``worlds`` is a list.
@@ -101,10 +81,7 @@ def step_transitions(
         world_index = np.zeros(len(q), int)
     robot = worlds[0].robot
     q = np.asarray(q, float)
-    a = normalize_actions(actions, config.step_size) if normalize else np.asarray(actions, float)
-    raw = q + a
-    q_next = np.clip(raw, robot.lower, robot.upper)
-    truncated = np.linalg.norm(raw - q_next, axis=-1)
+    q_next, truncated = next_joints(q, actions, robot.lower, robot.upper, config.step_size)
     if group is not None:
         valid = group.is_motion_valid_batch(world_index, q, q_next)
     else:
@@ -112,18 +89,14 @@ def step_transitions(
         for w in np.unique(world_index):
             rows = np.flatnonzero(world_index == w)
             valid[rows] = worlds[w].is_motion_valid_batch(q[rows], q_next[rows])
-    dist = np.linalg.norm(robot.task_position(q_next) - goals, axis=-1)
-    classes = np.where(~valid, COLLISION, np.where(dist <= config.goal_tolerance, GOAL, FREE))
-    rewards = np.choose(classes, [config.free_reward, config.goal_reward, config.collision_reward]).astype(float)
-    rewards = rewards - config.limit_penalty * truncated
-    return q_next, classes, rewards, truncated
+    reached = goal_reached(robot.task_position(q_next), goals, config.goal_tolerance)
+    classes = np.where(~valid, COLLISION, np.where(reached, GOAL, FREE))
+    return q_next, classes, rewards(classes, truncated, config), truncated
 
 
 def episode_cap(expert_steps: int | None, config: EnvConfig) -> int:
     """Step cap of an episode whose expert path has ``expert_steps`` steps (None: no expert)."""
-    if expert_steps is None or expert_steps <= 0:
-        return config.max_steps
-    return max(1, int(math.ceil(config.max_steps_factor * expert_steps)))
+    return config.episode_cap(expert_steps)
 
 
 class BatchEnv:
@@ -159,7 +132,7 @@ class BatchEnv:
 
     @classmethod
     def from_workspaces(cls, robot, workspaces: Sequence[Workspace], config: EnvConfig | None = None,
-                        *, with_images: bool = False) -> "BatchEnv":
+                        *, with_images: bool = False) -> BatchEnv:
         base = CollisionWorld(robot)
         worlds = [base.with_obstacles(ws.obstacles) for ws in workspaces]
         images = np.stack([ws.image() for ws in workspaces]) if with_images else None
@@ -265,3 +238,7 @@ class BatchEnv:
         info = {"classes": classes, "active": active, "limit_truncation": limit_cut,
                 "next_joints": next_joints}
         return self.observation(), rewards, terminated, truncated, info
+
+
+__all__ = ["CLASS_NAMES", "COLLISION", "FREE", "GOAL", "BatchEnv", "EnvConfig", "episode_cap", "normalize_actions",
+           "step_transitions"]

@@ -176,7 +176,7 @@ def score_path(
 
     The path is resampled (:func:`resample_path`, ``config.step_size``); each transition's action
     is the unit direction from the current joints to the next resampled point, stepped by
-    :func:`step_transitions` with ``normalize=True`` (which reproduces the full step exactly). The
+    :func:`step_transitions` (a unit direction; the step reproduces the full chord exactly). The
     walk stops at the first non-FREE transition. The final, shorter gap still gets a full-length
     step in its direction (it may overshoot the path's end slightly; its reward is whatever the
     environment gives, e.g. with a joint-limit truncation penalty). Returns the transitions with
@@ -193,7 +193,7 @@ def score_path(
         if n <= 1e-12:
             continue
         a = d / n
-        q_next, cls, rew, _ = step_transitions(world, q[None], a[None], goal, config, normalize=True)
+        q_next, cls, rew, _ = step_transitions(world, q[None], a[None], goal, config)
         rows["joints"].append(q)
         rows["actions"].append(a)
         rows["rewards"].append(float(rew[0]))

@@ -145,6 +145,23 @@ class ImageEncoder(nn.Module):
         return self.fc(self.conv(images[:, None]))
 
 
+class RewardHead(nn.Module):
+    """``r~`` = class probabilities . class rewards + weight * truncated length (the authors' form).
+
+    Linear over the three class probabilities (no bias) plus a learned weight on the joint-limit
+    truncation, so it can represent the true reward exactly; initialised at the MDP's own values
+    (``-0.01, 1, -1`` and ``-limit_penalty / step_size`` per rad) and fitted by MSE."""
+
+    def __init__(self, mdp: EnvConfig) -> None:
+        super().__init__()
+        self.class_rewards = nn.Parameter(torch.tensor(mdp.class_rewards, dtype=torch.float32))
+        self.limit_weight = nn.Parameter(torch.tensor(-mdp.penalty_per_rad, dtype=torch.float32))
+
+    def forward(self, probs: torch.Tensor, truncated: torch.Tensor) -> torch.Tensor:
+        """``probs`` ``(N, 3)``, ``truncated`` ``(N,)`` rad -> predicted rewards ``(N,)``."""
+        return probs @ self.class_rewards + self.limit_weight * truncated
+
+
 class TransitionModel(nn.Module):
     """``p~`` (class logits) and ``r~`` (reward) of a transition ``(goal, c_t, a_t[, image])``."""
 
@@ -178,17 +195,20 @@ class TransitionModel(nn.Module):
             width = config.hidden
         layers.append(nn.Linear(width, 3))
         self.classifier = nn.Sequential(*layers)
-        self.reward_head = nn.Linear(n_net + 3, 1)
+        self.step_size = float(EnvConfig().step_size)
+        self.reward_head = RewardHead(EnvConfig())
+        self.trunc_column = robot.task_dim + 3 * robot.dof  # raw feature: the truncated length (rad)
 
     def features(self, goal: torch.Tensor, joints: torch.Tensor, action: torch.Tensor,
                  fields: torch.Tensor | None = None, index: torch.Tensor | None = None) -> torch.Tensor:
         """Raw (unnormalised) input features ``(N, n_in)`` (:class:`training.features.TransitionFeatures`);
-        differentiable in ``action``. With ``image_features`` also pass ``fields`` ``(K, 55, 111)``
+        ``action`` ``(N, dof)`` are unit directions (the one action convention, :mod:`hybridmp.mdp`;
+        the features see the scaled step); differentiable in ``action``. With ``image_features`` also pass ``fields`` ``(K, 55, 111)``
         (:func:`image_fields` of the workspaces' images) and ``index`` ``(N,)``: each row's field
         (vision only: simple and hard models hold their fixed workspace's field)."""
         if self.image_features and not self.vision:
             fields, index = self.fixed_field, torch.zeros(len(goal), dtype=torch.long, device=goal.device)
-        return self.featurizer(goal, joints, action, fields, index)
+        return self.featurizer(goal, joints, self.step_size * action, fields, index)
 
     def workspace_fields(self, images: np.ndarray) -> torch.Tensor | None:
         """The ``fields`` argument of :meth:`features` for workspaces with these images
@@ -210,8 +230,8 @@ class TransitionModel(nn.Module):
             x = torch.cat([x, embedding], dim=1)
         logits = self.classifier(x)
         probs = torch.softmax(logits, dim=1)
-        reward = self.reward_head(torch.cat([x, probs], dim=1))[:, 0]
-        return logits, reward
+        trunc = x[:, self.trunc_column] * self.std[self.trunc_column] + self.mean[self.trunc_column]
+        return logits, self.reward_head(probs, trunc)
 
     def p_free(self, goal, joints, action, embedding=None, fields=None, index=None) -> torch.Tensor:
         """``p~``: probability that the transition is free (the episode goes on)."""
@@ -447,7 +467,14 @@ def load(path: str | Path) -> TransitionModel:
         raise ValueError(f"{path} is not a hybridmp reward-model file")
     config = RewardModelConfig(**blob["config"])
     model = TransitionModel(RobotModel.from_name(config.robot), config)
-    model.load_state_dict(blob["state_dict"])
+    state = dict(blob["state_dict"])
+    if "reward_head.bias" in state:  # an older r~ (linear over every feature): use the exact head
+        log.warning("%s has an older reward head (linear over all features); using the authors' form "
+                    "(class rewards + limit weight) at the MDP's values", path)
+        state.pop("reward_head.bias")
+        state.pop("reward_head.weight")
+        state.update({f"reward_head.{k}": v for k, v in model.reward_head.state_dict().items()})
+    model.load_state_dict(state)
     model.eval()
     return model
 

@@ -54,7 +54,7 @@ def collect_transitions(
 ) -> dict[str, np.ndarray]:
     """``n`` random single-step transitions spread evenly over ``workspace_ids``.
 
-    Returns arrays ``joints (n, dof)``, ``actions (n, dof)`` (scaled 0.025 steps), ``goals
+    Returns arrays ``joints (n, dof)``, ``actions (n, dof)`` (unit directions), ``goals
     (n, task_dim)``, ``classes (n,)``, ``rewards (n,)``, ``workspace (n,)``.
     """
     robot = worlds[0].robot
@@ -76,15 +76,15 @@ def collect_transitions(
         if n_near:
             q[:n_near] = _near_contact_samples(world, n_near, rng, near_contact)
         d = rng.normal(size=q.shape)
-        a = env.step_size * d / np.linalg.norm(d, axis=1, keepdims=True)
+        a = d / np.linalg.norm(d, axis=1, keepdims=True)  # unit directions (hybridmp.mdp)
         goals = robot.task_position(goal_q)
         near = rng.random(k) < near_goal_fraction
         if near.any():
-            nxt = robot.task_position(np.clip(q[near] + a[near], robot.lower, robot.upper))
+            nxt = robot.task_position(np.clip(q[near] + env.step_size * a[near], robot.lower, robot.upper))
             ang = rng.uniform(0, 2 * np.pi, near.sum())
             rad = near_goal_radius * np.sqrt(rng.random(near.sum()))
             goals[near] = nxt + rad[:, None] * np.stack([np.cos(ang), np.sin(ang)], axis=1)[:, : robot.task_dim]
-        _, cls, rew, _ = step_transitions(world, q, a, goals, env, normalize=False)
+        _, cls, rew, _ = step_transitions(world, q, a, goals, env)
         for key, val in (("joints", q), ("actions", a), ("goals", goals), ("classes", cls), ("rewards", rew),
                          ("workspace", np.full(k, w))):
             out[key].append(val)
@@ -133,7 +133,8 @@ _KIND = "hybridmp.training.transitions"
 
 
 def _metadata(config, robot: RobotModel) -> dict:
-    return {"kind": _KIND, "settings": {k: getattr(config, k) for k in DATA_KEYS}, "robot": robot_record(robot)}
+    return {"kind": _KIND, "settings": {k: getattr(config, k) for k in DATA_KEYS}, "robot": robot_record(robot),
+            "actions": "unit directions", "limit_penalty": "per step"}
 
 
 def data_path(cache: Path, config, robot: RobotModel) -> Path:

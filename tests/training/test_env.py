@@ -89,7 +89,7 @@ def test_one_joint_past_its_limit_is_truncated_and_penalised(hard_world):
     env, _obs, rew, term, trunc, info = _one_step(hard_world, q0, [0.0, 0.0, 0.0, 1.0], FAR_GOAL)
     overshoot = 0.025 - 0.01  # the step wants upper + 0.015
     assert info["limit_truncation"][0] == pytest.approx(overshoot, abs=1e-12)
-    assert rew == pytest.approx(-0.01 - 0.05 * overshoot, abs=1e-12)  # -0.01075
+    assert rew == pytest.approx(-0.01 - 0.05 * overshoot / 0.025, abs=1e-12)  # the authors' rule: -0.04
     assert env.q[0, 3] == upper  # clipped exactly at the limit
     np.testing.assert_array_equal(env.q[0, :3], q0[:3])
     assert info["classes"][0] == FREE and not term and not trunc
@@ -104,7 +104,7 @@ def test_two_joints_past_their_limits(hard_world):
     env, _obs, rew, _term, _trunc, info = _one_step(hard_world, q0, [0.0, 0.0, -3.0, 4.0], FAR_GOAL)
     overshoot = math.hypot(0.011, 0.01)
     assert info["limit_truncation"][0] == pytest.approx(overshoot, abs=1e-12)
-    assert rew == pytest.approx(-0.01 - 0.05 * overshoot, abs=1e-12)
+    assert rew == pytest.approx(-0.01 - 0.05 * overshoot / 0.025, abs=1e-12)
     assert env.q[0, 2] == lo2 and env.q[0, 3] == hi3
     assert info["classes"][0] == FREE
 
@@ -115,7 +115,7 @@ def test_pushing_against_a_limit_does_not_move(hard_world):
     env, _obs, rew, _term, _trunc, info = _one_step(hard_world, q0, [-1.0, 0.0, 0.0, 0.0], FAR_GOAL)
     np.testing.assert_array_equal(env.q[0], q0)
     assert info["limit_truncation"][0] == pytest.approx(0.025, abs=1e-15)
-    assert rew == pytest.approx(-0.01 - 0.05 * 0.025, abs=1e-15)
+    assert rew == pytest.approx(-0.01 - 0.05 * 0.025 / 0.025, abs=1e-12)
 
 
 def _goal_near(robot, q0, q1, distance):
@@ -151,7 +151,7 @@ def test_goal_step_against_a_limit_pays_the_penalty(hard_world):
     goal = _goal_near(robot, q0, q1, 0.03)
     _env, _obs, rew, term, _trunc, info = _one_step(hard_world, q0, [0.0, 0.0, 0.0, 1.0], goal)
     assert info["classes"][0] == GOAL and term
-    assert rew == pytest.approx(1.0 - 0.05 * 0.015, abs=1e-12)
+    assert rew == pytest.approx(1.0 - 0.05 * 0.015 / 0.025, abs=1e-12)
 
 
 def _corner_cube_cases(world, rng, *, cube=0.003, inset=0.001, at=(0.5, 0.5), prims=None, tries=6000):

@@ -173,7 +173,7 @@ def test_demonstration_replays_exactly(widowx_world, queries):
     q = queries[1]
     tr = demonstration(world, q.start, q.goal, CFG, rng=np.random.default_rng(1), workspace=0)
     assert tr is not None and tr.classes[-1] == GOAL
-    q_next, cls, rew, _ = step_transitions(world, tr.joints, tr.actions, tr.goals, CFG, normalize=True)
+    q_next, cls, rew, _ = step_transitions(world, tr.joints, tr.actions, tr.goals, CFG)
     np.testing.assert_array_equal(q_next, tr.next_joints)
     np.testing.assert_array_equal(cls, tr.classes)
     np.testing.assert_array_equal(rew, tr.rewards)

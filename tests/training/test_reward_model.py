@@ -139,7 +139,7 @@ def test_near_contact_starts_are_valid_and_collide_more_often(widowx, hard_world
     def collision_share(q):
         d = rng.normal(size=q.shape)
         a = 0.025 * d / np.linalg.norm(d, axis=1, keepdims=True)
-        _, cls, _, _ = step_transitions(hard_world, q, a, np.zeros((len(q), 2)), EnvConfig(), normalize=False)
+        _, cls, _, _ = step_transitions(hard_world, q, a, np.zeros((len(q), 2)), EnvConfig())
         return (cls == COLLISION).mean()
 
     assert collision_share(near) > 3 * collision_share(uniform) and collision_share(near) > 0.1

@@ -1,0 +1,124 @@
+"""DDPG-MP costs, side by side in one run: per update at batch 512 (critic, plain DDPG actor,
+model-based actor, the reward model's features alone) and per cycle (env, experts, updates).
+
+    python benchmarks/ddpgmp.py --scenario hard --threads 1 --repeats 20 --cycles 3
+
+Prints milliseconds (median of ``--repeats``) and the ratio of the model-based to the plain actor
+update; then runs ``--cycles`` real training cycles and prints their split and episodes per hour.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+# benchmarks/ompl.py would shadow the ompl library: keep this folder off sys.path; the checkout on it
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import numpy as np
+import torch
+
+
+def _median_ms(fn, repeats: int) -> float:
+    fn()  # warm-up
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return 1000 * statistics.median(times)
+
+
+def main() -> None:
+    from training.ddpgmp import (
+        Config,
+        Trainer,
+        batch_tensors,
+        critic_loss,
+        ddpg_actor_loss,
+        model_based_actor_loss,
+    )
+
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    ap.add_argument("--scenario", default="hard", choices=("simple", "hard", "vision"), help="scenario")
+    ap.add_argument("--batch", type=int, default=512, help="batch size")
+    ap.add_argument("--threads", type=int, default=1, help="torch threads")
+    ap.add_argument("--repeats", type=int, default=20, help="timed repetitions per item")
+    ap.add_argument("--cycles", type=int, default=3, help="real training cycles to time (0: skip)")
+    args = ap.parse_args()
+    torch.set_num_threads(args.threads)
+    with tempfile.TemporaryDirectory() as tmp:
+        tr = Trainer(Config(scenario=args.scenario, run_dir=Path(tmp) / "run", progress=False, threads=args.threads,
+                            batch_size=args.batch, test_every=10_000))
+        ag, c = tr.agent, tr.config
+        # fill the buffer with real exploration episodes
+        while len(tr.buffer) < 4 * args.batch:
+            eps, _, _ = tr.collect()
+            for e in eps:
+                tr.buffer.add(e)
+        rng = np.random.default_rng(0)
+        b = batch_tensors(tr.buffer.sample(args.batch, rng), tr.device)
+
+        def critic_step():
+            loss = critic_loss(ag.critic, ag.target_actor, ag.target_critic, b, c.gamma, c.critic_l2, tr.images_t)
+            ag.critic_opt.zero_grad()
+            loss.backward()
+
+        def plain_actor():
+            loss = ddpg_actor_loss(ag.actor, ag.critic, b, c.actor_preact_l2, tr.images_t)
+            ag.actor_opt.zero_grad()
+            loss.backward(inputs=list(ag.actor.parameters()))
+
+        def mb_actor():
+            loss = model_based_actor_loss(ag.actor, ag.critic, tr.model, b, gamma=c.gamma,
+                                          preact_l2=c.actor_preact_l2, lower=tr.lower, upper=tr.upper,
+                                          step_size=tr.mdp.step_size, images=tr.images_t, fields=tr.fields)
+            ag.actor_opt.zero_grad()
+            loss.backward(inputs=list(ag.actor.parameters()))
+
+        def features():
+            a = torch.nn.functional.normalize(torch.randn(args.batch, tr.robot.dof), dim=1).requires_grad_(True)
+            f = tr.model.features(b["goals"], b["joints"], a, tr.fields, b["workspace"])
+            f.sum().backward()
+
+        def full_update():
+            tr.update()
+
+        rows = [("critic update (fwd+bwd, targets)", _median_ms(critic_step, args.repeats)),
+                ("plain DDPG actor (fwd+bwd)", _median_ms(plain_actor, args.repeats)),
+                ("model-based actor (fwd+bwd)", _median_ms(mb_actor, args.repeats)),
+                ("reward-model features alone (fwd+bwd)", _median_ms(features, args.repeats)),
+                ("one full DDPG-MP update (critic+actor+targets+opt)", _median_ms(full_update, args.repeats))]
+        print(f"# {args.scenario}, batch {args.batch}, {args.threads} thread(s), torch {torch.__version__}")
+        for name, ms in rows:
+            print(f"{name:55s} {ms:8.1f} ms")
+        print(f"{'model-based / plain actor update':55s} {rows[2][1] / rows[1][1]:8.2f} x")
+        if args.cycles:
+            t_env = t_exp = t_upd = 0.0
+            n_ep = 0
+            for _ in range(args.cycles):
+                t0 = time.perf_counter()
+                eps, q, success = tr.collect()
+                t1 = time.perf_counter()
+                demos = tr.demonstrations(q, success)
+                t2 = time.perf_counter()
+                for e in list(eps) + list(demos):
+                    tr.buffer.add(e)
+                for _ in range(c.updates_per_cycle):
+                    tr.update()
+                t3 = time.perf_counter()
+                t_env, t_exp, t_upd, n_ep = t_env + t1 - t0, t_exp + t2 - t1, t_upd + t3 - t2, n_ep + len(eps)
+            total = t_env + t_exp + t_upd
+            print(f"per cycle ({c.episodes_per_cycle} episodes, {c.updates_per_cycle} updates): env {t_env / args.cycles:.2f} s, "
+                  f"experts {t_exp / args.cycles:.2f} s, updates {t_upd / args.cycles:.2f} s")
+            print(f"episodes per hour (sequential): {3600 * n_ep / total:.0f}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,268 @@
+"""The DDPG-MP networks and the policy checkpoint format.
+
+- :func:`mlp`: fully connected ELU layers.
+- :class:`ImageEncoder`: the paper's visual component (conv 32@8x8/4, conv 64@4x4/2, FC 512,
+  FC 512, ReLU) for the 55x111 workspace image.
+- :class:`Actor`: 4x200 ELU, tanh output normalised to a unit joint direction (the paper's actor).
+- :class:`Critic`: 3x400 ELU over the observation, the action concatenated, 4x400 ELU, linear.
+- :func:`save_policy` / :func:`load_policy`: a policy file that loads with
+  ``torch.load(weights_only=True)`` (tensors and plain data only) and records the network
+  settings, the MDP settings, the robot record (name, settings, URDF sha256) and how it was made.
+
+Observations are ``[joints (dof), goal (task_dim)]`` rows (:func:`hybridmp.mdp.observation`),
+normalised inside the networks by fixed offsets and scales (buffers, saved with the weights).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from .errors import HybridMPError
+
+POLICY_FORMAT = "hybridmp.policy/1"
+"""Format tag of policy files written by :func:`save_policy`."""
+
+
+class PolicyFileError(HybridMPError):
+    """A policy file is missing, corrupt, of another format, or made for another robot."""
+
+
+@dataclass(frozen=True)
+class NetworkConfig:
+    """Sizes of the actor and critic (the paper's by default)."""
+
+    actor_hidden: tuple[int, ...] = (200, 200, 200, 200)
+    """Actor hidden layers (ELU)."""
+    critic_obs_hidden: tuple[int, ...] = (400, 400, 400)
+    """Critic layers over the observation, before the action joins."""
+    critic_hidden: tuple[int, ...] = (400, 400, 400, 400)
+    """Critic layers after the action is concatenated."""
+    image: bool = False
+    """Feed the workspace image through :class:`ImageEncoder` (vision)."""
+    image_shape: tuple[int, int] = (55, 111)
+    """Rows and columns of the workspace image."""
+    embed_dim: int = 512
+    """Width of the image embedding (the encoder's last FC layer)."""
+
+    def to_dict(self) -> dict[str, Any]:
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(self).items()}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> NetworkConfig:
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = set(d) - names
+        if unknown:
+            raise PolicyFileError(f"unknown network settings {sorted(unknown)}")
+        return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()})
+
+
+def mlp(sizes: list[int], *, out_activation: bool = False) -> nn.Sequential:
+    """Linear layers ``sizes[0] -> ... -> sizes[-1]`` with ELU between them (and after the last
+    one if ``out_activation``)."""
+    layers: list[nn.Module] = []
+    for i in range(len(sizes) - 1):
+        layers.append(nn.Linear(sizes[i], sizes[i + 1]))
+        if i < len(sizes) - 2 or out_activation:
+            layers.append(nn.ELU())
+    return nn.Sequential(*layers)
+
+
+class ImageEncoder(nn.Module):
+    """The paper's visual component: conv 32@8x8/4, conv 64@4x4/2, two FC 512, ReLU."""
+
+    def __init__(self, shape: tuple[int, int] = (55, 111), out: int = 512) -> None:
+        super().__init__()
+        self.conv = nn.Sequential(nn.Conv2d(1, 32, 8, 4), nn.ReLU(), nn.Conv2d(32, 64, 4, 2), nn.ReLU(), nn.Flatten())
+        with torch.no_grad():
+            flat = self.conv(torch.zeros(1, 1, *shape)).shape[1]
+        self.fc = nn.Sequential(nn.Linear(flat, 512), nn.ReLU(), nn.Linear(512, out), nn.ReLU())
+
+    def forward(self, images: torch.Tensor) -> torch.Tensor:
+        """``(B, H, W)`` images -> ``(B, out)`` features."""
+        return self.fc(self.conv(images[:, None]))
+
+
+class _Normalised(nn.Module):
+    """Holds the observation offset and scale (buffers) and, for vision, an image encoder."""
+
+    def __init__(self, obs_offset: np.ndarray, obs_scale: np.ndarray, config: NetworkConfig) -> None:
+        super().__init__()
+        self.register_buffer("obs_offset", torch.as_tensor(np.asarray(obs_offset, np.float32)))
+        self.register_buffer("obs_scale", torch.as_tensor(np.asarray(obs_scale, np.float32)))
+        self.obs_dim = len(obs_offset)
+        self.config = config
+        self.encoder = ImageEncoder(config.image_shape, config.embed_dim) if config.image else None
+
+    def embed(self, images: torch.Tensor) -> torch.Tensor:
+        """Vision: ``(B, H, W)`` images -> ``(B, embed_dim)`` embeddings."""
+        if self.encoder is None:
+            raise ValueError("this network takes no image")
+        return self.encoder(images)
+
+    def _input(self, obs: torch.Tensor, embedding: torch.Tensor | None) -> torch.Tensor:
+        x = (obs - self.obs_offset) / self.obs_scale
+        if self.encoder is not None:
+            if embedding is None:
+                raise ValueError("an image network needs the workspace embedding (see embed())")
+            x = torch.cat([x, embedding], dim=-1)
+        return x
+
+    @property
+    def input_dim(self) -> int:
+        return self.obs_dim + (self.config.embed_dim if self.config.image else 0)
+
+
+class Actor(_Normalised):
+    """``pi(s)``: observation ``(N, obs_dim)`` (+ embedding) -> unit joint direction ``(N, dof)``.
+
+    4x200 ELU, tanh, then normalised to unit L2 norm. :meth:`forward` also returns the tanh
+    pre-activation (the paper regularises it with L2 1.0)."""
+
+    def __init__(self, obs_offset: np.ndarray, obs_scale: np.ndarray, dof: int,
+                 config: NetworkConfig | None = None) -> None:
+        config = config or NetworkConfig()
+        super().__init__(obs_offset, obs_scale, config)
+        self.dof = dof
+        self.body = mlp([self.input_dim, *config.actor_hidden, dof])
+
+    def forward(self, obs: torch.Tensor, embedding: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """Unit directions ``(N, dof)`` and the pre-activations ``(N, dof)``."""
+        pre = self.body(self._input(obs, embedding))
+        out = torch.tanh(pre)
+        return out / torch.linalg.vector_norm(out, dim=-1, keepdim=True).clamp_min(1e-6), pre
+
+
+class Critic(_Normalised):
+    """``Q(s, a)``: 3x400 ELU over the observation, the action concatenated, 4x400 ELU, linear."""
+
+    def __init__(self, obs_offset: np.ndarray, obs_scale: np.ndarray, dof: int,
+                 config: NetworkConfig | None = None) -> None:
+        config = config or NetworkConfig()
+        super().__init__(obs_offset, obs_scale, config)
+        self.dof = dof
+        self.obs_body = mlp([self.input_dim, *config.critic_obs_hidden], out_activation=True)
+        self.head = mlp([config.critic_obs_hidden[-1] + dof, *config.critic_hidden, 1])
+
+    def forward(self, obs: torch.Tensor, action: torch.Tensor, embedding: torch.Tensor | None = None) -> torch.Tensor:
+        """Q-values ``(N,)`` of unit actions ``(N, dof)`` in observations ``(N, obs_dim)``."""
+        h = self.obs_body(self._input(obs, embedding))
+        return self.head(torch.cat([h, action], dim=-1))[:, 0]
+
+
+def observation_scaling(robot) -> tuple[np.ndarray, np.ndarray]:
+    """Fixed offset and scale ``(dof + task_dim,)`` of observation rows for ``robot``: joints
+    mapped to [-1, 1] by their limits, goal points by the mean and spread of the end-effector
+    point over 4,096 fixed-seed random configurations."""
+    lower, upper = np.asarray(robot.lower, float), np.asarray(robot.upper, float)
+    q = robot.random_configurations(4096, np.random.default_rng(0))
+    ee = robot.task_position(q)
+    offset = np.concatenate([(lower + upper) / 2, ee.mean(0)])
+    scale = np.concatenate([np.maximum((upper - lower) / 2, 1e-6), np.maximum(ee.std(0), 1e-6)])
+    return offset.astype(np.float32), scale.astype(np.float32)
+
+
+# ----------------------------------------------------------------------------- policy files
+@dataclass
+class PolicyFile:
+    """A loaded policy: the actor and what the file records about it."""
+
+    actor: Actor
+    """The actor network (eval mode, on the CPU)."""
+    network: NetworkConfig
+    """Its sizes."""
+    mdp: dict[str, Any]
+    """The MDP settings it was trained with (:class:`hybridmp.mdp.MDPConfig` fields)."""
+    robot: dict[str, Any]
+    """The robot record: name, URDF sha256, active/fixed joints, end effector, task axes."""
+    scenario: str
+    """The scenario it was trained on (``simple``, ``hard``, ``vision`` or another name)."""
+    workspace: list[dict[str, Any]] | None
+    """For fixed-workspace policies, the obstacles it was trained with (box records), else None."""
+    info: dict[str, Any] = field(default_factory=dict)
+    """How it was made and how well it does (command, seed, episodes, success, ...)."""
+    path: Path | None = None
+    """Where it was loaded from."""
+
+
+def save_policy(path: str | os.PathLike, actor: Actor, *, mdp: dict[str, Any], robot: dict[str, Any],
+                scenario: str, workspace: list[dict[str, Any]] | None = None,
+                info: dict[str, Any] | None = None) -> Path:
+    """Write a policy file (temporary file, then renamed). Every value but the weights must be
+    plain data (str, int, float, bool, None, lists, dicts) so the file loads with
+    ``weights_only=True``."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    blob = {
+        "format": POLICY_FORMAT,
+        "network": actor.config.to_dict(),
+        "dof": int(actor.dof),
+        "obs_dim": int(actor.obs_dim),
+        "state_dict": {k: v.detach().cpu().clone() for k, v in actor.state_dict().items()},
+        "mdp": dict(mdp),
+        "robot": dict(robot),
+        "scenario": str(scenario),
+        "workspace": workspace,
+        "info": dict(info or {}),
+    }
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(blob, tmp)
+    os.replace(tmp, path)
+    return path
+
+
+def load_policy(path: str | os.PathLike, *, robot_record: dict[str, Any] | None = None) -> PolicyFile:
+    """Load a policy file written by :func:`save_policy`.
+
+    With ``robot_record`` (see :func:`hybridmp.robot.robot_record`), the file's robot must match
+    it (name, URDF hash, joints, end effector). Raises :class:`PolicyFileError` naming what is
+    wrong: a missing or corrupt file, another format, or another robot.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise PolicyFileError(f"policy file {path} does not exist")
+    try:
+        blob = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:
+        raise PolicyFileError(f"{path} is not a readable policy file: {type(exc).__name__}: {exc}") from exc
+    if not isinstance(blob, dict) or blob.get("format") != POLICY_FORMAT:
+        got = blob.get("format") if isinstance(blob, dict) else type(blob).__name__
+        raise PolicyFileError(f"{path} is not a {POLICY_FORMAT} policy file (format: {got!r})")
+    if robot_record is not None:
+        mismatch = [f"{k}: file {blob['robot'].get(k)!r} vs robot {v!r}" for k, v in robot_record.items()
+                    if blob["robot"].get(k) != v]
+        if mismatch:
+            raise PolicyFileError(f"{path} was trained for robot {blob['robot'].get('name')!r}, not this "
+                                  f"robot {robot_record.get('name')!r}: " + "; ".join(mismatch))
+    network = NetworkConfig.from_dict(blob["network"])
+    sd = blob["state_dict"]
+    actor = Actor(np.zeros(blob["obs_dim"], np.float32), np.ones(blob["obs_dim"], np.float32), blob["dof"], network)
+    try:
+        actor.load_state_dict(sd)
+    except RuntimeError as exc:
+        raise PolicyFileError(f"{path}: weights do not fit the recorded network: {exc}") from exc
+    actor.eval()
+    return PolicyFile(actor, network, blob["mdp"], blob["robot"], blob["scenario"], blob["workspace"],
+                      blob["info"], path)
+
+
+__all__ = [
+    "POLICY_FORMAT",
+    "Actor",
+    "Critic",
+    "ImageEncoder",
+    "NetworkConfig",
+    "PolicyFile",
+    "PolicyFileError",
+    "load_policy",
+    "mlp",
+    "observation_scaling",
+    "save_policy",
+]

@@ -1,0 +1,301 @@
+"""The DDPG-MP trainer: pure updates, HER, experts, smoke runs, resume."""
+
+from __future__ import annotations
+
+import copy
+import time
+
+import numpy as np
+import pytest
+import torch
+from torch import nn
+
+from hybridmp.mdp import COLLISION, FREE, GOAL, MDPConfig, rewards
+from hybridmp.networks import Actor, Critic, NetworkConfig, observation_scaling
+from training.ddpgmp import (
+    Config,
+    Trainer,
+    _expert_job,
+    batch_tensors,
+    critic_loss,
+    ddpg_actor_loss,
+    model_based_actor_loss,
+    soft_update,
+)
+from training.env import step_transitions
+from training.experts import Transitions
+from training.replay import ReplayBuffer, her_future
+
+TINY = NetworkConfig(actor_hidden=(8, 8), critic_obs_hidden=(8,), critic_hidden=(8,))
+
+
+class SmoothModel(nn.Module):
+    """A small smooth stand-in for r~/p~ with the TransitionModel interface (float64)."""
+
+    def __init__(self, dof: int, task_dim: int) -> None:
+        super().__init__()
+        g = torch.Generator().manual_seed(3)
+        self.cls = nn.Linear(2 * dof + task_dim, 3).double()
+        self.rew = nn.Linear(3, 1).double()
+        with torch.no_grad():
+            for p in list(self.cls.parameters()) + list(self.rew.parameters()):
+                p.copy_(torch.randn(p.shape, generator=g, dtype=torch.float64))
+
+    def forward(self, goals, joints, action, fields=None, index=None):
+        logits = self.cls(torch.cat([goals, joints, action], dim=1))
+        return logits, self.rew(torch.softmax(logits, 1))[:, 0] + (action ** 2).sum(1)
+
+
+def _nets(robot, dtype=torch.float64):
+    off, scale = observation_scaling(robot)
+    torch.manual_seed(0)
+    actor, critic = Actor(off, scale, robot.dof, TINY).to(dtype), Critic(off, scale, robot.dof, TINY).to(dtype)
+    return actor, critic
+
+
+def _batch(robot, n=16, dtype=torch.float64, seed=0):
+    rng = np.random.default_rng(seed)
+    q = robot.random_configurations(n, rng)
+    q[:3] = robot.upper - 1e-3  # rows at the joint limits: the step's clip is part of f
+    goals = robot.task_position(robot.random_configurations(n, rng))
+    t = lambda x: torch.as_tensor(x, dtype=dtype)
+    obs = np.concatenate([q, goals], 1)
+    return {"obs": t(obs), "joints": t(q), "goals": t(goals), "workspace": torch.zeros(n, dtype=torch.long)}
+
+
+def _directional_check(loss_fn, params, seed=0, eps=1e-6):
+    """Autograd's directional derivative of ``loss_fn()`` along a random direction vs central differences."""
+    g = torch.Generator().manual_seed(seed)
+    vs = [torch.randn(p.shape, generator=g, dtype=p.dtype) for p in params]
+    for p in params:
+        p.grad = None
+    loss_fn().backward(inputs=params)
+    auto = sum((p.grad * v).sum() for p, v in zip(params, vs)).item()
+    with torch.no_grad():
+        for p, v in zip(params, vs):
+            p.add_(eps * v)
+        up = loss_fn().item()
+        for p, v in zip(params, vs):
+            p.sub_(2 * eps * v)
+        down = loss_fn().item()
+        for p, v in zip(params, vs):
+            p.add_(eps * v)
+    return auto, (up - down) / (2 * eps)
+
+
+def test_model_based_actor_gradient_matches_finite_differences(widowx):
+    actor, critic = _nets(widowx)
+    model = SmoothModel(widowx.dof, widowx.task_dim)
+    b = _batch(widowx)
+    lo, hi = torch.tensor(widowx.lower), torch.tensor(widowx.upper)
+
+    def loss():
+        return model_based_actor_loss(actor, critic, model, b, gamma=0.99, preact_l2=1.0, lower=lo, upper=hi,
+                                      step_size=0.025)
+
+    auto, fd = _directional_check(loss, list(actor.parameters()))
+    assert abs(auto - fd) <= 1e-6 * max(1.0, abs(fd)), (auto, fd)
+    # every path carries gradient: cutting r~, p~ or the step f changes it
+    for cut in ("reward", "p_free", "step"):
+        m2 = copy.deepcopy(model)
+        if cut == "reward":
+            m2.rew.weight.data.zero_()
+        elif cut == "p_free":
+            m2.cls.weight.data.mul_(3.0)
+        step = 0.0 if cut == "step" else 0.025  # f(s, a) = s: no gradient through the step
+
+        def loss2(m2=m2, step=step):
+            return model_based_actor_loss(actor, critic, m2, b, gamma=0.99, preact_l2=1.0, lower=lo, upper=hi,
+                                          step_size=step)
+
+        auto2, fd2 = _directional_check(loss2, list(actor.parameters()))
+        assert abs(auto2 - fd2) <= 1e-6 * max(1.0, abs(fd2))
+        assert abs(auto2 - auto) > 1e-6, cut
+
+
+def test_model_based_actor_gradient_through_the_real_reward_model(widowx):
+    from training.reward_model import load
+
+    model = load("training/weights/reward_hard.pt")
+    for p in model.parameters():
+        p.requires_grad_(False)
+    actor, critic = _nets(widowx, torch.float32)
+    b = _batch(widowx, n=64, dtype=torch.float32, seed=1)
+    lo, hi = torch.tensor(widowx.lower, dtype=torch.float32), torch.tensor(widowx.upper, dtype=torch.float32)
+
+    def loss():
+        return model_based_actor_loss(actor, critic, model, b, gamma=0.99, preact_l2=0.0, lower=lo, upper=hi,
+                                      step_size=0.025)
+
+    auto, fd = _directional_check(loss, list(actor.parameters()), eps=1e-2)
+    assert abs(auto - fd) <= 0.05 * abs(fd) + 1e-4, (auto, fd)
+
+
+def test_plain_actor_and_critic_losses(widowx):
+    actor, critic = _nets(widowx)
+    t_actor, t_critic = copy.deepcopy(actor), copy.deepcopy(critic)
+    b = _batch(widowx, n=8)
+    b.update(next_obs=b["obs"] + 0.01, actions=torch.nn.functional.normalize(torch.ones(8, 4, dtype=torch.float64)),
+             rewards=torch.full((8,), -0.01, dtype=torch.float64),
+             free=torch.tensor([1.0, 0, 1, 1, 0, 1, 1, 1], dtype=torch.float64))
+    with torch.no_grad():
+        a_next, _ = t_actor(b["next_obs"])
+        y = b["rewards"] + 0.99 * b["free"] * t_critic(b["next_obs"], a_next)
+        expected = ((critic(b["obs"], b["actions"]) - y) ** 2).mean()
+    assert torch.allclose(critic_loss(critic, t_actor, t_critic, b, 0.99, 0.0), expected)
+    reg = sum((m.weight ** 2).sum() for m in critic.modules() if isinstance(m, nn.Linear))
+    assert torch.allclose(critic_loss(critic, t_actor, t_critic, b, 0.99, 1e-3), expected + 1e-3 * reg)
+    a, pre = actor(b["obs"])
+    assert torch.allclose(ddpg_actor_loss(actor, critic, b, 0.5), -critic(b["obs"], a).mean() + 0.5 * (pre ** 2).mean())
+    assert torch.allclose(a.norm(dim=1), torch.ones(8, dtype=torch.float64))
+
+
+def test_soft_update_moves_targets_by_tau(widowx):
+    actor, _ = _nets(widowx)
+    target = copy.deepcopy(actor)
+    with torch.no_grad():
+        for p in actor.parameters():
+            p.add_(1.0)
+    before = [p.clone() for p in target.parameters()]
+    soft_update(target, actor, 0.05)
+    for t, b0, s in zip(target.parameters(), before, actor.parameters()):
+        assert torch.allclose(t, 0.05 * s + 0.95 * b0)
+
+
+def _episode(robot, world, rng, steps=12):
+    q = np.array([0.0, 0.0, 0.0, 0.0])
+    goal = np.array([0.3, 0.2])
+    rows = []
+    mdp = MDPConfig()
+    for _ in range(steps):
+        d = rng.normal(size=4)
+        d /= np.linalg.norm(d)
+        nxt, cls, rew, _ = step_transitions(world, q[None], d[None], goal[None], mdp)
+        rows.append((q, d, rew[0], nxt[0], cls[0]))
+        if cls[0] != FREE:
+            break
+        q = nxt[0]
+    j, a, r, nj, c = (np.asarray(x) for x in zip(*rows))
+    return Transitions(j, a, r, nj, c, np.repeat(goal[None], len(rows), 0), np.zeros(len(rows), int))
+
+
+def test_her_future_relabels_goals_classes_and_rewards(widowx, hard_world):
+    rng = np.random.default_rng(1)
+    ep = _episode(widowx, hard_world, rng)
+    ep.classes[-1] = COLLISION  # the last step collides: it must stay a collision
+    ep.rewards[-1] = -1.0
+    mdp = MDPConfig()
+    her = her_future(ep, widowx, mdp, 4, np.random.default_rng(0))
+    assert len(her) == 4 * (len(ep) - 1)  # the final collision has no later reached state
+    reached = widowx.task_position(ep.next_joints[ep.classes != COLLISION])
+    # every new goal is a point the episode reached, at or after the relabelled step
+    for row in range(len(her)):
+        t = int(np.flatnonzero((ep.joints == her.joints[row]).all(1))[0])
+        later = widowx.task_position(ep.next_joints[t:][ep.classes[t:] != COLLISION])
+        assert np.min(np.linalg.norm(later - her.goals[row], axis=1)) < 1e-12
+        assert np.min(np.linalg.norm(reached - her.goals[row], axis=1)) < 1e-12
+        d = np.linalg.norm(widowx.task_position(her.next_joints[row]) - her.goals[row])
+        want = COLLISION if ep.classes[t] == COLLISION else (GOAL if d <= 0.04 else FREE)
+        assert her.classes[row] == want
+    raw = her.joints + 0.025 * her.actions
+    trunc = np.linalg.norm(raw - np.clip(raw, widowx.lower, widowx.upper), axis=1)
+    np.testing.assert_allclose(her.rewards, rewards(her.classes, trunc, mdp))
+    assert (her.classes == GOAL).any()  # relabelling with the step's own point always reaches
+
+
+def test_replay_buffer_ring_and_state_round_trip(widowx, hard_world):
+    ep = _episode(widowx, hard_world, np.random.default_rng(2), steps=10)
+    buf = ReplayBuffer(25, 4, 2)
+    for _ in range(3):
+        buf.add(ep)
+    assert len(buf) == 25 and buf.added == 3 * len(ep)
+    again = ReplayBuffer.from_state(buf.state(), 4, 2)
+    for k in buf.data:
+        np.testing.assert_array_equal(np.sort(buf.data[k][: len(buf)], axis=0), np.sort(again.data[k][: len(again)], axis=0))
+    b = buf.sample(7, np.random.default_rng(0))
+    assert b["joints"].shape == (7, 4) and set(b) >= {"rewards", "classes", "next_joints"}
+
+
+def test_expert_demonstrations_carry_true_rewards(widowx, hard_world):
+    rng = np.random.default_rng(5)
+    from hybridmp.scenarios import sample_queries
+
+    q = sample_queries(hard_world, 1, rng, challenging=True)[0]
+    job = {"scenario": "hard", "robot": "widowx", "workspace": 0, "start": q.start, "goal": q.goal, "timeout": 5.0,
+           "seed": 11, "mdp": {"max_steps": 200}}
+    tr = _expert_job(job)
+    assert tr is not None and len(tr) > 3
+    assert tr.classes[-1] == GOAL and (tr.classes[:-1] == FREE).all()
+    np.testing.assert_allclose(np.linalg.norm(tr.actions, axis=1), 1.0)
+    nxt, cls, rew, _ = step_transitions(hard_world, tr.joints, tr.actions, tr.goals, MDPConfig())
+    np.testing.assert_array_equal(cls, tr.classes)
+    np.testing.assert_allclose(rew, tr.rewards)
+    np.testing.assert_allclose(nxt, tr.next_joints)
+    again = _expert_job(job)  # seeded by the job: the same demonstration
+    np.testing.assert_allclose(again.joints, tr.joints)
+
+
+@pytest.mark.parametrize("scenario", ["simple", "hard", "vision"])
+def test_smoke_run_end_to_end(tmp_path, scenario):
+    from hybridmp.networks import load_policy
+
+    t0 = time.perf_counter()
+    result = Trainer(Config(scenario=scenario, smoke=True, run_dir=tmp_path / "run", progress=False,
+                            expert_workers=0)).run()
+    assert result["episodes"] == 48 and result["updates"] > 0
+    assert 0.0 <= result["validation"]["success"] <= 1.0
+    for name in ("metrics.csv", "curve.png", "checkpoint.pt", "best_policy.pt", "config.json", "result.json"):
+        assert (tmp_path / "run" / name).exists(), name
+    pol = load_policy(tmp_path / "run" / "best_policy.pt")
+    assert pol.scenario == scenario and pol.robot["name"] == "widowx"
+    assert "validation" in pol.info
+    csv_text = (tmp_path / "run" / "metrics.csv").read_text()
+    assert "losses/critic" in csv_text and "eval/test_success" in csv_text and "charts/train_success" in csv_text
+    assert time.perf_counter() - t0 < 300  # a generous bound against runaway loops, not a benchmark
+
+
+def test_resumed_run_continues_where_the_checkpoint_left_off(tmp_path):
+    """Stop after 2 cycles, resume to 3: the same counters, replay contents and weights as 3 in one go."""
+    base = {"scenario": "hard", "variant": "ddpgmp-her", "smoke": True, "progress": False}
+    Trainer(Config(**base, episodes=32, run_dir=tmp_path / "a")).run()
+    resumed = Trainer(Config(**base, episodes=48, run_dir=tmp_path / "a", resume=True))
+    r1 = resumed.run()
+    straight = Trainer(Config(**base, episodes=48, run_dir=tmp_path / "b"))
+    r2 = straight.run()
+    assert r1["episodes"] == r2["episodes"] == 48 and r1["updates"] == r2["updates"]
+    s1, s2 = resumed.buffer.state(), straight.buffer.state()
+    for k in ("joints", "actions", "rewards", "next_joints", "classes", "goals"):
+        np.testing.assert_array_equal(s1[k], s2[k])
+    for p1, p2 in zip(resumed.agent.actor.parameters(), straight.agent.actor.parameters()):
+        torch.testing.assert_close(p1, p2)
+    with pytest.raises(FileExistsError):
+        Trainer(Config(**base, run_dir=tmp_path / "b")).run()
+    with pytest.raises(ValueError, match="another config"):
+        Trainer(Config(**{**base, "variant": "ddpg"}, run_dir=tmp_path / "b", resume=True)).run()
+
+
+def test_bad_input_is_rejected_clearly(tmp_path):
+    with pytest.raises(ValueError, match="unknown scenario"):
+        Config(scenario="maze")
+    with pytest.raises(ValueError, match="unknown variant"):
+        Config(variant="ppo")
+    with pytest.raises(ValueError, match="shipped weights"):
+        Trainer(Config(smoke=True, run_dir=Path_weights()))
+    with pytest.raises(ValueError, match="scenario 'simple'.*scenario 'hard'"):
+        Trainer(Config(scenario="hard", smoke=True, run_dir=tmp_path / "r",
+                       reward_model="training/weights/reward_simple.pt"))
+
+
+def Path_weights():
+    from training.ddpgmp import PACKAGE_WEIGHTS
+
+    return PACKAGE_WEIGHTS / "run"
+
+
+def test_batch_tensors_layout(widowx, hard_world):
+    ep = _episode(widowx, hard_world, np.random.default_rng(3))
+    buf = ReplayBuffer(100, 4, 2)
+    buf.add(ep)
+    b = batch_tensors(buf.sample(5, np.random.default_rng(0)), torch.device("cpu"))
+    assert b["obs"].shape == (5, 6) and torch.equal(b["obs"][:, :4], b["joints"]) and torch.equal(b["obs"][:, 4:], b["goals"])
+    assert torch.equal(b["free"], (torch.as_tensor(buf.sample(5, np.random.default_rng(0))["classes"]) == FREE).float())

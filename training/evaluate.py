@@ -1,0 +1,119 @@
+"""Success of a policy on a query split, through :mod:`hybridmp.nmp` (the planner's own rollout).
+
+A query succeeds when the deterministic rollout reaches the goal within its step cap (the
+authors' ``ceil(1.5 x expert steps)`` when the query has an expert path, else
+``MDPConfig.max_steps``) and every segment up to the goal passes the certified motion check:
+exactly the environment's success (goal before any collision).
+
+    python -m training.evaluate POLICY --scenario hard --split validation
+
+re-evaluates a policy file (e.g. a shipped one, ``hybridmp/weights/policy_hard.pt``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from hybridmp.mdp import MDPConfig
+from hybridmp.nmp import NumpyActor, certify, rollout
+
+log = logging.getLogger("training.evaluate")
+
+
+@dataclass
+class Evaluation:
+    """Outcome of a policy on ``n`` queries."""
+
+    n: int
+    """Number of queries."""
+    success: float
+    """Share of queries solved (goal reached, every segment certified)."""
+    reached: float
+    """Share whose rollout reached the goal (whether or not it collided on the way)."""
+    collided: float
+    """Share whose rollout hit an obstacle (or itself) before the goal or the cap."""
+    mean_steps: float
+    """Mean steps of the solved queries."""
+    seconds: float
+    """Wall time of the evaluation (rollout and certification)."""
+    solved: np.ndarray
+    """``(n,)`` bool per query."""
+
+    def summary(self) -> dict:
+        return {"n": self.n, "success": self.success, "reached": self.reached, "collided": self.collided,
+                "mean_steps": self.mean_steps, "seconds": self.seconds}
+
+
+def step_caps(expert_steps: np.ndarray | None, n: int, mdp: MDPConfig) -> np.ndarray:
+    """Step cap of each query: ``mdp.episode_cap`` of its expert step count (or ``max_steps``)."""
+    if expert_steps is None:
+        return np.full(n, mdp.max_steps)
+    return np.array([mdp.episode_cap(int(s) if s > 0 else None) for s in expert_steps])
+
+
+def evaluate_actor(actor, worlds, starts: np.ndarray, goals: np.ndarray, *, workspace: np.ndarray | None = None,
+                   expert_steps: np.ndarray | None = None, mdp: MDPConfig | None = None,
+                   images: np.ndarray | None = None) -> Evaluation:
+    """Roll ``actor`` (a :class:`hybridmp.networks.Actor`) out on the queries and certify.
+
+    ``worlds``: the collision worlds indexed by ``workspace`` ``(n,)``; ``images`` ``(W, H, W')``:
+    the workspaces' occupancy images for an image policy."""
+    t0 = time.perf_counter()
+    mdp = mdp or MDPConfig()
+    worlds = list(worlds) if isinstance(worlds, (list, tuple)) else [worlds]
+    n = len(starts)
+    ws = np.zeros(n, int) if workspace is None else np.asarray(workspace, int)
+    robot = worlds[0].robot
+    embedding = None
+    if actor.encoder is not None:
+        uniq, inv = np.unique(ws, return_inverse=True)
+        with torch.no_grad():
+            dev = actor.obs_offset.device
+            emb = actor.embed(torch.as_tensor(images[uniq], dtype=torch.float32, device=dev)).cpu().double().numpy()
+        embedding = emb[inv]
+    caps = step_caps(expert_steps, n, mdp)
+    result = rollout(NumpyActor(actor), robot, starts, goals, mdp=mdp, max_steps=caps, embedding=embedding)
+    solved = np.zeros(n, bool)
+    collided = np.zeros(n, bool)
+    first = certify(worlds, result, world_index=ws)
+    # the env ends an episode at its first collision: a path that collides anywhere up to its last step failed
+    collided = first >= 0
+    solved = result.reached & ~collided
+    steps = result.steps[solved]
+    return Evaluation(n, float(solved.mean()) if n else 0.0, float(result.reached.mean()) if n else 0.0,
+                      float(collided.mean()) if n else 0.0, float(steps.mean()) if len(steps) else float("nan"),
+                      time.perf_counter() - t0, solved)
+
+
+def main(argv: list[str] | None = None) -> None:
+    from hybridmp.networks import load_policy
+
+    from .ddpgmp import Setup
+
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    ap.add_argument("policy", help="policy file (hybridmp.policy format)")
+    ap.add_argument("--scenario", choices=("simple", "hard", "vision"), default=None,
+                    help="scenario of the queries (default: the policy's own)")
+    ap.add_argument("--split", choices=("test", "validation"), default="validation", help="query split")
+    args = ap.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s", datefmt="%H:%M:%S")
+    pol = load_policy(args.policy)
+    scenario = args.scenario or pol.scenario
+    setup = Setup.create(scenario, robot=pol.robot.get("name", "widowx"))
+    q = setup.queries(args.split)
+    ev = evaluate_actor(pol.actor, setup.worlds, q.starts, q.goals, workspace=q.workspace,
+                        expert_steps=q.expert_steps, mdp=MDPConfig(**pol.mdp), images=setup.images)
+    print(json.dumps({"policy": str(args.policy), "scenario": scenario, "split": args.split, **ev.summary()},
+                     indent=1))
+
+
+if __name__ == "__main__":
+    main()

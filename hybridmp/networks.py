@@ -29,6 +29,8 @@ from .errors import HybridMPError
 
 POLICY_FORMAT = "hybridmp.policy/1"
 """Format tag of policy files written by :func:`save_policy`."""
+WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
+"""Where the shipped policies live (``policy_<name>.pt`` with a model card ``policy_<name>.md``)."""
 
 
 class PolicyFileError(HybridMPError):
@@ -215,6 +217,19 @@ def save_policy(path: str | os.PathLike, actor: Actor, *, mdp: dict[str, Any], r
     tmp = path.with_name(path.name + ".tmp")
     torch.save(blob, tmp)
     os.replace(tmp, path)
+    return path
+
+
+def shipped_policies() -> list[str]:
+    """Names of the policies shipped in the package (``policy_<name>.pt``)."""
+    return sorted(p.stem[len("policy_"):] for p in WEIGHTS_DIR.glob("policy_*.pt"))
+
+
+def shipped_policy_path(name: str) -> Path:
+    """Path of the shipped policy ``name`` (e.g. ``"hard"``); :class:`PolicyFileError` if none."""
+    path = WEIGHTS_DIR / f"policy_{name}.pt"
+    if not path.is_file():
+        raise PolicyFileError(f"no shipped policy {name!r}; shipped: {shipped_policies() or 'none'}")
     return path
 
 

@@ -400,66 +400,36 @@ class RobotModel:
         return self.ee_position(q)[..., list(self.task_axes)]
 
     # ------------------------------------------------------------------ kinematics (torch)
-    def _frames_torch(self, q, needed: set[int] | None = None):
-        import torch
+    def torch_kinematics(self):
+        """The chain as a :class:`hybridmp.torch_kinematics.TorchKinematics` module (float64
+        constants, built once and cached). Modules that keep FK state of their own (and move it
+        with ``.to``) should build their own ``TorchKinematics(robot)``."""
+        kin = self.__dict__.get("_torch_kinematics")
+        if kin is None:
+            from .torch_kinematics import TorchKinematics
 
-        n = q.shape[0]
-        dtype, device = q.dtype, q.device
-        eye = torch.eye(3, dtype=dtype, device=device)
-        Rs: list = [None] * len(self.link_names)
-        ts: list = [None] * len(self.link_names)
-        Rs[0] = eye.expand(n, 3, 3)
-        ts[0] = torch.zeros(n, 3, dtype=dtype, device=device)
-        for k, jt in enumerate(self._joints):
-            if needed is not None and k not in needed:
-                continue
-            oR = torch.as_tensor(jt.origin_R, dtype=dtype, device=device)
-            ot = torch.as_tensor(jt.origin_t, dtype=dtype, device=device)
-            Rp, tp = Rs[jt.parent], ts[jt.parent]
-            tc = tp + Rp @ ot
-            value = q[:, jt.active] if jt.active >= 0 else torch.full((n,), jt.value, dtype=dtype, device=device)
-            if jt.kind == "revolute":
-                K = torch.as_tensor(_axis_matrix(jt.axis), dtype=dtype, device=device)
-                s, c = torch.sin(value)[:, None, None], torch.cos(value)[:, None, None]
-                local = eye + s * K + (1.0 - c) * (K @ K)
-                Rc = Rp @ (oR @ local)
-            else:
-                Rc = Rp @ oR
-                if jt.kind == "prismatic":
-                    tc = tc + (Rc @ torch.as_tensor(jt.axis, dtype=dtype, device=device)) * value[:, None]
-            Rs[jt.child], ts[jt.child] = Rc, tc
-        return Rs, ts
+            kin = self._torch_kinematics = TorchKinematics(self)
+        return kin
 
     def ee_position_torch(self, q):
         """Differentiable end-effector position: torch ``(N, dof)`` -> ``(N, 3)``, metres.
 
         Follows the dtype and device of ``q``.
         """
-        import torch
-
-        i = self._link_index[self.ee_link]
-        Rs, ts = self._frames_torch(q, set(self._ancestors[i]))
-        offset = torch.as_tensor(self.ee_offset, dtype=q.dtype, device=q.device)
-        return ts[i] + Rs[i] @ offset
+        return self.torch_kinematics().ee_position(q)
 
     def link_frames_torch(self, q):
         """Differentiable world frames of every link: rotations ``(N, L, 3, 3)`` and origins
-        ``(N, L, 3)`` (torch), metres."""
-        import torch
-
-        Rs, ts = self._frames_torch(q)
-        return torch.stack(Rs, dim=1), torch.stack(ts, dim=1)
+        ``(N, L, 3)`` (torch, views of one ``(N, L, 3, 4)`` tensor), metres."""
+        return self.torch_kinematics().link_frames(q)
 
     def link_origins_torch(self, q):
         """Differentiable world origins of every link: torch ``(N, dof)`` -> ``(N, L, 3)``, metres."""
-        import torch
-
-        _, ts = self._frames_torch(q)
-        return torch.stack(ts, dim=1)
+        return self.torch_kinematics().link_frames(q)[1]
 
     def task_position_torch(self, q):
         """Differentiable task-space end-effector point: torch ``(N, dof)`` -> ``(N, task_dim)``."""
-        return self.ee_position_torch(q)[:, list(self.task_axes)]
+        return self.torch_kinematics().task_position(q)
 
     def __repr__(self) -> str:
         return (f"RobotModel(name={self.name!r}, dof={self.dof}, joints={list(self.joint_names)}, "

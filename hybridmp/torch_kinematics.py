@@ -1,0 +1,139 @@
+"""Differentiable forward kinematics in torch, as an ``nn.Module`` whose chain constants are buffers.
+
+:class:`TorchKinematics` computes the same transforms as :meth:`hybridmp.robot.RobotModel.link_matrices`
+(per joint ``origin @ [R(angle) | axis * travel] = A + sin B + (1 - cos) C + travel D``) for a
+batch of configurations, in the batch's dtype and on its device. Joints held at fixed values and
+links that no active joint moves are folded into constants when the module is built, so a
+forward pass is one batched matrix product for all joint transforms and one small product per
+moving joint whose parent also moves. The constants are (non-persistent) buffers: ``.to(device)``
+or ``.to(torch.float32)`` moves them with the module.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import numpy as np
+import torch
+from torch import nn
+
+if TYPE_CHECKING:  # pragma: no cover
+    from .robot import RobotModel
+
+
+class TorchKinematics(nn.Module):
+    """Batched, differentiable forward kinematics of ``robot`` (torch).
+
+    Args:
+        robot: the kinematic chain.
+        dtype: floating dtype of the chain constants (float64 keeps them exact; computations run
+            in the dtype of the configurations passed in, the constants converted as needed).
+    """
+
+    def __init__(self, robot: RobotModel, *, dtype: torch.dtype = torch.float64) -> None:
+        super().__init__()
+        chain = robot._chain  # numpy constants of RobotModel.link_matrices (same package)
+        joints = robot._joints
+        n_links = len(robot.link_names)
+        const: list[np.ndarray | None] = [None] * n_links  # (4, 4) world frames known at build time
+        const[0] = np.eye(4)
+        # Each moving link: ("joint", active slot, child) when its parent is constant (the parent's
+        # frame is folded into the joint's constants) or ("compose", parent, slot or -1, child)
+        # when its parent moves; slot -1 composes with the constant joint transform ``fixed``.
+        steps: list[tuple] = []
+        coef_mats, q_cols, fixed = [], [], []
+        for j, jt in enumerate(joints):
+            mats = np.stack([chain["A"][j], chain["B"][j], chain["C"][j], chain["D"][j]])  # (4, 4, 4)
+            if jt.active < 0:
+                angle = jt.value if jt.kind == "revolute" else 0.0
+                travel = jt.value if jt.kind == "prismatic" else 0.0
+                T = mats[0] + np.sin(angle) * mats[1] + (1 - np.cos(angle)) * mats[2] + travel * mats[3]
+                if const[jt.parent] is not None:
+                    const[jt.child] = const[jt.parent] @ T
+                else:
+                    steps.append(("compose", jt.parent, -1 - len(fixed), jt.child))
+                    fixed.append(T)
+                continue
+            slot = len(coef_mats)
+            if const[jt.parent] is not None:
+                mats = const[jt.parent] @ mats  # fold the constant parent frame into the joint
+                steps.append(("joint", slot, jt.child))
+            else:
+                steps.append(("compose", jt.parent, slot, jt.child))
+            coef_mats.append(mats.reshape(4, 16))
+            q_cols.append(jt.active)
+        kinds = [jt.kind for jt in joints if jt.active >= 0]
+        self.n_links = n_links
+        self.dof = robot.dof
+        self._steps = steps
+        self._const_links = [i for i in range(n_links) if const[i] is not None]
+        self.has_prismatic = "prismatic" in kinds
+        self.ee_link = robot.link_index(robot.ee_link)
+        self.task_axes = tuple(robot.task_axes)
+
+        def buf(name: str, value, kind=dtype) -> None:
+            self.register_buffer(name, torch.as_tensor(np.asarray(value), dtype=kind), persistent=False)
+
+        n_coef = 4 if self.has_prismatic else 3
+        buf("joint_coefficients", np.stack(coef_mats)[:, :n_coef] if coef_mats else np.zeros((0, n_coef, 16)))
+        buf("joint_columns", q_cols, torch.long)
+        buf("is_revolute", [k == "revolute" for k in kinds])
+        buf("is_prismatic", [k == "prismatic" for k in kinds])
+        buf("fixed_transforms", np.stack(fixed) if fixed else np.zeros((0, 4, 4)))
+        buf("constant_frames", np.stack([const[i][:3] for i in self._const_links]))  # (Lc, 3, 4)
+        buf("ee_offset", robot.ee_offset)
+        buf("task_index", list(self.task_axes), torch.long)
+
+    def _like(self, t: torch.Tensor, q: torch.Tensor) -> torch.Tensor:
+        return t.to(dtype=q.dtype, device=q.device)
+
+    def transforms(self, q: torch.Tensor) -> torch.Tensor:
+        """World transforms ``[R | t]`` ``(N, L, 3, 4)`` of every link (links in
+        :attr:`hybridmp.robot.RobotModel.link_names` order, metres) at joints ``q`` ``(N, dof)``
+        (rad; metres for prismatic joints), in the dtype and on the device of ``q``."""
+        n = q.shape[0]
+        frames: list[torch.Tensor | None] = [None] * self.n_links
+        const = self._like(self.constant_frames, q)
+        for k, i in enumerate(self._const_links):
+            frames[i] = const[k].expand(n, 3, 4)
+        if len(self.joint_columns):
+            values = q.index_select(1, self.joint_columns.to(q.device)).T  # (J, N)
+            if self.has_prismatic:
+                rev = self._like(self.is_revolute, q)[:, None]
+                angle = values * rev
+                coef = [torch.ones_like(values), torch.sin(angle), 1.0 - torch.cos(angle),
+                        values * self._like(self.is_prismatic, q)[:, None]]
+            else:
+                coef = [torch.ones_like(values), torch.sin(values), 1.0 - torch.cos(values)]
+            # (J, N, c) @ (J, c, 16): every joint's transform (with folded constant parents)
+            joint_T = torch.bmm(torch.stack(coef, dim=2), self._like(self.joint_coefficients, q)).view(-1, n, 4, 4)
+        fixed = self._like(self.fixed_transforms, q)
+        for step in self._steps:
+            if step[0] == "joint":
+                _, slot, child = step
+                frames[child] = joint_T[slot, :, :3]
+            else:
+                _, parent, slot, child = step
+                frames[child] = frames[parent] @ (joint_T[slot] if slot >= 0 else fixed[-1 - slot])
+        return torch.stack(frames, dim=1)
+
+    def link_frames(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """World rotations ``(N, L, 3, 3)`` and origins ``(N, L, 3)`` (m) of every link at ``q``."""
+        T = self.transforms(q)
+        return T[..., :3], T[..., 3]
+
+    def ee_position(self, q: torch.Tensor) -> torch.Tensor:
+        """End-effector point ``(N, 3)`` (m) at ``q`` ``(N, dof)``."""
+        T = self.transforms(q)[:, self.ee_link]
+        return T[..., :3] @ self._like(self.ee_offset, q) + T[..., 3]
+
+    def task_position(self, q: torch.Tensor) -> torch.Tensor:
+        """End-effector point in task space ``(N, task_dim)`` (m) at ``q`` ``(N, dof)``."""
+        return self.ee_position(q)[:, list(self.task_axes)]
+
+    def forward(self, q: torch.Tensor) -> torch.Tensor:
+        """Same as :meth:`transforms`."""
+        return self.transforms(q)
+
+
+__all__ = ["TorchKinematics"]

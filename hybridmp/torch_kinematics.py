@@ -90,32 +90,40 @@ class TorchKinematics(nn.Module):
     def transforms(self, q: torch.Tensor) -> torch.Tensor:
         """World transforms ``[R | t]`` ``(N, L, 3, 4)`` of every link (links in
         :attr:`hybridmp.robot.RobotModel.link_names` order, metres) at joints ``q`` ``(N, dof)``
-        (rad; metres for prismatic joints), in the dtype and on the device of ``q``."""
-        n = q.shape[0]
+        (rad; metres for prismatic joints), in the dtype and on the device of ``q``. A view of
+        :meth:`transforms_batch_last`'s result."""
+        return self.transforms_batch_last(q.T).permute(3, 0, 1, 2)
+
+    def transforms_batch_last(self, q_t: torch.Tensor) -> torch.Tensor:
+        """:meth:`transforms` with the batch as the last axis: joints ``q_t`` ``(dof, N)`` ->
+        transforms ``(L, 3, 4, N)``. Every elementwise operation then runs over contiguous rows
+        of ``N`` numbers, which is what makes small per-configuration matrices fast on a CPU."""
+        n = q_t.shape[-1]
         frames: list[torch.Tensor | None] = [None] * self.n_links
-        const = self._like(self.constant_frames, q)
+        const = self._like(self.constant_frames, q_t)
         for k, i in enumerate(self._const_links):
-            frames[i] = const[k].expand(n, 3, 4)
+            frames[i] = const[k, :, :, None].expand(3, 4, n)
         if len(self.joint_columns):
-            values = q.index_select(1, self.joint_columns.to(q.device)).T  # (J, N)
+            values = q_t.index_select(0, self.joint_columns.to(q_t.device))  # (J, N)
             if self.has_prismatic:
-                rev = self._like(self.is_revolute, q)[:, None]
-                angle = values * rev
+                angle = values * self._like(self.is_revolute, q_t)[:, None]
                 coef = [torch.ones_like(values), torch.sin(angle), 1.0 - torch.cos(angle),
-                        values * self._like(self.is_prismatic, q)[:, None]]
+                        values * self._like(self.is_prismatic, q_t)[:, None]]
             else:
                 coef = [torch.ones_like(values), torch.sin(values), 1.0 - torch.cos(values)]
-            # (J, N, c) @ (J, c, 16): every joint's transform (with folded constant parents)
-            joint_T = torch.bmm(torch.stack(coef, dim=2), self._like(self.joint_coefficients, q)).view(-1, n, 4, 4)
-        fixed = self._like(self.fixed_transforms, q)
+            # (J, 16, c) @ (J, c, N): every joint's transform (constant parents folded in)
+            joint_T = torch.bmm(self._like(self.joint_coefficients, q_t).transpose(1, 2), torch.stack(coef, dim=1))
+            joint_T = joint_T.view(-1, 4, 4, n).unbind(0)  # (unbind: one backward node for all)
+        fixed = self._like(self.fixed_transforms, q_t)
         for step in self._steps:
             if step[0] == "joint":
                 _, slot, child = step
-                frames[child] = joint_T[slot, :, :3]
+                frames[child] = joint_T[slot][:3]
             else:
                 _, parent, slot, child = step
-                frames[child] = frames[parent] @ (joint_T[slot] if slot >= 0 else fixed[-1 - slot])
-        return torch.stack(frames, dim=1)
+                local = joint_T[slot][None] if slot >= 0 else fixed[-1 - slot][None, :, :, None]
+                frames[child] = (frames[parent][:, :, None] * local).sum(1)  # (3, 4, N) @ (4, 4, N)
+        return torch.stack(frames, dim=0)
 
     def link_frames(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """World rotations ``(N, L, 3, 3)`` and origins ``(N, L, 3)`` (m) of every link at ``q``."""
@@ -124,8 +132,8 @@ class TorchKinematics(nn.Module):
 
     def ee_position(self, q: torch.Tensor) -> torch.Tensor:
         """End-effector point ``(N, 3)`` (m) at ``q`` ``(N, dof)``."""
-        T = self.transforms(q)[:, self.ee_link]
-        return T[..., :3] @ self._like(self.ee_offset, q) + T[..., 3]
+        T = self.transforms_batch_last(q.T)[self.ee_link]  # (3, 4, N)
+        return ((T[:, :3] * self._like(self.ee_offset, q)[None, :, None]).sum(1) + T[:, 3]).T
 
     def task_position(self, q: torch.Tensor) -> torch.Tensor:
         """End-effector point in task space ``(N, task_dim)`` (m) at ``q`` ``(N, dof)``."""

@@ -17,17 +17,44 @@ the model):
   distance between the two primitives' rectangles in the task plane (exact when separated,
   minus the penetration depth when overlapping), their minimum and a smooth step of it at 0, at
   the next and the mid-step joints.
+
+How it is fast (a batch of 512, forward and backward, in about 10 ms on one CPU core instead of
+200-300): everything runs in the module's dtype (float32) with the batch as the last axis, so
+each operation works on contiguous rows of configurations. Forward kinematics runs once for the
+next and the mid-step joints stacked into one batch (:class:`hybridmp.torch_kinematics.TorchKinematics`);
+points on the links are products of the task-plane rows of the link transforms with fixed
+weights. The field's minimum over each primitive's outline points is found without autograd
+(``grid_sample`` over all points at once) and only the lowest point is evaluated again with
+autograd; the self distances' values come without autograd too, with their gradient written
+out (the gradient of a minimum is the gradient at its argmin: the same values, the same first
+derivatives). Second derivatives of the self distances are refused.
 """
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import torch
+import torch.nn.functional as F
 from torch import nn
+from torch.autograd.function import once_differentiable
 
 from hybridmp.collision import CollisionWorld
-from hybridmp.image_features import arm_outline_points, primitive_sections, sample_field
+from hybridmp.image_features import (
+    _pixel_size,
+    arm_outline_points,
+    primitive_sections,
+    sample_field,
+)
 from hybridmp.robot import RobotModel
+from hybridmp.scenarios import IMAGE_X, IMAGE_Z
+from hybridmp.torch_kinematics import TorchKinematics
+
+_CORNER_SIGNS = ((1.0, 1.0), (1.0, -1.0), (-1.0, 1.0), (-1.0, -1.0))
+_SAME_SIZE_INT = {torch.float64: torch.int64, torch.float32: torch.int32, torch.float16: torch.int16,
+                  torch.bfloat16: torch.int16}
+_FIELD_BLOCK = 4096  # configurations per grid_sample call (bounds the no-grad pass's memory)
 
 
 def _axis_points(robot: RobotModel) -> tuple[np.ndarray, np.ndarray]:
@@ -43,8 +70,269 @@ def _axis_points(robot: RobotModel) -> tuple[np.ndarray, np.ndarray]:
     return np.array(links, int), np.array(pts, float)
 
 
+def _point_weights(n_links: int, links: np.ndarray, local: np.ndarray) -> np.ndarray:
+    """Weights ``(P, 4 L)`` with ``x_p = sum_(l, j) W[p, (l, j)] [R_l | t_l][i, j]`` the task-plane
+    coordinate ``i`` of point ``p`` (on link ``links[p]``, at ``local[p]`` in its frame)."""
+    P = len(links)
+    W = np.zeros((P, n_links, 4))
+    W[np.arange(P), links] = np.concatenate([np.asarray(local, float), np.ones((P, 1))], axis=1)
+    return W.reshape(P, n_links * 4)
+
+
+def _first_min(values: list[torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
+    """Elementwise minimum of equally shaped tensors and the index (float, first on ties) of the
+    tensor holding it. Comparisons and float arithmetic only: on a CPU, ``argmin`` over a short
+    leading axis, ``where`` and ``masked_fill`` are several times slower."""
+    low, arg = values[0], torch.zeros_like(values[0])
+    for k, v in enumerate(values[1:], 1):
+        better = (v < low).to(v.dtype)
+        arg = torch.lerp(arg, torch.full_like(arg, float(k)), better)
+        low = torch.minimum(low, v)
+    return low, arg
+
+
+def _segment_argmin(d: torch.Tensor, segments: list[tuple[int, int]]) -> torch.Tensor:
+    """For values ``d`` ``(P, C)``: per segment ``[a, b)`` of rows, the row (into ``d``) of the
+    first minimum in each column; ``(len(segments), C)`` long. Found as the largest of
+    descending ranks where a row equals the segment's ``amin``: reductions across rows of a
+    ``(P, C)`` tensor are fast on a CPU only without indices."""
+    out = []
+    for a, b in segments:
+        seg = d[a:b]
+        kind = torch.uint8 if b - a < 256 else torch.int32
+        rank = torch.arange(b - a, 0, -1, dtype=kind, device=d.device)[:, None]  # the first row ranks highest
+        hit = (seg == seg.amin(dim=0, keepdim=True)) * rank
+        out.append(b - hit.amax(dim=0).long())
+    return torch.stack(out)
+
+
+def _pair_frames(A: torch.Tensor, B: torch.Tensor) -> tuple[torch.Tensor, ...]:
+    """For rectangle pairs ``A``, ``B`` ``(6, ...)`` (centre, unit axis u, half extents along u
+    and along v = u turned by +90 degrees): B's axis in A's frame ``(c, s)`` and the centres'
+    offset in A's frame ``(pa, qa)`` and in B's ``(pb, qb)``."""
+    ca0, ca1, ua0, ua1 = A[:4]
+    cb0, cb1, ub0, ub1 = B[:4]
+    d0, d1 = cb0 - ca0, cb1 - ca1
+    c = torch.addcmul(ua0 * ub0, ua1, ub1)
+    s = torch.addcmul(ua0 * ub1, ua1, ub0, value=-1)
+    pa = torch.addcmul(d0 * ua0, d1, ua1)
+    qa = torch.addcmul(d1 * ua0, d0, ua1, value=-1)
+    pb = torch.addcmul(pa * c, qa, s)
+    qb = torch.addcmul(qa * c, pa, s, value=-1)
+    return c, s, pa, qa, pb, qb
+
+
+def _pair_gaps(A: torch.Tensor, B: torch.Tensor, frames: tuple[torch.Tensor, ...]) -> list[torch.Tensor]:
+    """Separating-axis gaps of the pairs along A's u, A's v, B's u, B's v (``frames``: from
+    :func:`_pair_frames`); their maximum is < 0 exactly when the rectangles overlap."""
+    c, s, pa, qa, pb, qb = frames
+    hau, hav, hbu, hbv = A[4], A[5], B[4], B[5]
+    ac, as_ = c.abs(), s.abs()
+    return [pa.abs().sub_(hau).addcmul_(hbu, ac, value=-1).addcmul_(hbv, as_, value=-1),
+            qa.abs().sub_(hav).addcmul_(hbu, as_, value=-1).addcmul_(hbv, ac, value=-1),
+            pb.abs().sub_(hbu).addcmul_(hau, ac, value=-1).addcmul_(hav, as_, value=-1),
+            qb.abs().sub_(hbv).addcmul_(hau, as_, value=-1).addcmul_(hav, ac, value=-1)]
+
+
+def _pair_cases(A: torch.Tensor, B: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Without autograd, for rectangle pairs ``A``, ``B`` ``(6, M, C)`` (see :func:`_pair_frames`):
+    the separating-axis gap ``(M, C)`` (the largest over the 4 axes; < 0: overlap by this
+    depth), the distance from the nearest corner to the other rectangle (exact when they are
+    apart: the closest points include a corner) and that corner (0-3: A's, 4-7: B's, signs as in
+    ``_CORNER_SIGNS``; integer). In-place arithmetic on few buffers: the cost on a CPU is memory
+    traffic and the number of operations, not arithmetic."""
+    frames = _pair_frames(A, B)
+    c, s, pa, qa, pb, qb = frames
+    hau, hav, hbu, hbv = A[4], A[5], B[4], B[5]
+    g0, g1, g2, g3 = _pair_gaps(A, B, frames)
+    sat = torch.maximum(torch.maximum(g0, g1), torch.maximum(g2, g3))
+    # squared distance from each corner to the other rectangle, in its frame: A's corners at
+    # (-pb, -qb) +- hau (c, -s) +- hav (s, c) in B's (written |pb - ...|, the same absolute values),
+    # B's at (pa, qa) +- hbu (c, s) +- hbv (-s, c) in A's; each clamped excess + 1e-12, as in the
+    # norm the features were trained with
+    dist = torch.empty((8,) + c.shape, dtype=c.dtype, device=c.device)
+    oz = torch.empty_like(c)
+    k = 0
+    for x0, ex, kex, fx, kfx, z0, ez, kez, fz, kfz, hx, hz in (
+            (pb, hau * c, -1, hav * s, -1, qb, hau * s, 1, hav * c, -1, hbu, hbv),
+            (pa, hbu * c, 1, hbv * s, -1, qa, hbu * s, 1, hbv * c, 1, hau, hav)):
+        xs = {1.0: torch.add(x0, ex, alpha=kex), -1.0: torch.add(x0, ex, alpha=-kex)}
+        zs = {1.0: torch.add(z0, ez, alpha=kez), -1.0: torch.add(z0, ez, alpha=-kez)}
+        for s1, s2 in _CORNER_SIGNS:
+            o = dist[k]
+            torch.add(xs[s1], fx, alpha=s2 * kfx, out=o)
+            o.abs_().sub_(hx).clamp_min_(0).add_(1e-12)
+            torch.add(zs[s1], fz, alpha=s2 * kfz, out=oz)
+            oz.abs_().sub_(hz).clamp_min_(0).add_(1e-12)
+            o.mul_(o).addcmul_(oz, oz)
+            k += 1
+    # positive floats order like their bit patterns: the corner goes in the lowest 3 bits (a
+    # choice exact to 8 units in the last place) and one integer minimum finds it
+    as_int = _SAME_SIZE_INT[dist.dtype]
+    bits = dist.view(as_int) & -8
+    bits |= torch.arange(8, dtype=as_int, device=c.device).view(8, 1, 1)
+    corner = bits.amin(dim=0) & 7
+    sep = dist.amin(dim=0).sqrt_()
+    return sat, sep, corner
+
+
+def _pair_distance_grad(grad: torch.Tensor, A: torch.Tensor, B: torch.Tensor, corner: torch.Tensor,
+                        overlap: torch.Tensor, axis_cases: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Gradients ``(6, M, C)`` w.r.t. ``A`` and ``B`` of :class:`_SelfDistance` for the upstream
+    gradient ``grad`` ``(M, C)``; ``corner`` ``(3, M, C)``: whether the chosen corner is B's and
+    its signs along u and v; ``overlap`` ``(M, C)``: 1 where the separating-axis case holds (its
+    axis is found here, for those pairs only: overlaps are rare); ``axis_cases`` ``(2, 4)``:
+    per axis, whether it is B's and whether it is u. Row by row (``(M, C)`` operands): ``lerp``
+    with a weight broadcast over a leading axis is several times slower per element on a CPU."""
+    b_corner, s1, s2 = corner
+
+    def pick(w: torch.Tensor, P: torch.Tensor, Q: torch.Tensor) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
+        """Rows of X (Q where ``w`` is 1, else P) and of the other rectangle Y."""
+        return [torch.lerp(p, q, w) for p, q in zip(P, Q)], [torch.lerp(q, p, w) for p, q in zip(P, Q)]
+
+    # apart: the distance from corner (s1, s2) of X to the other rectangle Y
+    g = grad * (1 - overlap)
+    (cx0, cx1, ux0, ux1, hxu, hxv), (cy0, cy1, uy0, uy1, hyu, hyv) = pick(b_corner, A, B)
+    a, b = s1 * hxu, s2 * hxv
+    p0 = (cx0 - cy0).addcmul_(a, ux0).addcmul_(b, ux1, value=-1)  # the corner, relative to Y's centre
+    p1 = (cx1 - cy1).addcmul_(a, ux1).addcmul_(b, ux0)
+    lx = torch.addcmul(p0 * uy0, p1, uy1)  # ... in Y's frame
+    lz = torch.addcmul(p1 * uy0, p0, uy1, value=-1)
+    ox = lx.abs().sub_(hyu)
+    oz = lz.abs().sub_(hyv)
+    mx, mz = (ox >= 0).to(g.dtype), (oz >= 0).to(g.dtype)
+    ox.clamp_min_(0).add_(1e-12)
+    oz.clamp_min_(0).add_(1e-12)
+    scale = g / torch.addcmul(ox * ox, oz, oz).sqrt_()
+    gox, goz = ox.mul_(scale).mul_(mx), oz.mul_(scale).mul_(mz)  # d/d(excess), where it is positive
+    glx, glz = gox * torch.sign(lx), goz * torch.sign(lz)
+    gp0 = torch.addcmul(glx * uy0, glz, uy1, value=-1)
+    gp1 = torch.addcmul(glx * uy1, glz, uy0)
+    gX = [gp0, gp1, torch.addcmul(a * gp0, b, gp1), torch.addcmul(a * gp1, b, gp0, value=-1),
+          torch.addcmul(gp0 * ux0, gp1, ux1).mul_(s1), torch.addcmul(gp1 * ux0, gp0, ux1, value=-1).mul_(s2)]
+    gY = [-gp0, -gp1, torch.addcmul(glx * p0, glz, p1), torch.addcmul(glx * p1, glz, p0, value=-1),
+          -gox, -goz]
+    gA, gB = torch.empty_like(A), torch.empty_like(B)
+    for r in range(6):
+        torch.lerp(gX[r], gY[r], b_corner, out=gA[r])
+        torch.lerp(gY[r], gX[r], b_corner, out=gB[r])
+    # overlapping: the gap along axis e of X (its u if first, else its v) against Y
+    if overlap.is_meta:  # (no values: nothing to select)
+        return gA, gB
+    hit = overlap.view(-1).nonzero().squeeze(1)  # (K,) overlapping entries, flattened
+    if hit.numel() == 0:
+        return gA, gB
+    A, B = A.view(6, -1).index_select(1, hit), B.view(6, -1).index_select(1, hit)  # (6, K)
+    g = grad.reshape(-1).index_select(0, hit)
+    _, axis = _first_min([-gap for gap in _pair_gaps(A, B, _pair_frames(A, B))])
+    b_axis, first = axis_cases[:, axis.long()]  # (K,) each
+    (cx0, cx1, ux0, ux1, hxu, hxv), (cy0, cy1, uy0, uy1, hyu, hyv) = pick(b_axis, A, B)
+    e0, e1 = torch.lerp(-ux1, ux0, first), torch.lerp(ux0, ux1, first)
+    w0, w1 = cy0 - cx0, cy1 - cx1
+    st = torch.addcmul(w0 * e0, w1, e1).sign_().mul_(g)
+    a1 = torch.addcmul(uy0 * e0, uy1, e1)
+    a2 = torch.addcmul(uy0 * e1, uy1, e0, value=-1)
+    k1 = torch.sign(a1).mul_(hyu).mul_(g)
+    k2 = torch.sign(a2).mul_(hyv).mul_(g)
+    ge0 = (st * w0).addcmul_(k1, uy0, value=-1).addcmul_(k2, uy1)  # d/de
+    ge1 = (st * w1).addcmul_(k1, uy1, value=-1).addcmul_(k2, uy0, value=-1)
+    g_first = g * first
+    gX = [-st * e0, -st * e1, torch.lerp(ge1, ge0, first), torch.lerp(-ge0, ge1, first), -g_first, g_first - g]
+    gY = [st * e0, st * e1, torch.addcmul(k1 * e0, k2, e1).neg_(), torch.addcmul(k2 * e0, k1, e1, value=-1),
+          a1.abs_().mul_(g).neg_(), a2.abs_().mul_(g).neg_()]
+    gA.view(6, -1).index_add_(1, hit, torch.stack([torch.lerp(x, y, b_axis) for x, y in zip(gX, gY)]))
+    gB.view(6, -1).index_add_(1, hit, torch.stack([torch.lerp(y, x, b_axis) for x, y in zip(gX, gY)]))
+    return gA, gB
+
+
+def _rectangles(boxes: torch.Tensor, half: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Rectangles ``(6, S, C)`` of the sections: centre (2), unit axis u (2) and the half extents
+    along u and along v = u turned by +90 degrees (2), m, from ``boxes`` ``(S, 4, 2, C)`` (centre,
+    projected local axes) and the boxes' half extents ``half`` ``(S, 3)``. Also the local axis
+    used for u ``(S, 1, C)`` (float) and its projected length ``(S, 1, C)``. Plain torch
+    operations (differentiable with autograd)."""
+    centre, A3 = boxes.split([1, 3], dim=1)  # (S, 1, 2, C), (S, 3, 2, C)
+    axes = A3.unbind(1)  # (split, unbind: one backward node each, not a zero-filled copy per slice)
+    with torch.no_grad():  # the local axis closest to the plane gives u
+        _, k = _first_min([-(a * a).sum(1) for a in axes])  # (S, C)
+        k = k[:, None]
+    u = torch.lerp(torch.lerp(axes[0], axes[1], (k == 1).to(k.dtype)), axes[2], (k == 2).to(k.dtype))
+    norm = torch.sqrt((u * u).sum(1, keepdim=True))  # (S, 1, C)
+    u = u / norm  # (S, 2, C)
+    u0, u1 = u[:, None].unbind(2)  # (S, 1, C) each
+    a0, a1 = A3.unbind(2)  # (S, 3, C) each
+    h = half[:, :, None]  # (S, 3, 1)
+    half_u = ((a0 * u0 + a1 * u1).abs() * h).sum(1)  # (S, C)
+    half_v = ((a1 * u0 - a0 * u1).abs() * h).sum(1)  # v = (-u_1, u_0)
+    rect = torch.cat([centre[:, 0].transpose(0, 1), u.transpose(0, 1), half_u[None], half_v[None]])
+    return rect, k, norm
+
+
+def _rectangles_grad(grad: torch.Tensor, boxes: torch.Tensor, rect: torch.Tensor, k: torch.Tensor,
+                     norm: torch.Tensor, half: torch.Tensor) -> torch.Tensor:
+    """Gradient ``(S, 4, 2, C)`` w.r.t. ``boxes`` of :func:`_rectangles` for the upstream
+    gradient ``grad`` ``(6, S, C)`` (``rect``, ``k``, ``norm``: its results)."""
+    out = torch.empty_like(boxes)
+    out[:, 0] = grad[0:2].transpose(0, 1)
+    u0, u1 = rect[2], rect[3]
+    g_hu, g_hv = grad[4], grad[5]
+    gu0, gu1 = grad[2].clone(), grad[3].clone()  # d/du, half extents' terms added below
+    for j in range(3):
+        a0, a1 = boxes[:, 1 + j].unbind(1)
+        hj = half[:, j, None]
+        su = torch.sign(torch.addcmul(a0 * u0, a1, u1)).mul_(hj).mul_(g_hu)  # g_hu h_j sign(a_j . u)
+        sv = torch.sign(torch.addcmul(a1 * u0, a0, u1, value=-1)).mul_(hj).mul_(g_hv)  # ... (a_j . v)
+        gu0.addcmul_(su, a0).addcmul_(sv, a1)  # v = (-u_1, u_0): d(a . v)/du = (a_1, -a_0)
+        gu1.addcmul_(su, a1).addcmul_(sv, a0, value=-1)
+        torch.addcmul(su * u0, sv, u1, value=-1, out=out[:, 1 + j, 0])  # d/da_j = su u + sv v
+        torch.addcmul(su * u1, sv, u0, out=out[:, 1 + j, 1])
+    # u = a_k / |a_k|: d/da_k = (g - (g . u) u) / |a_k|, for the chosen axis k only
+    radial = torch.addcmul(gu0 * u0, gu1, u1)
+    n = norm[:, 0]
+    t0, t1 = (gu0 - radial * u0).div_(n), (gu1 - radial * u1).div_(n)
+    for j in range(3):
+        pick = (k[:, 0] == j).to(t0.dtype)
+        out[:, 1 + j, 0].addcmul_(pick, t0)
+        out[:, 1 + j, 1].addcmul_(pick, t1)
+    return out
+
+
+class _SelfDistance(torch.autograd.Function):
+    """Signed distances ``(M, C)`` (m) of the self-collision pairs from the sections' ``boxes``
+    ``(S, 4, 2, C)``: the corner distance where the rectangles are apart, the separating-axis
+    gap (minus the penetration depth) where they overlap. The values come from
+    :func:`_rectangles` and :func:`_pair_cases` without autograd; the backward pass is written
+    out (:func:`_pair_distance_grad`, :func:`_rectangles_grad`): the gradient of the active case
+    at the chosen corner or axis (the gradient of a minimum is the gradient at its argmin),
+    several times cheaper on a CPU than recording the candidates' graph. First derivatives only."""
+
+    @staticmethod
+    def forward(ctx, boxes: torch.Tensor, half: torch.Tensor, pair_a: torch.Tensor, pair_b: torch.Tensor,
+                corner_cases: torch.Tensor, axis_cases: torch.Tensor) -> torch.Tensor:
+        rect, k, norm = _rectangles(boxes, half)
+        A, B = rect.index_select(1, pair_a), rect.index_select(1, pair_b)  # (6, M, C)
+        sat, sep, corner = _pair_cases(A, B)
+        overlap = (sat < 0).to(A.dtype)
+        ctx.save_for_backward(boxes, half, pair_a, pair_b, rect, k, norm, A, B,
+                              corner_cases[:, corner.long()], overlap, axis_cases)
+        return torch.lerp(sep, sat, overlap)
+
+    @staticmethod
+    @once_differentiable
+    def backward(ctx, grad: torch.Tensor) -> tuple[torch.Tensor | None, ...]:
+        boxes, half, pair_a, pair_b, rect, k, norm, A, B, corner, overlap, axis_cases = ctx.saved_tensors
+        gA, gB = _pair_distance_grad(grad, A, B, corner, overlap, axis_cases)
+        g_rect = torch.zeros_like(rect).index_add_(1, pair_a, gA).index_add_(1, pair_b, gB)
+        return _rectangles_grad(g_rect, boxes, rect, k, norm, half), None, None, None, None, None
+
+
 class TransitionFeatures(nn.Module):
-    """Feature rows ``(N, n_out)`` of transitions; see the module docstring for the groups."""
+    """Feature rows ``(N, n_out)`` of transitions; see the module docstring for the groups.
+
+    Computations run in the dtype of the module's buffers (float32 unless moved with ``.to``),
+    with the batch as the last axis internally; every constant, index tensors included, is a
+    non-persistent buffer, so ``.to(device)`` moves them all and the state dict holds none.
+    """
 
     def __init__(self, robot: RobotModel, *, fk: bool = True, field: bool = False, self_distance: bool = False,
                  spacing: float = 0.01, sharpness: float = 0.002, goal_tolerance: float = 0.04) -> None:
@@ -55,24 +343,50 @@ class TransitionFeatures(nn.Module):
         self.sharpness, self.goal_tolerance = sharpness, goal_tolerance
         self.fk, self.field, self.self_distance = fk, field, self_distance
         dof, k = robot.dof, robot.task_dim
+        if k != 2:
+            raise ValueError(f"transition features need a planar task space (task_dim 2), got {robot.task_axes}")
         self.axes = list(robot.task_axes)
-        self.register_buffer("lower", torch.tensor(robot.lower, dtype=torch.float32), persistent=False)
-        self.register_buffer("upper", torch.tensor(robot.upper, dtype=torch.float32), persistent=False)
+        L = len(robot.link_names)
+        self.kinematics = TorchKinematics(robot, dtype=torch.float32)
+        self._buffer("lower", robot.lower)
+        self._buffer("upper", robot.upper)
+        self._buffer("_task_rows", self.axes, torch.long)
         n = k + 3 * dof + 1
         if fk:
             links, local = _axis_points(robot)
-            self._fk_links = torch.as_tensor(links)
-            self.register_buffer("_fk_local", torch.tensor(local), persistent=False)
-            n += k * len(robot.link_names) + k * len(links) + k + 2
+            ee = robot.link_index(robot.ee_link)
+            # points: every link origin, the primitives' axis points, the end-effector point
+            pts_links = np.concatenate([np.arange(L), links, [ee]])
+            pts_local = np.concatenate([np.zeros((L, 3)), local.reshape(-1, 3), robot.ee_offset[None]])
+            W = _point_weights(L, pts_links, pts_local)  # (P, 4 L)
+            # rows (point, task axis), columns (link, task axis, column): one product with the
+            # task-plane rows of the transforms (L, 2, 4, N) flattened to (8 L, N)
+            W2 = np.einsum("plj,ik->pilkj", W.reshape(-1, L, 4), np.eye(2)).reshape(2 * len(W), 8 * L)
+            self._buffer("_fk_weights", W2)
+            n += k * L + k * len(links) + k + 2
         if field:
             links, local, prim = arm_outline_points(robot, spacing=spacing)
-            self._field_links, self._field_prim = torch.as_tensor(links), torch.as_tensor(prim)
-            self.register_buffer("_field_local", torch.tensor(local), persistent=False)
+            order = np.argsort(prim, kind="stable")  # each primitive's points contiguous
+            links, local, prim = links[order], local[order], prim[order]
             self.n_prims = int(prim.max()) + 1
+            bounds = np.searchsorted(prim, np.arange(self.n_prims + 1))
+            self._field_segments = [(int(a), int(b)) for a, b in itertools.pairwise(bounds)]
+            W = _point_weights(L, links, local)  # (P, 4 L)
+            # block-interleaved copy for batch-first grids: (link, column, axis) -> (point, axis)
+            W2 = np.einsum("pk,ij->kipj", W, np.eye(2)).reshape(8 * L, 2 * len(W))
+            self._buffer("_field_weights_rows", W2)
+            self._buffer("_field_local_h", np.c_[local, np.ones(len(local))].T)  # (4, P): homogeneous
+            self._buffer("_field_prim_links", [links[a] for a, _ in self._field_segments], torch.long)
+            cuts = np.flatnonzero(np.diff(links)) + 1  # runs of points on one link
+            self._field_runs = [(int(a), int(b), int(links[a])) for a, b in
+                                zip(np.r_[0, cuts], np.r_[cuts, len(links)])]
             n += 2 * (self.n_prims + 2)
         if self_distance:
             n += self._init_self_pairs()
         self.n_out = n
+
+    def _buffer(self, name: str, value, dtype: torch.dtype = torch.float32) -> None:
+        self.register_buffer(name, torch.tensor(np.array(value), dtype=dtype), persistent=False)
 
     def _init_self_pairs(self) -> int:
         robot = self.robot
@@ -83,12 +397,22 @@ class TransitionFeatures(nn.Module):
         if not pairs:
             self.self_distance = False
             return 0
-        self._rect_links = torch.as_tensor([s["link"] for s in sections])
-        self.register_buffer("_box_t", torch.tensor(np.stack([s["t"] for s in sections])), persistent=False)
-        self.register_buffer("_box_axes", torch.tensor(np.stack([s["axes3"] for s in sections])), persistent=False)
-        self.register_buffer("_box_half", torch.tensor(np.stack([s["half3"] for s in sections])), persistent=False)
-        self._pair_a = torch.as_tensor([a for a, _ in pairs])
-        self._pair_b = torch.as_tensor([b for _, b in pairs])
+        # rows (section, [centre, local axis 0-2], task axis), columns as the task-plane rows of
+        # the transforms (L, 2, 4) flattened: the centre is R t + t_link, an axis R a (no t_link)
+        L = len(robot.link_names)
+        W = np.zeros((len(sections), 4, 2, L, 2, 4))
+        for j, sec in enumerate(sections):
+            rows = np.concatenate([np.append(sec["t"], 1.0)[None], np.c_[sec["axes3"], np.zeros(3)]])  # (4, 4)
+            for i in range(2):
+                W[j, :, i, sec["link"], i, :] = rows
+        self._buffer("_rect_weights", W.reshape(len(sections) * 8, L * 8))
+        self._buffer("_box_half", np.stack([s["half3"] for s in sections]))  # (S, 3)
+        self._buffer("_pair_a", [a for a, _ in pairs], torch.long)
+        self._buffer("_pair_b", [b for _, b in pairs], torch.long)
+        # per corner index 0-7 (see _pair_cases): whether it is B's, its signs along u and v
+        self._buffer("_corner_cases", [[0] * 4 + [1] * 4, [s for s, _ in _CORNER_SIGNS] * 2,
+                                       [s for _, s in _CORNER_SIGNS] * 2])
+        self._buffer("_axis_cases", [[0, 0, 1, 1], [1, 0, 1, 0]])  # per separating axis 0-3: B's, u
         self.n_pairs = len(pairs)
         return 2 * (self.n_pairs + 2)
 
@@ -97,87 +421,164 @@ class TransitionFeatures(nn.Module):
         which a small MLP cannot carve out of a raw distance scaled by its spread."""
         return torch.tanh(d / self.sharpness)
 
-    # ------------------------------------------------------------------ groups
-    def field_minima(self, q: torch.Tensor, fields: torch.Tensor, index: torch.Tensor, frames=None) -> torch.Tensor:
+    # ------------------------------------------------------------------ kinematics
+    @property
+    def dtype(self) -> torch.dtype:
+        """The dtype the features are computed in (that of the module's buffers)."""
+        return self.lower.dtype
+
+    def task_transforms(self, q_t: torch.Tensor) -> torch.Tensor:
+        """Task-plane rows of the link transforms, batch last: ``(L, 2, 4, C)`` (``[R | t]``, m)
+        at joints ``q_t`` ``(dof, C)`` (rad), in the module's dtype."""
+        T = self.kinematics.transforms_batch_last(q_t.to(self.dtype))
+        return T.index_select(1, self._task_rows)
+
+    def _frames(self, q: torch.Tensor, frames: torch.Tensor | None) -> torch.Tensor:
+        """Batch-last task-plane transforms at ``q`` ``(N, dof)``, or from ``frames`` ``(N, L, 3, 4)``."""
+        if frames is None:
+            return self.task_transforms(q.T)
+        return frames.to(self.dtype).permute(1, 2, 3, 0).index_select(1, self._task_rows)
+
+    # ------------------------------------------------------------------ field group
+    @staticmethod
+    def _grid_affine(shape: torch.Size) -> tuple[tuple[float, float], tuple[float, float]]:
+        """Scale and offset per task axis mapping world ``(x, z)`` (m) to ``grid_sample``'s
+        normalised ``(column, row)`` coordinates (align_corners: -1 and 1 are the border pixels'
+        centres) for fields of ``shape`` ``(K, H, W)``."""
+        H, W = shape[-2:]
+        dz, dx = _pixel_size((H, W))
+        # column = (x - x0) / dx - 0.5 and row = (z1 - z) / dz - 0.5, then 2 * (.) / (size - 1) - 1
+        sx, sz = 2.0 / (dx * (W - 1)), -2.0 / (dz * (H - 1))
+        bx = 2.0 * (-IMAGE_X[0] / dx - 0.5) / (W - 1) - 1.0
+        bz = 2.0 * (IMAGE_Z[1] / dz - 0.5) / (H - 1) - 1.0
+        return (sx, sz), (bx, bz)
+
+    def _outline_argmin(self, Tt: torch.Tensor, fields: torch.Tensor, index: torch.Tensor, group: int) -> torch.Tensor:
+        """Without autograd: for each configuration and moving primitive, the outline point where
+        the field is lowest. ``Tt`` ``(L, 2, 4, C)`` for ``C = B * group`` configurations (row
+        ``b`` of ``index`` ``(B,)`` owns configurations ``b * group ... b * group + group - 1``).
+        Returns indices ``(n_prims, C)`` into the outline points."""
+        C, P = Tt.shape[-1], self._field_local_h.shape[1]
+        (sx, sz), (bx, bz) = self._grid_affine(fields.shape)
+        X = Tt * Tt.new_tensor([sx, sz])[None, :, None, None]  # world -> normalised grid coordinates
+        X[:, :, 3] += Tt.new_tensor([bx, bz])[None, :, None]  # (every point has weight 1 on its link's t)
+        best = []
+        if fields.shape[0] == 1:  # one image: every configuration a column of one grid (P, C, 2)
+            X = X.permute(0, 2, 3, 1).contiguous()  # (L, 4, C, 2)
+            image = fields[:, None].to(self.dtype)
+            for c0 in range(0, C, _FIELD_BLOCK):
+                c1 = min(c0 + _FIELD_BLOCK, C)
+                grid = Tt.new_empty(P, c1 - c0, 2)
+                for a, b, link in self._field_runs:  # points of one link: (n, 4) @ (4, (c, axis))
+                    torch.mm(self._field_local_h[:, a:b].T, X[link, :, c0:c1].reshape(4, -1), out=grid[a:b].view(b - a, -1))
+                d = F.grid_sample(image, grid[None], mode="bilinear", padding_mode="border", align_corners=True)[0, 0]
+                best.append(_segment_argmin(d, self._field_segments))  # d: (P, c)
+        else:  # each row's own image: rows are grid_sample's batch, grids (B, group, P, 2)
+            X = X.permute(3, 0, 2, 1).reshape(C, -1)  # (C, (link, column, axis))
+            rows = max(_FIELD_BLOCK // group, 1)
+            for r0 in range(0, C // group, rows):
+                r1 = min(r0 + rows, C // group)
+                grid = (X[r0 * group:r1 * group] @ self._field_weights_rows).view(r1 - r0, group, P, 2)
+                images = fields.index_select(0, index[r0:r1])[:, None].to(self.dtype)
+                d = F.grid_sample(images, grid, mode="bilinear", padding_mode="border", align_corners=True)
+                d = d.view(-1, P)  # (c, P)
+                best.append(torch.stack([d[:, a:b].min(dim=1).indices + a for a, b in self._field_segments]))
+        return torch.cat(best, dim=1) if len(best) > 1 else best[0]
+
+    def _field_minima(self, Tt: torch.Tensor, fields: torch.Tensor, index: torch.Tensor, group: int) -> torch.Tensor:
+        """Batch-last :meth:`field_minima`: ``(n_prims + 1, C)`` from ``Tt`` ``(L, 2, 4, C)``
+        (``group`` configurations per row of ``index`` ``(B,)``)."""
+        with torch.no_grad():
+            best = self._outline_argmin(Tt.detach(), fields, index, group)  # (n_prims, C)
+        local = self._field_local_h[:, best].transpose(0, 1)  # (n_prims, 4, C): homogeneous
+        Tp = Tt.index_select(0, self._field_prim_links)  # (n_prims, 2, 4, C)
+        pts = (Tp * local[:, None]).sum(2)  # (n_prims, 2, C)
+        if fields.shape[0] == 1:  # the same bilinear lookup as sample_field, as one op
+            (sx, sz), (bx, bz) = self._grid_affine(fields.shape)
+            grid = pts * pts.new_tensor([sx, sz])[:, None] + pts.new_tensor([bx, bz])[:, None]
+            per = F.grid_sample(fields[:, None].to(self.dtype), grid.transpose(1, 2)[None], mode="bilinear",
+                                padding_mode="border", align_corners=True)[0, 0]  # (n_prims, C)
+        else:
+            rows = index.repeat_interleave(group) if group > 1 else index
+            per = sample_field(fields, rows, pts.permute(2, 0, 1)).T.to(self.dtype)  # (n_prims, C)
+        return torch.cat([per, per.amin(dim=0, keepdim=True)])
+
+    def field_minima(self, q: torch.Tensor, fields: torch.Tensor, index: torch.Tensor,
+                     frames: torch.Tensor | None = None) -> torch.Tensor:
         """Per-primitive and overall minimum ``(N, n_prims + 1)`` (m) of the signed distance
         field over the arm at joints ``q`` ``(N, dof)``; ``fields`` ``(K, H, W)``, ``index`` ``(N,)``
-        (``frames``: the link frames at ``q`` if already computed)."""
-        R, t = frames if frames is not None else self.robot.link_frames_torch(q.double())
-        li = self._field_links
-        pts = t[:, li] + torch.einsum("npij,pj->npi", R[:, li], self._field_local)
-        d = sample_field(fields, index, pts[:, :, self.axes].float())
-        per = torch.full((len(q), self.n_prims), float("inf"), dtype=d.dtype, device=d.device)
-        per = per.scatter_reduce(1, self._field_prim.expand(len(q), -1), d, reduce="amin")
-        return torch.cat([per, per.min(dim=1, keepdim=True).values], dim=1)
+        (``frames``: the link transforms at ``q`` ``(N, L, 3, 4)`` if already computed)."""
+        return self._field_minima(self._frames(q, frames), fields, index.to(self._task_rows.device), 1).T
 
-    def rectangles(self, q: torch.Tensor, frames=None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    # ------------------------------------------------------------------ self group
+    def _boxes(self, Tt: torch.Tensor) -> torch.Tensor:
+        """Centre and task-plane projections of the 3 local axes of every section ``(S, 4, 2, C)``
+        (m) from ``Tt`` ``(L, 2, 4, C)``: one product with fixed weights (see ``__init__``)."""
+        L, C = Tt.shape[0], Tt.shape[-1]
+        return (self._rect_weights @ Tt.reshape(8 * L, C)).view(-1, 4, 2, C)
+
+    def rectangles(self, q: torch.Tensor, frames: torch.Tensor | None = None
+                   ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Each primitive's projection on the task plane as a rectangle at ``q``: centres
         ``(N, S, 2)``, unit axes ``(N, S, 2, 2)`` and half extents ``(N, S, 2)`` (m). Exact for
         boxes with one axis in the plane (every WidowX primitive: a section for the links the
         pitch joints move, the roll-turned box of the last link); a bounding rectangle otherwise."""
-        R, t = frames if frames is not None else self.robot.link_frames_torch(q.double())
-        rl = self._rect_links
-        centre = (t[:, rl] + torch.einsum("nsij,sj->nsi", R[:, rl], self._box_t))[..., self.axes]
-        axes3 = torch.einsum("nsij,skj->nski", R[:, rl], self._box_axes)[..., self.axes]  # (N, S, 3, 2)
-        # the local axis closest to the plane gives the first rectangle axis
-        k = torch.linalg.vector_norm(axes3, dim=3).argmax(dim=2)
-        u = torch.take_along_dim(axes3, k[..., None, None].expand(-1, -1, 1, 2), dim=2)[:, :, 0]
-        u = u / torch.linalg.vector_norm(u, dim=2, keepdim=True)
-        v = torch.stack([-u[..., 1], u[..., 0]], dim=2)
-        axes = torch.stack([u, v], dim=2)  # (N, S, 2, 2)
-        half = torch.einsum("nski,nsli->nskl", axes3, axes).abs().mul(self._box_half[None, :, :, None]).sum(2)
-        return centre, axes, half
+        r = _rectangles(self._boxes(self._frames(q, frames)), self._box_half)[0].permute(2, 1, 0)  # (N, S, 6)
+        u = r[..., 2:4]
+        return r[..., 0:2], torch.stack([u, torch.stack([-u[..., 1], u[..., 0]], dim=-1)], dim=2), r[..., 4:6]
 
-    def self_distances(self, q: torch.Tensor, frames=None) -> torch.Tensor:
+    def _self_distances(self, Tt: torch.Tensor) -> torch.Tensor:
+        """Batch-last :meth:`self_distances`: ``(n_pairs, C)`` from ``Tt`` ``(L, 2, 4, C)``."""
+        return _SelfDistance.apply(self._boxes(Tt), self._box_half, self._pair_a, self._pair_b,
+                                   self._corner_cases, self._axis_cases)
+
+    def self_distances(self, q: torch.Tensor, frames: torch.Tensor | None = None) -> torch.Tensor:
         """Signed distances ``(N, n_pairs)`` (m) between the plane projections of the
         self-collision pairs at ``q``: the exact distance when separated (closest points
-        include a corner), minus the penetration depth (separating-axis test) when overlapping."""
-        c, ax, h = self.rectangles(q, frames)
-        a, b = self._pair_a, self._pair_b
-        ca, cb, axa, axb, ha, hb = c[:, a], c[:, b], ax[:, a], ax[:, b], h[:, a], h[:, b]
-        normals = torch.cat([axa, axb], dim=2)  # (N, M, 4, 2)
-        ra = torch.einsum("nmki,nmji->nmjk", axa, normals).abs().mul(ha[:, :, None]).sum(3)
-        rb = torch.einsum("nmki,nmji->nmjk", axb, normals).abs().mul(hb[:, :, None]).sum(3)
-        gap = torch.einsum("nmi,nmji->nmj", cb - ca, normals).abs() - ra - rb
-        sat = gap.max(dim=2).values  # < 0: overlapping, by this depth
+        include a corner), minus the penetration depth (separating-axis test) when overlapping
+        (``frames``: the link transforms at ``q`` ``(N, L, 3, 4)`` if already computed)."""
+        return self._self_distances(self._frames(q, frames)).T
 
-        def corners_to(cs, axs, hs, ct, axt, ht):
-            signs = torch.tensor([[1, 1], [1, -1], [-1, 1], [-1, -1]], dtype=cs.dtype, device=cs.device)
-            pts = cs[:, :, None] + torch.einsum("jk,nmki->nmji", signs * 1.0, axs * hs[..., None])
-            local = torch.einsum("nmji,nmki->nmjk", pts - ct[:, :, None], axt).abs() - ht[:, :, None]
-            return torch.linalg.vector_norm(local.clamp_min(0) + 1e-12, dim=3).min(dim=2).values
-
-        sep = torch.minimum(corners_to(ca, axa, ha, cb, axb, hb), corners_to(cb, axb, hb, ca, axa, ha))
-        return torch.where(sat < 0, sat, sep).float()
-
+    # ------------------------------------------------------------------ all groups
     def forward(self, goal: torch.Tensor, joints: torch.Tensor, action: torch.Tensor,
                 fields: torch.Tensor | None = None, index: torch.Tensor | None = None) -> torch.Tensor:
-        """Raw feature rows ``(N, n_out)``. ``goal`` ``(N, task_dim)`` m, ``joints`` and
-        ``action`` ``(N, dof)`` rad (the scaled step). With field features, ``fields``
-        ``(K, H, W)`` signed distance fields and ``index`` ``(N,)`` the field of each row."""
+        """Raw feature rows ``(N, n_out)`` in the module's dtype. ``goal`` ``(N, task_dim)`` m,
+        ``joints`` and ``action`` ``(N, dof)`` rad (the scaled step). With field features,
+        ``fields`` ``(K, H, W)`` signed distance fields and ``index`` ``(N,)`` the field of each row."""
+        if self.field and (fields is None or index is None):
+            raise ValueError("field features need the workspaces' fields and each row's index")
+        dtype = self.dtype
+        goal, joints, action = goal.to(dtype).T, joints.to(dtype).T, action.to(dtype).T  # batch last
+        n = goal.shape[1]
+        lower, upper = self.lower[:, None], self.upper[:, None]
         raw = joints + action
-        nxt = torch.maximum(torch.minimum(raw, self.upper), self.lower)
-        trunc = torch.linalg.vector_norm(raw - nxt + 1e-12, dim=1, keepdim=True)
+        nxt = torch.maximum(torch.minimum(raw, upper), lower)
+        trunc = torch.linalg.vector_norm(raw - nxt + 1e-12, dim=0, keepdim=True)
         parts = [goal, joints, action, nxt, trunc]
-        frames = self.robot.link_frames_torch(nxt.double()) if (self.fk or self.field or self.self_distance) else None
-        if self.field or self.self_distance:  # both groups also look at the mid-step joints
-            mid = torch.maximum(torch.minimum(joints + 0.5 * action, self.upper), self.lower)
-            mid_frames = self.robot.link_frames_torch(mid.double())
+        if self.fk or self.field or self.self_distance:
+            group = 2 if (self.field or self.self_distance) else 1  # both groups also look at the mid-step
+            if group == 2:
+                mid = torch.maximum(torch.minimum(joints + 0.5 * action, upper), lower)
+                q = torch.stack([nxt, mid], dim=2).view(-1, 2 * n)  # (dof, C): (next, mid) per row
+            else:
+                q = nxt
+            Tt = self.task_transforms(q)  # (L, 2, 4, group * N)
         if self.fk:
-            R, t = frames
-            li = self._fk_links
-            pts = t[:, li] + torch.einsum("nkij,kj->nki", R[:, li], self._fk_local)
-            off = self.robot.task_position_torch(nxt.double()).float() - goal
-            dist = torch.linalg.vector_norm(off + 1e-12, dim=1, keepdim=True)
-            parts += [t[:, :, self.axes].float().flatten(1), pts[:, :, self.axes].float().flatten(1), off, dist,
-                      self._sharp(dist - self.goal_tolerance)]
+            L = Tt.shape[0]
+            pts = self._fk_weights @ Tt.reshape(8 * L, -1)  # (2 P, group * N): (point, axis)
+            if group > 1:
+                pts = pts.view(len(pts), n, group).unbind(2)[0]  # the next joints' columns
+            origins, axis_pts, ee = pts.split([2 * L, len(pts) - 2 * L - 2, 2])
+            off = ee - goal
+            dist = torch.linalg.vector_norm(off + 1e-12, dim=0, keepdim=True)
+            parts += [origins, axis_pts, off, dist, self._sharp(dist - self.goal_tolerance)]
         if self.field:
-            if fields is None or index is None:
-                raise ValueError("field features need the workspaces' fields and each row's index")
-            for f in (self.field_minima(nxt, fields, index, frames), self.field_minima(mid, fields, index, mid_frames)):
-                parts += [f, self._sharp(f[:, -1:])]
+            f = self._field_minima(Tt, fields, index.to(Tt.device), group)  # (n_prims + 1, 2 N)
+            for fs in f.view(len(f), n, 2).unbind(2):  # next, mid
+                parts += [fs, self._sharp(fs[-1:])]
         if self.self_distance:
-            for d in (self.self_distances(nxt, frames), self.self_distances(mid, mid_frames)):
-                low = d.min(dim=1, keepdim=True).values
-                parts += [d, low, self._sharp(low)]
-        return torch.cat(parts, dim=1)
+            d = self._self_distances(Tt)  # (n_pairs, 2 N)
+            low = d.amin(dim=0, keepdim=True)
+            for ds, ls, ss in zip(*(t.view(len(t), n, 2).unbind(2) for t in (d, low, self._sharp(low)))):
+                parts += [ds, ls, ss]
+        return torch.cat(parts).T.contiguous()

@@ -162,11 +162,25 @@ class RewardHead(nn.Module):
         return probs @ self.class_rewards + self.limit_weight * truncated
 
 
+def _zero_subnormal_parameters(module: nn.Module, incompatible_keys=None) -> None:
+    """Set subnormal parameters (nonzero, below the dtype's smallest normal number) to 0.
+
+    Weight decay leaves the weights of near-constant input columns at ~1e-40: they add nothing
+    representable to the outputs, but every CPU matrix product that reads them runs several times
+    slower (subnormal arithmetic), the first layer's forward and backward included. Applied after
+    every ``load_state_dict`` (a state-dict post hook)."""
+    with torch.no_grad():
+        for p in module.parameters():
+            if p.is_floating_point():
+                p.masked_fill_(p.abs() < torch.finfo(p.dtype).tiny, 0.0)
+
+
 class TransitionModel(nn.Module):
     """``p~`` (class logits) and ``r~`` (reward) of a transition ``(goal, c_t, a_t[, image])``."""
 
     def __init__(self, robot: RobotModel, config: RewardModelConfig) -> None:
         super().__init__()
+        self.register_load_state_dict_post_hook(_zero_subnormal_parameters)
         self.robot = robot
         self.config = config
         self.vision = config.scenario == "vision"

@@ -172,3 +172,21 @@ def test_shipped_hard_model_classifies_fresh_transitions(widowx, hard_world):
     m = evaluate(model, data)
     assert m["collision_count"] > 200 and m["goal_count"] > 200
     assert m["collision_recall"] > 0.9 and m["goal_recall"] > 0.9 and m["free_precision"] > 0.98
+
+
+def test_loading_zeroes_subnormal_weights(widowx):
+    """Weight decay leaves some first-layer weights at ~1e-40 (the shipped models have hundreds);
+    they add nothing representable but make CPU matrix products several times slower."""
+    from training.reward_model import WEIGHTS_DIR, TransitionModel
+
+    tiny = torch.finfo(torch.float32).tiny
+    blob = torch.load(WEIGHTS_DIR / "reward_hard.pt", map_location="cpu", weights_only=False)
+    assert ((blob["state_dict"]["classifier.0.weight"].abs() < tiny) & (blob["state_dict"]["classifier.0.weight"] != 0)).any()
+    model = load(WEIGHTS_DIR / "reward_hard.pt")
+    for p in model.parameters():
+        assert not ((p.abs() < tiny) & (p != 0)).any()
+    fresh = TransitionModel(widowx, RewardModelConfig(scenario="hard"))
+    state = fresh.state_dict()
+    state["classifier.0.weight"][0, :3] = torch.tensor([1e-40, -3e-39, 0.5])
+    fresh.load_state_dict(state)
+    assert fresh.classifier[0].weight[0, :3].tolist() == [0.0, 0.0, 0.5]

@@ -453,11 +453,13 @@ class TransitionFeatures(nn.Module):
         bz = 2.0 * (IMAGE_Z[1] / dz - 0.5) / (H - 1) - 1.0
         return (sx, sz), (bx, bz)
 
-    def _outline_argmin(self, Tt: torch.Tensor, fields: torch.Tensor, index: torch.Tensor, group: int) -> torch.Tensor:
+    def _outline_argmin(self, Tt: torch.Tensor, fields: torch.Tensor, index: torch.Tensor, group: int,
+                        images: torch.Tensor | None = None) -> torch.Tensor:
         """Without autograd: for each configuration and moving primitive, the outline point where
         the field is lowest. ``Tt`` ``(L, 2, 4, C)`` for ``C = B * group`` configurations (row
-        ``b`` of ``index`` ``(B,)`` owns configurations ``b * group ... b * group + group - 1``).
-        Returns indices ``(n_prims, C)`` into the outline points."""
+        ``b`` of ``index`` ``(B,)`` owns configurations ``b * group ... b * group + group - 1``;
+        ``images``: each row's field ``(B, 1, H, W)`` if already gathered). Returns indices
+        ``(n_prims, C)`` into the outline points."""
         C, P = Tt.shape[-1], self._field_local_h.shape[1]
         (sx, sz), (bx, bz) = self._grid_affine(fields.shape)
         X = Tt * Tt.new_tensor([sx, sz])[None, :, None, None]  # world -> normalised grid coordinates
@@ -479,8 +481,9 @@ class TransitionFeatures(nn.Module):
             for r0 in range(0, C // group, rows):
                 r1 = min(r0 + rows, C // group)
                 grid = (X[r0 * group:r1 * group] @ self._field_weights_rows).view(r1 - r0, group, P, 2)
-                images = fields.index_select(0, index[r0:r1])[:, None].to(self.dtype)
-                d = F.grid_sample(images, grid, mode="bilinear", padding_mode="border", align_corners=True)
+                rows_images = (images[r0:r1] if images is not None
+                               else fields.index_select(0, index[r0:r1])[:, None].to(self.dtype))
+                d = F.grid_sample(rows_images, grid, mode="bilinear", padding_mode="border", align_corners=True)
                 d = d.view(-1, P)  # (c, P)
                 best.append(torch.stack([d[:, a:b].min(dim=1).indices + a for a, b in self._field_segments]))
         return torch.cat(best, dim=1) if len(best) > 1 else best[0]
@@ -488,16 +491,25 @@ class TransitionFeatures(nn.Module):
     def _field_minima(self, Tt: torch.Tensor, fields: torch.Tensor, index: torch.Tensor, group: int) -> torch.Tensor:
         """Batch-last :meth:`field_minima`: ``(n_prims + 1, C)`` from ``Tt`` ``(L, 2, 4, C)``
         (``group`` configurations per row of ``index`` ``(B,)``)."""
+        one_field = fields.shape[0] == 1
+        B = Tt.shape[-1] // group
+        # each row's own field, gathered once for both lookups (unless that is many rows)
+        images = fields.index_select(0, index)[:, None].to(self.dtype) if not one_field and B * group <= _FIELD_BLOCK else None
         with torch.no_grad():
-            best = self._outline_argmin(Tt.detach(), fields, index, group)  # (n_prims, C)
+            best = self._outline_argmin(Tt.detach(), fields, index, group, images)  # (n_prims, C)
         local = self._field_local_h[:, best].transpose(0, 1)  # (n_prims, 4, C): homogeneous
         Tp = Tt.index_select(0, self._field_prim_links)  # (n_prims, 2, 4, C)
         pts = (Tp * local[:, None]).sum(2)  # (n_prims, 2, C)
-        if fields.shape[0] == 1:  # the same bilinear lookup as sample_field, as one op
+        if one_field or images is not None:  # the same bilinear lookup as sample_field, as one op
             (sx, sz), (bx, bz) = self._grid_affine(fields.shape)
             grid = pts * pts.new_tensor([sx, sz])[:, None] + pts.new_tensor([bx, bz])[:, None]
-            per = F.grid_sample(fields[:, None].to(self.dtype), grid.transpose(1, 2)[None], mode="bilinear",
-                                padding_mode="border", align_corners=True)[0, 0]  # (n_prims, C)
+            if one_field:
+                per = F.grid_sample(fields[:, None].to(self.dtype), grid.transpose(1, 2)[None], mode="bilinear",
+                                    padding_mode="border", align_corners=True)[0, 0]  # (n_prims, C)
+            else:
+                grid = grid.view(len(grid), 2, B, group).permute(2, 3, 0, 1)  # (B, group, n_prims, 2)
+                per = F.grid_sample(images, grid, mode="bilinear", padding_mode="border",
+                                    align_corners=True).view(B * group, -1).T  # (n_prims, C)
         else:
             rows = index.repeat_interleave(group) if group > 1 else index
             per = sample_field(fields, rows, pts.permute(2, 0, 1)).T.to(self.dtype)  # (n_prims, C)

@@ -106,7 +106,12 @@ def test_features_and_gradients_match_the_reference(widowx, fields, scenario):
     assert err.median() < 1e-5 and (err > 1e-3).float().mean() < 0.005
 
 
-def test_group_methods_match_the_reference(widowx, fields):
+@pytest.mark.parametrize("block", [None, 96])
+def test_group_methods_match_the_reference(widowx, fields, block, monkeypatch):
+    """(``block``: configurations per field lookup; small, the lookups run in several blocks and
+    the per-row fields' re-evaluation takes the gather path.)"""
+    if block is not None:
+        monkeypatch.setattr("training.features._FIELD_BLOCK", block)
     new = TransitionFeatures(widowx, fk=False, field=True, self_distance=True)
     old = ReferenceFeatures(widowx, fk=False, field=True, self_distance=True)
     q = torch.as_tensor(widowx.random_configurations(500, np.random.default_rng(2)))  # float64, as tests pass it

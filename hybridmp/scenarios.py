@@ -1,5 +1,18 @@
 """The paper's workspaces: fixed ``simple`` and ``hard``, the random ``vision`` family, the
-challenging-query sampler and the 55x111 occupancy image.
+challenging-query samplers and the 55x111 occupancy image.
+
+This module is the one home of the scenario names (:data:`SCENARIOS`), the query-set split names
+(:data:`SPLITS`) and the vision family's workspace split (:data:`VISION_TRAIN_WORKSPACES`,
+:data:`VISION_HELD_OUT_WORKSPACES`, :func:`split_workspaces`); the vision family always comes
+from its own ``workspace_seed`` (default :data:`VISION_WORKSPACE_SEED`), never from an
+experiment's seed.
+
+Queries. :func:`draw_uniform_queries` draws them the authors' way: start and goal
+configurations independent and uniform within the joint limits, both valid, start and goal
+end-effector points above the floor (z > 0), and challenging (:func:`is_challenging`). It is
+vectorised (thousands of queries a second) and is the default of :func:`sample_queries`; the
+older way, a goal taken from a random tree grown from the start
+(:func:`reachable_configurations`), stays available as ``method="tree"``.
 
 Box convention. The paper's authors stored each box as ``(center_x, center_z, side_x, side_z,
 theta)`` and multiplied each side by 0.7 when loading, then passed it to the simulator as a
@@ -58,6 +71,21 @@ _VISION_COUNT_P = (0.05, 0.5, 0.4, 0.05)
 VISION_SIZE = 1000
 """Number of vision workspaces; the first 800 are for training, the last 200 for testing."""
 VISION_TRAIN = 800
+"""Number of vision training workspaces (the first ones of the family)."""
+VISION_WORKSPACE_SEED = 0
+"""Default seed of the vision workspace family (independent of any experiment seed)."""
+
+SCENARIOS = ("simple", "hard", "vision")
+"""Scenario names."""
+SPLITS = ("train", "test", "validation")
+"""Query-set split names, in generation order."""
+VISION_TRAIN_WORKSPACES = range(VISION_TRAIN)
+"""Vision workspaces of the train split (0..799)."""
+VISION_HELD_OUT_WORKSPACES = range(VISION_TRAIN, VISION_SIZE)
+"""Vision workspaces of the test and validation splits (800..999)."""
+QUERY_METHODS = ("uniform", "tree")
+"""Query samplers of :func:`sample_queries`: the authors' independent uniform pairs, or a goal
+from a random tree grown from the start."""
 
 
 def paper_box(center_x: float, center_z: float, side_x: float, side_z: float, theta: float) -> Box:
@@ -115,7 +143,7 @@ def fixed_workspace(name: str) -> Workspace:
 def vision_workspaces(
     n: int = VISION_SIZE,
     *,
-    seed: int = 0,
+    seed: int = VISION_WORKSPACE_SEED,
     robot: RobotModel | None = None,
     min_free_fraction: float = 0.05,
 ) -> list[Workspace]:
@@ -162,15 +190,120 @@ def vision_split(workspaces: list[Workspace]) -> tuple[list[Workspace], list[Wor
     return workspaces[:k], workspaces[k:]
 
 
+def check_scenario(name: str) -> str:
+    """``name`` if it is one of :data:`SCENARIOS`, else :class:`InvalidOptionError` (a ``ValueError``)."""
+    if name not in SCENARIOS:
+        raise InvalidOptionError(f"unknown scenario {name!r}; choose one of {', '.join(SCENARIOS)}")
+    return name
+
+
+def check_split(split: str) -> str:
+    """``split`` if it is one of :data:`SPLITS`, else :class:`InvalidOptionError` (a ``ValueError``)."""
+    if split not in SPLITS:
+        raise InvalidOptionError(f"unknown split {split!r}; choose one of {', '.join(SPLITS)}")
+    return split
+
+
+def split_workspaces(scenario: str, split: str) -> range:
+    """Indices of the workspaces whose queries make up ``split`` of ``scenario``: ``range(1)``
+    for simple and hard; for vision the train workspaces (0..799) for ``train`` and the held-out
+    ones (800..999) for ``test`` and ``validation``."""
+    check_split(split)
+    if check_scenario(scenario) != "vision":
+        return range(1)
+    return VISION_TRAIN_WORKSPACES if split == "train" else VISION_HELD_OUT_WORKSPACES
+
+
+def scenario_workspaces(name: str, *, robot: RobotModel | None = None,
+                        workspace_seed: int = VISION_WORKSPACE_SEED) -> list[Workspace]:
+    """The workspaces of scenario ``name``: the one fixed workspace of simple/hard, or the 1000
+    vision workspaces of :func:`vision_workspaces` drawn from ``workspace_seed`` (pass the
+    ``robot`` the family is used with: it filters workspaces that leave the arm no room)."""
+    if check_scenario(name) == "vision":
+        return vision_workspaces(seed=workspace_seed, robot=robot)
+    return [fixed_workspace(name)]
+
+
+def challenging_mask(start_task: np.ndarray, goal: np.ndarray, centers: np.ndarray,
+                     *, min_distance: float = GOAL_TOLERANCE) -> np.ndarray:
+    """:func:`is_challenging` for ``N`` pairs at once: ``(N,)`` bool for start and goal points
+    ``(N, task_dim)`` and obstacle centres ``(O, task_dim)``."""
+    s = np.asarray(start_task, float)
+    g = np.asarray(goal, float)
+    c = np.asarray(centers, float).reshape(-1, s.shape[-1])
+    span = np.linalg.norm(g - s, axis=-1)
+    if len(c) == 0:
+        return np.zeros(span.shape, bool)
+    ds = np.linalg.norm(s[..., None, :] - c, axis=-1)
+    dg = np.linalg.norm(g[..., None, :] - c, axis=-1)
+    return (span > min_distance) & np.any((ds <= span[..., None]) & (dg <= span[..., None]), axis=-1)
+
+
 def is_challenging(start_task: np.ndarray, goal: np.ndarray, centers: np.ndarray,
                    *, min_distance: float = GOAL_TOLERANCE) -> bool:
     """The paper's test: start and goal further apart than ``min_distance`` and some obstacle
     centre ``o`` with ``|o - s| <= |g - s|`` and ``|o - g| <= |g - s|`` (all in task space)."""
-    span = float(np.linalg.norm(goal - start_task))
-    if span <= min_distance or len(centers) == 0:
-        return False
-    return bool(np.any((np.linalg.norm(centers - start_task, axis=1) <= span)
-                       & (np.linalg.norm(centers - goal, axis=1) <= span)))
+    return bool(challenging_mask(np.asarray(start_task, float)[None], np.asarray(goal, float)[None], centers,
+                                 min_distance=min_distance)[0])
+
+
+def draw_uniform_queries(
+    world: CollisionWorld,
+    n: int,
+    rng: np.random.Generator,
+    *,
+    centers: np.ndarray | None = None,
+    challenging: bool = True,
+    min_height: float = 0.0,
+    workspace: int = 0,
+    max_tries: int = 1_000_000,
+) -> list[Query]:
+    """``n`` queries drawn the authors' way, vectorised (no planning).
+
+    Start and goal configurations are independent and uniform within the joint limits; each
+    must be valid (collision-free) with its end-effector point above ``min_height`` (world z,
+    the authors' ``z > 0``), and the pair must be challenging (:func:`is_challenging`, with
+    ``centers`` defaulting to the world's obstacle centres; ``challenging=False`` only asks the
+    two points to be more than :data:`GOAL_TOLERANCE` apart). Configurations are drawn in
+    batches, filtered one by one, and the survivors are paired in order — the same distribution
+    as drawing independent pairs and rejecting, with far fewer collision checks. Whether the
+    goal can be reached from the start is not checked (see :mod:`training.queries`).
+
+    Raises :class:`InvalidOptionError` if ``max_tries`` candidate pairs yield too few queries.
+    """
+    if n < 0:
+        raise InvalidOptionError(f"n must be non-negative, got {n}")
+    robot = world.robot
+    if centers is None:
+        centers = Workspace("w", world.obstacles).obstacle_centers
+    axes = list(robot.task_axes)
+    starts, goals, tasks_g = [], [], []
+    count = tries = 0
+    while count < n:
+        if tries >= max_tries:
+            raise InvalidOptionError(f"found only {count} of {n} queries in {max_tries} tries")
+        m = int(min(max(512, 8 * (n - count)), 50_000))  # candidate configurations this round
+        q = robot.random_configurations(m, rng)
+        ee = robot.ee_position(q)
+        ok = ee[:, 2] > min_height
+        ok[ok] = world.is_valid_batch(q[ok])
+        q, task = q[ok], ee[ok][:, axes]
+        half = len(q) // 2
+        tries += m // 2
+        if half == 0:
+            continue
+        s, g, ts, tg = q[:half], q[half: 2 * half], task[:half], task[half: 2 * half]
+        keep = (challenging_mask(ts, tg, centers) if challenging
+                else np.linalg.norm(tg - ts, axis=1) > GOAL_TOLERANCE)
+        keep = np.flatnonzero(keep)[: n - count]
+        starts.append(s[keep])
+        goals.append(g[keep])
+        tasks_g.append(tg[keep])
+        count += len(keep)
+    if n == 0:
+        return []
+    S, G, TG = np.concatenate(starts), np.concatenate(goals), np.concatenate(tasks_g)
+    return [Query(S[i].copy(), G[i].copy(), TG[i].copy(), int(workspace)) for i in range(n)]
 
 
 def sample_queries(
@@ -180,20 +313,34 @@ def sample_queries(
     *,
     centers: np.ndarray | None = None,
     challenging: bool = True,
+    method: str | None = None,
     reachable: bool = False,
     workspace: int = 0,
     max_tries: int = 200_000,
 ) -> list[Query]:
     """Draw ``n`` queries with valid start and goal configurations (rejection sampling).
 
+    ``method="uniform"`` (the default) is the authors' way, :func:`draw_uniform_queries`:
+    independent uniform start and goal configurations, valid, end-effector points at z > 0,
+    challenging. ``method="tree"`` (or the older flag ``reachable=True``) takes the goal
+    configuration from a random tree grown from the start with certified motions
+    (:func:`reachable_configurations`), so a path is known to exist; its goals lie closer to
+    their starts than the authors' (median end-effector distance about 0.29 m against 0.43 m
+    on hard) and no z > 0 rule applies.
+
     With ``challenging=True`` (the paper's rule) an obstacle centre must lie between start and
-    goal (see :func:`is_challenging`); ``centers`` defaults to the world's box centres. With
-    ``reachable=True`` the goal configuration is a node of a random tree grown from the start
-    with certified motions (:func:`reachable_configurations`), so a path is known to exist —
-    the paper's queries come from feasible trajectories; random pairs in cluttered vision
-    workspaces often lie in different free-space components.
+    goal (see :func:`is_challenging`); ``centers`` defaults to the world's box centres.
     Raises :class:`InvalidOptionError` if ``max_tries`` candidates yield too few queries.
     """
+    if method is None:
+        method = "tree" if reachable else "uniform"
+    elif reachable and method != "tree":
+        raise InvalidOptionError(f"reachable=True asks for method='tree', got method={method!r}")
+    if method not in QUERY_METHODS:
+        raise InvalidOptionError(f"unknown query method {method!r}; choose one of {', '.join(QUERY_METHODS)}")
+    if method == "uniform":
+        return draw_uniform_queries(world, n, rng, centers=centers, challenging=challenging,
+                                    workspace=workspace, max_tries=max_tries)
     robot = world.robot
     if centers is None:
         centers = Workspace("w", world.obstacles).obstacle_centers
@@ -207,28 +354,16 @@ def sample_queries(
         tries += 128
         if len(valid) < 2:
             continue
-        if reachable:
-            for s in valid[:4]:
-                goals = reachable_configurations(world, s, rng)
-                st, gt = robot.task_position(s), robot.task_position(goals)
-                ok = [k for k in range(len(goals))
-                      if (is_challenging(st, gt[k], centers) if challenging
-                          else np.linalg.norm(gt[k] - st) > GOAL_TOLERANCE)]
-                tries += 1
-                if ok:
-                    k = ok[int(rng.integers(len(ok)))]
-                    out.append(Query(s.copy(), goals[k].copy(), gt[k].copy(), workspace))
-                    if len(out) == n:
-                        break
-            continue
-        half = len(valid) // 2
-        starts, goals = valid[:half], valid[half: 2 * half]
-        s_task, g_task = robot.task_position(starts), robot.task_position(goals)
-        for s, g, st, gt in zip(starts, goals, s_task, g_task):
-            ok = (is_challenging(st, gt, centers) if challenging
-                  else np.linalg.norm(gt - st) > GOAL_TOLERANCE)
+        for s in valid[:4]:
+            goals = reachable_configurations(world, s, rng)
+            st, gt = robot.task_position(s), robot.task_position(goals)
+            ok = [k for k in range(len(goals))
+                  if (is_challenging(st, gt[k], centers) if challenging
+                      else np.linalg.norm(gt[k] - st) > GOAL_TOLERANCE)]
+            tries += 1
             if ok:
-                out.append(Query(s.copy(), g.copy(), gt.copy(), workspace))
+                k = ok[int(rng.integers(len(ok)))]
+                out.append(Query(s.copy(), goals[k].copy(), gt[k].copy(), workspace))
                 if len(out) == n:
                     break
     return out
@@ -311,10 +446,8 @@ class ScenarioSet:
     workspaces: list[Workspace] = field(default_factory=list)
 
 
-def load_scenario(name: str, *, robot: RobotModel | None = None, seed: int = 0) -> ScenarioSet:
-    """``"simple"``, ``"hard"`` or ``"vision"`` (1000 seeded workspaces)."""
-    if name in _FIXED:
-        return ScenarioSet(name, [fixed_workspace(name)])
-    if name == "vision":
-        return ScenarioSet(name, vision_workspaces(seed=seed, robot=robot))
-    raise InvalidOptionError(f"unknown scenario {name!r}; choose 'simple', 'hard' or 'vision'")
+def load_scenario(name: str, *, robot: RobotModel | None = None,
+                  workspace_seed: int = VISION_WORKSPACE_SEED) -> ScenarioSet:
+    """``"simple"``, ``"hard"`` or ``"vision"`` (1000 workspaces drawn from ``workspace_seed``;
+    see :func:`scenario_workspaces`)."""
+    return ScenarioSet(name, scenario_workspaces(name, robot=robot, workspace_seed=workspace_seed))

@@ -17,14 +17,13 @@ from .errors import (
     InvalidConfigurationError,
     InvalidOptionError,
     JointLimitError,
-    UnknownRobotError,
     UnreachableGoalError,
 )
 from .geometry import Obstacle, as_obstacles
 from .goals import EndEffectorGoal
 from .ik import IKOptions, goal_configurations
 from .ompl_planner import OMPLOptions, OMPLPlanner
-from .robot import BUNDLED_ROBOTS, RobotModel
+from .robot import RobotModel, resolve_robot
 
 log = logging.getLogger(__name__)
 
@@ -85,39 +84,6 @@ class PlanResult:
         return np.vstack(pieces + [self.path[-1:]])
 
 
-def _resolve_robot(robot, *, active_joints, fixed_joints, ee_link, ee_offset, task_axes) -> RobotModel:
-    custom = dict(active_joints=active_joints, fixed_joints=fixed_joints, ee_link=ee_link,
-                  ee_offset=ee_offset, task_axes=task_axes)
-    if isinstance(robot, RobotModel):
-        if any(v is not None for v in custom.values()):
-            raise UnknownRobotError("pass robot options either to RobotModel or to Planner, not both")
-        return robot
-    if isinstance(robot, str) and robot in BUNDLED_ROBOTS:
-        if any(v is not None for v in custom.values()):
-            spec = BUNDLED_ROBOTS[robot]
-            from .robot import bundled_robot_path
-
-            return RobotModel(
-                bundled_robot_path(spec.urdf),
-                active_joints=active_joints,
-                fixed_joints=dict(spec.fixed_joints) if fixed_joints is None else fixed_joints,
-                ee_link=ee_link or spec.ee_link,
-                ee_offset=spec.ee_offset if ee_offset is None else ee_offset,
-                task_axes=spec.task_axes if task_axes is None else task_axes,
-                name=robot,
-            )
-        return RobotModel.from_name(robot)
-    if isinstance(robot, (str, Path)):
-        path = Path(robot)
-        if path.suffix.lower() != ".urdf" and not path.is_file():
-            raise UnknownRobotError(f"unknown robot {str(robot)!r}; bundled robots: {sorted(BUNDLED_ROBOTS)}, "
-                                    "or pass the path of a .urdf file")
-        return RobotModel(path, active_joints=active_joints, fixed_joints=fixed_joints, ee_link=ee_link,
-                          ee_offset=(0.0, 0.0, 0.0) if ee_offset is None else ee_offset,
-                          task_axes=(0, 1, 2) if task_axes is None else task_axes)
-    raise UnknownRobotError(f"robot must be a bundled name, a URDF path or a RobotModel, got {type(robot).__name__}")
-
-
 class Planner:
     """Plan collision-free joint-space paths for one robot.
 
@@ -152,8 +118,8 @@ class Planner:
         tolerance: float = DEFAULT_TOLERANCE,
         seed: int = 0,
     ) -> None:
-        self.robot = _resolve_robot(robot, active_joints=active_joints, fixed_joints=fixed_joints,
-                                    ee_link=ee_link, ee_offset=ee_offset, task_axes=task_axes)
+        self.robot = resolve_robot(robot, active_joints=active_joints, fixed_joints=fixed_joints,
+                                   ee_link=ee_link, ee_offset=ee_offset, task_axes=task_axes)
         self.ompl_options = ompl or OMPLOptions()
         self.ik_options = ik or IKOptions()
         self._base_world = CollisionWorld(self.robot, (), self_collision=self_collision, tolerance=tolerance)

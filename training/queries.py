@@ -1,12 +1,23 @@
 """Query sets of the paper's scenarios, each query with an OMPL expert path, cached on disk.
 
 A query set has three splits — ``train``, ``test`` and ``validation`` — of challenging queries
-(:func:`hybridmp.scenarios.sample_queries` with ``reachable=True``: an obstacle centre lies
-between start and goal and a path is known to exist), each with an OMPL expert path whose
-stepped walk (:func:`training.experts.score_path`) reaches the goal; queries whose expert fails
-are discarded and redrawn. For ``vision``, train queries use workspaces 0..799 and test and
+drawn the authors' way (:func:`hybridmp.scenarios.draw_uniform_queries`, ``method="uniform"``):
+start and goal configurations independent and uniform within the joint limits, both valid,
+both end-effector points at z > 0, an obstacle centre between them. A drawn pair is kept only
+when the OMPL expert (:func:`training.experts.expert_path`, to the goal configuration's
+end-effector point) plans it within ``expert_timeout`` seconds (the budget) and the path's
+stepped walk (:func:`training.experts.score_path`) ends in GOAL; otherwise it counts as
+*infeasible* and another pair is drawn. The set records, per split, how many pairs were drawn
+and how many were infeasible, and the median start-goal end-effector distance
+(:meth:`QuerySet.summary`). ``method="tree"`` keeps the older sampler (goal from a random tree
+grown from the start). For ``vision``, train queries use workspaces 0..799 and test and
 validation queries only workspaces 800..999 (each split cycles through a seeded permutation of
-its workspaces).
+its workspaces); the workspace family comes from ``workspace_seed``, never from ``seed``.
+
+Training does not need pre-planned queries (the trainer draws fresh ones with
+:func:`hybridmp.scenarios.draw_uniform_queries`), so ``n_train`` defaults to 0. Small copies of
+the simple and hard test and validation sets ship with the package (``training/data/``, see its
+README): :func:`load_shipped` reads them without planning anything.
 
 Generation runs in worker processes (``spawn`` context, one fresh process per chunk of
 queries). OMPL and FCL objects are not picklable, so a worker receives plain data (the robot's
@@ -19,15 +30,16 @@ the same queries *and* the same expert paths, independently of ``workers``. The 
 OMPL's time limits: a search or a path simplification that hits its time budget
 (``expert_timeout``; simplification at most 0.5 s) stops at a timing-dependent point, so on a
 heavily loaded machine an expert path (and, through redraws, later queries of its chunk) can
-differ. In practice searches take well under a second of the 5 s budget.
+differ, and so can the infeasible counts.
 
 Cache. :func:`load_or_build` stores a set as one ``.npz`` named from a hash of the config (all
 fields but ``workers``), the robot (name, settings and URDF sha256) and :data:`FORMAT_VERSION`;
-the file holds a JSON metadata record checked on load. Chunks are written as
-``<name>.partNNN.npz`` (via ``.tmp`` + ``os.replace``, never read half-written); an interrupted
-build resumes from the valid chunks. CLI::
+the file holds a JSON metadata record checked on load (plus the build's counts). Chunks are
+written as ``<name>.partNNN.npz`` (via ``.tmp`` + ``os.replace``, never read half-written); an
+interrupted build resumes from the valid chunks. CLI::
 
-    python -m training.queries --scenario hard --n-train 2000 --cache cache/
+    python -m training.queries --scenario hard --cache /work/cache/queries
+    python -m training.queries --scenario hard --seed 0 --workers 1 --cache DIR --ship training/data
 """
 
 from __future__ import annotations
@@ -47,23 +59,29 @@ from typing import Any
 
 import numpy as np
 
-from hybridmp.robot import BUNDLED_ROBOTS, RobotModel
+from hybridmp.robot import BUNDLED_ROBOTS, RobotModel, resolve_robot, robot_record  # noqa: F401 - re-exported
+from hybridmp.scenarios import QUERY_METHODS, SCENARIOS, SPLITS, check_split, split_workspaces
+from hybridmp.scenarios import VISION_HELD_OUT_WORKSPACES as VISION_HELD_OUT  # noqa: F401 - re-exported
+from hybridmp.scenarios import VISION_TRAIN_WORKSPACES as VISION_TRAIN  # noqa: F401 - re-exported
 
 log = logging.getLogger(__name__)
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
 """Version of the cache format and of the generation procedure: bump it when either changes
-(a changed query sampler or expert in hybridmp/training gives other queries for the same config)."""
-SCENARIOS = ("simple", "hard", "vision")
-"""Scenario names."""
-SPLITS = ("train", "test", "validation")
-"""Split names, in generation order."""
-VISION_TRAIN = range(800)
-"""Vision workspaces of the train split."""
-VISION_HELD_OUT = range(800, 1000)
-"""Vision workspaces of the test and validation splits."""
+(a changed query sampler or expert in hybridmp/training gives other queries for the same config).
+2: queries drawn the authors' way (``method``), infeasible counts recorded, ``n_train`` 0."""
+SHIPPED_DIR = Path(__file__).resolve().parent / "data"
+"""Folder of the shipped query sets (:func:`load_shipped`)."""
+SHIPPED_SPLITS = ("test", "validation")
+"""Splits kept in a shipped file."""
 _KIND = "hybridmp.training.queries"
+_SHIPPED_KIND = "hybridmp.training.queries.shipped"
 _ARRAYS = ("starts", "goals", "goal_configs", "workspace", "expert_steps", "path_points", "path_offsets")
+_SHIPPED_ARRAYS = _ARRAYS[:5]
+_COUNTS = ("drawn", "infeasible", "no_path", "walk_failed", "workspace_switches")
+"""Per-chunk build counts: pairs handed to the expert, pairs it failed (no path within the
+budget, or a path whose stepped walk does not end in GOAL), and (vision) workspaces given up
+for having no challenging query."""
 
 
 class QueryCacheError(ValueError):
@@ -78,8 +96,8 @@ class QueryConfig:
     """``"simple"``, ``"hard"`` or ``"vision"``."""
     seed: int = 0
     """Seed of the queries and of the experts' random choices."""
-    n_train: int = 2000
-    """Number of train queries."""
+    n_train: int = 0
+    """Number of train queries (0: the trainer draws fresh queries itself)."""
     n_test: int = 200
     """Number of test queries."""
     n_validation: int = 1000
@@ -98,6 +116,9 @@ class QueryConfig:
     """Seed of the vision workspace family (:func:`hybridmp.scenarios.vision_workspaces`)."""
     max_redraws: int = 50
     """Draws per query slot before the build gives up (a query whose expert fails is redrawn)."""
+    method: str = "uniform"
+    """Query sampler (:func:`hybridmp.scenarios.sample_queries`): ``"uniform"`` (the authors'
+    independent uniform start and goal) or ``"tree"`` (goal from a random tree grown from the start)."""
 
     def __post_init__(self) -> None:
         if self.scenario not in SCENARIOS:
@@ -112,6 +133,8 @@ class QueryConfig:
             raise ValueError("step_size and goal_tolerance must be positive")
         if self.chunk_size < 1 or self.max_redraws < 1:
             raise ValueError("chunk_size and max_redraws must be at least 1")
+        if self.method not in QUERY_METHODS:
+            raise ValueError(f"unknown query method {self.method!r}; choose one of {', '.join(QUERY_METHODS)}")
 
     def count(self, split: str) -> int:
         """Number of queries of ``split``."""
@@ -129,9 +152,7 @@ class QueryConfig:
 
 
 def _check_split(split: str) -> str:
-    if split not in SPLITS:
-        raise ValueError(f"unknown split {split!r}; choose one of {', '.join(SPLITS)}")
-    return split
+    return check_split(split)
 
 
 @dataclass
@@ -156,12 +177,34 @@ class QuerySplit:
     def __len__(self) -> int:
         return len(self.starts)
 
+    @property
+    def has_paths(self) -> bool:
+        """False for a split read without its expert paths (:func:`load_shipped`)."""
+        return len(self) == 0 or bool(self.path_offsets[-1] > 0)
+
     def expert_path(self, i: int) -> np.ndarray:
         """The OMPL waypoints ``(K, dof)`` of query ``i`` (see :func:`training.experts.resample_path`)."""
         if not -len(self) <= i < len(self):
             raise IndexError(f"query {i} out of range for {len(self)} queries")
+        if not self.has_paths:
+            raise ValueError("this split holds no expert paths (a shipped set: its expert_steps are stored, "
+                             "its paths are not; build the set with training.queries for them)")
         i = i % len(self)
         return self.path_points[self.path_offsets[i]: self.path_offsets[i + 1]]
+
+    def queries(self) -> list:
+        """The queries as :class:`hybridmp.scenarios.Query` objects (with no expert information)."""
+        from hybridmp.scenarios import Query
+
+        return [Query(self.starts[i].copy(), self.goal_configs[i].copy(), self.goals[i].copy(),
+                      int(self.workspace[i])) for i in range(len(self))]
+
+    def ee_distances(self, robot: str | RobotModel = "widowx") -> np.ndarray:
+        """``(N,)`` start-goal end-effector distances (m, in task space)."""
+        robot = resolve_robot(robot)
+        if len(self) == 0:
+            return np.empty(0)
+        return np.linalg.norm(robot.task_position(self.starts) - self.goals, axis=1)
 
     @classmethod
     def empty(cls, dof: int, task_dim: int) -> QuerySplit:
@@ -201,6 +244,10 @@ class QuerySet:
     """The cache file, if any."""
     build_info: dict = field(default_factory=dict, compare=False)
     """How it was made: chunks reused from disk / generated, seconds."""
+    stats: dict = field(default_factory=dict, compare=False)
+    """Per split: the build's counts (pairs ``drawn`` and handed to the expert, ``infeasible``
+    ones: ``no_path`` within the budget or ``walk_failed``; ``workspace_switches``) and the
+    ``median_ee_distance`` (m) of the kept queries; ``expert_timeout``: the budget (s)."""
 
     def split(self, name: str) -> QuerySplit:
         """The :class:`QuerySplit` named ``name``."""
@@ -216,39 +263,28 @@ class QuerySet:
                 and all(self.split(s).equals(other.split(s)) for s in SPLITS))
 
     def summary(self) -> dict[str, Any]:
-        """Counts and mean expert steps per split."""
-        out: dict[str, Any] = {"scenario": self.config.scenario, "robot": self.robot["name"]}
+        """Counts, mean expert steps, infeasible pairs and median end-effector distance per split."""
+        out: dict[str, Any] = {"scenario": self.config.scenario, "robot": self.robot["name"],
+                               "method": self.config.method,
+                               "expert_timeout": self.stats.get("expert_timeout", self.config.expert_timeout)}
         for s in SPLITS:
             sp = self.split(s)
+            st = self.stats.get(s, {})
             out[s] = {"queries": len(sp),
                       "mean_expert_steps": float(sp.expert_steps.mean()) if len(sp) else float("nan"),
-                      "mean_waypoints": float(np.diff(sp.path_offsets).mean()) if len(sp) else float("nan")}
+                      "mean_waypoints": float(np.diff(sp.path_offsets).mean()) if len(sp) else float("nan"),
+                      **{k: st.get(k) for k in (*_COUNTS, "median_ee_distance")}}
         return out
 
 
+def _split_stats(sp: QuerySplit, robot: RobotModel, counts: dict | None) -> dict[str, Any]:
+    d = sp.ee_distances(robot)
+    out: dict[str, Any] = {k: int((counts or {}).get(k, 0)) for k in _COUNTS} if counts is not None else {}
+    out["median_ee_distance"] = float(np.median(d)) if len(d) else None
+    return out
+
+
 # ---------------------------------------------------------------------------------- robot record
-def resolve_robot(robot: str | os.PathLike | RobotModel) -> RobotModel:
-    """A bundled robot name, a URDF path (default settings) or a :class:`RobotModel`."""
-    if isinstance(robot, RobotModel):
-        return robot
-    if isinstance(robot, str) and robot in BUNDLED_ROBOTS:
-        return RobotModel.from_name(robot)
-    return RobotModel(Path(robot))
-
-
-def robot_record(robot: RobotModel) -> dict[str, Any]:
-    """What identifies a robot in a cache: name, URDF content hash and kinematic settings."""
-    return {
-        "name": robot.name,
-        "urdf_sha256": hashlib.sha256(Path(robot.urdf_path).read_bytes()).hexdigest(),
-        "active_joints": list(robot.joint_names),
-        "fixed_joints": {k: float(v) for k, v in sorted(robot.fixed_joint_values.items())},
-        "ee_link": robot.ee_link,
-        "ee_offset": [float(v) for v in robot.ee_offset],
-        "task_axes": list(robot.task_axes),
-    }
-
-
 def _robot_spec(robot: RobotModel) -> dict[str, Any]:
     return {**robot_record(robot), "urdf": str(robot.urdf_path)}
 
@@ -313,11 +349,12 @@ def _differences(found: dict, expected: dict) -> list[str]:
 
 
 # ---------------------------------------------------------------------------------- npz i/o
-def write_npz(path: Path, meta: dict, arrays: dict[str, np.ndarray]) -> None:
+def write_npz(path: Path, meta: dict, arrays: dict[str, np.ndarray], *, compressed: bool = False) -> None:
     """Write ``arrays`` and the JSON record ``meta`` to ``path`` via a temporary file and a rename."""
     tmp = _tmp(path)
     with open(tmp, "wb") as f:
-        np.savez(f, meta=np.array(json.dumps(meta, sort_keys=True)), **arrays)
+        (np.savez_compressed if compressed else np.savez)(f, meta=np.array(json.dumps(meta, sort_keys=True)),
+                                                          **arrays)
         f.flush()
         os.fsync(f.fileno())
     os.replace(tmp, path)
@@ -389,15 +426,16 @@ def load(path: str | os.PathLike, config: QueryConfig, *, robot: str | RobotMode
         raise QueryCacheError(f"cache file {path} was made for something else: " + "; ".join(diff))
     splits = {s: _split_from_arrays(arrays, s, config.count(s), robot, path, _split_workspaces(config, s))
               for s in SPLITS}
+    found = meta.get("stats") if isinstance(meta.get("stats"), dict) else {}
+    stats = {"expert_timeout": config.expert_timeout,
+             **{s: {**(found.get(s) or {}), **_split_stats(splits[s], robot, None)} for s in SPLITS}}
     return QuerySet(config, robot_record(robot), **splits, from_cache=True, path=path,
-                    build_info={"chunks_reused": 0, "chunks_built": 0, "seconds": 0.0})
+                    build_info={"chunks_reused": 0, "chunks_built": 0, "seconds": 0.0}, stats=stats)
 
 
 # ---------------------------------------------------------------------------------- tasks
-def _split_workspaces(config: QueryConfig, split: str) -> range | None:
-    if config.scenario != "vision":
-        return range(1)
-    return VISION_TRAIN if split == "train" else VISION_HELD_OUT
+def _split_workspaces(config: QueryConfig, split: str) -> range:
+    return split_workspaces(config.scenario, split)
 
 
 def _assign_workspaces(config: QueryConfig, split: str) -> np.ndarray:
@@ -423,18 +461,19 @@ def _tasks(config: QueryConfig) -> list[dict]:
 
 
 @lru_cache(maxsize=2)
-def _vision_workspaces(seed: int, spec_json: str):
-    from hybridmp.scenarios import vision_workspaces
+def _vision_workspaces(workspace_seed: int, spec_json: str):
+    from hybridmp.scenarios import scenario_workspaces
 
-    return vision_workspaces(seed=seed, robot=_robot_from_spec_cached(spec_json))
+    return scenario_workspaces("vision", robot=_robot_from_spec_cached(spec_json), workspace_seed=workspace_seed)
 
 
 def _workspace_list(config: QueryConfig, spec: dict):
-    from hybridmp.scenarios import fixed_workspace
+    """The scenario's workspaces (vision: the family of ``config.workspace_seed``, never ``seed``)."""
+    from hybridmp.scenarios import scenario_workspaces
 
     if config.scenario == "vision":
         return _vision_workspaces(config.workspace_seed, json.dumps(spec, sort_keys=True))
-    return [fixed_workspace(config.scenario)]
+    return scenario_workspaces(config.scenario)
 
 
 def _chunk_seeds(config: QueryConfig, split: str, chunk: int) -> tuple[np.random.SeedSequence, int]:
@@ -467,6 +506,7 @@ def _run_chunk(job: dict) -> dict:
     rows: dict[str, list] = {k: [] for k in ("starts", "goals", "goal_configs", "workspace", "expert_steps")}
     paths = []
     draws = 0
+    counts = dict.fromkeys(_COUNTS, 0)
     for w in job["workspace"]:
         for _ in range(config.max_redraws):
             draws += 1
@@ -476,18 +516,24 @@ def _run_chunk(job: dict) -> dict:
                 worlds[w] = base.with_obstacles(workspaces[w].obstacles)
             world = worlds[w]
             try:
-                q = sample_queries(world, 1, rng, reachable=True, workspace=w,
+                q = sample_queries(world, 1, rng, method=config.method, workspace=w,
                                    max_tries=200_000 if len(pool) == 1 else 20_000)[0]
             except InvalidOptionError:
                 if len(pool) == 1:
                     raise
+                counts["workspace_switches"] += 1
                 w = int(rng.integers(pool.start, pool.stop))  # no challenging query here: another workspace
                 continue
+            counts["drawn"] += 1
             path = expert_path(world, q.start, q.goal, env, timeout=config.expert_timeout, rng=rng)
             if path is None:
+                counts["infeasible"] += 1
+                counts["no_path"] += 1
                 continue
             tr = score_path(world, path, q.goal, env, workspace=w)
             if len(tr) == 0 or tr.classes[-1] != GOAL:
+                counts["infeasible"] += 1
+                counts["walk_failed"] += 1
                 continue
             rows["starts"].append(q.start)
             rows["goals"].append(q.goal)
@@ -510,6 +556,7 @@ def _run_chunk(job: dict) -> dict:
         "path_points": np.concatenate(paths).reshape(-1, dof) if paths else np.empty((0, dof)),
         "path_offsets": np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64),
         "draws": draws,
+        "counts": counts,
     }
 
 
@@ -526,14 +573,18 @@ def _chunk_meta(config: QueryConfig, robot: RobotModel, task: dict) -> dict:
                       "count": len(task["workspace"])}}
 
 
-def _read_chunk(path: Path, config: QueryConfig, robot: RobotModel, task: dict) -> QuerySplit:
+def _read_chunk(path: Path, config: QueryConfig, robot: RobotModel, task: dict) -> tuple[QuerySplit, dict]:
+    """A chunk file's queries and build counts."""
     meta, arrays = read_npz(path)
     diff = _differences(meta, _chunk_meta(config, robot, task))
     if diff:
         raise QueryCacheError(f"chunk file {path} was made for something else: " + "; ".join(diff))
+    counts = meta.get("counts")
+    if not isinstance(counts, dict) or any(not isinstance(counts.get(k), int) for k in _COUNTS):
+        raise QueryCacheError(f"chunk file {path} lacks its build counts")
     sp = _split_from_arrays(arrays, "chunk", len(task["workspace"]), robot, path,
                             _split_workspaces(config, task["split"]))
-    return sp
+    return sp, {k: counts[k] for k in _COUNTS}
 
 
 def build(
@@ -561,12 +612,13 @@ def build(
         final.parent.mkdir(parents=True, exist_ok=True)
     tasks = _tasks(config)
     done: dict[int, QuerySplit] = {}
+    chunk_counts: dict[int, dict] = {}
     if final is not None:
         for task in tasks:
             p = _chunk_path(final, task["index"])
             if p.is_file():
                 try:
-                    done[task["index"]] = _read_chunk(p, config, robot, task)
+                    done[task["index"]], chunk_counts[task["index"]] = _read_chunk(p, config, robot, task)
                 except QueryCacheError as exc:
                     log.warning("regenerating chunk %d: %s", task["index"], exc)
     reused = len(done)
@@ -582,10 +634,13 @@ def build(
         nonlocal draws
         task = by_index[index]
         draws += int(out.pop("draws"))
+        counts = {k: int(v) for k, v in out.pop("counts").items()}
         sp = QuerySplit(**out)
         if final is not None:
-            write_npz(_chunk_path(final, index), _chunk_meta(config, robot, task), _split_arrays(sp, "chunk"))
+            write_npz(_chunk_path(final, index), {**_chunk_meta(config, robot, task), "counts": counts},
+                      _split_arrays(sp, "chunk"))
         done[index] = sp
+        chunk_counts[index] = counts
         bar.update(len(sp))
 
     errors: list[BaseException] = []
@@ -621,14 +676,22 @@ def build(
     dof, k = robot.dof, robot.task_dim
     splits = {s: QuerySplit.concatenate([done[t["index"]] for t in tasks if t["split"] == s], dof, k)
               for s in SPLITS}
+    stats: dict[str, Any] = {"expert_timeout": config.expert_timeout}
+    for s in SPLITS:
+        total = dict.fromkeys(_COUNTS, 0)
+        for t in tasks:
+            if t["split"] == s:
+                for key in _COUNTS:
+                    total[key] += chunk_counts[t["index"]][key]
+        stats[s] = _split_stats(splits[s], robot, total)
     qs = QuerySet(config, robot_record(robot), **splits, path=final,
                   build_info={"chunks_reused": reused, "chunks_built": len(todo), "draws": draws,
-                              "seconds": time.perf_counter() - t0})
+                              "seconds": time.perf_counter() - t0}, stats=stats)
     if final is not None:
         arrays = {}
         for s in SPLITS:
             arrays.update(_split_arrays(qs.split(s), s))
-        write_npz(final, metadata(config, robot), arrays)
+        write_npz(final, {**metadata(config, robot), "stats": stats}, arrays)
         if not keep_chunks:
             for task in tasks:
                 for p in (_chunk_path(final, task["index"]), _tmp(_chunk_path(final, task["index"]))):
@@ -664,6 +727,80 @@ def load_or_build(
     return build(config, robot=robot, cache_dir=cache_dir, keep_chunks=keep_chunks, progress=progress)
 
 
+# ---------------------------------------------------------------------------------- shipped sets
+def shipped_path(scenario: str, directory: str | os.PathLike | None = None) -> Path:
+    """The shipped file of ``scenario`` (``queries-<scenario>.npz`` in ``directory``, default
+    :data:`SHIPPED_DIR`)."""
+    if scenario not in SCENARIOS:
+        raise ValueError(f"unknown scenario {scenario!r}; choose one of {', '.join(SCENARIOS)}")
+    return Path(SHIPPED_DIR if directory is None else directory) / f"queries-{scenario}.npz"
+
+
+def export_shipped(qs: QuerySet, directory: str | os.PathLike = SHIPPED_DIR, *, command: str = "") -> Path:
+    """Write the test and validation splits of ``qs`` (no expert paths) as a small compressed
+    npz for :func:`load_shipped`, with the set's config, robot record, counts and ``command``
+    (how it was built) in its metadata record. Returns the file's path."""
+    path = shipped_path(qs.config.scenario, directory)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    arrays: dict[str, np.ndarray] = {}
+    for s in SHIPPED_SPLITS:
+        sp = qs.split(s)
+        arrays.update({f"{s}__{n}": getattr(sp, n) for n in _SHIPPED_ARRAYS})
+    meta = {"kind": _SHIPPED_KIND, "format_version": FORMAT_VERSION, "config": qs.config.key(),
+            "robot": qs.robot, "stats": {k: v for k, v in qs.stats.items() if k not in ("train",)},
+            "command": command}
+    write_npz(path, meta, arrays, compressed=True)
+    return path
+
+
+def shipped_info(scenario: str, *, directory: str | os.PathLike | None = None) -> dict[str, Any]:
+    """The metadata record of a shipped file: ``config``, ``robot``, ``stats`` (budget,
+    infeasible counts, median end-effector distances), ``command``, ``format_version``."""
+    path = shipped_path(scenario, directory)
+    if not path.is_file():
+        raise QueryCacheError(f"no shipped query set for {scenario!r} ({path} does not exist)")
+    meta, _ = read_npz(path)
+    if meta.get("kind") != _SHIPPED_KIND:
+        raise QueryCacheError(f"{path} is not a shipped query set (kind {meta.get('kind')!r})")
+    return meta
+
+
+def load_shipped(scenario: str, split: str, *, robot: str | RobotModel = "widowx",
+                 directory: str | os.PathLike | None = None) -> QuerySplit:
+    """The shipped ``test`` or ``validation`` queries of ``scenario`` (simple, hard), without
+    planning: starts, goals, goal configurations, workspaces and expert step counts (no expert
+    paths: :attr:`QuerySplit.has_paths` is False).
+
+    Raises:
+        QueryCacheError (a ``ValueError``): no such file, a corrupt one, or one made for another
+            robot (name, settings or URDF content: rebuild it, see ``training/data/README.md``).
+    """
+    if split not in SHIPPED_SPLITS:
+        raise ValueError(f"shipped sets hold the splits {', '.join(SHIPPED_SPLITS)}, not {split!r}")
+    path = shipped_path(scenario, directory)
+    robot = resolve_robot(robot)
+    meta = shipped_info(scenario, directory=directory)
+    _, arrays = read_npz(path)
+    want = robot_record(robot)
+    found = meta.get("robot") or {}
+    diff = [f"robot {k} {found.get(k)!r} != {want[k]!r}" for k in want if found.get(k) != want[k]]
+    if diff:
+        raise QueryCacheError(f"shipped query set {path} was made for another robot: " + "; ".join(diff))
+    try:
+        starts, goals, goal_configs, workspace, steps = (arrays[f"{split}__{n}"] for n in _SHIPPED_ARRAYS)
+    except KeyError as exc:
+        raise QueryCacheError(f"shipped query set {path} lacks array {exc}") from None
+    n = len(starts)
+    dof = robot.dof
+    shapes = {"starts": (starts, (n, dof)), "goals": (goals, (n, robot.task_dim)),
+              "goal_configs": (goal_configs, (n, dof)), "workspace": (workspace, (n,)), "expert_steps": (steps, (n,))}
+    bad = [f"{k} has shape {a.shape}, expected {shape}" for k, (a, shape) in shapes.items() if a.shape != shape]
+    if bad:
+        raise QueryCacheError(f"shipped query set {path}, split {split}: " + "; ".join(bad))
+    return QuerySplit(starts.astype(float), goals.astype(float), goal_configs.astype(float),
+                      workspace.astype(np.int64), steps.astype(np.int64), np.empty((0, dof)), np.zeros(n + 1, np.int64))
+
+
 # ---------------------------------------------------------------------------------- CLI
 def main(argv: list[str] | None = None) -> int:
     d = QueryConfig("hard")
@@ -676,18 +813,23 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--expert-timeout", type=float, default=d.expert_timeout)
     ap.add_argument("--workers", type=int, default=d.workers)
     ap.add_argument("--chunk-size", type=int, default=d.chunk_size)
-    ap.add_argument("--workspace-seed", type=int, default=d.workspace_seed)
+    ap.add_argument("--workspace-seed", type=int, default=d.workspace_seed,
+                    help="seed of the vision workspace family (independent of --seed)")
+    ap.add_argument("--method", choices=QUERY_METHODS, default=d.method,
+                    help="query sampler: the authors' independent uniform pairs, or a goal from a random tree")
     ap.add_argument("--robot", default="widowx", help="bundled robot name or URDF path")
     ap.add_argument("--cache", default="cache", help="cache folder")
     ap.add_argument("--no-rebuild", action="store_true", help="fail on a mismatching or corrupt cache file")
     ap.add_argument("--keep-chunks", action="store_true", help="keep the chunk files after the final file")
+    ap.add_argument("--ship", default=None, metavar="DIR",
+                    help="also write the test and validation splits (no paths) to DIR/queries-<scenario>.npz")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     try:
         config = QueryConfig(args.scenario, seed=args.seed, n_train=args.n_train, n_test=args.n_test,
                              n_validation=args.n_validation, expert_timeout=args.expert_timeout,
                              workers=args.workers, chunk_size=args.chunk_size,
-                             workspace_seed=args.workspace_seed)
+                             workspace_seed=args.workspace_seed, method=args.method)
     except ValueError as exc:
         ap.error(str(exc))
     t0 = time.perf_counter()
@@ -695,10 +837,19 @@ def main(argv: list[str] | None = None) -> int:
                        keep_chunks=args.keep_chunks)
     s = qs.summary()
     print(f"{'read' if qs.from_cache else 'built'} {qs.path} in {time.perf_counter() - t0:.1f} s "
-          f"({s['robot']}, {s['scenario']})")
+          f"({s['robot']}, {s['scenario']}, method {s['method']}, expert budget {s['expert_timeout']:g} s)")
     for split in SPLITS:
-        print(f"  {split:<10} {s[split]['queries']:>6} queries, mean expert steps "
-              f"{s[split]['mean_expert_steps']:.1f}, mean waypoints {s[split]['mean_waypoints']:.1f}")
+        t = s[split]
+        line = (f"  {split:<10} {t['queries']:>6} queries, mean expert steps {t['mean_expert_steps']:.1f}, "
+                f"mean waypoints {t['mean_waypoints']:.1f}")
+        if t["queries"]:
+            line += f", median EE distance {t['median_ee_distance']:.3f} m"
+        if t["drawn"] is not None:
+            line += f"; {t['drawn']} pairs drawn, {t['infeasible']} infeasible"
+        print(line)
+    if args.ship is not None:
+        command = "python -m training.queries " + " ".join(sys.argv[1:] if argv is None else argv)
+        print(f"  shipped {export_shipped(qs, args.ship, command=command)}")
     if not qs.from_cache:
         b = qs.build_info
         print(f"  chunks: {b['chunks_built']} generated, {b['chunks_reused']} resumed; {b['draws']} draws")
@@ -715,6 +866,8 @@ if __name__ == "__main__":
 __all__ = [
     "FORMAT_VERSION",
     "SCENARIOS",
+    "SHIPPED_DIR",
+    "SHIPPED_SPLITS",
     "SPLITS",
     "QueryCacheError",
     "QueryConfig",
@@ -722,9 +875,13 @@ __all__ = [
     "QuerySplit",
     "build",
     "cache_path",
+    "export_shipped",
     "load",
     "load_or_build",
+    "load_shipped",
     "metadata",
     "resolve_robot",
     "robot_record",
+    "shipped_info",
+    "shipped_path",
 ]

@@ -214,14 +214,27 @@ def split_workspaces(scenario: str, split: str) -> range:
     return VISION_TRAIN_WORKSPACES if split == "train" else VISION_HELD_OUT_WORKSPACES
 
 
+_FAMILIES: dict[tuple, tuple[Workspace, ...]] = {}
+
+
 def scenario_workspaces(name: str, *, robot: RobotModel | None = None,
                         workspace_seed: int = VISION_WORKSPACE_SEED) -> list[Workspace]:
     """The workspaces of scenario ``name``: the one fixed workspace of simple/hard, or the 1000
     vision workspaces of :func:`vision_workspaces` drawn from ``workspace_seed`` (pass the
-    ``robot`` the family is used with: it filters workspaces that leave the arm no room)."""
-    if check_scenario(name) == "vision":
-        return vision_workspaces(seed=workspace_seed, robot=robot)
-    return [fixed_workspace(name)]
+    ``robot`` the family is used with: it filters workspaces that leave the arm no room).
+
+    The vision family takes about ten seconds to draw; the last few are kept in memory, keyed by
+    the seed and the robot's record (name, settings, URDF sha256)."""
+    if check_scenario(name) != "vision":
+        return [fixed_workspace(name)]
+    from .robot import robot_record
+
+    key = (int(workspace_seed), None if robot is None else repr(sorted(robot_record(robot).items())))
+    if key not in _FAMILIES:
+        if len(_FAMILIES) >= 4:
+            _FAMILIES.pop(next(iter(_FAMILIES)))
+        _FAMILIES[key] = tuple(vision_workspaces(seed=int(workspace_seed), robot=robot))
+    return list(_FAMILIES[key])
 
 
 def challenging_mask(start_task: np.ndarray, goal: np.ndarray, centers: np.ndarray,

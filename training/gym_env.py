@@ -18,7 +18,8 @@ matters (any finite vector is accepted; a zero action does not move). Wrong shap
 raise :class:`ValueError`.
 
 Queries. :meth:`MotionPlanningEnv.reset` picks a workspace uniformly (vision) and draws a
-challenging query with :func:`hybridmp.scenarios.sample_queries` from the env's own generator
+challenging query with :func:`hybridmp.scenarios.sample_queries` (by default the authors' way:
+independent uniform valid start and goal, z > 0) from the env's own generator
 (``self.np_random``), so ``reset(seed=s)`` is reproducible. Queries are drawn a few at a time
 per workspace and handed out in order (a seeded reset starts afresh). Pass ``queries=`` to
 draw from a fixed list instead, or ``options={"start", "goal", "workspace", "expert_steps"}``
@@ -41,22 +42,20 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from hybridmp.robot import RobotModel
+from hybridmp.robot import RobotModel, resolve_robot
 from hybridmp.scenarios import (
     IMAGE_SHAPE,
+    SCENARIOS,
+    VISION_TRAIN_WORKSPACES,
     Query,
     Workspace,
-    fixed_workspace,
     sample_queries,
-    vision_split,
-    vision_workspaces,
+    scenario_workspaces,
 )
 from training.env import CLASS_NAMES, BatchEnv, EnvConfig
 
 ENV_ID = "hybridmp/MotionPlanning-v0"
 """Gymnasium id registered by :func:`register_envs`."""
-
-SCENARIOS = ("simple", "hard", "vision")
 
 QUERY_CHUNK = 8
 """Queries drawn per call of :func:`~hybridmp.scenarios.sample_queries` (one workspace)."""
@@ -107,14 +106,13 @@ class _Episodes:
                  image: bool, reachable: bool, challenging: bool) -> None:
         if scenario not in SCENARIOS:
             raise ValueError(f"unknown scenario {scenario!r}; choose one of {SCENARIOS}")
-        robot = RobotModel.from_name(robot) if isinstance(robot, str) else robot
+        robot = resolve_robot(robot) if isinstance(robot, str) else robot
         if not isinstance(robot, RobotModel):
             raise TypeError(f"robot must be a bundled robot name or a RobotModel, got {type(robot).__name__}")
         if workspaces is None:
+            workspaces = scenario_workspaces(scenario, robot=robot)
             if scenario == "vision":
-                workspaces = vision_split(vision_workspaces(robot=robot))[0]
-            else:
-                workspaces = [fixed_workspace(scenario)]
+                workspaces = workspaces[: len(VISION_TRAIN_WORKSPACES)]
         workspaces = list(workspaces)
         if not workspaces:
             raise ValueError("workspaces must not be empty")

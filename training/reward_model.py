@@ -40,8 +40,8 @@ import torch
 from torch import nn
 
 from hybridmp.image_features import signed_distance_field
-from hybridmp.robot import RobotModel
-from hybridmp.scenarios import fixed_workspace
+from hybridmp.robot import RobotModel, resolve_robot
+from hybridmp.scenarios import SCENARIOS, VISION_WORKSPACE_SEED, check_scenario, fixed_workspace
 
 from .env import CLASS_NAMES, COLLISION, FREE, GOAL, EnvConfig
 from .features import TransitionFeatures
@@ -49,7 +49,6 @@ from .transitions import collect_transitions, load_data, save_data, world_list
 
 log = logging.getLogger("training.reward_model")
 
-SCENARIOS = ("simple", "hard", "vision")
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
 
 
@@ -112,13 +111,14 @@ class RewardModelConfig:
     workspaces_per_batch: int = 64
     """Vision only: distinct workspaces per batch (bounds the encoder's cost per update)."""
     seed: int = 0
-    """Seed of every generator used."""
+    """Seed of every generator used (the experiment seed: not the vision workspaces)."""
+    workspace_seed: int = VISION_WORKSPACE_SEED
+    """Vision only: seed of the workspace family (the query sets' family by default)."""
     log_every: int = 500
     """Progress lines every this many updates."""
 
     def __post_init__(self) -> None:
-        if self.scenario not in SCENARIOS:
-            raise ValueError(f"unknown scenario {self.scenario!r}; choose from {SCENARIOS}")
+        check_scenario(self.scenario)
         if self.encoder not in ("joint", "none"):
             raise ValueError(f"unknown encoder {self.encoder!r}; choose 'joint' or 'none'")
         if not 0 < self.lr_final <= 1:
@@ -326,14 +326,21 @@ def _collection_settings(config: RewardModelConfig, near_contact_fraction: float
                 near_contact_fraction=near_contact_fraction, near_contact=config.near_contact)
 
 
+def scenario_worlds(config: RewardModelConfig, robot: RobotModel):
+    """Worlds, images and the number of training workspaces of ``config``'s scenario
+    (:func:`training.transitions.world_list`); vision: the family of ``config.workspace_seed``,
+    whatever the experiment ``seed``."""
+    return world_list(robot, config.scenario, workspace_seed=config.workspace_seed)
+
+
 def train(config: RewardModelConfig, *, out_dir: Path | None = None,
           data_cache: Path | None = None) -> tuple[TransitionModel, dict]:
     """Collect data (or load it from ``data_cache``), train ``p~`` then ``r~``, evaluate on
     held-out data, save weights + metrics to ``out_dir``."""
     t0 = time.perf_counter()
     rng = np.random.default_rng(config.seed)
-    robot = RobotModel.from_name(config.robot)
-    worlds, images, n_train_ws = world_list(robot, config.scenario, config.seed)
+    robot = resolve_robot(config.robot)
+    worlds, images, n_train_ws = scenario_worlds(config, robot)
     train_ws = np.arange(n_train_ws)
     log.info("collecting %d training transitions (%s, %d workspaces)", config.transitions, config.scenario,
              n_train_ws)
@@ -446,7 +453,7 @@ def load(path: str | Path) -> TransitionModel:
     if not isinstance(blob, dict) or "state_dict" not in blob or "config" not in blob:
         raise ValueError(f"{path} is not a hybridmp reward-model file")
     config = RewardModelConfig(**blob["config"])
-    model = TransitionModel(RobotModel.from_name(config.robot), config)
+    model = TransitionModel(resolve_robot(config.robot), config)
     model.load_state_dict(blob["state_dict"])
     model.eval()
     return model
@@ -460,7 +467,7 @@ def evaluate_saved(path: str | Path, *, n: int = 200_000, seed: int = 1,
     model = load(path)
     config = model.config
     kw = _collection_settings(config, near_contact_fraction)
-    worlds, images, n_train_ws = world_list(model.robot, config.scenario, config.seed)
+    worlds, images, n_train_ws = scenario_worlds(config, model.robot)
     held = _collect_holdout(worlds, n_train_ws, n, np.random.default_rng(seed), kw)
     return {"near_contact_fraction": kw["near_contact_fraction"], "seed": seed,
             **{name: evaluate(model, d, images) for name, d in held.items()}}
@@ -483,6 +490,8 @@ def main(argv: list[str] | None = None) -> None:
                     help="no signed distances of the self-collision pairs")
     ap.add_argument("--near-contact-fraction", type=float, default=RewardModelConfig.near_contact_fraction)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--workspace-seed", type=int, default=VISION_WORKSPACE_SEED,
+                    help="vision: seed of the workspace family (independent of --seed)")
     ap.add_argument("--out", type=Path, default=WEIGHTS_DIR)
     ap.add_argument("--data-cache", type=Path, default=None,
                     help="folder for the collected transitions (reused by runs with the same collection settings)")
@@ -499,7 +508,8 @@ def main(argv: list[str] | None = None) -> None:
                                steps=args.steps, reward_steps=args.reward_steps, batch_size=args.batch_size,
                                fk_features=not args.no_fk_features, encoder=args.encoder,
                                image_features=not args.no_image_features, self_features=not args.no_self_features,
-                               near_contact_fraction=args.near_contact_fraction, seed=args.seed)
+                               near_contact_fraction=args.near_contact_fraction, seed=args.seed,
+                               workspace_seed=args.workspace_seed)
     _, metrics = train(config, out_dir=args.out, data_cache=args.data_cache)
     print(json.dumps({k: v for k, v in metrics.items()}, indent=1))
 

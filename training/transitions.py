@@ -5,7 +5,11 @@ contact: a colliding configuration within ``near_contact`` rad in a random direc
 0.025-rad directions and goals (a share near the next end-effector point), and labels each
 transition with the environment's true step (certified motion check). The cache stores
 collected arrays in one npz per collection setting and robot (``config`` is any object with the
-fields of ``DATA_KEYS``), with the npz I/O and robot record of :mod:`training.queries`.
+fields of ``DATA_KEYS``), with the npz I/O of :mod:`training.queries` and the robot record of
+:func:`hybridmp.robot.robot_record`.
+
+The vision workspace family comes from its own ``workspace_seed`` (default 0, the family the
+query sets use), never from the experiment's seed.
 """
 
 from __future__ import annotations
@@ -18,24 +22,23 @@ from pathlib import Path
 import numpy as np
 
 from hybridmp.collision import CollisionWorld
-from hybridmp.robot import RobotModel
-from hybridmp.scenarios import fixed_workspace, vision_split, vision_workspaces
+from hybridmp.robot import RobotModel, robot_record
+from hybridmp.scenarios import VISION_TRAIN_WORKSPACES, VISION_WORKSPACE_SEED, scenario_workspaces
 
 from .env import EnvConfig, step_transitions
-from .queries import QueryCacheError, read_npz, robot_record, write_npz
+from .queries import QueryCacheError, read_npz, write_npz
 
 log = logging.getLogger("training.reward_model")
 
 
-def world_list(robot: RobotModel, scenario: str, seed: int) -> tuple[list[CollisionWorld], np.ndarray, int]:
-    """Worlds, their occupancy images ``(K, 55, 111)`` and the number of training workspaces."""
+def world_list(robot: RobotModel, scenario: str, *,
+               workspace_seed: int = VISION_WORKSPACE_SEED) -> tuple[list[CollisionWorld], np.ndarray, int]:
+    """Worlds, their occupancy images ``(K, 55, 111)`` and the number of training workspaces
+    (the first ones). Vision: the family of ``workspace_seed`` (keyword only, so an experiment
+    seed cannot slip in by position; see :func:`hybridmp.scenarios.scenario_workspaces`)."""
     base = CollisionWorld(robot)
-    if scenario == "vision":
-        ws = vision_workspaces(robot=robot, seed=seed)
-        train, _ = vision_split(ws)
-        n_train = len(train)
-    else:
-        ws, n_train = [fixed_workspace(scenario)], 1
+    ws = scenario_workspaces(scenario, robot=robot, workspace_seed=workspace_seed)
+    n_train = len(VISION_TRAIN_WORKSPACES) if scenario == "vision" else 1
     images = np.stack([w.image() for w in ws]).astype(np.float32)
     return [base.with_obstacles(w.obstacles) for w in ws], images, n_train
 
@@ -127,7 +130,7 @@ def _valid_samples(world: CollisionWorld, n: int, rng: np.random.Generator) -> n
 
 
 DATA_KEYS = ("scenario", "robot", "transitions", "holdout", "near_goal_fraction", "near_goal_radius",
-             "near_contact_fraction", "near_contact", "seed")
+             "near_contact_fraction", "near_contact", "seed", "workspace_seed")
 """The fields of a config that decide the collected transitions (and so name the cache file)."""
 _KIND = "hybridmp.training.transitions"
 

@@ -4,7 +4,13 @@ import torch
 import yourdfpy
 
 from hybridmp.errors import InvalidConfigurationError, UnknownRobotError
-from hybridmp.robot import BUNDLED_ROBOTS, RobotModel, bundled_robot_path
+from hybridmp.robot import (
+    BUNDLED_ROBOTS,
+    RobotModel,
+    bundled_robot_path,
+    resolve_robot,
+    robot_record,
+)
 
 
 @pytest.mark.parametrize("name", sorted(BUNDLED_ROBOTS))
@@ -108,3 +114,28 @@ def test_check_configuration_shapes(widowx):
     with pytest.raises(InvalidConfigurationError, match="numeric"):
         widowx.check_configuration(["a", "b", "c", "d"])
     assert widowx.check_configuration(np.zeros((3, 4)), batch=True).shape == (3, 4)
+
+
+def test_resolve_robot_and_robot_record(tmp_path, widowx):
+    assert resolve_robot(widowx) is widowx
+    named = resolve_robot("widowx")
+    assert named.name == "widowx" and named.dof == 4 and named.task_axes == (0, 2)
+    assert robot_record(named) == robot_record(widowx) == robot_record("widowx")
+    # options override a bundled robot's defaults
+    rolled = resolve_robot("widowx", fixed_joints={"joint_1": 0.0, "joint_5": 0.0})
+    assert rolled.dof == 3 and robot_record(rolled)["active_joints"] == ["joint_2", "joint_3", "joint_4"]
+    # a URDF path: default settings
+    path = bundled_robot_path(BUNDLED_ROBOTS["planar2"].urdf)
+    plain = resolve_robot(path)
+    assert plain.task_axes == (0, 1, 2) and tuple(plain.ee_offset) == (0.0, 0.0, 0.0)
+    # the record follows the URDF's content
+    edited = tmp_path / "planar2.urdf"
+    edited.write_text(path.read_text() + "\n<!-- edited -->\n")
+    a, b = robot_record(plain), robot_record(str(edited))
+    assert a["urdf_sha256"] != b["urdf_sha256"] and {**a, "urdf_sha256": 0, "name": 0} == {**b, "urdf_sha256": 0, "name": 0}
+    with pytest.raises(UnknownRobotError, match="bundled robots"):
+        resolve_robot("kuka")
+    with pytest.raises(UnknownRobotError, match="not both"):
+        resolve_robot(widowx, ee_link="wrist_2_link")
+    with pytest.raises(UnknownRobotError, match="bundled name, a URDF path or a RobotModel"):
+        resolve_robot(3)

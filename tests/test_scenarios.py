@@ -9,6 +9,13 @@ from hybridmp.errors import InvalidOptionError
 from hybridmp.geometry import Box
 from hybridmp.scenarios import (
     IMAGE_SHAPE,
+    SCENARIOS,
+    SPLITS,
+    VISION_HELD_OUT_WORKSPACES,
+    VISION_TRAIN_WORKSPACES,
+    Workspace,
+    challenging_mask,
+    draw_uniform_queries,
     fixed_workspace,
     is_challenging,
     load_scenario,
@@ -16,6 +23,8 @@ from hybridmp.scenarios import (
     paper_box,
     pixel_centers,
     sample_queries,
+    scenario_workspaces,
+    split_workspaces,
     vision_split,
     vision_workspaces,
 )
@@ -131,3 +140,92 @@ def test_reachable_queries_are_solvable(widowx):
     assert len(nodes) > 20 and np.all(world.is_valid_batch(nodes))
     for q in sample_queries(world, 3, rng, reachable=True):
         assert OMPLPlanner(world).plan(q.start, q.goal_config, timeout=5.0).success
+
+
+# ------------------------------------------------------------------ the authors' query distribution
+def _check_uniform_queries(world, qs, *, challenging=True):
+    robot = world.robot
+    S = np.array([q.start for q in qs])
+    G = np.array([q.goal_config for q in qs])
+    goals = np.array([q.goal for q in qs])
+    assert np.all(world.is_valid_batch(S)) and np.all(world.is_valid_batch(G))
+    assert np.all(robot.within_limits(S)) and np.all(robot.within_limits(G))
+    np.testing.assert_allclose(robot.task_position(G), goals, atol=1e-12)
+    assert np.all(robot.ee_position(S)[:, 2] > 0) and np.all(robot.ee_position(G)[:, 2] > 0)  # z > 0
+    centers = Workspace("w", world.obstacles).obstacle_centers
+    st = robot.task_position(S)
+    if challenging:
+        assert all(is_challenging(a, b, centers) for a, b in zip(st, goals))
+    assert np.all(np.linalg.norm(goals - st, axis=1) > 0.04)
+    return S, G, np.linalg.norm(goals - st, axis=1)
+
+
+def test_uniform_queries_are_valid_challenging_and_above_the_floor(hard_world):
+    qs = draw_uniform_queries(hard_world, 1000, np.random.default_rng(0), workspace=3)
+    assert len(qs) == 1000 and all(q.workspace == 3 for q in qs)
+    _check_uniform_queries(hard_world, qs)
+    again = draw_uniform_queries(hard_world, 1000, np.random.default_rng(0), workspace=3)
+    assert all(np.array_equal(a.start, b.start) and np.array_equal(a.goal_config, b.goal_config)
+               for a, b in zip(qs, again))
+    # sample_queries' default is this sampler
+    via = sample_queries(hard_world, 5, np.random.default_rng(1))
+    direct = draw_uniform_queries(hard_world, 5, np.random.default_rng(1))
+    assert all(np.array_equal(a.goal_config, b.goal_config) for a, b in zip(via, direct))
+    assert draw_uniform_queries(hard_world, 0, np.random.default_rng(0)) == []
+    with pytest.raises(InvalidOptionError, match="query method"):
+        sample_queries(hard_world, 1, np.random.default_rng(0), method="grid")
+
+
+def test_uniform_start_and_goal_are_independent_and_uniform(hard_world):
+    """Without the challenging filter the pairs are independent draws of the valid, z > 0
+    configurations: no start-goal correlation, and both marginals match a plain rejection sample."""
+    robot = hard_world.robot
+    qs = draw_uniform_queries(hard_world, 3000, np.random.default_rng(2), challenging=False)
+    S, G, _ = _check_uniform_queries(hard_world, qs, challenging=False)
+    for j in range(robot.dof):
+        assert abs(np.corrcoef(S[:, j], G[:, j])[0, 1]) < 0.08, j
+    ref = robot.random_configurations(40_000, np.random.default_rng(3))
+    ref = ref[(robot.ee_position(ref)[:, 2] > 0) & hard_world.is_valid_batch(ref)]
+    sd = ref.std(axis=0)
+    for X in (S, G):
+        assert np.all(np.abs(X.mean(axis=0) - ref.mean(axis=0)) < 4 * sd / np.sqrt(len(X)))
+        assert np.all(np.abs(X.std(axis=0) - sd) < 0.05 * sd)
+        assert np.all(X.min(axis=0) < robot.lower + 0.05 * (robot.upper - robot.lower))
+        assert np.all(X.max(axis=0) > robot.upper - 0.05 * (robot.upper - robot.lower))
+
+
+def test_uniform_goals_lie_further_than_the_tree_samplers(hard_world):
+    """The authors' pairs span about 0.43 m on hard (median), the tree sampler's about 0.29 m."""
+    uniform = draw_uniform_queries(hard_world, 1000, np.random.default_rng(4))
+    tree = sample_queries(hard_world, 8, np.random.default_rng(4), method="tree")
+    assert all(np.array_equal(a.goal_config, b.goal_config)
+               for a, b in zip(tree, sample_queries(hard_world, 2, np.random.default_rng(4), reachable=True)))
+    _, _, d_uniform = _check_uniform_queries(hard_world, uniform)
+    robot = hard_world.robot
+    d_tree = np.linalg.norm(robot.task_position(np.array([q.start for q in tree]))
+                            - np.array([q.goal for q in tree]), axis=1)
+    assert np.median(d_uniform) > 0.38
+    assert np.median(d_uniform) > np.median(d_tree) + 0.08
+
+
+def test_challenging_mask_matches_is_challenging(rng):
+    s = rng.uniform(-0.5, 0.5, (500, 2))
+    g = rng.uniform(-0.5, 0.5, (500, 2))
+    centers = rng.uniform(-0.5, 0.5, (3, 2))
+    mask = challenging_mask(s, g, centers)
+    assert mask.dtype == bool and 0 < mask.sum() < 500
+    assert mask.tolist() == [is_challenging(a, b, centers) for a, b in zip(s, g)]
+    assert not challenging_mask(s, g, np.empty((0, 2))).any()
+
+
+def test_scenario_names_and_split_ranges_have_one_home(widowx):
+    assert SCENARIOS == ("simple", "hard", "vision") and SPLITS == ("train", "test", "validation")
+    assert split_workspaces("hard", "test") == range(1)
+    assert split_workspaces("vision", "train") == VISION_TRAIN_WORKSPACES == range(800)
+    assert split_workspaces("vision", "validation") == VISION_HELD_OUT_WORKSPACES == range(800, 1000)
+    with pytest.raises(InvalidOptionError, match="simple, hard, vision"):
+        split_workspaces("maze", "test")
+    with pytest.raises(InvalidOptionError, match="train, test, validation"):
+        split_workspaces("vision", "dev")
+    assert scenario_workspaces("hard")[0].params == fixed_workspace("hard").params
+    assert load_scenario("simple").workspaces[0].params == fixed_workspace("simple").params

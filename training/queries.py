@@ -78,10 +78,14 @@ _KIND = "hybridmp.training.queries"
 _SHIPPED_KIND = "hybridmp.training.queries.shipped"
 _ARRAYS = ("starts", "goals", "goal_configs", "workspace", "expert_steps", "path_points", "path_offsets")
 _SHIPPED_ARRAYS = _ARRAYS[:5]
+WORKSPACE_FAILURES = 3
+"""Vision: consecutive infeasible pairs in one workspace after which the query slot moves to
+another random workspace of its split (uniform pairs in a cluttered workspace often lie in
+different free-space components, and each such pair costs the whole expert budget)."""
 _COUNTS = ("drawn", "infeasible", "no_path", "walk_failed", "workspace_switches")
 """Per-chunk build counts: pairs handed to the expert, pairs it failed (no path within the
 budget, or a path whose stepped walk does not end in GOAL), and (vision) workspaces given up
-for having no challenging query."""
+for having no challenging query or :data:`WORKSPACE_FAILURES` infeasible pairs in a row."""
 
 
 class QueryCacheError(ValueError):
@@ -508,8 +512,13 @@ def _run_chunk(job: dict) -> dict:
     draws = 0
     counts = dict.fromkeys(_COUNTS, 0)
     for w in job["workspace"]:
+        failures_here = 0  # consecutive infeasible pairs in workspace w
         for _ in range(config.max_redraws):
             draws += 1
+            if len(pool) > 1 and failures_here >= WORKSPACE_FAILURES:
+                counts["workspace_switches"] += 1  # pairs here keep failing (split free space): another workspace
+                w = int(rng.integers(pool.start, pool.stop))
+                failures_here = 0
             if w not in workspaces:  # a fallback workspace not shipped with the job
                 workspaces[w] = _workspace_list(config, job["robot"])[w]
             if w not in worlds:
@@ -523,17 +532,20 @@ def _run_chunk(job: dict) -> dict:
                     raise
                 counts["workspace_switches"] += 1
                 w = int(rng.integers(pool.start, pool.stop))  # no challenging query here: another workspace
+                failures_here = 0
                 continue
             counts["drawn"] += 1
             path = expert_path(world, q.start, q.goal, env, timeout=config.expert_timeout, rng=rng)
             if path is None:
                 counts["infeasible"] += 1
                 counts["no_path"] += 1
+                failures_here += 1
                 continue
             tr = score_path(world, path, q.goal, env, workspace=w)
             if len(tr) == 0 or tr.classes[-1] != GOAL:
                 counts["infeasible"] += 1
                 counts["walk_failed"] += 1
+                failures_here += 1
                 continue
             rows["starts"].append(q.start)
             rows["goals"].append(q.goal)

@@ -24,7 +24,17 @@ from hybridmp.scenarios import Workspace, fixed_workspace, is_challenging
 from training import queries as Q
 from training.env import GOAL
 from training.experts import resample_path, score_path
-from training.queries import QueryCacheError, QueryConfig, build, cache_path, load, load_or_build
+from training.queries import (
+    QueryCacheError,
+    QueryConfig,
+    build,
+    cache_path,
+    load,
+    load_or_build,
+    load_shipped,
+    shipped_info,
+    shipped_path,
+)
 
 ROOT = Path(__file__).resolve().parents[2]
 SMALL = {"n_train": 3, "n_test": 1, "n_validation": 1, "chunk_size": 3}
@@ -62,6 +72,8 @@ def _check_split(sp, world_of, robot, config):
         assert world.is_valid(sp.starts[i]) and world.is_valid(sp.goal_configs[i])
         centers = Workspace("w", world.obstacles).obstacle_centers
         assert is_challenging(robot.task_position(sp.starts[i]), sp.goals[i], centers)
+        if config.method == "uniform":  # the authors' rule: both end-effector points above the floor
+            assert robot.ee_position(sp.starts[i])[2] > 0 and robot.ee_position(sp.goal_configs[i])[2] > 0
 
 
 def test_hard_set_contents(hard_set, robot):
@@ -96,9 +108,18 @@ def test_second_load_reads_the_file(hard_set, hard_cache):
 
 
 def test_same_seed_same_queries_any_workers(hard_set):
-    """In-process generation (workers=0) reproduces the 2-worker build bit for bit, expert paths included."""
-    again = build(QueryConfig("hard", seed=3, workers=0, **SMALL), progress=False)
-    assert again.path is None and again.equals(hard_set)
+    """In-process generation (workers=0) reproduces the 2-worker build bit for bit, expert paths
+    included. Simple: its expert searches and path simplifications finish well within their time
+    limits even on a loaded machine (hard's simplification can use its whole 0.5 s, see the
+    module docstring); for hard the queries themselves must agree."""
+    cfg = QueryConfig("simple", seed=3, workers=2, **SMALL)
+    two = build(cfg, progress=False)
+    again = build(replace(cfg, workers=0), progress=False)
+    assert again.path is None and again.equals(two)
+    hard = build(QueryConfig("hard", seed=3, workers=0, **SMALL), progress=False)
+    for s in Q.SPLITS:
+        for name in ("starts", "goals", "goal_configs", "workspace"):
+            assert np.array_equal(getattr(hard.split(s), name), getattr(hard_set.split(s), name))
     other = build(QueryConfig("hard", seed=4, workers=0, n_train=1, n_test=0, n_validation=0), progress=False)
     assert not np.array_equal(other.train.starts, hard_set.train.starts[:1])
 
@@ -112,8 +133,17 @@ def test_unknown_scenario_raises():
         QueryConfig("hard", expert_timeout=0)
 
 
+def test_defaults():
+    cfg = QueryConfig("hard")
+    assert cfg.n_train == 0 and cfg.n_test == 200 and cfg.n_validation == 1000  # the trainer draws its own
+    assert cfg.method == "uniform" and cfg.workspace_seed == 0 and Q.FORMAT_VERSION == 2
+    assert cache_path(cfg, "c") != cache_path(replace(cfg, method="tree"), "c")
+    with pytest.raises(ValueError, match="query method"):
+        QueryConfig("hard", method="grid")
+
+
 def test_vision_workspace_assignment():
-    cfg = QueryConfig("vision", seed=1)
+    cfg = QueryConfig("vision", seed=1, n_train=2000)
     train = Q._assign_workspaces(cfg, "train")
     test = Q._assign_workspaces(cfg, "test")
     val = Q._assign_workspaces(cfg, "validation")
@@ -123,11 +153,12 @@ def test_vision_workspace_assignment():
     assert counts.min() == 2 and counts.max() == 3  # cycles through every train workspace
     assert sorted(test.tolist()) == list(range(800, 1000))
     assert val.min() >= 800 and val.max() <= 999
-    assert np.array_equal(train, Q._assign_workspaces(QueryConfig("vision", seed=1), "train"))
+    assert np.array_equal(train, Q._assign_workspaces(QueryConfig("vision", seed=1, n_train=2000), "train"))
 
 
 def test_vision_splits_respect_the_workspace_split(robot):
-    cfg = QueryConfig("vision", seed=2, n_train=1, n_test=1, n_validation=1, chunk_size=1, workers=2)
+    cfg = QueryConfig("vision", seed=2, n_train=1, n_test=1, n_validation=1, chunk_size=1, workers=2,
+                      expert_timeout=2.0)
     qs = build(cfg, progress=False)
     assert qs.train.workspace.max() < 800
     assert qs.test.workspace.min() >= 800 and qs.validation.workspace.min() >= 800
@@ -143,6 +174,109 @@ def test_vision_splits_respect_the_workspace_split(robot):
 
     for s in Q.SPLITS:
         _check_split(qs.split(s), world_of, robot, cfg)
+
+
+def test_vision_family_comes_from_workspace_seed_not_seed(robot):
+    """Any experiment seed gives the workspace_seed's family (the one the shipped sets and the
+    reward model use); only workspace_seed changes it."""
+    from hybridmp.scenarios import vision_workspaces
+
+    spec = Q._robot_spec(robot)
+    first = [w.params for w in vision_workspaces(4, seed=0, robot=robot)]
+    for seed in (0, 7):
+        ws = Q._workspace_list(QueryConfig("vision", seed=seed), spec)
+        assert [w.params for w in ws[:4]] == first
+    assert [w.params for w in vision_workspaces(4, seed=7, robot=robot)] != first
+    other = Q._workspace_list(QueryConfig("vision", seed=0, workspace_seed=1), Q._robot_spec(robot))
+    assert [w.params for w in other[:4]] == [w.params for w in vision_workspaces(4, seed=1, robot=robot)]
+
+
+# ------------------------------------------------------------------ budget and infeasible pairs
+def test_build_records_budget_and_infeasible_counts(tmp_path, robot):
+    """Every drawn pair is kept or counted infeasible; the counts, the budget and the median
+    end-effector distance are recorded in the file and survive a reload and a resume. (Steps of
+    0.25 rad make the stepped walk of some expert paths fail: infeasible pairs, deterministically.)"""
+    cfg = QueryConfig("simple", seed=1, n_test=3, n_validation=1, chunk_size=2, workers=0, step_size=0.25,
+                      expert_timeout=4.0)
+    qs = load_or_build(cfg, tmp_path, keep_chunks=True, progress=False)
+    st = qs.stats
+    assert st["expert_timeout"] == 4.0
+    total_infeasible = 0
+    for s, n in (("test", 3), ("validation", 1)):
+        c = st[s]
+        assert c["drawn"] == n + c["infeasible"] and c["infeasible"] == c["no_path"] + c["walk_failed"]
+        assert c["median_ee_distance"] == pytest.approx(np.median(qs.split(s).ee_distances(robot)))
+        total_infeasible += c["infeasible"]
+    assert total_infeasible >= 1
+    assert st["train"]["drawn"] == 0 and st["train"]["median_ee_distance"] is None
+    summary = qs.summary()
+    assert summary["expert_timeout"] == 4.0 and summary["method"] == "uniform"
+    assert summary["test"]["infeasible"] == st["test"]["infeasible"]
+    meta, _ = Q.read_npz(qs.path)
+    assert meta["stats"] == json_round_trip(st)
+    again = load_or_build(cfg, tmp_path, rebuild=False, progress=False)
+    assert again.from_cache and again.stats == st
+    qs.path.unlink()  # resume from the chunk files: their counts come back too
+    resumed = load_or_build(cfg, tmp_path, progress=False)
+    assert resumed.build_info["chunks_reused"] == 3 and resumed.stats == st and resumed.equals(qs)
+
+
+def json_round_trip(obj):
+    import json
+
+    return json.loads(json.dumps(obj))
+
+
+def test_tree_method_is_still_available(robot):
+    cfg = QueryConfig("hard", seed=2, n_test=1, n_validation=0, chunk_size=1, workers=0, method="tree")
+    qs = build(cfg, progress=False)
+    world = CollisionWorld(robot, fixed_workspace("hard").obstacles)
+    _check_split(qs.test, lambda w: world, robot, cfg)
+    assert qs.summary()["method"] == "tree"
+
+
+# ------------------------------------------------------------------ shipped sets
+@pytest.mark.parametrize("scenario", ["simple", "hard"])
+def test_shipped_sets(scenario, robot):
+    info = shipped_info(scenario)
+    assert shipped_path(scenario).stat().st_size < 200_000
+    cfg = QueryConfig(**info["config"])
+    assert cfg.seed == 0 and cfg.method == "uniform" and cfg.scenario == scenario
+    assert f"--scenario {scenario}" in info["command"] and "--seed 0" in info["command"]
+    assert info["robot"] == Q.robot_record(robot) and info["stats"]["expert_timeout"] == cfg.expert_timeout
+    world = CollisionWorld(robot, fixed_workspace(scenario).obstacles)
+    centers = Workspace("w", world.obstacles).obstacle_centers
+    for split, n in (("test", 200), ("validation", 1000)):
+        sp = load_shipped(scenario, split)
+        c = info["stats"][split]
+        assert len(sp) == n == cfg.count(split) and c["drawn"] == n + c["infeasible"]
+        assert np.all(world.is_valid_batch(sp.starts)) and np.all(world.is_valid_batch(sp.goal_configs))
+        np.testing.assert_allclose(robot.task_position(sp.goal_configs), sp.goals, atol=1e-12)
+        assert np.all(robot.ee_position(sp.starts)[:, 2] > 0) and np.all(robot.ee_position(sp.goal_configs)[:, 2] > 0)
+        st = robot.task_position(sp.starts)
+        assert all(is_challenging(a, b, centers) for a, b in zip(st, sp.goals))
+        assert np.all(sp.workspace == 0) and np.all(sp.expert_steps >= 1)
+        assert c["median_ee_distance"] == pytest.approx(np.median(sp.ee_distances(robot)))
+        assert not sp.has_paths and len(sp.queries()) == n
+        with pytest.raises(ValueError, match="no expert paths"):
+            sp.expert_path(0)
+    if scenario == "simple":  # the shipped set is what the code builds: its first test query, regenerated
+        task = {"index": 0, "split": "test", "chunk": 0, "workspace": [0]}
+        out = Q._run_chunk(Q._job(cfg, task, Q._robot_spec(robot), Q._workspace_list(cfg, Q._robot_spec(robot))))
+        first = load_shipped(scenario, "test")
+        assert np.array_equal(out["starts"][0], first.starts[0]) and np.array_equal(out["goals"][0], first.goals[0])
+        assert out["expert_steps"][0] == first.expert_steps[0]
+
+
+def test_shipped_set_of_another_robot_is_rejected(tmp_path):
+    with pytest.raises(QueryCacheError, match="robot name 'widowx' != 'planar2'"):
+        load_shipped("hard", "test", robot="planar2")
+    with pytest.raises(ValueError, match="test, validation"):
+        load_shipped("hard", "train")
+    with pytest.raises(QueryCacheError, match="no shipped query set"):
+        load_shipped("vision", "test")
+    with pytest.raises(QueryCacheError, match="no shipped query set"):
+        load_shipped("hard", "test", directory=tmp_path)
 
 
 # ------------------------------------------------------------------ cache validation
@@ -292,6 +426,7 @@ def test_cli_summary(tmp_path, capsys):
                  "--workers", "0", "--cache", str(tmp_path)])
     out = capsys.readouterr().out
     assert rc == 0 and "built" in out and "mean expert steps" in out and "train" in out
+    assert "expert budget 5 s" in out and "1 pairs drawn" in out and "median EE distance" in out
     Q.main(["--scenario", "simple", "--n-train", "1", "--n-test", "1", "--n-validation", "0",
             "--workers", "0", "--cache", str(tmp_path)])
     assert "read" in capsys.readouterr().out

@@ -28,9 +28,12 @@ and, being a fresh process, seeds OMPL's process-global generator (``ompl.util.R
 from the same seed before creating any planner. The same :class:`QueryConfig` therefore gives
 the same queries *and* the same expert paths, independently of ``workers``. The one caveat is
 OMPL's time limits: a search or a path simplification that hits its time budget
-(``expert_timeout``; simplification at most 0.5 s) stops at a timing-dependent point, so on a
-heavily loaded machine an expert path (and, through redraws, later queries of its chunk) can
-differ, and so can the infeasible counts.
+(``expert_timeout``; simplification at most 0.5 s) stops at a timing-dependent point. Simple's
+experts finish well within both; hard's uniform pairs take about 1 s to plan (several seconds
+on a loaded machine) and their simplification often uses its whole 0.5 s, so hard expert paths
+and ``expert_steps`` can differ between machines or loads, and a search that runs out of budget
+makes a pair infeasible (changing the counts and, through the redraw, the later queries of its
+chunk).
 
 Cache. :func:`load_or_build` stores a set as one ``.npz`` named from a hash of the config (all
 fields but ``workers``), the robot (name, settings and URDF sha256) and :data:`FORMAT_VERSION`;

@@ -187,8 +187,8 @@ def test_vision_family_comes_from_workspace_seed_not_seed(robot):
         ws = Q._workspace_list(QueryConfig("vision", seed=seed), spec)
         assert [w.params for w in ws[:4]] == first
     assert [w.params for w in vision_workspaces(4, seed=7, robot=robot)] != first
-    other = Q._workspace_list(QueryConfig("vision", seed=0, workspace_seed=1), Q._robot_spec(robot))
-    assert [w.params for w in other[:4]] == [w.params for w in vision_workspaces(4, seed=1, robot=robot)]
+    assert Q._job(QueryConfig("vision", seed=7), {"index": 0, "split": "test", "chunk": 0, "workspace": [800]},
+                  spec, ws)["workspaces"][800].params == ws[800].params
 
 
 # ------------------------------------------------------------------ budget and infeasible pairs

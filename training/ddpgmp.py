@@ -46,6 +46,7 @@ import torch
 from torch import nn
 
 from hybridmp.collision import CollisionWorld
+from hybridmp.errors import InvalidOptionError
 from hybridmp.mdp import FREE, GOAL, MDPConfig, next_joints_torch, normalize, observation
 from hybridmp.networks import (
     Actor,
@@ -55,8 +56,15 @@ from hybridmp.networks import (
     observation_scaling,
     save_policy,
 )
-from hybridmp.robot import RobotModel
-from hybridmp.scenarios import fixed_workspace, sample_queries, vision_split, vision_workspaces
+from hybridmp.robot import RobotModel, resolve_robot, robot_record
+from hybridmp.scenarios import (
+    SCENARIOS,
+    VISION_WORKSPACE_SEED,
+    draw_uniform_queries,
+    fixed_workspace,
+    vision_split,
+    vision_workspaces,
+)
 
 from .env import BatchEnv
 from .evaluate import evaluate_actor
@@ -65,7 +73,6 @@ from .replay import ReplayBuffer, her_future
 
 log = logging.getLogger("training.ddpgmp")
 
-SCENARIOS = ("simple", "hard", "vision")
 VARIANTS = ("ddpgmp", "ddpgmp-noexpert", "ddpgmp-her", "ddpg", "ddpg-her")
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
 PACKAGE_WEIGHTS = Path(__file__).resolve().parent.parent / "hybridmp" / "weights"
@@ -228,9 +235,9 @@ class Setup:
 
     @classmethod
     def create(cls, scenario: str, *, robot: str = "widowx") -> Setup:
-        rob = RobotModel.from_name(robot)
+        rob = resolve_robot(robot)
         if scenario == "vision":
-            ws = vision_workspaces(robot=rob, seed=0)
+            ws = vision_workspaces(robot=rob, seed=VISION_WORKSPACE_SEED)
             train, _ = vision_split(ws)
             train_pool, held = np.arange(len(train)), np.arange(len(train), len(ws))
         else:
@@ -242,33 +249,33 @@ class Setup:
         return cls(scenario, rob, worlds, images, train_pool, held)
 
     def draw(self, n: int, rng: np.random.Generator, *, pool: np.ndarray | None = None) -> QuerySplitData:
-        """``n`` fresh challenging queries (start and goal drawn independently and uniformly
-        among valid configurations, end-effector points above the floor), no planning."""
+        """``n`` fresh challenging queries drawn the authors' way
+        (:func:`hybridmp.scenarios.draw_uniform_queries`: start and goal independent and uniform
+        among valid configurations, end-effector points above the floor), no planning; vision
+        rows in workspaces drawn uniformly from ``pool`` (default: the training workspaces)."""
         pool = self.train_pool if pool is None else pool
-        starts, goals, ws = [], [], []
-        while len(starts) < n:
-            w = int(pool[rng.integers(len(pool))])
-            for q in sample_queries(self.worlds[w], 1, rng, challenging=True, workspace=w, max_tries=20_000):
-                st = self.robot.task_position(q.start)
-                if st[-1] > 0 and q.goal[-1] > 0:
-                    starts.append(q.start)
-                    goals.append(q.goal)
-                    ws.append(w)
-        return QuerySplitData(np.asarray(starts), np.asarray(goals), np.asarray(ws, int), np.zeros(n, int))
+        ws = pool[rng.integers(len(pool), size=n)]
+        starts, goals = np.empty((n, self.robot.dof)), np.empty((n, self.robot.task_dim))
+        for w in np.unique(ws):
+            rows = np.flatnonzero(ws == w)
+            try:
+                qs = draw_uniform_queries(self.worlds[w], len(rows), rng, workspace=int(w), max_tries=200_000)
+            except InvalidOptionError:  # a workspace with (almost) no challenging pair: another one
+                other = self.draw(len(rows), rng, pool=pool[pool != w])
+                starts[rows], goals[rows], ws[rows] = other.starts, other.goals, other.workspace
+                continue
+            starts[rows] = [q.start for q in qs]
+            goals[rows] = [q.goal for q in qs]
+        return QuerySplitData(starts, goals, ws.astype(int), np.zeros(n, int))
 
     def queries(self, split: str, n: int | None = None) -> QuerySplitData:
         """The fixed test or validation queries (the same for every run and seed)."""
         from . import queries as qmod
 
-        loader = getattr(qmod, "load_shipped", None)
-        if loader is not None:
-            try:
-                sp = loader(self.scenario, split)
-                data = QuerySplitData(sp.starts, sp.goals, np.asarray(sp.workspace, int),
-                                      np.asarray(sp.expert_steps, int))
-                return data if n is None else data.head(n)
-            except FileNotFoundError:
-                pass
+        if self.scenario in ("simple", "hard"):
+            sp = qmod.load_shipped(self.scenario, split, robot=self.robot)
+            data = QuerySplitData(sp.starts, sp.goals, np.asarray(sp.workspace, int), np.asarray(sp.expert_steps, int))
+            return data if n is None else data.head(n)
         rng = np.random.default_rng([7919, ("test", "validation").index(split)])
         count = n if n is not None else (200 if split == "test" else 1000)
         log.warning("no shipped %s %s queries: drawing %d without expert paths (episode cap: max_steps)",
@@ -629,8 +636,6 @@ class Trainer:
 
     # ------------------------------------------------------------------ files
     def save_policy(self, path: Path, test_success: float) -> None:
-        from .queries import robot_record
-
         c, k = self.config, self.counters
         ws = None if c.scenario == "vision" else [
             {"center": list(map(float, o.center)), "size": list(map(float, o.size)), "rpy": list(map(float, o.rpy))}

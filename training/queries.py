@@ -95,6 +95,11 @@ class QueryCacheError(ValueError):
     """A cache file is corrupt, truncated, or was made for another config, robot or version."""
 
 
+class ShippedSetMissingError(QueryCacheError, FileNotFoundError):
+    """No shipped query set for a scenario (e.g. vision): both a :class:`QueryCacheError` and a
+    ``FileNotFoundError``, so callers that fall back to drawing queries can catch either."""
+
+
 @dataclass(frozen=True)
 class QueryConfig:
     """What query set to make (every field but ``workers`` determines the result)."""
@@ -773,7 +778,7 @@ def shipped_info(scenario: str, *, directory: str | os.PathLike | None = None) -
     infeasible counts, median end-effector distances), ``command``, ``format_version``."""
     path = shipped_path(scenario, directory)
     if not path.is_file():
-        raise QueryCacheError(f"no shipped query set for {scenario!r} ({path} does not exist)")
+        raise ShippedSetMissingError(f"no shipped query set for {scenario!r} ({path} does not exist)")
     meta, _ = read_npz(path)
     if meta.get("kind") != _SHIPPED_KIND:
         raise QueryCacheError(f"{path} is not a shipped query set (kind {meta.get('kind')!r})")
@@ -787,8 +792,10 @@ def load_shipped(scenario: str, split: str, *, robot: str | RobotModel = "widowx
     paths: :attr:`QuerySplit.has_paths` is False).
 
     Raises:
-        QueryCacheError (a ``ValueError``): no such file, a corrupt one, or one made for another
-            robot (name, settings or URDF content: rebuild it, see ``training/data/README.md``).
+        ShippedSetMissingError (a ``QueryCacheError`` and a ``FileNotFoundError``): no shipped
+            set for ``scenario`` (vision has none).
+        QueryCacheError (a ``ValueError``): a corrupt file, or one made for another robot (name,
+            settings or URDF content: rebuild it, see ``training/data/README.md``).
     """
     if split not in SHIPPED_SPLITS:
         raise ValueError(f"shipped sets hold the splits {', '.join(SHIPPED_SPLITS)}, not {split!r}")
@@ -888,6 +895,7 @@ __all__ = [
     "QueryConfig",
     "QuerySet",
     "QuerySplit",
+    "ShippedSetMissingError",
     "build",
     "cache_path",
     "export_shipped",

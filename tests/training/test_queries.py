@@ -273,7 +273,7 @@ def test_shipped_set_of_another_robot_is_rejected(tmp_path):
         load_shipped("hard", "test", robot="planar2")
     with pytest.raises(ValueError, match="test, validation"):
         load_shipped("hard", "train")
-    with pytest.raises(QueryCacheError, match="no shipped query set"):
+    with pytest.raises(FileNotFoundError, match="no shipped query set"):  # callers fall back to drawing
         load_shipped("vision", "test")
     with pytest.raises(QueryCacheError, match="no shipped query set"):
         load_shipped("hard", "test", directory=tmp_path)

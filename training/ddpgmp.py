@@ -80,7 +80,8 @@ PACKAGE_WEIGHTS = Path(__file__).resolve().parent.parent / "hybridmp" / "weights
 _VARIANT = {"ddpgmp": (True, True, False), "ddpgmp-noexpert": (True, False, False), "ddpgmp-her": (True, False, True),
             "ddpg": (False, False, False), "ddpg-her": (False, False, True)}
 # settings that may change when a run is resumed
-_RESUMABLE = {"episodes", "max_wall_time", "resume", "threads", "device", "progress", "target_success"}
+_RESUMABLE = {"episodes", "max_wall_time", "resume", "threads", "device", "progress", "target_success", "test_queries",
+              "validation_queries", "expert_workers"}
 
 
 @dataclass(frozen=True)
@@ -410,6 +411,8 @@ class Counters:
     wall: float = 0.0
     best_test: float = -1.0
     best_episode: int = 0
+    test_set: str = ""
+    """Fingerprint of the test queries the best score was measured on."""
     history: list = field(default_factory=list)
 
 
@@ -543,6 +546,7 @@ class Trainer:
             (self.run_dir / "config.json").write_text(json.dumps(
                 {"config": c.to_json(), "command": " ".join(sys.argv)}, indent=1))
         k = self.counters
+        k.test_set = _fingerprint(self.test_set)
         bar = _progress(c, k.episodes)
         t_start = time.perf_counter() - k.wall
         stop = ""
@@ -681,6 +685,9 @@ class Trainer:
             self.buffer = ReplayBuffer.from_state(blob["replay"], self.robot.dof, self.robot.task_dim)
         else:
             log.warning("%s has no replay buffer: it refills from new episodes", path)
+        if self.counters.test_set != _fingerprint(self.test_set):
+            log.warning("the test queries differ from the checkpoint's: the best test score starts anew")
+            self.counters.best_test, self.counters.test_set = -1.0, _fingerprint(self.test_set)
         log.info("resumed %s at cycle %d, %d episodes, %d updates", path, self.counters.cycle,
                  self.counters.episodes, self.counters.updates)
 
@@ -708,6 +715,12 @@ def _expert_pool(config: Config):
 
     return ProcessPoolExecutor(max_workers=config.expert_workers, mp_context=mp.get_context("spawn"),
                                initializer=torch.set_num_threads, initargs=(1,))
+
+
+def _fingerprint(q: QuerySplitData) -> str:
+    import hashlib
+
+    return hashlib.sha256(np.ascontiguousarray(np.concatenate([q.starts, q.goals], 1)).tobytes()).hexdigest()[:16]
 
 
 def _cpu_copy(actor: Actor) -> Actor:

@@ -1,0 +1,63 @@
+"""The shipped DDPG-MP policies: they load from hybridmp alone and solve shipped test queries."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hybridmp.collision import CollisionWorld
+from hybridmp.mdp import MDPConfig
+from hybridmp.networks import WEIGHTS_DIR, load_policy, shipped_policies
+from hybridmp.nmp import NumpyActor, certify, rollout
+from hybridmp.robot import robot_record
+from hybridmp.scenarios import fixed_workspace
+
+DATA = Path(__file__).resolve().parents[1] / "training" / "data"
+SHIPPED = ("simple", "hard")
+
+
+def _queries(scenario: str, n: int):
+    z = np.load(DATA / f"queries-{scenario}.npz", allow_pickle=False)
+    return z["test__starts"][:n], z["test__goals"][:n], z["test__expert_steps"][:n]
+
+
+def test_the_simple_and_hard_policies_ship_with_model_cards():
+    assert set(SHIPPED) <= set(shipped_policies())
+    for name in SHIPPED:
+        card = (WEIGHTS_DIR / f"policy_{name}.md").read_text()
+        assert "command" in card and "validation success" in card and "seed" in card
+
+
+def test_policies_load_without_the_training_package():
+    code = ("import sys, hybridmp.networks as n\n"
+            "p = [n.load_policy(n.shipped_policy_path(k)) for k in n.shipped_policies()]\n"
+            "assert 'training' not in sys.modules, 'training was imported'\n"
+            "print(len(p))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd="/", check=True)
+    assert int(out.stdout.strip()) >= len(SHIPPED)
+
+
+@pytest.mark.parametrize("name", SHIPPED)
+def test_shipped_policy_solves_its_test_queries(name, widowx):
+    pol = load_policy(WEIGHTS_DIR / f"policy_{name}.pt", robot_record=robot_record(widowx))
+    assert pol.scenario == name
+    mdp = MDPConfig(**pol.mdp)
+    world = CollisionWorld(widowx, fixed_workspace(name).obstacles)
+    starts, goals, expert_steps = _queries(name, 40)
+    caps = [mdp.episode_cap(int(s)) for s in expert_steps]
+    res = rollout(NumpyActor(pol.actor), widowx, starts, goals, mdp=mdp, max_steps=np.array(caps))
+    solved = res.reached & (certify(world, res) < 0)
+    recorded = pol.info["test_success"]
+    # the first 40 of the 200 test queries: within a few queries of the recorded test success
+    assert solved.mean() >= recorded - 0.15, (solved.mean(), recorded)
+    for i in np.flatnonzero(solved):  # a solved path really is a valid plan
+        p = res.path(i)
+        assert np.array_equal(p[0], starts[i])
+        assert np.linalg.norm(widowx.task_position(p[-1]) - goals[i]) <= mdp.goal_tolerance
+        assert widowx.within_limits(p).all() and world.path_is_valid(p)
+    assert json.loads(json.dumps(pol.info))  # plain data

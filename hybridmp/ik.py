@@ -93,6 +93,7 @@ def goal_configurations(
     *,
     options: IKOptions | None = None,
     max_count: int = 32,
+    near: np.ndarray | None = None,
 ) -> tuple[np.ndarray, bool]:
     """Collision-free IK solutions inside an end-effector goal region.
 
@@ -105,6 +106,9 @@ def goal_configurations(
         rng: generator for the IK seeds.
         options: IK settings.
         max_count: most solutions returned.
+        near: a configuration ``(dof,)`` (the start): solutions are returned nearest to it
+            first (joint-space L2), and the ``max_count`` nearest are kept. Default: in the
+            order the seeds converged.
 
     Returns:
         ``(solutions (K, dof), reached)``: valid solutions (``K`` may be 0) and whether any
@@ -125,4 +129,6 @@ def goal_configurations(
         reached = reached or len(more) > 0
         if len(more):
             valid = more[world.is_valid_batch(more)]
+    if near is not None and len(valid):
+        valid = valid[np.argsort(np.linalg.norm(valid - np.asarray(near, float), axis=1), kind="stable")]
     return valid[:max_count], reached

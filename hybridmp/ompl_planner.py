@@ -1,17 +1,31 @@
 """OMPL wrapper: sampling-based planning in joint space on a :class:`CollisionWorld`.
 
 State validity and motion validity both go through the same collision world; motions use its
-certified check (no tunnelling between samples). End-effector goals become an OMPL
-``GoalSampleableRegion`` fed by batched IK solutions.
+certified check (no tunnelling between samples). An end-effector goal becomes OMPL
+``GoalStates``: valid IK solutions, nearest the start first (see :attr:`OMPLOptions.goal_states`).
 
-OMPL's random number generator is process-global (an OMPL design); time-limited searches are
-not bit-reproducible, but every path returned is re-validated before it is reported.
+Threads. OMPL 2.x's Python bindings keep the GIL while a planner runs, and a Python callback
+(state validity, motion check, a Python goal class) called from one of OMPL's worker threads
+waits for it. PRM checks for solutions in a second thread while its main loop holds the GIL; if
+that thread ever calls back into Python while it holds PRM's graph lock, both wait forever.
+This module therefore gives OMPL goals that need no Python (``GoalState``/``GoalStates``) and
+gives PRM exactly one goal state: its solution thread then only adds the goal milestone it
+already has and searches the graph, all in C++. Planners that run Python callbacks in worker
+threads (pRRT, pSBL, SPARS, CForest, AnytimePathShortening ...) are not offered.
+
+Random numbers. OMPL's generator is process-global (an OMPL design): :func:`seed_ompl` reseeds
+it, and :meth:`OMPLPlanner.plan` does so when given a ``seed``. A seeded search that ends by
+finding a path (RRTConnect, RRT, PRM's graph is built in one thread but its solution is
+noticed by another, so PRM is not) returns the same path every time; one that runs until its
+time limit (RRT*, BIT*, a failed search, simplification cut short) depends on the machine's
+speed. Every path returned is re-validated before it is reported.
 """
 
 from __future__ import annotations
 
 import atexit
 import logging
+import math
 import os
 import time
 from dataclasses import dataclass, field
@@ -36,6 +50,12 @@ PLANNERS = {
 }
 """Selectable OMPL planners by name."""
 
+ANYTIME_PLANNERS = frozenset({"rrtstar", "bitstar"})
+"""Planners that keep improving their path until the timeout (they use all of it)."""
+
+WORKER_THREAD_PLANNERS = frozenset({"prm"})
+"""Planners that run part of their search in an OMPL worker thread: they get one goal state."""
+
 ou.setLogLevel(ou.LOG_WARN)
 
 
@@ -57,6 +77,36 @@ def _silence_nanobind_leak_report() -> None:
 atexit.register(_silence_nanobind_leak_report)
 
 
+def ompl_seed(seed: int) -> int:
+    """The OMPL seed (in ``[1, 2**32)``) that :class:`hybridmp.Planner` derives from its ``seed``."""
+    value = int(np.random.SeedSequence(int(seed)).generate_state(1, dtype=np.uint32)[0])
+    return value or 1
+
+
+def seed_ompl(seed: int) -> None:
+    """Reseed OMPL's process-global random generator (``ompl.util.RNG.setSeed``).
+
+    Every OMPL generator created afterwards (planners and samplers are created per query) draws
+    its seed from this sequence, so the searches that follow are reproducible until the next
+    reseed. OMPL logs an error when it is reseeded after sampling started; it still restarts
+    its sequence, so the message is silenced here.
+
+    Args:
+        seed: in ``[1, 2**32)``.
+
+    Raises:
+        InvalidOptionError: ``seed`` is out of range.
+    """
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or not 0 < int(seed) < 2**32:
+        raise InvalidOptionError(f"OMPL seeds must be integers in [1, 2**32), got {seed!r}")
+    level = ou.getLogLevel()
+    ou.setLogLevel(ou.LOG_NONE)
+    try:
+        ou.RNG.setSeed(int(seed))
+    finally:
+        ou.setLogLevel(level)
+
+
 @dataclass(frozen=True)
 class OMPLOptions:
     """Settings of :class:`OMPLPlanner`."""
@@ -72,15 +122,42 @@ class OMPLOptions:
     max_simplify_time: float = 0.5
     """Upper bound on simplification time (s); also capped by the remaining timeout."""
     goal_samples: int = 32
-    """IK solutions kept in the goal region's pool for end-effector goals."""
+    """Valid IK solutions kept for an end-effector goal (the ones nearest the start)."""
+    goal_states: int = 1
+    """How many of those IK solutions OMPL gets as goal states, nearest the start (joint-space
+    L2) first. 1 (default): plan to the goal configuration nearest the start, which gives the
+    shortest, most predictable paths. More: the planner may end at whichever it reaches first
+    (RRTConnect grows its goal tree from the nearest one first and adds the others as it goes),
+    which helps when the nearest one is hard to reach. PRM takes exactly 1 (see the module
+    docstring)."""
 
     def __post_init__(self) -> None:
-        if self.planner not in PLANNERS:
+        if not isinstance(self.planner, str) or self.planner not in PLANNERS:
             raise InvalidOptionError(f"unknown OMPL planner {self.planner!r}; choose from {sorted(PLANNERS)}")
-        if self.range is not None and not self.range > 0:
-            raise InvalidOptionError(f"range must be positive, got {self.range}")
-        if not 0.0 <= self.goal_bias <= 1.0:
-            raise InvalidOptionError(f"goal_bias must be in [0, 1], got {self.goal_bias}")
+        if self.range is not None and not (_is_number(self.range) and self.range > 0):
+            raise InvalidOptionError(f"range must be positive, got {self.range!r}")
+        if not (_is_number(self.goal_bias) and 0.0 <= self.goal_bias <= 1.0):
+            raise InvalidOptionError(f"goal_bias must be in [0, 1], got {self.goal_bias!r}")
+        if not isinstance(self.simplify, (bool, np.bool_)):
+            raise InvalidOptionError(f"simplify must be True or False, got {self.simplify!r}")
+        if not (_is_number(self.max_simplify_time) and self.max_simplify_time >= 0):
+            raise InvalidOptionError(f"max_simplify_time must be a non-negative number, got {self.max_simplify_time!r}")
+        for name in ("goal_samples", "goal_states"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+                raise InvalidOptionError(f"{name} must be a positive integer, got {value!r}")
+        if self.goal_states > self.goal_samples:
+            raise InvalidOptionError(f"goal_states ({self.goal_states}) cannot exceed goal_samples "
+                                     f"({self.goal_samples})")
+        if self.planner in WORKER_THREAD_PLANNERS and self.goal_states != 1:
+            raise InvalidOptionError(
+                f"{self.planner} takes one goal state (goal_states=1): it checks for solutions in an OMPL "
+                "worker thread, which would deadlock calling back into Python for more goal states")
+
+
+def _is_number(value) -> bool:
+    return (isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
+            and math.isfinite(float(value)))
 
 
 @dataclass
@@ -116,28 +193,10 @@ class _CertifiedMotionValidator(ob.MotionValidator):
         return self._world._motion_valid(_to_array(s1, self._dof), _to_array(s2, self._dof))
 
 
-class _TaskGoalRegion(ob.GoalSampleableRegion):
-    def __init__(self, si, world: CollisionWorld, goal: EndEffectorGoal, pool: np.ndarray) -> None:
-        super().__init__(si)
-        self.setThreshold(goal.tolerance)
-        self._robot = world.robot
-        self._dof = world.robot.dof
-        self._target = np.asarray(goal.position)
-        self._pool = pool
-        self._next = 0
-
-    def distanceGoal(self, state) -> float:  # noqa: N802
-        q = _to_array(state, self._dof)
-        return float(np.linalg.norm(self._robot.task_position(q) - self._target))
-
-    def sampleGoal(self, state) -> None:  # noqa: N802
-        q = self._pool[self._next % len(self._pool)]
-        self._next += 1
-        for i in range(self._dof):
-            state[i] = float(q[i])
-
-    def maxSampleCount(self) -> int:  # noqa: N802
-        return len(self._pool)
+def _nearest_first(configs: np.ndarray, start: np.ndarray) -> np.ndarray:
+    """``configs`` ``(K, dof)`` sorted by joint-space distance to ``start`` (stable)."""
+    order = np.argsort(np.linalg.norm(configs - start, axis=1), kind="stable")
+    return configs[order]
 
 
 class OMPLPlanner:
@@ -170,11 +229,13 @@ class OMPLPlanner:
         """Plan from ``start`` ``(dof,)`` to a joint goal ``(dof,)`` or an end-effector goal.
 
         Inputs are assumed checked (see :class:`hybridmp.Planner`); for an
-        :class:`EndEffectorGoal`, ``goal_configs`` ``(K, dof)`` are valid IK solutions that feed
-        the goal region. ``timeout`` (s) bounds solving plus simplification.
+        :class:`EndEffectorGoal`, ``goal_configs`` ``(K, dof)`` are valid IK solutions: the
+        :attr:`OMPLOptions.goal_states` nearest ``start`` become OMPL's goal states, and the path
+        ends exactly at one of them. ``timeout`` (s) bounds solving plus simplification.
         """
         world, robot, opt = self.world, self.world.robot, self.options
         dof = robot.dof
+        start = np.asarray(start, float)
         t0 = time.perf_counter()
         si = ob.SpaceInformation(self._space)
         si.setStateValidityChecker(lambda s: world._valid_one(_to_array(s, dof)))
@@ -182,21 +243,22 @@ class OMPLPlanner:
         si.setMotionValidator(validator)
         si.setup()
         ss = og.SimpleSetup(si)
-        start_state = si.allocState()
-        for i in range(dof):
-            start_state[i] = float(start[i])
-        ss.setStartState(start_state)
+        ss.setStartState(self._state(si, start))
         if isinstance(goal, EndEffectorGoal):
             if goal_configs is None or len(goal_configs) == 0:
                 raise InvalidOptionError("an end-effector goal needs goal_configs (valid IK solutions)")
-            goal_obj = _TaskGoalRegion(si, world, goal, np.asarray(goal_configs, float))
-            ss.setGoal(goal_obj)
+            targets = _nearest_first(np.asarray(goal_configs, float).reshape(-1, dof), start)[: opt.goal_states]
         else:
-            goal_state = si.allocState()
-            for i in range(dof):
-                goal_state[i] = float(goal[i])
-            ss.setGoalState(goal_state, 1e-9)
-            goal_obj = None
+            targets = np.asarray(goal, float).reshape(1, dof)
+        # GoalState(s) are C++ goals: checking them needs no Python (see the module docstring).
+        if len(targets) == 1:
+            ss.setGoalState(self._state(si, targets[0]), 1e-9)
+        else:
+            goal_states = ob.GoalStates(si)
+            for q in targets:
+                goal_states.addState(self._state(si, q))
+            goal_states.setThreshold(1e-9)
+            ss.setGoal(goal_states)
         planner = PLANNERS[opt.planner](si)
         if opt.range is not None and hasattr(planner, "setRange"):
             planner.setRange(opt.range)
@@ -220,27 +282,32 @@ class OMPLPlanner:
         sol = ss.getSolutionPath()
         path = np.array([_to_array(sol.getState(i), dof) for i in range(sol.getStateCount())])
         path[0] = start  # OMPL copies the start state; make the first waypoint bit-identical
-        if not isinstance(goal, EndEffectorGoal):
-            path[-1] = goal
+        end = np.argmin(np.linalg.norm(targets - path[-1], axis=1))
+        path[-1] = targets[end]  # and the goal state it reached
         tv = time.perf_counter()
-        reason = self._revalidate(path, start, goal)
+        reason = self._revalidate(path, start, goal, targets)
         validate_time = time.perf_counter() - tv
-        # keep the Python-side objects alive until OMPL is done with them
-        del goal_obj, validator
+        del validator  # keep the Python-side validator alive until OMPL is done with it
         if reason:
             log.error("OMPL returned a path that failed re-validation: %s", reason)
             return OMPLResult(False, np.empty((0, dof)), reason, solve_time, simplify_time, validate_time)
         return OMPLResult(True, path, str(status), solve_time, simplify_time, validate_time)
 
-    def _revalidate(self, path: np.ndarray, start: np.ndarray, goal) -> str:
+    @staticmethod
+    def _state(si, q: np.ndarray):
+        state = si.allocState()
+        for i, v in enumerate(q):
+            state[i] = float(v)
+        return state
+
+    def _revalidate(self, path: np.ndarray, start: np.ndarray, goal, targets: np.ndarray) -> str:
         world = self.world
         if not np.array_equal(path[0], start):
             return "path does not start at the start configuration"
-        if isinstance(goal, EndEffectorGoal):
-            if goal.distance(world.robot.task_position(path[-1])) > goal.tolerance:
-                return "path does not end within the goal tolerance"
-        elif not np.array_equal(path[-1], goal):
-            return "path does not end at the goal configuration"
+        if isinstance(goal, EndEffectorGoal) and goal.distance(world.robot.task_position(path[-1])) > goal.tolerance:
+            return "path does not end within the goal tolerance"
+        if not any(np.array_equal(path[-1], q) for q in targets):
+            return "path does not end at a goal configuration"
         if not np.all(world.robot.within_limits(path)):
             return "path leaves the joint limits"
         bad = world.first_invalid_segment(path)

@@ -176,8 +176,10 @@ class Planner:
             raise CollisionError(f"{what} configuration {np.round(q, 4).tolist()} is in collision")
         return q
 
-    def goal_configurations(self, world: CollisionWorld, goal: EndEffectorGoal) -> np.ndarray:
-        """Valid (collision-free) IK solutions ``(K, dof)`` inside the goal region.
+    def goal_configurations(self, world: CollisionWorld, goal: EndEffectorGoal, *,
+                            near: np.ndarray | None = None) -> np.ndarray:
+        """Valid (collision-free) IK solutions ``(K, dof)`` inside the goal region, nearest to
+        ``near`` (the start; joint-space L2) first when given.
 
         Raises:
             UnreachableGoalError: no configuration within the joint limits reaches the goal.
@@ -189,7 +191,7 @@ class Planner:
                 f"end-effector goal position must have shape ({self.robot.task_dim},) for {self.robot.name} "
                 f"(task axes {self.robot.task_axes}), got {target.shape}")
         valid, reached = goal_configurations(world, goal, self._rng, options=self.ik_options,
-                                             max_count=self.ompl_options.goal_samples)
+                                             max_count=self.ompl_options.goal_samples, near=near)
         if not reached:
             raise UnreachableGoalError(
                 f"no configuration within the joint limits of {self.robot.name} puts the end effector at "
@@ -236,7 +238,7 @@ class Planner:
         q0 = self.check_configuration(world, start, "start")
         goal_configs = None
         if isinstance(goal, EndEffectorGoal):
-            goal_configs = self.goal_configurations(world, goal)
+            goal_configs = self.goal_configurations(world, goal, near=q0)
             at_goal = goal.distance(self.robot.task_position(q0)) <= goal.tolerance
         else:
             goal = self.check_configuration(world, goal, "goal")

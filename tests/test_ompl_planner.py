@@ -1,3 +1,9 @@
+import json
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -70,3 +76,77 @@ def test_many_ompl_paths_pass_an_independent_dense_recheck(widowx):
         assert np.all(widowx.within_limits(path))
         assert _dense_ok(world, path)
     assert successes >= 180, successes
+
+
+# Every planner with a joint goal and an end-effector goal, in a child process with a hard
+# wall-clock limit: a GIL deadlock between OMPL's worker threads and Python callbacks (PRM with
+# an end-effector goal used to hang forever, deaf to Ctrl-C) fails the test instead of hanging
+# the suite.
+_EVERY_PLANNER = textwrap.dedent("""
+    import json, sys, numpy as np
+    import hybridmp as hm
+    from hybridmp.ompl_planner import PLANNERS, OMPLOptions
+    from hybridmp.scenarios import fixed_workspace, sample_queries
+    obstacles = fixed_workspace("hard").obstacles
+    for name in sorted(PLANNERS):
+        planner = hm.Planner("widowx", ompl=OMPLOptions(planner=name))
+        queries = sample_queries(planner.world(obstacles), 3, np.random.default_rng(5))
+        for kind in ("joint", "end_effector"):
+            for q in queries if (name == "prm" and kind == "end_effector") else queries[:1]:
+                goal = q.goal_config if kind == "joint" else hm.EndEffectorGoal(tuple(q.goal))
+                print(f"start {name} {kind}", file=sys.stderr, flush=True)
+                res = planner.plan(q.start, goal, obstacles, timeout=1.0)
+                print(json.dumps({"planner": name, "goal": kind, "success": res.success,
+                                  "time": res.time_total}), flush=True)
+""")
+
+
+def test_every_planner_returns_within_its_timeout_for_both_goal_kinds():
+    root = Path(__file__).resolve().parents[1]
+    try:
+        proc = subprocess.run([sys.executable, "-c", _EVERY_PLANNER], cwd=root, capture_output=True,
+                              text=True, timeout=240, check=False)
+    except subprocess.TimeoutExpired as exc:
+        started = (exc.stderr or b"").decode() if isinstance(exc.stderr, bytes) else (exc.stderr or "")
+        pytest.fail(f"planning hung (killed after 240 s); last started: {started.strip().splitlines()[-1:]}")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    rows = [json.loads(line) for line in proc.stdout.splitlines()]
+    assert {(r["planner"], r["goal"]) for r in rows} == {(n, k) for n in PLANNERS for k in ("joint", "end_effector")}
+    assert sum(r["planner"] == "prm" and r["goal"] == "end_effector" for r in rows) == 3
+    for r in rows:
+        # the timeout bounds the search; IK, input checks and re-validation add a little
+        assert r["time"] < 1.0 + 1.5, r
+
+
+def test_prm_takes_one_goal_state():
+    with pytest.raises(InvalidOptionError, match="one goal state"):
+        OMPLOptions(planner="prm", goal_states=4)
+    OMPLOptions(planner="rrtconnect", goal_states=4)
+    with pytest.raises(InvalidOptionError, match="goal_states"):
+        OMPLOptions(goal_states=0)
+    with pytest.raises(InvalidOptionError, match="exceed"):
+        OMPLOptions(goal_states=40, goal_samples=32)
+
+
+def test_end_effector_goal_ends_at_the_goal_configuration_nearest_the_start(planar2):
+    # planar2 reaches most points with two IK solutions (elbow up / down); with no obstacles the
+    # path must end at the one nearest the start, whatever order IK found them in.
+    world = CollisionWorld(planar2, [])
+    rng = np.random.default_rng(4)
+    checked = 0
+    for _ in range(20):
+        start, other = planar2.random_configurations(2, rng)
+        if not (world.is_valid(start) and world.is_valid(other)):
+            continue
+        goal = EndEffectorGoal(tuple(planar2.task_position(other)), tolerance=0.01)
+        sols = solve_ik(planar2, np.asarray(goal.position), rng)
+        sols = sols[world.is_valid_batch(sols)]
+        if len(sols) < 2:
+            continue
+        nearest = sols[np.argmin(np.linalg.norm(sols - start, axis=1))]
+        for order in (sols, sols[::-1]):
+            res = OMPLPlanner(world).plan(start, goal, timeout=2.0, goal_configs=order)
+            assert res.success, res.status
+            np.testing.assert_array_equal(res.path[-1], nearest)
+        checked += 1
+    assert checked >= 5

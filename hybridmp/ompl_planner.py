@@ -225,6 +225,7 @@ class OMPLPlanner:
         *,
         timeout: float,
         goal_configs: np.ndarray | None = None,
+        seed: int | None = None,
     ) -> OMPLResult:
         """Plan from ``start`` ``(dof,)`` to a joint goal ``(dof,)`` or an end-effector goal.
 
@@ -232,10 +233,14 @@ class OMPLPlanner:
         :class:`EndEffectorGoal`, ``goal_configs`` ``(K, dof)`` are valid IK solutions: the
         :attr:`OMPLOptions.goal_states` nearest ``start`` become OMPL's goal states, and the path
         ends exactly at one of them. ``timeout`` (s) bounds solving plus simplification.
+        ``seed`` (in ``[1, 2**32)``): reseed OMPL's process-wide generator first
+        (:func:`seed_ompl`); None leaves it as it is.
         """
         world, robot, opt = self.world, self.world.robot, self.options
         dof = robot.dof
         start = np.asarray(start, float)
+        if seed is not None:
+            seed_ompl(seed)  # before any OMPL object of this query draws its generator's seed
         t0 = time.perf_counter()
         si = ob.SpaceInformation(self._space)
         si.setStateValidityChecker(lambda s: world._valid_one(_to_array(s, dof)))

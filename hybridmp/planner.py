@@ -23,7 +23,7 @@ from .errors import (
 from .geometry import Obstacle, as_obstacles
 from .goals import EndEffectorGoal
 from .ik import IKOptions, goal_configurations
-from .ompl_planner import OMPLOptions, OMPLPlanner
+from .ompl_planner import OMPLOptions, OMPLPlanner, ompl_seed
 from .robot import BUNDLED_ROBOTS, RobotModel
 
 log = logging.getLogger(__name__)
@@ -130,7 +130,9 @@ class Planner:
         ik: IK settings for end-effector goals.
         self_collision: test non-adjacent robot links against each other.
         tolerance: clearance (m) the certified motion check demands.
-        seed: seed of the planner's own random generator (IK seeds).
+        seed: a non-negative integer; every :meth:`plan` call seeds the IK generator and OMPL's
+            process-wide generator from it, so the same seed, robot, options and inputs give
+            the same path whatever was planned before (see :meth:`plan` for the exceptions).
 
     Example:
         >>> planner = Planner(robot="widowx")
@@ -157,7 +159,9 @@ class Planner:
         self.ompl_options = ompl or OMPLOptions()
         self.ik_options = ik or IKOptions()
         self._base_world = CollisionWorld(self.robot, (), self_collision=self_collision, tolerance=tolerance)
-        self._rng = np.random.default_rng(seed)
+        if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+            raise InvalidOptionError(f"seed must be a non-negative integer, got {seed!r}")
+        self.seed = int(seed)
 
     def world(self, obstacles: Sequence[Obstacle] | None = None) -> CollisionWorld:
         """A :class:`CollisionWorld` of this planner's robot with ``obstacles``."""
@@ -179,7 +183,8 @@ class Planner:
     def goal_configurations(self, world: CollisionWorld, goal: EndEffectorGoal, *,
                             near: np.ndarray | None = None) -> np.ndarray:
         """Valid (collision-free) IK solutions ``(K, dof)`` inside the goal region, nearest to
-        ``near`` (the start; joint-space L2) first when given.
+        ``near`` (the start; joint-space L2) first when given. IK starts from random seeds drawn
+        from a generator seeded with :attr:`seed`.
 
         Raises:
             UnreachableGoalError: no configuration within the joint limits reaches the goal.
@@ -190,7 +195,7 @@ class Planner:
             raise InvalidConfigurationError(
                 f"end-effector goal position must have shape ({self.robot.task_dim},) for {self.robot.name} "
                 f"(task axes {self.robot.task_axes}), got {target.shape}")
-        valid, reached = goal_configurations(world, goal, self._rng, options=self.ik_options,
+        valid, reached = goal_configurations(world, goal, np.random.default_rng(self.seed), options=self.ik_options,
                                              max_count=self.ompl_options.goal_samples, near=near)
         if not reached:
             raise UnreachableGoalError(
@@ -222,6 +227,14 @@ class Planner:
             A :class:`PlanResult`; ``success=False`` with a ``reason`` when no path was found
             in time.
 
+        Reproducibility: each call reseeds IK and OMPL from :attr:`seed` (OMPL's generator is
+        process-wide, so a call reseeds it for the whole process). A search that stops because
+        it found a path (RRTConnect, RRT) returns the same path for the same seed and inputs.
+        Not reproducible: RRT* and BIT* (they improve their path until the timeout, so the
+        result depends on the machine's speed), PRM (its solution is noticed by a second
+        thread), any search or simplification cut off by the time limit, plans made from
+        several threads at once, and timings.
+
         Raises:
             InvalidConfigurationError, JointLimitError, CollisionError, UnreachableGoalError,
             InvalidObstacleError, InvalidOptionError: for bad input (all :class:`HybridMPError`).
@@ -252,7 +265,7 @@ class Planner:
                                 reason=f"timeout of {timeout} s used up by input checks and IK",
                                 time_validation=t_checked - t0)
         ompl = OMPLPlanner(world, options=self.ompl_options)
-        res = ompl.plan(q0, goal, timeout=remaining, goal_configs=goal_configs)
+        res = ompl.plan(q0, goal, timeout=remaining, goal_configs=goal_configs, seed=ompl_seed(self.seed))
         extra = {"ompl_status": res.status, "planner": self.ompl_options.planner}
         if not res.success:
             reason = (f"OMPL ({self.ompl_options.planner}) found no path in {remaining:.3g} s: {res.status}")
@@ -277,4 +290,5 @@ class Planner:
         )
 
     def __repr__(self) -> str:
-        return f"Planner(robot={self.robot.name!r}, dof={self.robot.dof}, ompl={self.ompl_options.planner!r})"
+        return (f"Planner(robot={self.robot.name!r}, dof={self.robot.dof}, ompl={self.ompl_options.planner!r}, "
+                f"seed={self.seed})")

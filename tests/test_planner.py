@@ -176,3 +176,33 @@ def test_custom_urdf_path():
     assert planner.robot.dof == 4
     np.testing.assert_allclose(planner.robot.task_position(np.zeros(4)),
                                hm.Planner("widowx").robot.task_position(np.zeros(4)))
+
+
+# ---------------------------------------------------------------------------- reproducibility
+@pytest.mark.parametrize(("name", "kind"), [("rrtconnect", "end_effector"), ("rrt", "joint")])
+def test_same_seed_same_path(name, kind):
+    q = sample_queries(hm.Planner("widowx").world(HARD), 1, np.random.default_rng(7))[0]
+    goal = q.goal_config if kind == "joint" else hm.EndEffectorGoal(tuple(q.goal))
+    first = hm.Planner("widowx", ompl=OMPLOptions(planner=name), seed=3)
+    before = first.plan(q.start, goal, HARD, timeout=10.0)
+    assert before.success
+    # another planner with the same seed, after another query: the same path; then the first again
+    other = hm.Planner("widowx", ompl=OMPLOptions(planner=name), seed=3)
+    other.plan(q.start, np.zeros(4), [], timeout=5.0)
+    for planner in (other, first):
+        res = planner.plan(q.start, goal, HARD, timeout=10.0)
+        assert res.success
+        np.testing.assert_array_equal(res.path, before.path)
+
+
+def test_other_seeds_other_paths():
+    q = sample_queries(hm.Planner("widowx").world(HARD), 1, np.random.default_rng(7))[0]
+    lengths = {round(hm.Planner("widowx", seed=s).plan(q.start, q.goal_config, HARD, timeout=10.0).length, 9)
+               for s in range(3)}
+    assert len(lengths) > 1
+
+
+def test_bad_seed():
+    for seed in (-1, 1.5, "0", True):
+        with pytest.raises(hm.InvalidOptionError, match="seed"):
+            hm.Planner("planar2", seed=seed)

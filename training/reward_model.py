@@ -22,7 +22,10 @@ directions; goals are random valid end-effector points, a share (``near_goal_fra
 close to the arm's next end-effector point so the goal class is not vanishingly rare. Labels
 come from the environment's true step (certified motion check).
 
-    python -m training.reward_model --scenario {simple,hard,vision} [--transitions 1000000]
+    python -m training.reward_model --scenario {simple,hard,vision} [--transitions 1000000] [--out DIR]
+
+A run writes to its run directory (``runs/reward_<scenario>/`` under the current directory by
+default), never into ``training/weights/``: shipping a model there is a deliberate copy.
 """
 
 from __future__ import annotations
@@ -51,6 +54,16 @@ log = logging.getLogger("training.reward_model")
 
 SCENARIOS = ("simple", "hard", "vision")
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
+"""The shipped models. Training never writes here; copy a run's files here to ship them."""
+
+
+def default_out_dir(scenario: str) -> Path:
+    """A run's default output folder: ``runs/reward_<scenario>/``, relative to the current directory."""
+    return Path("runs") / f"reward_{scenario}"
+
+
+def _inside(path: Path, folder: Path) -> bool:
+    return path.resolve().is_relative_to(folder.resolve())
 
 
 @dataclass(frozen=True)
@@ -483,13 +496,19 @@ def main(argv: list[str] | None = None) -> None:
                     help="no signed distances of the self-collision pairs")
     ap.add_argument("--near-contact-fraction", type=float, default=RewardModelConfig.near_contact_fraction)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--out", type=Path, default=WEIGHTS_DIR)
+    ap.add_argument("--out", type=Path, default=None, metavar="DIR",
+                    help="run directory for reward_<scenario>.pt/.json (default: runs/reward_<scenario>/ in the "
+                         "current directory); training/weights/ is refused: ship a model by copying its files")
     ap.add_argument("--data-cache", type=Path, default=None,
                     help="folder for the collected transitions (reused by runs with the same collection settings)")
     ap.add_argument("--evaluate", type=Path, default=None, metavar="WEIGHTS",
                     help="only evaluate saved weights on fresh held-out transitions (--seed, --holdout, "
                          "--near-contact-fraction pick them)")
     args = ap.parse_args(argv)
+    out = args.out if args.out is not None else default_out_dir(args.scenario)
+    if args.evaluate is None and _inside(out, WEIGHTS_DIR):
+        ap.error(f"--out {out} is inside the shipped weights ({WEIGHTS_DIR}); train into a run directory "
+                 "and copy the files there deliberately")
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s", datefmt="%H:%M:%S")
     if args.evaluate is not None:
         print(json.dumps(evaluate_saved(args.evaluate, n=args.holdout, seed=args.seed,
@@ -500,7 +519,7 @@ def main(argv: list[str] | None = None) -> None:
                                fk_features=not args.no_fk_features, encoder=args.encoder,
                                image_features=not args.no_image_features, self_features=not args.no_self_features,
                                near_contact_fraction=args.near_contact_fraction, seed=args.seed)
-    _, metrics = train(config, out_dir=args.out, data_cache=args.data_cache)
+    _, metrics = train(config, out_dir=out, data_cache=args.data_cache)
     print(json.dumps({k: v for k, v in metrics.items()}, indent=1))
 
 

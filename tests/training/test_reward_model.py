@@ -172,3 +172,43 @@ def test_shipped_hard_model_classifies_fresh_transitions(widowx, hard_world):
     m = evaluate(model, data)
     assert m["collision_count"] > 200 and m["goal_count"] > 200
     assert m["collision_recall"] > 0.9 and m["goal_recall"] > 0.9 and m["free_precision"] > 0.98
+
+
+# ---------------------------------------------------------------------------- where runs write
+def _weights_state():
+    from training.reward_model import WEIGHTS_DIR
+
+    return {p.name: (p.stat().st_mtime_ns, p.stat().st_size) for p in WEIGHTS_DIR.iterdir()}
+
+
+def test_default_output_is_a_run_directory_never_the_shipped_weights(tmp_path, monkeypatch):
+    from pathlib import Path
+
+    from training.reward_model import WEIGHTS_DIR, default_out_dir
+
+    root = Path(__file__).resolve().parents[2]
+    for cwd in (tmp_path, root, root / "training"):
+        monkeypatch.chdir(cwd)
+        for scenario in ("simple", "hard", "vision"):
+            out = default_out_dir(scenario).resolve()
+            assert out == cwd.resolve() / "runs" / f"reward_{scenario}"
+            assert not out.is_relative_to(WEIGHTS_DIR.resolve())
+
+
+def test_cli_trains_into_runs_and_refuses_the_weights_folder(tmp_path, monkeypatch):
+    from training.reward_model import WEIGHTS_DIR, main
+
+    before = _weights_state()
+    tiny = ["--scenario", "hard", "--transitions", "600", "--holdout", "200", "--steps", "2",
+            "--reward-steps", "1", "--batch-size", "100"]
+    monkeypatch.chdir(tmp_path)
+    main(tiny)
+    assert (tmp_path / "runs" / "reward_hard" / "reward_hard.pt").is_file()
+    assert (tmp_path / "runs" / "reward_hard" / "reward_hard.json").is_file()
+    # an explicit --out into the shipped weights, or a default that would land there, is refused
+    for cwd, extra in ((tmp_path, ["--out", str(WEIGHTS_DIR)]), (tmp_path, ["--out", str(WEIGHTS_DIR / "x")]),
+                       (WEIGHTS_DIR, [])):
+        monkeypatch.chdir(cwd)
+        with pytest.raises(SystemExit):
+            main(tiny + extra)
+    assert _weights_state() == before

@@ -15,23 +15,27 @@ from .errors import (
 )
 from .geometry import Box, MeshObstacle
 from .goals import EndEffectorGoal
+from .ik import IKOptions
+from .ompl_planner import OMPLOptions
 from .planner import Planner, PlanResult
 
 __version__ = "0.1.0"
 
 __all__ = [
-    "Planner",
-    "PlanResult",
     "Box",
-    "MeshObstacle",
+    "CollisionError",
     "EndEffectorGoal",
     "HybridMPError",
+    "IKOptions",
     "InvalidConfigurationError",
-    "JointLimitError",
-    "CollisionError",
-    "UnreachableGoalError",
     "InvalidObstacleError",
     "InvalidOptionError",
+    "JointLimitError",
+    "MeshObstacle",
+    "OMPLOptions",
+    "PlanResult",
+    "Planner",
     "UnknownRobotError",
+    "UnreachableGoalError",
     "__version__",
 ]

@@ -6,10 +6,12 @@ seeds at once in numpy, with finite-difference Jacobians of the batched forward 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 
 import numpy as np
 
+from .errors import InvalidOptionError
 from .robot import RobotModel
 
 
@@ -29,6 +31,17 @@ class IKOptions:
     """Task-space error (m) below which a seed counts as solved."""
     fd_step: float = 1e-6
     """Finite-difference step for the Jacobian (rad)."""
+
+    def __post_init__(self) -> None:
+        for name in ("seeds", "iterations"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+                raise InvalidOptionError(f"IKOptions.{name} must be a positive integer, got {value!r}")
+        for name in ("damping", "max_step", "residual", "fd_step"):
+            value = getattr(self, name)
+            ok = isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
+            if not (ok and math.isfinite(value) and value > 0):
+                raise InvalidOptionError(f"IKOptions.{name} must be a positive number, got {value!r}")
 
 
 def solve_ik(

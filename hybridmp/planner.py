@@ -118,6 +118,16 @@ def _resolve_robot(robot, *, active_joints, fixed_joints, ee_link, ee_offset, ta
     raise UnknownRobotError(f"robot must be a bundled name, a URDF path or a RobotModel, got {type(robot).__name__}")
 
 
+def _ompl_options(ompl) -> OMPLOptions:
+    if ompl is None:
+        return OMPLOptions()
+    if isinstance(ompl, str):
+        return OMPLOptions(planner=ompl)
+    if not isinstance(ompl, OMPLOptions):
+        raise InvalidOptionError(f"ompl must be an OMPLOptions or a planner name, got {type(ompl).__name__} {ompl!r}")
+    return ompl
+
+
 class Planner:
     """Plan collision-free joint-space paths for one robot.
 
@@ -126,8 +136,9 @@ class Planner:
             :class:`RobotModel`.
         active_joints, fixed_joints, ee_link, ee_offset, task_axes: robot options (see
             :class:`RobotModel`); for a bundled name they override its defaults.
-        ompl: OMPL settings (planner name, range, simplification).
-        ik: IK settings for end-effector goals.
+        ompl: OMPL settings: an :class:`OMPLOptions`, or a planner name as a shorthand
+            (``"rrtconnect"``, ``"rrt"``, ``"rrtstar"``, ``"prm"``, ``"bitstar"``).
+        ik: IK settings for end-effector goals (:class:`IKOptions`).
         self_collision: test non-adjacent robot links against each other.
         tolerance: clearance (m) the certified motion check demands.
         seed: a non-negative integer; every :meth:`plan` call seeds the IK generator and OMPL's
@@ -148,7 +159,7 @@ class Planner:
         ee_link: str | None = None,
         ee_offset: Sequence[float] | None = None,
         task_axes: Sequence[int] | None = None,
-        ompl: OMPLOptions | None = None,
+        ompl: OMPLOptions | str | None = None,
         ik: IKOptions | None = None,
         self_collision: bool = True,
         tolerance: float = DEFAULT_TOLERANCE,
@@ -156,8 +167,12 @@ class Planner:
     ) -> None:
         self.robot = _resolve_robot(robot, active_joints=active_joints, fixed_joints=fixed_joints,
                                     ee_link=ee_link, ee_offset=ee_offset, task_axes=task_axes)
-        self.ompl_options = ompl or OMPLOptions()
-        self.ik_options = ik or IKOptions()
+        self.ompl_options = _ompl_options(ompl)
+        if ik is None:
+            ik = IKOptions()
+        elif not isinstance(ik, IKOptions):
+            raise InvalidOptionError(f"ik must be an IKOptions, got {type(ik).__name__} {ik!r}")
+        self.ik_options = ik
         self._base_world = CollisionWorld(self.robot, (), self_collision=self_collision, tolerance=tolerance)
         if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
             raise InvalidOptionError(f"seed must be a non-negative integer, got {seed!r}")

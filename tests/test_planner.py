@@ -206,3 +206,28 @@ def test_bad_seed():
     for seed in (-1, 1.5, "0", True):
         with pytest.raises(hm.InvalidOptionError, match="seed"):
             hm.Planner("planar2", seed=seed)
+
+
+# ---------------------------------------------------------------------------- options
+def test_option_objects_are_checked_at_construction():
+    assert hm.Planner("planar2", ompl="rrt").ompl_options == hm.OMPLOptions(planner="rrt")
+    assert hm.OMPLOptions is OMPLOptions and hm.IKOptions().seeds > 0
+    with pytest.raises(hm.InvalidOptionError, match="unknown OMPL planner 'astar'"):
+        hm.Planner("planar2", ompl="astar")
+    with pytest.raises(hm.InvalidOptionError, match="ompl must be an OMPLOptions or a planner name"):
+        hm.Planner("planar2", ompl={"planner": "rrt"})
+    with pytest.raises(hm.InvalidOptionError, match="ik must be an IKOptions"):
+        hm.Planner("planar2", ik=hm.OMPLOptions())
+    for bad in ({"seeds": 0}, {"iterations": 2.5}, {"damping": -1.0}, {"residual": float("nan")}):
+        with pytest.raises(hm.InvalidOptionError, match="IKOptions"):
+            hm.IKOptions(**bad)
+    for bad in ({"range": "far"}, {"goal_bias": 2.0}, {"simplify": "yes"}, {"max_simplify_time": -1.0},
+                {"goal_samples": 0}):
+        with pytest.raises(hm.InvalidOptionError):
+            hm.OMPLOptions(**bad)
+
+
+def test_planner_name_shorthand_plans():
+    planner = hm.Planner("planar2", ompl="rrt")
+    res = planner.plan(np.array([-1.0, 0.5]), np.array([1.0, -0.5]), [], timeout=2.0)
+    assert res.success and res.extra["planner"] == "rrt"

@@ -23,7 +23,7 @@ import fcl
 import numpy as np
 
 from .collision_geometry import build_obstacle, build_robot_primitives
-from .errors import InvalidConfigurationError, InvalidObstacleError
+from .errors import InvalidConfigurationError, InvalidOptionError
 from .geometry import Box, Obstacle, as_obstacles
 from .motion_check import ObstacleGroup, WorldGroup, certify_segments  # noqa: F401 - WorldGroup re-exported
 from .robot import RobotModel
@@ -35,6 +35,34 @@ DEFAULT_TOLERANCE = 1e-5
 
 MAX_MOTION_ITERATIONS = 20_000
 """Advancement steps after which a motion check gives up and rejects the segment."""
+
+
+@dataclass(frozen=True)
+class Contact:
+    """One colliding pair at a configuration: a robot link and an obstacle, or two robot links."""
+
+    link: str
+    """The robot link."""
+    obstacle: int | None = None
+    """Index of the obstacle it touches (in :attr:`CollisionWorld.obstacles`), or None."""
+    other_link: str | None = None
+    """The other robot link of a self-collision, or None."""
+    obstacle_description: str = ""
+    """A short description of the obstacle (kind and centre), empty for a self-collision."""
+
+    def __str__(self) -> str:
+        if self.obstacle is not None:
+            extra = f" ({self.obstacle_description})" if self.obstacle_description else ""
+            return f"link {self.link!r} hits obstacle {self.obstacle}{extra}"
+        return f"links {self.link!r} and {self.other_link!r} hit each other"
+
+
+def _describe_obstacle(obstacle: Obstacle) -> str:
+    if isinstance(obstacle, Box):
+        centre = ", ".join(f"{v:.3g}" for v in obstacle.center)
+        size = " x ".join(f"{v:.3g}" for v in obstacle.size)
+        return f"box at ({centre}), size {size} m"
+    return f"mesh {getattr(obstacle, 'name', 'mesh')!r}"
 
 
 @dataclass
@@ -85,8 +113,10 @@ class CollisionWorld:
         tolerance: float = DEFAULT_TOLERANCE,
         disabled_pairs: Sequence[tuple[str, str]] = (),
     ) -> None:
-        if not tolerance > 0:
-            raise InvalidObstacleError(f"tolerance must be positive, got {tolerance}")
+        ok = isinstance(tolerance, (int, float, np.integer, np.floating)) and not isinstance(tolerance, bool)
+        if not (ok and np.isfinite(tolerance) and tolerance > 0):
+            raise InvalidOptionError(f"tolerance (the clearance the motion check demands, m) must be a positive "
+                                     f"number, got {tolerance!r}")
         self.robot = robot
         self.tolerance = float(tolerance)
         self.max_motion_iterations = MAX_MOTION_ITERATIONS
@@ -330,6 +360,32 @@ class CollisionWorld:
             if self._collide_ss(a, rots[ci, a], centers[ci, a], b, rots[ci, b], centers[ci, b]):
                 free[ci] = False
         return free
+
+    def contacts(self, q: np.ndarray) -> list[Contact]:
+        """Every colliding pair at configuration ``q`` ``(dof,)`` (empty when it is
+        collision-free; joint limits are not checked): each robot link with each obstacle it
+        touches, then each pair of links that touch."""
+        q = self.robot.check_configuration(q)
+        rots, centers = self.primitive_poses(q)
+        names = self.robot.link_names
+        found: list[Contact] = []
+        seen: set[tuple] = set()
+        if self._obstacles:
+            lb = self._obstacle_lower_bounds(centers[None])[0]
+            for pi, oi in zip(*np.nonzero(lb <= 0.0)):
+                key = ("o", self._primitives[pi].link, int(oi))
+                if key not in seen and self._collide_geom(pi, rots[pi], centers[pi], self._obstacles[oi]):
+                    seen.add(key)
+                    found.append(Contact(names[key[1]], obstacle=int(oi),
+                                         obstacle_description=_describe_obstacle(self.obstacles[oi])))
+        if self._self_pairs:
+            for si in np.flatnonzero(self._self_sphere_bounds(centers[None])[0] <= 0.0):
+                a, b = self._self_pairs[si]
+                key = ("s", self._primitives[a].link, self._primitives[b].link)
+                if key not in seen and self._collide_ss(a, rots[a], centers[a], b, rots[b], centers[b]):
+                    seen.add(key)
+                    found.append(Contact(names[key[1]], other_link=names[key[2]]))
+        return found
 
     def clearance(self, q: np.ndarray) -> float:
         """Smallest distance (metres) between the robot and any obstacle or non-adjacent link

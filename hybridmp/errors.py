@@ -16,11 +16,19 @@ class InvalidConfigurationError(HybridMPError):
 
 
 class JointLimitError(HybridMPError):
-    """A start or goal configuration lies outside the robot's joint limits."""
+    """A start or goal configuration, or a held joint's value, lies outside the joint limits."""
 
 
 class CollisionError(HybridMPError):
-    """A start or goal configuration is in collision (with an obstacle or the robot itself)."""
+    """A start or goal configuration is in collision (with an obstacle or the robot itself).
+
+    :attr:`contacts` lists what collides (:class:`hybridmp.collision.Contact`: the link and the
+    obstacle index, or the two links), where known.
+    """
+
+    def __init__(self, message: str, contacts: tuple = ()) -> None:
+        super().__init__(message)
+        self.contacts = tuple(contacts)
 
 
 class UnreachableGoalError(HybridMPError):

@@ -5,6 +5,7 @@ from __future__ import annotations
 import logging
 import math
 import time
+from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Mapping, Sequence
@@ -22,7 +23,7 @@ from .errors import (
 )
 from .geometry import Obstacle, as_obstacles
 from .goals import EndEffectorGoal
-from .ik import IKOptions, goal_configurations
+from .ik import IKOptions, goal_configurations, solve_ik
 from .ompl_planner import OMPLOptions, OMPLPlanner, ompl_seed
 from .robot import BUNDLED_ROBOTS, RobotModel
 
@@ -97,10 +98,19 @@ def _resolve_robot(robot, *, active_joints, fixed_joints, ee_link, ee_offset, ta
             spec = BUNDLED_ROBOTS[robot]
             from .robot import bundled_robot_path
 
+            held = dict(spec.fixed_joints)
+            if fixed_joints is None and active_joints is not None:
+                clash = [str(n) for n in active_joints if n in held]
+                if clash:
+                    raise UnknownRobotError(
+                        f"{robot!r} holds {', '.join(f'{n}={held[n]:g}' for n in clash)} fixed by default, so "
+                        f"{clash} cannot be active; pass fixed_joints={{}} (or fixed_joints without "
+                        f"{', '.join(repr(n) for n in clash)}) to free {'it' if len(clash) == 1 else 'them'}")
+
             return RobotModel(
                 bundled_robot_path(spec.urdf),
                 active_joints=active_joints,
-                fixed_joints=dict(spec.fixed_joints) if fixed_joints is None else fixed_joints,
+                fixed_joints=held if fixed_joints is None else fixed_joints,
                 ee_link=ee_link or spec.ee_link,
                 ee_offset=spec.ee_offset if ee_offset is None else ee_offset,
                 task_axes=spec.task_axes if task_axes is None else task_axes,
@@ -140,7 +150,7 @@ class Planner:
             (``"rrtconnect"``, ``"rrt"``, ``"rrtstar"``, ``"prm"``, ``"bitstar"``).
         ik: IK settings for end-effector goals (:class:`IKOptions`).
         self_collision: test non-adjacent robot links against each other.
-        tolerance: clearance (m) the certified motion check demands.
+        tolerance: clearance (m) the certified motion check demands (> 0).
         seed: a non-negative integer; every :meth:`plan` call seeds the IK generator and OMPL's
             process-wide generator from it, so the same seed, robot, options and inputs give
             the same path whatever was planned before (see :meth:`plan` for the exceptions).
@@ -192,7 +202,9 @@ class Planner:
                    if not lo <= v <= hi]
             raise JointLimitError(f"{what} configuration is outside the joint limits: {', '.join(bad)}")
         if not world.is_valid(q):
-            raise CollisionError(f"{what} configuration {np.round(q, 4).tolist()} is in collision")
+            contacts = world.contacts(q)
+            raise CollisionError(f"{what} configuration {np.round(q, 4).tolist()} is in collision: "
+                                 f"{'; '.join(map(str, contacts)) or 'touching'}", contacts)
         return q
 
     def goal_configurations(self, world: CollisionWorld, goal: EndEffectorGoal, *,
@@ -218,8 +230,17 @@ class Planner:
                 f"{np.round(target, 4).tolist()} (task axes {self.robot.task_axes})")
         if len(valid) == 0:
             raise CollisionError(f"the end-effector goal {np.round(target, 4).tolist()} is reachable only by "
-                                 "configurations in collision")
+                                 f"configurations in collision ({self._blocked_goal_summary(world, target)})")
         return valid
+
+    def _blocked_goal_summary(self, world: CollisionWorld, target: np.ndarray) -> str:
+        """What the IK solutions of a blocked goal collide with, most frequent first."""
+        sols = solve_ik(self.robot, target, np.random.default_rng(self.seed), options=self.ik_options)[:16]
+        counts = Counter(str(c) for q in sols for c in world.contacts(q))
+        if not counts:
+            return "every solution found is in collision"
+        top = [f"{text} in {n} of {len(sols)}" for text, n in counts.most_common(3)]
+        return "of the IK solutions checked: " + "; ".join(top)
 
     # ------------------------------------------------------------------ planning
     def plan(

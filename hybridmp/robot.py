@@ -16,7 +16,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from .errors import InvalidConfigurationError, UnknownRobotError
+from .errors import InvalidConfigurationError, JointLimitError, UnknownRobotError
 
 log = logging.getLogger(__name__)
 
@@ -69,6 +69,24 @@ def bundled_robot_path(relative: str) -> Path:
     return path
 
 
+def _check_xml(path: Path) -> None:
+    """Raise :class:`UnknownRobotError` naming the XML error if ``path`` is not a well-formed
+    URDF document (yourdfpy would print the error, retry leniently and fail later with a
+    misleading message)."""
+    import xml.etree.ElementTree as ET
+
+    try:
+        root = ET.parse(path).getroot()
+    except ET.ParseError as exc:
+        lines = path.read_bytes().count(b"\n") + 1
+        hint = " (at the end of the file: is it truncated?)" if exc.position[0] >= lines - 1 else ""
+        raise UnknownRobotError(f"URDF {path} is not well-formed XML: {exc}{hint}") from None
+    except OSError as exc:
+        raise UnknownRobotError(f"could not read URDF {path}: {exc}") from None
+    if root.tag != "robot":
+        raise UnknownRobotError(f"URDF {path}: the root element is <{root.tag}>, expected <robot>")
+
+
 def _axis_matrix(axis: np.ndarray) -> np.ndarray:
     x, y, z = axis
     return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
@@ -103,7 +121,10 @@ class RobotModel:
         name: a label for messages and pictures.
 
     Raises:
-        UnknownRobotError: the file is missing or unreadable, or a joint/link name is unknown.
+        UnknownRobotError: the file is missing, is not well-formed XML, or does not describe a
+            usable robot (unknown joint/link names, a joint both active and fixed, ...).
+        JointLimitError: a held joint's value lies outside that joint's limits.
+        InvalidConfigurationError: a held joint's value is not a finite number.
     """
 
     def __init__(
@@ -122,6 +143,7 @@ class RobotModel:
         path = Path(urdf)
         if not path.is_file():
             raise UnknownRobotError(f"URDF file not found: {path}")
+        _check_xml(path)
         try:
             self.urdf = yourdfpy.URDF.load(
                 str(path), build_scene_graph=False, load_meshes=False, load_collision_meshes=False
@@ -130,7 +152,14 @@ class RobotModel:
             raise UnknownRobotError(f"could not parse URDF {path}: {exc}") from exc
         self.urdf_path = path.resolve()
         self.name = name or self.urdf.robot.name or path.stem
-        fixed = {str(k): float(v) for k, v in (fixed_joints or {}).items()}
+        fixed = {}
+        for k, v in (fixed_joints or {}).items():
+            try:
+                fixed[str(k)] = float(v)
+            except (TypeError, ValueError):
+                raise InvalidConfigurationError(f"fixed joint {k!r} must be held at a number, got {v!r}") from None
+            if not math.isfinite(fixed[str(k)]):
+                raise InvalidConfigurationError(f"fixed joint {k!r} must be held at a finite value, got {v!r}")
 
         joints = list(self.urdf.robot.joints)
         links = [link.name for link in self.urdf.robot.links]
@@ -157,7 +186,8 @@ class RobotModel:
                     raise UnknownRobotError(f"active joint {n!r} is not an actuated joint of "
                                             f"{path.name}; actuated joints: {actuated}")
                 if n in fixed:
-                    raise UnknownRobotError(f"joint {n!r} is both active and fixed")
+                    raise UnknownRobotError(f"joint {n!r} is both active and fixed (held at {fixed[n]:g}); "
+                                            "leave it out of fixed_joints to make it active")
             if len(set(active)) != len(active):
                 raise UnknownRobotError(f"active_joints has duplicates: {active}")
             missing = [n for n in actuated if n not in active and n not in fixed]
@@ -165,6 +195,14 @@ class RobotModel:
                 fixed[n] = 0.0
         if not active:
             raise UnknownRobotError(f"robot {self.name!r} has no active joints")
+        by_name = {j.name: j for j in joints}
+        for n, v in fixed.items():
+            j = by_name[n]
+            if j.type == "continuous" or j.limit is None or j.limit.lower is None or j.limit.upper is None:
+                continue
+            lo, hi = float(j.limit.lower), float(j.limit.upper)
+            if not lo <= v <= hi:
+                raise JointLimitError(f"fixed joint {n!r} is held at {v:g}, outside its limits [{lo:g}, {hi:g}]")
 
         # Topological order: parents before children.
         order: list[str] = [roots[0]]

@@ -231,3 +231,35 @@ def test_planner_name_shorthand_plans():
     planner = hm.Planner("planar2", ompl="rrt")
     res = planner.plan(np.array([-1.0, 0.5]), np.array([1.0, -0.5]), [], timeout=2.0)
     assert res.success and res.extra["planner"] == "rrt"
+
+
+# ---------------------------------------------------------------------------- error messages
+def test_collision_errors_say_what_collides(planner):
+    q = np.zeros(4)
+    block = [hm.Box(center=(1.0, 0.0, 1.0), size=(0.05, 0.05, 0.05)),
+             hm.Box(center=planner.robot.ee_position(q), size=(0.05, 0.05, 0.05))]
+    with pytest.raises(hm.CollisionError, match=r"start configuration .* link 'wrist_2_link' hits obstacle 1 \(box") as exc:
+        planner.plan(q, np.array([1.0, -0.5, 0.3, 0.0]), block)
+    assert [(c.link, c.obstacle) for c in exc.value.contacts] == [("wrist_2_link", 1)]
+    folded = np.array([1.571, 1.571, 1.745, 0.0])  # the arm folds into its own base
+    with pytest.raises(hm.CollisionError, match=r"goal configuration .* links 'arm_base_link' and 'forearm_link'"):
+        planner.plan(np.array([1.0, -0.5, 0.3, 0.0]), folded, [])
+    goal_point = planner.robot.task_position(q)
+    wall = [hm.Box(center=(goal_point[0], 0.0, goal_point[1]), size=(0.2, 0.3, 0.2))]
+    with pytest.raises(hm.CollisionError, match=r"reachable only by .* hits obstacle 0 \(box at"):
+        planner.plan(np.array([-1.0, 0.0, 0.0, 0.0]), hm.EndEffectorGoal(tuple(goal_point)), wall)
+
+
+def test_bad_tolerance_is_an_option_error():
+    for tol in (-1, 0.0, float("nan"), "small"):
+        with pytest.raises(hm.InvalidOptionError, match="tolerance"):
+            hm.Planner("planar2", tolerance=tol)
+
+
+def test_widowx_joint_1_needs_fixed_joints_to_be_freed():
+    five = ["joint_1", "joint_2", "joint_3", "joint_4", "joint_5"]
+    with pytest.raises(hm.UnknownRobotError, match=r"holds joint_1=0 fixed by default.*fixed_joints=\{\}"):
+        hm.Planner("widowx", active_joints=five)
+    assert hm.Planner("widowx", active_joints=five, fixed_joints={}).robot.dof == 5
+    with pytest.raises(hm.JointLimitError, match="joint_1"):
+        hm.Planner("widowx", fixed_joints={"joint_1": 3.0})

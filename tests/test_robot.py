@@ -108,3 +108,36 @@ def test_check_configuration_shapes(widowx):
     with pytest.raises(InvalidConfigurationError, match="numeric"):
         widowx.check_configuration(["a", "b", "c", "d"])
     assert widowx.check_configuration(np.zeros((3, 4)), batch=True).shape == (3, 4)
+
+
+def test_malformed_urdf_reports_the_xml_error(tmp_path, capfd):
+    from hybridmp.robot import bundled_robot_path
+
+    text = bundled_robot_path("widowx/widowx.urdf").read_text()
+    truncated = tmp_path / "truncated.urdf"
+    truncated.write_text(text[: len(text) // 2])
+    cut_at_tag = tmp_path / "cut.urdf"
+    cut_at_tag.write_text(text[: text.index("</link>") + len("</link>\n")])
+    garbage = tmp_path / "garbage.urdf"
+    garbage.write_text("this is not a URDF <<")
+    other = tmp_path / "other.urdf"
+    other.write_text("<sdf version='1.6'/>")
+    for path, match in ((truncated, r"not well-formed XML: .*line \d+.*truncated"),
+                        (cut_at_tag, r"not well-formed XML: no element found: line \d+.*truncated"),
+                        (garbage, r"not well-formed XML: syntax error: line 1"),
+                        (other, r"root element is <sdf>, expected <robot>")):
+        with pytest.raises(UnknownRobotError, match=match):
+            RobotModel(path)
+    assert capfd.readouterr().err == ""  # nothing printed behind the caller's back
+
+
+def test_fixed_joint_values_are_checked():
+    from hybridmp.errors import JointLimitError
+    from hybridmp.robot import bundled_robot_path
+
+    urdf = bundled_robot_path("widowx/widowx.urdf")
+    with pytest.raises(JointLimitError, match=r"'joint_1' is held at 5, outside its limits \[-2.617, 2.617\]"):
+        RobotModel(urdf, fixed_joints={"joint_1": 5.0})
+    with pytest.raises(InvalidConfigurationError, match="joint_1"):
+        RobotModel(urdf, fixed_joints={"joint_1": float("nan")})
+    assert RobotModel(urdf, fixed_joints={"joint_1": 2.6}).fixed_joint_values["joint_1"] == 2.6

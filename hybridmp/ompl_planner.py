@@ -169,7 +169,8 @@ class OMPLResult:
     path: np.ndarray
     """``(T, dof)`` waypoints, joint units (empty ``(0, dof)`` on failure)."""
     status: str
-    """OMPL's planner status, or the reason the path was rejected."""
+    """OMPL's planner status (``"Exact solution"``, ``"Approximate solution"``, ``"Timeout"``,
+    ...), or the reason the path was rejected."""
     solve_time: float = 0.0
     """Seconds spent in the OMPL planner."""
     simplify_time: float = 0.0
@@ -177,6 +178,23 @@ class OMPLResult:
     validate_time: float = 0.0
     """Seconds spent re-validating the returned path."""
     extra: dict = field(default_factory=dict)
+    reason: str = ""
+    """Why it failed, in plain words (empty on success)."""
+    closest: float | None = None
+    """On an approximate solution: how close its end came to the goal (metres from the goal
+    point for an end-effector goal, joint-space rad from the goal configuration otherwise)."""
+
+
+def failure_reason(status: str, seconds: float, closest: float | None, end_effector: bool) -> str:
+    """A failed OMPL search in plain words (``status`` is OMPL's; ``seconds`` its time limit)."""
+    if status in ("Approximate solution", "Timeout", "no exact solution"):
+        text = f"no collision-free path found within the time limit ({seconds:.3g} s of search)"
+        if closest is not None:
+            what = (f"the end effector {closest:.3g} m from the goal point" if end_effector
+                    else f"{closest:.3g} rad (joint space) from the goal configuration")
+            text += f"; the closest it got was {what}"
+        return text
+    return f"OMPL stopped without a path: {status}"
 
 
 def _to_array(state, dof: int) -> np.ndarray:
@@ -273,10 +291,17 @@ class OMPLPlanner:
         ss.setup()
         status = ss.solve(float(timeout))
         solve_time = time.perf_counter() - t0
-        exact = ss.haveExactSolutionPath()
-        if not exact:
-            return OMPLResult(False, np.empty((0, dof)), str(status) if str(status) != "Exact solution" else "no exact solution",
-                              solve_time=solve_time)
+        if not ss.haveExactSolutionPath():
+            status_text = str(status) if str(status) != "Exact solution" else "no exact solution"
+            closest = None
+            if ss.haveSolutionPath():  # an approximate path: how near did its end get?
+                sol = ss.getSolutionPath()
+                end = _to_array(sol.getState(sol.getStateCount() - 1), dof)
+                closest = (float(goal.distance(robot.task_position(end))) if isinstance(goal, EndEffectorGoal)
+                           else float(np.min(np.linalg.norm(targets - end, axis=1))))
+            reason = failure_reason(status_text, float(timeout), closest, isinstance(goal, EndEffectorGoal))
+            return OMPLResult(False, np.empty((0, dof)), status_text, solve_time=solve_time, reason=reason,
+                              closest=closest)
         simplify_time = 0.0
         if opt.simplify:
             budget = min(opt.max_simplify_time, max(float(timeout) - solve_time, 0.0))
@@ -295,7 +320,9 @@ class OMPLPlanner:
         del validator  # keep the Python-side validator alive until OMPL is done with it
         if reason:
             log.error("OMPL returned a path that failed re-validation: %s", reason)
-            return OMPLResult(False, np.empty((0, dof)), reason, solve_time, simplify_time, validate_time)
+            return OMPLResult(False, np.empty((0, dof)), reason, solve_time, simplify_time, validate_time,
+                              reason=f"the path OMPL found failed hybridmp's final check ({reason}); "
+                                     "please report this as a bug")
         return OMPLResult(True, path, str(status), solve_time, simplify_time, validate_time)
 
     @staticmethod

@@ -46,10 +46,13 @@ class PlanResult:
     path: np.ndarray
     """``(T, dof)`` joint-space waypoints (rad); ``(0, dof)`` on failure."""
     source: str
-    """Who produced the path: ``"ompl"``, ``"nmp"`` (neural planner), ``"trivial"`` (the start
-    already satisfies the goal) or ``"none"``."""
+    """Who produced the path: ``"ompl"`` (an OMPL planner), ``"nmp"`` (the neural planner, not
+    yet in this version), ``"trivial"`` (the start already satisfies the goal: a one-waypoint
+    path) or ``"none"`` (failure)."""
     reason: str = ""
-    """Why planning failed (empty on success)."""
+    """Why planning failed, in plain words (empty on success), e.g. ``"no collision-free path
+    found within the time limit (4.9 s of search); the closest it got was the end effector
+    0.12 m from the goal point (OMPL rrtconnect, timeout 5 s)"``."""
     time_total: float = 0.0
     """Wall-clock seconds of the whole call."""
     time_nmp: float = 0.0
@@ -67,7 +70,11 @@ class PlanResult:
     goal_config: np.ndarray | None = None
     """The final configuration ``(dof,)`` of a successful path."""
     extra: dict = field(default_factory=dict)
-    """Backend-specific details (e.g. OMPL's status string)."""
+    """Backend details: ``"planner"`` (the OMPL planner's name), ``"ompl_status"`` (OMPL's own
+    status, e.g. ``"Exact solution"``, ``"Approximate solution"``, ``"Timeout"``) and, on
+    failure, ``"closest_distance"`` (how near an approximate solution came: metres from the
+    goal point for an end-effector goal, rad from the goal configuration otherwise; None when
+    OMPL had none)."""
 
     @property
     def length(self) -> float:
@@ -298,13 +305,15 @@ class Planner:
         remaining = timeout - (t_checked - t0)
         if remaining <= 0:
             return self._result(world, before, t0, False, None, "none",
-                                reason=f"timeout of {timeout} s used up by input checks and IK",
+                                reason=f"the {timeout:g} s timeout was used up by the input checks and IK "
+                                       "before the search could start",
                                 time_validation=t_checked - t0)
         ompl = OMPLPlanner(world, options=self.ompl_options)
         res = ompl.plan(q0, goal, timeout=remaining, goal_configs=goal_configs, seed=ompl_seed(self.seed))
         extra = {"ompl_status": res.status, "planner": self.ompl_options.planner}
         if not res.success:
-            reason = (f"OMPL ({self.ompl_options.planner}) found no path in {remaining:.3g} s: {res.status}")
+            extra["closest_distance"] = res.closest
+            reason = f"{res.reason} (OMPL {self.ompl_options.planner}, timeout {timeout:g} s)"
             return self._result(world, before, t0, False, None, "none", reason=reason,
                                 time_ompl=res.solve_time + res.simplify_time,
                                 time_validation=t_checked - t0 + res.validate_time, extra=extra)

@@ -1,3 +1,5 @@
+import re
+
 import numpy as np
 import pytest
 import trimesh
@@ -69,7 +71,11 @@ def test_no_path_in_time_is_a_failed_result():
     slow = hm.Planner(robot="widowx", ompl=OMPLOptions(planner="rrt", goal_bias=0.0, range=0.001))
     start, goal = np.array([0.43, -0.72, -1.6, -2.53]), np.array([-1.53, -0.05, -1.11, 2.47])
     res = slow.plan(start, goal, HARD, timeout=0.2)
-    assert not res.success and res.source == "none" and "no path" in res.reason
+    assert not res.success and res.source == "none"
+    assert res.reason.startswith("no collision-free path found within the time limit")
+    assert "rad (joint space) from the goal configuration" in res.reason and "Approximate" not in res.reason
+    assert res.extra["ompl_status"] == "Approximate solution" and res.extra["planner"] == "rrt"
+    assert res.extra["closest_distance"] > 1.0  # 1 mm steps for 0.2 s get nowhere near 5 rad
     assert res.path.shape == (0, 4) and res.goal_config is None
     assert 0.15 < res.time_total < 2.0
 
@@ -263,3 +269,15 @@ def test_widowx_joint_1_needs_fixed_joints_to_be_freed():
     assert hm.Planner("widowx", active_joints=five, fixed_joints={}).robot.dof == 5
     with pytest.raises(hm.JointLimitError, match="joint_1"):
         hm.Planner("widowx", fixed_joints={"joint_1": 3.0})
+
+
+def test_failure_reason_for_an_end_effector_goal():
+    slow = hm.Planner(robot="widowx", ompl=OMPLOptions(planner="rrt", goal_bias=0.0, range=0.001))
+    start = np.array([0.43, -0.72, -1.6, -2.53])
+    goal = hm.EndEffectorGoal(tuple(slow.robot.task_position(np.array([-1.53, -0.05, -1.11, 2.47]))))
+    res = slow.plan(start, goal, HARD, timeout=0.3)
+    assert not res.success and res.source == "none"
+    match = re.search(r"the closest it got was the end effector ([0-9.e-]+) m from the goal point", res.reason)
+    assert match, res.reason
+    assert float(match.group(1)) == pytest.approx(res.extra["closest_distance"], rel=1e-2)
+    assert res.extra["closest_distance"] > goal.tolerance

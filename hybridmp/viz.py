@@ -32,6 +32,7 @@ from matplotlib import colormaps
 from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
+from matplotlib.legend_handler import HandlerTuple
 from matplotlib.patches import Circle, Patch, Polygon
 
 from .errors import InvalidConfigurationError, InvalidOptionError
@@ -46,6 +47,9 @@ log = logging.getLogger(__name__)
 __all__ = [
     "DPI",
     "FIGSIZE",
+    "FINAL_ALPHA",
+    "GHOST_ALPHA",
+    "GHOST_COLOR",
     "GIF_DPI",
     "OBSTACLE_COLOR",
     "TRACE_STEP",
@@ -69,6 +73,12 @@ LINK_EDGE = "#202020"
 START_COLOR = "#2ca02c"
 GOAL_COLOR = "#d62728"
 TRACE_COLOR = "#1f3a93"
+GHOST_COLOR = TRACE_COLOR
+"""Colour of the ghost arms along a path (and of the arm at its end)."""
+GHOST_ALPHA = (0.08, 0.3)
+"""Opacity of the first and of the last ghost before the end: ghosts darken from start to end."""
+FINAL_ALPHA = 0.5
+"""Opacity of the arm at the end of the path, drawn with a thicker outline so it stands out."""
 TRACE_STEP = 0.01
 """Joint-space spacing (L2 norm, radians) at which paths are interpolated for the trace."""
 DEFAULT_BOUNDS = ((-0.5, 0.5), (0.0, 0.55))
@@ -264,8 +274,9 @@ class _ArmDrawer:
 
     def draw(self, ax: Axes, q: np.ndarray, *, alpha: float = 1.0, zorder: float = _Z_ARM,
              label: bool = False, moving_only: bool = False, edgecolor: Any = LINK_EDGE,
-             fill: bool = True, linewidth: float = 0.8) -> list[Polygon]:
-        """Add the arm at ``q`` as one filled polygon per primitive; returns the patches."""
+             fill: bool = True, linewidth: float = 0.8, facecolor: Any = None) -> list[Polygon]:
+        """Add the arm at ``q`` as one filled polygon per primitive (in each link's colour, or
+        all in ``facecolor``); returns the patches."""
         patches = []
         labelled: set[str] = set()
         for i, (g, xy) in enumerate(zip(self.geometry, self.outlines(q))):
@@ -274,7 +285,7 @@ class _ArmDrawer:
             name = g["link"]
             lab = name if label and name not in labelled else None
             labelled.add(name)
-            face = self.colors[name] if fill else "none"
+            face = (self.colors[name] if facecolor is None else facecolor) if fill else "none"
             patch = Polygon(xy, closed=True, facecolor=face, edgecolor=edgecolor, linewidth=linewidth,
                             alpha=alpha, zorder=zorder, label=lab)
             ax.add_patch(patch)
@@ -286,6 +297,29 @@ class _ArmDrawer:
         T = self.robot.link_matrices(q)
         idx = [child for _parent, child, active, _t in self.robot.joint_origins() if active >= 0]
         return T[idx][:, [0, 2], 3]
+
+
+def _ghost_styles(n: int) -> list[dict[str, Any]]:
+    """Drawing styles of ``n`` ghost arms in time order: one colour, darker along the path;
+    the last one (the end of the path) more opaque, with a thicker outline."""
+    lo, hi = GHOST_ALPHA
+    styles = [{"facecolor": GHOST_COLOR, "edgecolor": GHOST_COLOR, "linewidth": 0.6,
+               "alpha": lo + (hi - lo) * (k / max(n - 2, 1))} for k in range(n - 1)]
+    styles.append({"facecolor": GHOST_COLOR, "edgecolor": "black", "linewidth": 1.4, "alpha": FINAL_ALPHA})
+    return styles
+
+
+def _ghost_legend(styles: list[dict[str, Any]]) -> list[Any]:
+    """Legend handles drawn exactly like the ghosts: the faintest, middle and darkest ghost
+    side by side, and the end pose."""
+    handles: list[Any] = []
+    along = styles[:-1]
+    if along:
+        picks = sorted({0, len(along) // 2, len(along) - 1})
+        swatches = tuple(Patch(**along[k]) for k in picks)
+        handles.append((swatches, "arm along path (start → end)"))
+    handles.append((Patch(**styles[-1]), "arm at path end"))
+    return handles
 
 
 # ---------------------------------------------------------------------------------- goals
@@ -376,14 +410,16 @@ def _draw_static(ax: Axes, world: CollisionWorld, arm: _ArmDrawer, *, start: np.
                 linestyle="none", zorder=_Z_MARKER, label="start")
 
 
-def _finish_legend(ax: Axes, extra: Sequence[Any] = ()) -> None:
+def _finish_legend(ax: Axes, extra: Sequence[tuple[Any, str]] = ()) -> None:
+    """The legend, outside the axes on the right; ``extra`` adds ``(handle, label)`` entries
+    (a tuple handle shows its patches side by side)."""
     handles, labels = ax.get_legend_handles_labels()
-    for h in extra:
+    for h, label in extra:
         handles.append(h)
-        labels.append(h.get_label())
+        labels.append(label)
     if handles:
         ax.legend(handles, labels, loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0,
-                  fontsize=7, frameon=True)
+                  fontsize=7, frameon=True, handler_map={tuple: HandlerTuple(ndivide=None, pad=0.0)})
 
 
 def draw_scene(
@@ -410,8 +446,10 @@ def draw_scene(
             else the first waypoint of ``path``; no arm if all three are None.
         path: joint path ``(T, dof)``, radians. Drawn as the end-effector trace (the path is
             interpolated every :data:`TRACE_STEP` radians before forward kinematics) plus
-            ``ghosts`` translucent arms spread evenly along it (by joint-space arc length, the
-            last one at the end of the path).
+            ``ghosts`` translucent arms spread evenly along it (by joint-space arc length),
+            in :data:`GHOST_COLOR`, fading in from start to end (opacity :data:`GHOST_ALPHA`);
+            the last one, at the end of the path, is more opaque with a black outline. The
+            legend shows the same swatches.
         start: start configuration ``(dof,)``; a green marker at its end-effector point.
             Default: the first waypoint of ``path``.
         goal: a joint goal ``(dof,)`` (red star at its end-effector point and a faint red arm),
@@ -463,9 +501,11 @@ def draw_scene(
                 label="end-effector path")
         if ghosts and arc[-1] > 0.0:
             at = _at_arc(path_arr, _arc_length(path_arr), arc[-1] * np.arange(1, ghosts + 1) / ghosts)
-            for g in at:
-                arm.draw(ax, g, alpha=0.18, zorder=_Z_GHOST, moving_only=True)
-            extra.append(Patch(facecolor="0.5", alpha=0.25, edgecolor=LINK_EDGE, label="arm along path"))
+            styles = _ghost_styles(int(ghosts))
+            for k, (g, style) in enumerate(zip(at, styles)):
+                # later ghosts on top, so the time order reads where they overlap
+                arm.draw(ax, g, zorder=_Z_GHOST + 0.5 * k / ghosts, moving_only=True, **style)
+            extra += _ghost_legend(styles)
     if q_arr is not None:
         arm.draw(ax, q_arr, label=True)
         joints = arm.joint_points(q_arr)
@@ -490,6 +530,13 @@ def save_png(world: CollisionWorld, file: str | Path, *, dpi: float = DPI, **kwa
     return out
 
 
+def _frame_caption(title: str | None, k: int, n: int, delay: float, travelled: float, total: float) -> str:
+    """Title of GIF frame ``k`` of ``n`` shown ``delay`` seconds each: the step, the time into
+    the animation and the joint-space distance travelled (``travelled`` of ``total`` rad)."""
+    return (f"{title + '  ' if title else ''}step {k + 1}/{n}, t = {k * delay:.2f} s, "
+            f"{travelled:.2f} of {total:.2f} rad")
+
+
 def save_gif(
     world: CollisionWorld,
     path: Any,
@@ -511,7 +558,9 @@ def save_gif(
     ``n`` frames: ``max_frames``, or fewer for a path shorter than ``(max_frames - 1) * 0.01``
     radians (one frame per 0.01 rad, at least 2; a path that does not move gives 1 frame).
     Each frame shows the obstacles, the start marker, the goal, the end-effector trace so far
-    and the arm; frames are rendered with Agg and written with Pillow, looping forever.
+    and the arm, titled with the step, the animation time and the joint-space distance
+    travelled (``step 12/60, t = 0.73 s, 1.42 of 3.10 rad``). Every frame has the same layout
+    (computed once). Frames are rendered with Agg and written with Pillow, looping forever.
 
     Args:
         world: the robot and obstacles.
@@ -555,8 +604,20 @@ def save_gif(
     (line,) = ax.plot([], [], color=TRACE_COLOR, linewidth=1.6, zorder=_Z_TRACE, label="end-effector path")
     patches = arm.draw(ax, frames_q[0], label=True)
     (joint_dots,) = ax.plot([], [], "o", color="black", markersize=2.5, zorder=_Z_ARM + 0.1)
-    heading = ax.set_title("")
+    # GIF stores frame delays in hundredths of a second.
+    duration = max(round(100.0 / float(fps)), 1) * 10
+
+    def caption(k: int) -> str:
+        return _frame_caption(title, k, n, duration / 1000.0, float(s_frames[k]), float(arc[-1]))
+
+    heading = ax.set_title(caption(n - 1))
     _finish_legend(ax)
+    # Lay the figure out once, then freeze it: the constrained layout of the first draw
+    # differs from the later ones (the title's size is only known after a draw), which made
+    # the first frame jump.
+    fig.canvas.draw()
+    fig.canvas.draw()
+    fig.set_layout_engine("none")
 
     images = []
     for k in range(n):
@@ -568,13 +629,11 @@ def save_gif(
         line.set_data(upto[:, 0], upto[:, 1])
         jp = arm.joint_points(q)
         joint_dots.set_data(jp[:, 0], jp[:, 1])
-        heading.set_text(f"{title + '  ' if title else ''}frame {k + 1}/{n}")
+        heading.set_text(caption(k))
         fig.canvas.draw()
         rgb = np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()
         images.append(Image.fromarray(rgb))
     out = Path(file)
-    # GIF stores frame delays in hundredths of a second.
-    duration = max(round(100.0 / float(fps)), 1) * 10
     images[0].save(out, format="GIF", save_all=True, append_images=images[1:], duration=duration, loop=0)
     log.info("wrote %s (%d frames, %d ms each)", out, n, duration)
     return out

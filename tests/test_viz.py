@@ -7,6 +7,8 @@ import sys
 from pathlib import Path
 from types import SimpleNamespace
 
+import matplotlib.colors
+import matplotlib.patches
 import numpy as np
 import pytest
 from matplotlib.patches import Circle
@@ -244,3 +246,72 @@ def test_viz_does_not_import_pyplot() -> None:
     code = "import sys, hybridmp.viz; assert 'matplotlib.pyplot' not in sys.modules"
     root = Path(__file__).resolve().parents[1]
     subprocess.run([sys.executable, "-c", code], check=True, cwd=root)
+
+
+# ------------------------------------------------------------------------------- ghosts
+def _ghost_polygons(ax, world: CollisionWorld) -> list:
+    ghost = np.array(matplotlib.colors.to_rgb(viz.GHOST_COLOR))
+    return [p for p in ax.patches if type(p).__name__ == "Polygon"
+            and np.allclose(p.get_facecolor()[:3], ghost)]
+
+
+def test_ghosts_fade_in_along_the_path_and_the_end_pose_stands_out(world: CollisionWorld,
+                                                                    robot: RobotModel,
+                                                                    path: np.ndarray) -> None:
+    ghosts = 5
+    fig = viz.draw_scene(world, path=path, ghosts=ghosts)
+    ax = fig.axes[0]
+    moving = sum(1 for g in world.primitive_geometry() if robot.link_ancestor_joints(g["link"]))
+    polys = _ghost_polygons(ax, world)
+    assert len(polys) == ghosts * moving
+    # drawn in time order, one arm (``moving`` polygons) per ghost
+    alphas = [polys[k * moving].get_alpha() for k in range(ghosts)]
+    assert all(a < b for a, b in zip(alphas[:-2], alphas[1:-1]))  # start -> end: fainter -> darker
+    assert alphas[0] == pytest.approx(viz.GHOST_ALPHA[0]) and alphas[-2] == pytest.approx(viz.GHOST_ALPHA[1])
+    end = polys[-moving:]
+    assert alphas[-1] == pytest.approx(viz.FINAL_ALPHA)
+    assert all(p.get_linewidth() > polys[0].get_linewidth() for p in end)
+    assert min(p.get_zorder() for p in end) > max(p.get_zorder() for p in polys[:-moving])
+    # the last ghost is the arm at the end of the path
+    final_outlines = [p.get_xy()[:-1] for p in end]
+    arm = viz._ArmDrawer(world)
+    expected = [xy for xy, m in zip(arm.outlines(path[-1]), arm.moving) if m]
+    for got, want in zip(final_outlines, expected):
+        np.testing.assert_allclose(got, want, atol=1e-12)
+
+
+def test_legend_swatches_match_the_ghosts(world: CollisionWorld, path: np.ndarray) -> None:
+    fig = viz.draw_scene(world, path=path, ghosts=5)
+    fig.canvas.draw()
+    ax = fig.axes[0]
+    leg = ax.get_legend()
+    labels = [t.get_text() for t in leg.get_texts()]
+    assert "arm along path (start → end)" in labels and "arm at path end" in labels
+    ghost_rgb = np.array(matplotlib.colors.to_rgb(viz.GHOST_COLOR))
+    swatches = [r for r in leg.findobj(matplotlib.patches.Rectangle)
+                if np.allclose(r.get_facecolor()[:3], ghost_rgb)]
+    drawn = {(round(p.get_facecolor()[3], 6), round(p.get_linewidth(), 6),
+              tuple(np.round(p.get_edgecolor(), 6))) for p in _ghost_polygons(ax, world)}
+    seen = {(round(r.get_facecolor()[3], 6), round(r.get_linewidth(), 6),
+             tuple(np.round(r.get_edgecolor(), 6))) for r in swatches}
+    assert len(swatches) == 4  # faintest, middle, darkest ghost + the end pose
+    assert seen <= drawn and len(seen) == 4
+
+
+def test_gif_frames_share_one_layout_and_name_step_and_time(world: CollisionWorld, path: np.ndarray,
+                                                            tmp_path: Path) -> None:
+    out = viz.save_gif(world, path, tmp_path / "motion.gif", fps=10, max_frames=6, goal=path[-1])
+
+    def spines(frame: np.ndarray) -> tuple:
+        dark = frame.sum(-1) < 150
+        return tuple(np.flatnonzero(dark.mean(1) > 0.5)), tuple(np.flatnonzero(dark.mean(0) > 0.5))
+
+    boxes = []
+    with Image.open(out) as img:
+        for k in range(img.n_frames):
+            img.seek(k)
+            boxes.append(spines(np.asarray(img.convert("RGB")).astype(int)))
+    assert boxes[0][0] and boxes[0][1]
+    assert all(b == boxes[0] for b in boxes)  # the first frame used to sit 9 px higher
+    assert viz._frame_caption(None, 0, 6, 0.1, 0.0, 1.25) == "step 1/6, t = 0.00 s, 0.00 of 1.25 rad"
+    assert viz._frame_caption("hard", 5, 6, 0.1, 1.25, 1.25) == "hard  step 6/6, t = 0.50 s, 1.25 of 1.25 rad"

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import subprocess
 import sys
 from pathlib import Path
@@ -266,7 +267,7 @@ def test_ghosts_fade_in_along_the_path_and_the_end_pose_stands_out(world: Collis
     assert len(polys) == ghosts * moving
     # drawn in time order, one arm (``moving`` polygons) per ghost
     alphas = [polys[k * moving].get_alpha() for k in range(ghosts)]
-    assert all(a < b for a, b in zip(alphas[:-2], alphas[1:-1]))  # start -> end: fainter -> darker
+    assert all(a < b for a, b in itertools.pairwise(alphas[:-1]))  # start -> end: fainter -> darker
     assert alphas[0] == pytest.approx(viz.GHOST_ALPHA[0]) and alphas[-2] == pytest.approx(viz.GHOST_ALPHA[1])
     end = polys[-moving:]
     assert alphas[-1] == pytest.approx(viz.FINAL_ALPHA)

@@ -20,6 +20,7 @@ sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__)
 
 import numpy as np  # noqa: E402
 
+from hybridmp._cli import HelpFormatter  # noqa: E402
 from hybridmp.collision import CollisionWorld, interpolate  # noqa: E402
 from hybridmp.robot import RobotModel  # noqa: E402
 from hybridmp.scenarios import fixed_workspace  # noqa: E402
@@ -33,11 +34,11 @@ def _rate(fn, items) -> float:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--workspace", default="hard", choices=["simple", "hard"])
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=HelpFormatter)
+    ap.add_argument("--workspace", default="hard", choices=["simple", "hard"], help="the paper's fixed workspace")
     ap.add_argument("--n", type=int, default=20000, help="configurations for the state-check figures")
     ap.add_argument("--steps", type=int, default=2000, help="0.025-rad steps for the motion figures")
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--seed", type=int, default=0, help="seed of the random configurations and steps")
     args = ap.parse_args()
 
     robot = RobotModel.from_name("widowx")

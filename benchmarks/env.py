@@ -30,6 +30,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import numpy as np  # noqa: E402
 
+from hybridmp._cli import HelpFormatter  # noqa: E402
 from hybridmp.robot import RobotModel  # noqa: E402
 from hybridmp.scenarios import vision_split, vision_workspaces  # noqa: E402
 from training.gym_env import MotionPlanningVectorEnv  # noqa: E402
@@ -63,12 +64,12 @@ def measure(env: MotionPlanningVectorEnv, seconds: float, seed: int, prefill: bo
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=HelpFormatter)
     ap.add_argument("--seconds", type=float, default=3.0, help="timed stepping per measurement")
     ap.add_argument("--vision-workspaces", type=int, default=800,
                     help="vision training workspaces the episodes spread over")
-    ap.add_argument("--batches", type=int, nargs="+", default=[16, 256])
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--batches", type=int, nargs="+", default=[16, 256], help="batch sizes (episodes stepped together)")
+    ap.add_argument("--seed", type=int, default=0, help="seed of the envs and the random actions")
     args = ap.parse_args()
 
     robot = RobotModel.from_name("widowx")

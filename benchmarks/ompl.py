@@ -7,12 +7,18 @@ end-effector goal (tolerance 0.04 m) whose goal configuration is known to be rea
 start (a node of a random tree of certified motions; in cluttered vision workspaces random pairs
 are often in different free-space components, which no planner can solve). Planned with
 hybridmp.Planner; every success is re-checked by dense 0.0005-rad sampling. Prints success rate and median / p95 time per planner and scenario.
+
+Progress goes to stderr (a tqdm bar where tqdm is installed, else a line every 10 %): sampling
+the reachable queries takes about 0.1 s each, and a full default run (2 scenarios x 2 planners
+x 100 queries) several minutes.
 """
 
 from __future__ import annotations
 
 import argparse
+import logging
 import sys
+import time
 from pathlib import Path
 
 # This file is named ompl.py: keep its folder off sys.path so `import ompl` finds the library.
@@ -21,9 +27,28 @@ sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__)
 import numpy as np  # noqa: E402
 
 import hybridmp as hm  # noqa: E402
+from hybridmp._cli import HelpFormatter  # noqa: E402
 from hybridmp.collision import interpolate  # noqa: E402
-from hybridmp.ompl_planner import OMPLOptions  # noqa: E402
+from hybridmp.ompl_planner import PLANNERS, OMPLOptions  # noqa: E402
 from hybridmp.scenarios import fixed_workspace, sample_queries, vision_split, vision_workspaces  # noqa: E402
+
+log = logging.getLogger("benchmarks.ompl")
+
+
+def _progress(items: list, desc: str):
+    """Iterate ``items`` showing progress on stderr: tqdm if installed, else log lines."""
+    try:
+        from tqdm import tqdm
+    except ImportError:  # pragma: no cover - tqdm comes with the [train] and [dev] extras
+        tqdm = None
+    if tqdm is not None:
+        yield from tqdm(items, desc=desc, unit="query", file=sys.stderr, leave=False)
+        return
+    t0, step = time.perf_counter(), max(len(items) // 10, 1)
+    for i, item in enumerate(items):
+        yield item
+        if (i + 1) % step == 0 or i + 1 == len(items):
+            log.info("%s: %d/%d queries, %.0f s", desc, i + 1, len(items), time.perf_counter() - t0)
 
 
 def queries(planner: hm.Planner, scenario: str, n: int, seed: int):
@@ -33,7 +58,7 @@ def queries(planner: hm.Planner, scenario: str, n: int, seed: int):
         return [(ws.obstacles, q) for q in sample_queries(planner.world(ws.obstacles), n, rng, reachable=True)]
     _, test = vision_split(vision_workspaces(robot=planner.robot, seed=seed))
     out = []
-    for i in range(n):
+    for i in _progress(list(range(n)), f"{scenario}: sampling queries"):
         ws = test[i % len(test)]
         out.append((ws.obstacles, sample_queries(planner.world(ws.obstacles), 1, rng, workspace=i,
                                                  reachable=True)[0]))
@@ -41,22 +66,26 @@ def queries(planner: hm.Planner, scenario: str, n: int, seed: int):
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--n", type=int, default=100)
-    ap.add_argument("--timeout", type=float, default=5.0)
-    ap.add_argument("--planners", nargs="+", default=["rrtconnect", "rrt"])
-    ap.add_argument("--scenarios", nargs="+", default=["hard", "vision"])
-    ap.add_argument("--seed", type=int, default=0)
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=HelpFormatter)
+    ap.add_argument("--n", type=int, default=100, help="queries per scenario")
+    ap.add_argument("--timeout", type=float, default=5.0, help="planning time limit per query (s)")
+    ap.add_argument("--planners", nargs="+", default=["rrtconnect", "rrt"], choices=sorted(PLANNERS),
+                    help="OMPL planners to compare")
+    ap.add_argument("--scenarios", nargs="+", default=["hard", "vision"], choices=["hard", "vision"],
+                    help="the paper's hard workspace and/or the vision test workspaces")
+    ap.add_argument("--seed", type=int, default=0, help="seed of the queries and of the planners")
     args = ap.parse_args()
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s", datefmt="%H:%M:%S")
 
     print(f"{'scenario':8s} {'planner':11s} {'success':>8s} {'median s':>9s} {'p95 s':>8s} {'dense ok':>9s}")
     for scenario in args.scenarios:
         base = hm.Planner("widowx", seed=args.seed)
+        log.info("%s: sampling %d reachable queries (about 0.1 s each)", scenario, args.n)
         cases = queries(base, scenario, args.n, args.seed)
         for name in args.planners:
             planner = hm.Planner("widowx", ompl=OMPLOptions(planner=name), seed=args.seed)
             times, ok, dense_ok = [], 0, 0
-            for obstacles, q in cases:
+            for obstacles, q in _progress(cases, f"{scenario} {name}"):
                 res = planner.plan(q.start, hm.EndEffectorGoal(tuple(q.goal)), obstacles, timeout=args.timeout)
                 times.append(res.time_total)
                 if res.success:

@@ -14,15 +14,16 @@ from pathlib import Path
 import numpy as np
 
 import hybridmp as hm
+from hybridmp._cli import HelpFormatter
 from hybridmp.scenarios import fixed_workspace, sample_queries
 from hybridmp.viz import save_gif, save_png
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=HelpFormatter)
     ap.add_argument("--out", default="out", help="folder for the pictures")
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--timeout", type=float, default=5.0)
+    ap.add_argument("--seed", type=int, default=0, help="seed of the query and of the planner")
+    ap.add_argument("--timeout", type=float, default=5.0, help="planning time limit (s)")
     args = ap.parse_args()
     logging.basicConfig(level=logging.INFO, format="%(message)s")
 

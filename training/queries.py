@@ -47,6 +47,7 @@ from typing import Any
 
 import numpy as np
 
+from hybridmp._cli import HelpFormatter
 from hybridmp.robot import BUNDLED_ROBOTS, RobotModel
 
 log = logging.getLogger(__name__)
@@ -667,16 +668,21 @@ def load_or_build(
 # ---------------------------------------------------------------------------------- CLI
 def main(argv: list[str] | None = None) -> int:
     d = QueryConfig("hard")
-    ap = argparse.ArgumentParser(prog="python -m training.queries", description=__doc__.split("\n\n")[0])
-    ap.add_argument("--scenario", required=True, help=f"one of {', '.join(SCENARIOS)}")
-    ap.add_argument("--seed", type=int, default=d.seed)
-    ap.add_argument("--n-train", type=int, default=d.n_train)
-    ap.add_argument("--n-test", type=int, default=d.n_test)
-    ap.add_argument("--n-validation", type=int, default=d.n_validation)
-    ap.add_argument("--expert-timeout", type=float, default=d.expert_timeout)
-    ap.add_argument("--workers", type=int, default=d.workers)
-    ap.add_argument("--chunk-size", type=int, default=d.chunk_size)
-    ap.add_argument("--workspace-seed", type=int, default=d.workspace_seed)
+    ap = argparse.ArgumentParser(prog="python -m training.queries", description=__doc__.split("\n\n")[0],
+                                 formatter_class=HelpFormatter)
+    ap.add_argument("--scenario", required=True, choices=SCENARIOS, help="which workspaces the queries are in")
+    ap.add_argument("--seed", type=int, default=d.seed, help="seed of the queries and of the experts' random choices")
+    ap.add_argument("--n-train", type=int, default=d.n_train, help="number of train queries")
+    ap.add_argument("--n-test", type=int, default=d.n_test, help="number of test queries")
+    ap.add_argument("--n-validation", type=int, default=d.n_validation, help="number of validation queries")
+    ap.add_argument("--expert-timeout", type=float, default=d.expert_timeout,
+                    help="OMPL time limit per expert path, IK included (s)")
+    ap.add_argument("--workers", type=int, default=d.workers,
+                    help="worker processes (0: generate in this process; does not change the result)")
+    ap.add_argument("--chunk-size", type=int, default=d.chunk_size,
+                    help="queries per worker task and per resumable chunk file")
+    ap.add_argument("--workspace-seed", type=int, default=d.workspace_seed,
+                    help="seed of the vision workspace family")
     ap.add_argument("--robot", default="widowx", help="bundled robot name or URDF path")
     ap.add_argument("--cache", default="cache", help="cache folder")
     ap.add_argument("--no-rebuild", action="store_true", help="fail on a mismatching or corrupt cache file")

@@ -42,6 +42,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from hybridmp._cli import HelpFormatter
 from hybridmp.image_features import signed_distance_field
 from hybridmp.robot import RobotModel
 from hybridmp.scenarios import fixed_workspace
@@ -480,22 +481,29 @@ def evaluate_saved(path: str | Path, *, n: int = 200_000, seed: int = 1,
 
 
 def main(argv: list[str] | None = None) -> None:
-    ap = argparse.ArgumentParser(description="Pretrain the DDPG-MP reward/transition model.")
-    ap.add_argument("--scenario", choices=SCENARIOS, default="hard")
-    ap.add_argument("--transitions", type=int, default=RewardModelConfig.transitions)
-    ap.add_argument("--holdout", type=int, default=RewardModelConfig.holdout)
-    ap.add_argument("--steps", type=int, default=RewardModelConfig.steps)
-    ap.add_argument("--reward-steps", type=int, default=RewardModelConfig.reward_steps)
-    ap.add_argument("--batch-size", type=int, default=0)
-    ap.add_argument("--no-fk-features", action="store_true")
+    ap = argparse.ArgumentParser(prog="python -m training.reward_model",
+                                 description="Pretrain the DDPG-MP reward/transition model.",
+                                 formatter_class=HelpFormatter)
+    ap.add_argument("--scenario", choices=SCENARIOS, default="hard", help="workspaces the transitions come from")
+    ap.add_argument("--transitions", type=int, default=RewardModelConfig.transitions,
+                    help="training transitions to collect")
+    ap.add_argument("--holdout", type=int, default=RewardModelConfig.holdout,
+                    help="held-out transitions for the reported metrics")
+    ap.add_argument("--steps", type=int, default=RewardModelConfig.steps, help="classifier updates")
+    ap.add_argument("--reward-steps", type=int, default=RewardModelConfig.reward_steps,
+                    help="reward-head updates (classifier frozen)")
+    ap.add_argument("--batch-size", type=int, default=0,
+                    help="batch size (0: 10,000 for simple/hard, 2,000 for vision)")
+    ap.add_argument("--no-fk-features", action="store_true", help="no forward-kinematics features")
     ap.add_argument("--encoder", choices=("joint", "none"), default=RewardModelConfig.encoder,
                     help="vision: train the paper's conv encoder jointly, or drop it")
     ap.add_argument("--no-image-features", action="store_true",
                     help="no features of the workspace image's signed distance field read at the arm")
     ap.add_argument("--no-self-features", action="store_true",
                     help="no signed distances of the self-collision pairs")
-    ap.add_argument("--near-contact-fraction", type=float, default=RewardModelConfig.near_contact_fraction)
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--near-contact-fraction", type=float, default=RewardModelConfig.near_contact_fraction,
+                    help="share of start configurations drawn close to contact")
+    ap.add_argument("--seed", type=int, default=0, help="seed of every generator used")
     ap.add_argument("--out", type=Path, default=None, metavar="DIR",
                     help="run directory for reward_<scenario>.pt/.json (default: runs/reward_<scenario>/ in the "
                          "current directory); training/weights/ is refused: ship a model by copying its files")

@@ -24,6 +24,10 @@ per workspace and handed out in order (a seeded reset starts afresh). Pass ``que
 draw from a fixed list instead, or ``options={"start", "goal", "workspace", "expert_steps"}``
 to set one episode.
 
+Rendering. ``MotionPlanningEnv(render_mode="rgb_array")``: :meth:`~MotionPlanningEnv.render`
+returns the scene in the XZ plane (:func:`hybridmp.viz.draw_scene`: obstacles, goal disc, start,
+the end-effector trace of the episode so far and the arm) as a ``(352, 640, 3)`` uint8 array.
+
 Use ``register_envs()`` once, then ``gymnasium.make("hybridmp/MotionPlanning-v0",
 scenario="vision", image=True)`` or ``gymnasium.make_vec("hybridmp/MotionPlanning-v0",
 num_envs=64, vectorization_mode="vector_entry_point")``.
@@ -344,6 +348,7 @@ class MotionPlanningEnv(_EpisodesView, gymnasium.Env):
         reachable: sample queries whose goal is known to be reachable
             (``sample_queries(reachable=True)``; much slower, about 0.1 s a query).
         challenging: sample the paper's challenging queries (an obstacle between start and goal).
+        render_mode: None (no rendering) or ``"rgb_array"`` (:meth:`render` returns a picture).
 
     ``reset(seed=None, options=None)``: ``options`` may hold ``"start"`` ``(dof,)`` with
     ``"goal"`` ``(task_dim,)``, ``"workspace"`` (int; alone: draw a query in that workspace) and
@@ -359,13 +364,18 @@ class MotionPlanningEnv(_EpisodesView, gymnasium.Env):
     collision; ``truncated`` at the step cap. Stepping a finished episode raises RuntimeError.
     """
 
-    metadata: ClassVar[dict[str, Any]] = {"render_modes": []}
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 15}
 
     def __init__(self, scenario: str = "hard", *, robot: str | RobotModel = "widowx",
                  config: EnvConfig | None = None, seed: int | None = None,
                  workspaces: Sequence[Workspace] | None = None, queries: Sequence[Query] | None = None,
-                 image: bool = False, reachable: bool = False, challenging: bool = True) -> None:
+                 image: bool = False, reachable: bool = False, challenging: bool = True,
+                 render_mode: str | None = None) -> None:
         super().__init__()
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
+        self.render_mode = render_mode
+        self._trajectory: list[np.ndarray] = []
         self._ep = _Episodes(1, scenario, robot, config, workspaces, queries, image, reachable, challenging)
         self.observation_space = self._ep.observation_space
         self.action_space = self._ep.action_space
@@ -393,6 +403,7 @@ class MotionPlanningEnv(_EpisodesView, gymnasium.Env):
         self._ep.reset_rows(np.array([0]), self.np_random, options)
         self._finished = False
         b = self._ep.batch
+        self._trajectory = [b.q[0].copy()]
         return self._ep.observation(0), {"workspace": int(b.workspace[0]), "step_cap": int(b.cap[0])}
 
     def step(self, action):
@@ -403,12 +414,34 @@ class MotionPlanningEnv(_EpisodesView, gymnasium.Env):
         a = self._ep.check_actions(action, self.action_space.shape)
         _obs, rew, term, trunc, binfo = self._ep.batch.step(a[None])
         self._finished = bool(term[0] or trunc[0])
+        self._trajectory.append(self._ep.batch.q[0].copy())
         cls = int(binfo["classes"][0])
         info = {"class": CLASS_NAMES[cls], "transition_class": cls,
                 "limit_truncation": float(binfo["limit_truncation"][0]),
                 "next_joints": binfo["next_joints"][0].copy(),
                 "workspace": int(self._ep.batch.workspace[0])}
         return self._ep.observation(0), float(rew[0]), bool(term[0]), bool(trunc[0]), info
+
+    def render(self) -> np.ndarray | None:
+        """The current scene as an ``(H, W, 3)`` uint8 RGB array (``render_mode="rgb_array"``;
+        640 x 352 pixels): obstacles, the goal disc, the start, the end-effector trace so far
+        and the arm. None without a render mode (gymnasium's convention)."""
+        if self.render_mode is None:
+            gymnasium.logger.warn("render() called without a render_mode; pass render_mode='rgb_array'")
+            return None
+        if not self._trajectory:
+            raise RuntimeError("call reset() before render()")
+        from hybridmp.goals import EndEffectorGoal
+        from hybridmp.viz import GIF_DPI, draw_scene
+
+        b = self._ep.batch
+        world = b.worlds[int(b.workspace[0])]
+        path = np.array(self._trajectory)
+        goal = EndEffectorGoal(tuple(b.goals[0]), tolerance=self.config.goal_tolerance)
+        fig = draw_scene(world, q=b.q[0], path=path if len(path) > 1 else None, start=path[0], goal=goal,
+                         ghosts=0, dpi=GIF_DPI, title=f"step {len(path) - 1}")
+        fig.canvas.draw()
+        return np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()
 
 
 class MotionPlanningVectorEnv(_EpisodesView, VectorEnv):

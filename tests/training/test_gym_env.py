@@ -335,3 +335,24 @@ def test_single_env_rejects_stepping_a_finished_episode(widowx):
         env.step(np.zeros(4))
     env.reset()
     env.step(np.zeros(4))
+
+
+def test_rgb_array_rendering(widowx):
+    register_envs()
+    env = gymnasium.make(ENV_ID, scenario="hard", render_mode="rgb_array")
+    assert env.unwrapped.render_mode == "rgb_array" and "rgb_array" in env.metadata["render_modes"]
+    _strict_check(env.unwrapped)  # gymnasium's render checks included
+    env.reset(seed=0)
+    first = env.render()
+    assert first.dtype == np.uint8 and first.shape == (352, 640, 3)
+    assert len(np.unique(first.reshape(-1, 3), axis=0)) > 20  # a picture, not a blank frame
+    env.action_space.seed(0)
+    for _ in range(10):
+        _obs, _r, terminated, truncated, _info = env.step(env.action_space.sample())
+        if terminated or truncated:
+            break
+    later = env.render()
+    assert later.shape == first.shape and np.mean(np.any(later != first, axis=-1)) > 0.001  # the arm moved
+    with pytest.raises(ValueError, match="render_mode"):
+        MotionPlanningEnv("hard", robot=widowx, render_mode="human")
+    assert MotionPlanningEnv("hard", robot=widowx).render_mode is None

@@ -16,9 +16,10 @@ threads (pRRT, pSBL, SPARS, CForest, AnytimePathShortening ...) are not offered.
 Random numbers. OMPL's generator is process-global (an OMPL design): :func:`seed_ompl` reseeds
 it, and :meth:`OMPLPlanner.plan` does so when given a ``seed``. A seeded search that ends by
 finding a path (RRTConnect, RRT, PRM's graph is built in one thread but its solution is
-noticed by another, so PRM is not) returns the same path every time; one that runs until its
-time limit (RRT*, BIT*, a failed search, simplification cut short) depends on the machine's
-speed. Every path returned is re-validated before it is reported.
+noticed by another, so PRM is not) returns the same path every time, and so does the single
+simplification pass (:attr:`OMPLOptions.simplify`); one that runs until its time limit (RRT*,
+BIT*, a failed search, extra simplification time) depends on the machine's speed. Every path
+returned is re-validated before it is reported.
 """
 
 from __future__ import annotations
@@ -118,9 +119,13 @@ class OMPLOptions:
     goal_bias: float = 0.05
     """Probability of sampling the goal (RRT, RRT*)."""
     simplify: bool = True
-    """Shorten and smooth the solution with OMPL's path simplifier."""
-    max_simplify_time: float = 0.5
-    """Upper bound on simplification time (s); also capped by the remaining timeout."""
+    """Shorten and smooth the solution: one full pass of OMPL's path simplifier (shortcuts,
+    B-spline smoothing, vertex reduction), with no clock involved, so the result is reproducible
+    for a given seed. Skipped when the search used up the whole timeout."""
+    max_simplify_time: float = 0.0
+    """Seconds of further simplifier passes after the first, while they still shorten the path
+    (also capped by the remaining timeout). 0 (default) keeps paths reproducible; more can
+    shorten them a little but makes them depend on the machine's speed."""
     goal_samples: int = 32
     """Valid IK solutions kept for an end-effector goal (the ones nearest the start)."""
     goal_states: int = 1
@@ -303,12 +308,15 @@ class OMPLPlanner:
             return OMPLResult(False, np.empty((0, dof)), status_text, solve_time=solve_time, reason=reason,
                               closest=closest)
         simplify_time = 0.0
-        if opt.simplify:
-            budget = min(opt.max_simplify_time, max(float(timeout) - solve_time, 0.0))
+        if opt.simplify and float(timeout) - solve_time > 0:
+            ts = time.perf_counter()
+            # One pass: a condition that is already true runs OMPL's simplifier exactly once
+            # (its "at least once" pass), whatever the machine's speed.
+            ss.simplifySolution(ob.PlannerTerminationCondition(lambda: True))
+            budget = min(opt.max_simplify_time, float(timeout) - (time.perf_counter() - t0))
             if budget > 0:
-                ts = time.perf_counter()
                 ss.simplifySolution(budget)
-                simplify_time = time.perf_counter() - ts
+            simplify_time = time.perf_counter() - ts
         sol = ss.getSolutionPath()
         path = np.array([_to_array(sol.getState(i), dof) for i in range(sol.getStateCount())])
         path[0] = start  # OMPL copies the start state; make the first waypoint bit-identical

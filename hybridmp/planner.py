@@ -273,10 +273,12 @@ class Planner:
         Reproducibility: each call reseeds IK and OMPL from :attr:`seed` (OMPL's generator is
         process-wide, so a call reseeds it for the whole process). A search that stops because
         it found a path (RRTConnect, RRT) returns the same path for the same seed and inputs.
-        Not reproducible: RRT* and BIT* (they improve their path until the timeout, so the
-        result depends on the machine's speed), PRM (its solution is noticed by a second
-        thread), any search or simplification cut off by the time limit, plans made from
-        several threads at once, and timings.
+        Neither the search nor the single simplification pass looks at the clock, so a loaded
+        machine gives the same path, only later. Not reproducible: RRT* and BIT* (they improve
+        their path until the timeout, so the result depends on the machine's speed), PRM (its
+        solution is noticed by a second thread), a search that hits the timeout, extra
+        simplification time (:attr:`OMPLOptions.max_simplify_time`), plans made from several
+        threads at once, and timings.
 
         Raises:
             InvalidConfigurationError, JointLimitError, CollisionError, UnreachableGoalError,

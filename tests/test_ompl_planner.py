@@ -2,6 +2,7 @@ import json
 import subprocess
 import sys
 import textwrap
+import time
 from pathlib import Path
 
 import numpy as np
@@ -150,3 +151,26 @@ def test_end_effector_goal_ends_at_the_goal_configuration_nearest_the_start(plan
             np.testing.assert_array_equal(res.path[-1], nearest)
         checked += 1
     assert checked >= 5
+
+
+def test_seeded_plans_do_not_depend_on_the_machine_speed(hard_world):
+    # The same seed gives the same path even when every motion check is slowed down (a loaded
+    # machine): neither the search nor the simplification depends on the clock.
+    q = sample_queries(hard_world, 1, np.random.default_rng(7))[0]
+    goal = EndEffectorGoal(tuple(q.goal))
+    configs = solve_ik(hard_world.robot, q.goal, np.random.default_rng(0))
+    configs = configs[hard_world.is_valid_batch(configs)]
+    fast = OMPLPlanner(hard_world).plan(q.start, goal, timeout=20.0, goal_configs=configs, seed=11)
+    assert fast.success and fast.simplify_time > 0
+
+    slow_world = hard_world.with_obstacles(hard_world.obstacles)
+    check = slow_world._motion_valid
+
+    def slowly(q0, q1):
+        time.sleep(2e-4)
+        return check(q0, q1)
+
+    slow_world._motion_valid = slowly
+    slow = OMPLPlanner(slow_world).plan(q.start, goal, timeout=60.0, goal_configs=configs, seed=11)
+    assert slow.success and slow.solve_time > fast.solve_time
+    np.testing.assert_array_equal(slow.path, fast.path)

@@ -68,7 +68,7 @@ def test_many_ompl_paths_pass_an_independent_dense_recheck(widowx):
     assert len(cases) == 200
     successes = 0
     for world, q in cases:
-        res = OMPLPlanner(world, options=OMPLOptions(max_simplify_time=0.1)).plan(q.start, q.goal_config, timeout=2.0)
+        res = OMPLPlanner(world).plan(q.start, q.goal_config, timeout=2.0)
         if not res.success:
             continue
         successes += 1

@@ -18,14 +18,13 @@ from .errors import (
     InvalidConfigurationError,
     InvalidOptionError,
     JointLimitError,
-    UnknownRobotError,
     UnreachableGoalError,
 )
 from .geometry import Obstacle, as_obstacles
 from .goals import EndEffectorGoal
 from .ik import IKOptions, goal_configurations, solve_ik
 from .ompl_planner import OMPLOptions, OMPLPlanner, ompl_seed
-from .robot import BUNDLED_ROBOTS, RobotModel
+from .robot import RobotModel, resolve_robot
 
 log = logging.getLogger(__name__)
 
@@ -93,48 +92,6 @@ class PlanResult:
         return np.vstack(pieces + [self.path[-1:]])
 
 
-def _resolve_robot(robot, *, active_joints, fixed_joints, ee_link, ee_offset, task_axes) -> RobotModel:
-    custom = dict(active_joints=active_joints, fixed_joints=fixed_joints, ee_link=ee_link,
-                  ee_offset=ee_offset, task_axes=task_axes)
-    if isinstance(robot, RobotModel):
-        if any(v is not None for v in custom.values()):
-            raise UnknownRobotError("pass robot options either to RobotModel or to Planner, not both")
-        return robot
-    if isinstance(robot, str) and robot in BUNDLED_ROBOTS:
-        if any(v is not None for v in custom.values()):
-            spec = BUNDLED_ROBOTS[robot]
-            from .robot import bundled_robot_path
-
-            held = dict(spec.fixed_joints)
-            if fixed_joints is None and active_joints is not None:
-                clash = [str(n) for n in active_joints if n in held]
-                if clash:
-                    raise UnknownRobotError(
-                        f"{robot!r} holds {', '.join(f'{n}={held[n]:g}' for n in clash)} fixed by default, so "
-                        f"{clash} cannot be active; pass fixed_joints={{}} (or fixed_joints without "
-                        f"{', '.join(repr(n) for n in clash)}) to free {'it' if len(clash) == 1 else 'them'}")
-
-            return RobotModel(
-                bundled_robot_path(spec.urdf),
-                active_joints=active_joints,
-                fixed_joints=held if fixed_joints is None else fixed_joints,
-                ee_link=ee_link or spec.ee_link,
-                ee_offset=spec.ee_offset if ee_offset is None else ee_offset,
-                task_axes=spec.task_axes if task_axes is None else task_axes,
-                name=robot,
-            )
-        return RobotModel.from_name(robot)
-    if isinstance(robot, (str, Path)):
-        path = Path(robot)
-        if path.suffix.lower() != ".urdf" and not path.is_file():
-            raise UnknownRobotError(f"unknown robot {str(robot)!r}; bundled robots: {sorted(BUNDLED_ROBOTS)}, "
-                                    "or pass the path of a .urdf file")
-        return RobotModel(path, active_joints=active_joints, fixed_joints=fixed_joints, ee_link=ee_link,
-                          ee_offset=(0.0, 0.0, 0.0) if ee_offset is None else ee_offset,
-                          task_axes=(0, 1, 2) if task_axes is None else task_axes)
-    raise UnknownRobotError(f"robot must be a bundled name, a URDF path or a RobotModel, got {type(robot).__name__}")
-
-
 def _ompl_options(ompl) -> OMPLOptions:
     if ompl is None:
         return OMPLOptions()
@@ -182,8 +139,8 @@ class Planner:
         tolerance: float = DEFAULT_TOLERANCE,
         seed: int = 0,
     ) -> None:
-        self.robot = _resolve_robot(robot, active_joints=active_joints, fixed_joints=fixed_joints,
-                                    ee_link=ee_link, ee_offset=ee_offset, task_axes=task_axes)
+        self.robot = resolve_robot(robot, active_joints=active_joints, fixed_joints=fixed_joints,
+                                   ee_link=ee_link, ee_offset=ee_offset, task_axes=task_axes)
         self.ompl_options = _ompl_options(ompl)
         if ik is None:
             ik = IKOptions()

@@ -438,67 +438,112 @@ class RobotModel:
         return self.ee_position(q)[..., list(self.task_axes)]
 
     # ------------------------------------------------------------------ kinematics (torch)
-    def _frames_torch(self, q, needed: set[int] | None = None):
-        import torch
+    def torch_kinematics(self):
+        """The chain as a :class:`hybridmp.torch_kinematics.TorchKinematics` module (float64
+        constants, built once and cached). Modules that keep FK state of their own (and move it
+        with ``.to``) should build their own ``TorchKinematics(robot)``."""
+        kin = self.__dict__.get("_torch_kinematics")
+        if kin is None:
+            from .torch_kinematics import TorchKinematics
 
-        n = q.shape[0]
-        dtype, device = q.dtype, q.device
-        eye = torch.eye(3, dtype=dtype, device=device)
-        Rs: list = [None] * len(self.link_names)
-        ts: list = [None] * len(self.link_names)
-        Rs[0] = eye.expand(n, 3, 3)
-        ts[0] = torch.zeros(n, 3, dtype=dtype, device=device)
-        for k, jt in enumerate(self._joints):
-            if needed is not None and k not in needed:
-                continue
-            oR = torch.as_tensor(jt.origin_R, dtype=dtype, device=device)
-            ot = torch.as_tensor(jt.origin_t, dtype=dtype, device=device)
-            Rp, tp = Rs[jt.parent], ts[jt.parent]
-            tc = tp + Rp @ ot
-            value = q[:, jt.active] if jt.active >= 0 else torch.full((n,), jt.value, dtype=dtype, device=device)
-            if jt.kind == "revolute":
-                K = torch.as_tensor(_axis_matrix(jt.axis), dtype=dtype, device=device)
-                s, c = torch.sin(value)[:, None, None], torch.cos(value)[:, None, None]
-                local = eye + s * K + (1.0 - c) * (K @ K)
-                Rc = Rp @ (oR @ local)
-            else:
-                Rc = Rp @ oR
-                if jt.kind == "prismatic":
-                    tc = tc + (Rc @ torch.as_tensor(jt.axis, dtype=dtype, device=device)) * value[:, None]
-            Rs[jt.child], ts[jt.child] = Rc, tc
-        return Rs, ts
+            kin = self._torch_kinematics = TorchKinematics(self)
+        return kin
 
     def ee_position_torch(self, q):
         """Differentiable end-effector position: torch ``(N, dof)`` -> ``(N, 3)``, metres.
 
         Follows the dtype and device of ``q``.
         """
-        import torch
-
-        i = self._link_index[self.ee_link]
-        Rs, ts = self._frames_torch(q, set(self._ancestors[i]))
-        offset = torch.as_tensor(self.ee_offset, dtype=q.dtype, device=q.device)
-        return ts[i] + Rs[i] @ offset
+        return self.torch_kinematics().ee_position(q)
 
     def link_frames_torch(self, q):
         """Differentiable world frames of every link: rotations ``(N, L, 3, 3)`` and origins
-        ``(N, L, 3)`` (torch), metres."""
-        import torch
-
-        Rs, ts = self._frames_torch(q)
-        return torch.stack(Rs, dim=1), torch.stack(ts, dim=1)
+        ``(N, L, 3)`` (torch, views of one ``(N, L, 3, 4)`` tensor), metres."""
+        return self.torch_kinematics().link_frames(q)
 
     def link_origins_torch(self, q):
         """Differentiable world origins of every link: torch ``(N, dof)`` -> ``(N, L, 3)``, metres."""
-        import torch
-
-        _, ts = self._frames_torch(q)
-        return torch.stack(ts, dim=1)
+        return self.torch_kinematics().link_frames(q)[1]
 
     def task_position_torch(self, q):
         """Differentiable task-space end-effector point: torch ``(N, dof)`` -> ``(N, task_dim)``."""
-        return self.ee_position_torch(q)[:, list(self.task_axes)]
+        return self.torch_kinematics().task_position(q)
 
     def __repr__(self) -> str:
         return (f"RobotModel(name={self.name!r}, dof={self.dof}, joints={list(self.joint_names)}, "
                 f"ee_link={self.ee_link!r})")
+
+
+# ---------------------------------------------------------------------------------- resolution
+def resolve_robot(
+    robot: str | Path | RobotModel,
+    *,
+    active_joints: Sequence[str] | None = None,
+    fixed_joints: Mapping[str, float] | None = None,
+    ee_link: str | None = None,
+    ee_offset: Sequence[float] | None = None,
+    task_axes: Sequence[int] | None = None,
+) -> RobotModel:
+    """The :class:`RobotModel` meant by ``robot``: a bundled robot name (``"widowx"``,
+    ``"planar2"``), the path of a URDF file, or a model (returned as is).
+
+    The options (see :class:`RobotModel`) override a bundled robot's defaults; for a URDF path
+    they default to every actuated joint, the chain's last link, no offset and task axes
+    ``(0, 1, 2)``; with a :class:`RobotModel` they must be left out.
+
+    Raises:
+        UnknownRobotError: an unknown name, a missing or unreadable file, options given with a
+            model, or an argument of another type.
+    """
+    custom = (active_joints, fixed_joints, ee_link, ee_offset, task_axes)
+    if isinstance(robot, RobotModel):
+        if any(v is not None for v in custom):
+            raise UnknownRobotError("pass robot options either to RobotModel or to Planner, not both")
+        return robot
+    if isinstance(robot, str) and robot in BUNDLED_ROBOTS:
+        if all(v is None for v in custom):
+            return RobotModel.from_name(robot)
+        spec = BUNDLED_ROBOTS[robot]
+        held = dict(spec.fixed_joints)
+        if fixed_joints is None and active_joints is not None:
+            clash = [str(n) for n in active_joints if n in held]
+            if clash:
+                raise UnknownRobotError(
+                    f"{robot!r} holds {', '.join(f'{n}={held[n]:g}' for n in clash)} fixed by default, so "
+                    f"{clash} cannot be active; pass fixed_joints={{}} (or fixed_joints without "
+                    f"{', '.join(repr(n) for n in clash)}) to free {'it' if len(clash) == 1 else 'them'}")
+        return RobotModel(
+            bundled_robot_path(spec.urdf),
+            active_joints=active_joints,
+            fixed_joints=held if fixed_joints is None else fixed_joints,
+            ee_link=ee_link or spec.ee_link,
+            ee_offset=spec.ee_offset if ee_offset is None else ee_offset,
+            task_axes=spec.task_axes if task_axes is None else task_axes,
+            name=robot,
+        )
+    if isinstance(robot, (str, Path)):
+        path = Path(robot)
+        if path.suffix.lower() != ".urdf" and not path.is_file():
+            raise UnknownRobotError(f"unknown robot {str(robot)!r}; bundled robots: {sorted(BUNDLED_ROBOTS)}, "
+                                    "or pass the path of a .urdf file")
+        return RobotModel(path, active_joints=active_joints, fixed_joints=fixed_joints, ee_link=ee_link,
+                          ee_offset=(0.0, 0.0, 0.0) if ee_offset is None else ee_offset,
+                          task_axes=(0, 1, 2) if task_axes is None else task_axes)
+    raise UnknownRobotError(f"robot must be a bundled name, a URDF path or a RobotModel, got {type(robot).__name__}")
+
+
+def robot_record(robot: str | Path | RobotModel) -> dict:
+    """What identifies a robot in a cache or a shipped data file: name, URDF content hash
+    (sha256) and kinematic settings (``robot`` as for :func:`resolve_robot`)."""
+    import hashlib
+
+    robot = resolve_robot(robot)
+    return {
+        "name": robot.name,
+        "urdf_sha256": hashlib.sha256(Path(robot.urdf_path).read_bytes()).hexdigest(),
+        "active_joints": list(robot.joint_names),
+        "fixed_joints": {k: float(v) for k, v in sorted(robot.fixed_joint_values.items())},
+        "ee_link": robot.ee_link,
+        "ee_offset": [float(v) for v in robot.ee_offset],
+        "task_axes": list(robot.task_axes),
+    }

@@ -44,8 +44,8 @@ from torch import nn
 
 from hybridmp._cli import HelpFormatter
 from hybridmp.image_features import signed_distance_field
-from hybridmp.robot import RobotModel
-from hybridmp.scenarios import fixed_workspace
+from hybridmp.robot import RobotModel, resolve_robot
+from hybridmp.scenarios import SCENARIOS, VISION_WORKSPACE_SEED, check_scenario, fixed_workspace
 
 from .env import CLASS_NAMES, COLLISION, FREE, GOAL, EnvConfig
 from .features import TransitionFeatures
@@ -53,7 +53,6 @@ from .transitions import collect_transitions, load_data, save_data, world_list
 
 log = logging.getLogger("training.reward_model")
 
-SCENARIOS = ("simple", "hard", "vision")
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
 """The shipped models. Training never writes here; copy a run's files here to ship them."""
 
@@ -126,13 +125,14 @@ class RewardModelConfig:
     workspaces_per_batch: int = 64
     """Vision only: distinct workspaces per batch (bounds the encoder's cost per update)."""
     seed: int = 0
-    """Seed of every generator used."""
+    """Seed of every generator used (the experiment seed: not the vision workspaces)."""
+    workspace_seed: int = VISION_WORKSPACE_SEED
+    """Vision only: seed of the workspace family (the query sets' family by default)."""
     log_every: int = 500
     """Progress lines every this many updates."""
 
     def __post_init__(self) -> None:
-        if self.scenario not in SCENARIOS:
-            raise ValueError(f"unknown scenario {self.scenario!r}; choose from {SCENARIOS}")
+        check_scenario(self.scenario)
         if self.encoder not in ("joint", "none"):
             raise ValueError(f"unknown encoder {self.encoder!r}; choose 'joint' or 'none'")
         if not 0 < self.lr_final <= 1:
@@ -159,11 +159,42 @@ class ImageEncoder(nn.Module):
         return self.fc(self.conv(images[:, None]))
 
 
+class RewardHead(nn.Module):
+    """``r~`` = class probabilities . class rewards + weight * truncated length (the authors' form).
+
+    Linear over the three class probabilities (no bias) plus a learned weight on the joint-limit
+    truncation, so it can represent the true reward exactly; initialised at the MDP's own values
+    (``-0.01, 1, -1`` and ``-limit_penalty / step_size`` per rad) and fitted by MSE."""
+
+    def __init__(self, mdp: EnvConfig) -> None:
+        super().__init__()
+        self.class_rewards = nn.Parameter(torch.tensor(mdp.class_rewards, dtype=torch.float32))
+        self.limit_weight = nn.Parameter(torch.tensor(-mdp.penalty_per_rad, dtype=torch.float32))
+
+    def forward(self, probs: torch.Tensor, truncated: torch.Tensor) -> torch.Tensor:
+        """``probs`` ``(N, 3)``, ``truncated`` ``(N,)`` rad -> predicted rewards ``(N,)``."""
+        return probs @ self.class_rewards + self.limit_weight * truncated
+
+
+def _zero_subnormal_parameters(module: nn.Module, incompatible_keys=None) -> None:
+    """Set subnormal parameters (nonzero, below the dtype's smallest normal number) to 0.
+
+    Weight decay leaves the weights of near-constant input columns at ~1e-40: they add nothing
+    representable to the outputs, but every CPU matrix product that reads them runs several times
+    slower (subnormal arithmetic), the first layer's forward and backward included. Applied after
+    every ``load_state_dict`` (a state-dict post hook)."""
+    with torch.no_grad():
+        for p in module.parameters():
+            if p.is_floating_point():
+                p.masked_fill_(p.abs() < torch.finfo(p.dtype).tiny, 0.0)
+
+
 class TransitionModel(nn.Module):
     """``p~`` (class logits) and ``r~`` (reward) of a transition ``(goal, c_t, a_t[, image])``."""
 
     def __init__(self, robot: RobotModel, config: RewardModelConfig) -> None:
         super().__init__()
+        self.register_load_state_dict_post_hook(_zero_subnormal_parameters)
         self.robot = robot
         self.config = config
         self.vision = config.scenario == "vision"
@@ -192,17 +223,20 @@ class TransitionModel(nn.Module):
             width = config.hidden
         layers.append(nn.Linear(width, 3))
         self.classifier = nn.Sequential(*layers)
-        self.reward_head = nn.Linear(n_net + 3, 1)
+        self.step_size = float(EnvConfig().step_size)
+        self.reward_head = RewardHead(EnvConfig())
+        self.trunc_column = robot.task_dim + 3 * robot.dof  # raw feature: the truncated length (rad)
 
     def features(self, goal: torch.Tensor, joints: torch.Tensor, action: torch.Tensor,
                  fields: torch.Tensor | None = None, index: torch.Tensor | None = None) -> torch.Tensor:
         """Raw (unnormalised) input features ``(N, n_in)`` (:class:`training.features.TransitionFeatures`);
-        differentiable in ``action``. With ``image_features`` also pass ``fields`` ``(K, 55, 111)``
+        ``action`` ``(N, dof)`` are unit directions (the one action convention, :mod:`hybridmp.mdp`;
+        the features see the scaled step); differentiable in ``action``. With ``image_features`` also pass ``fields`` ``(K, 55, 111)``
         (:func:`image_fields` of the workspaces' images) and ``index`` ``(N,)``: each row's field
         (vision only: simple and hard models hold their fixed workspace's field)."""
         if self.image_features and not self.vision:
             fields, index = self.fixed_field, torch.zeros(len(goal), dtype=torch.long, device=goal.device)
-        return self.featurizer(goal, joints, action, fields, index)
+        return self.featurizer(goal, joints, self.step_size * action, fields, index)
 
     def workspace_fields(self, images: np.ndarray) -> torch.Tensor | None:
         """The ``fields`` argument of :meth:`features` for workspaces with these images
@@ -224,8 +258,8 @@ class TransitionModel(nn.Module):
             x = torch.cat([x, embedding], dim=1)
         logits = self.classifier(x)
         probs = torch.softmax(logits, dim=1)
-        reward = self.reward_head(torch.cat([x, probs], dim=1))[:, 0]
-        return logits, reward
+        trunc = x[:, self.trunc_column] * self.std[self.trunc_column] + self.mean[self.trunc_column]
+        return logits, self.reward_head(probs, trunc)
 
     def p_free(self, goal, joints, action, embedding=None, fields=None, index=None) -> torch.Tensor:
         """``p~``: probability that the transition is free (the episode goes on)."""
@@ -340,14 +374,21 @@ def _collection_settings(config: RewardModelConfig, near_contact_fraction: float
                 near_contact_fraction=near_contact_fraction, near_contact=config.near_contact)
 
 
+def scenario_worlds(config: RewardModelConfig, robot: RobotModel):
+    """Worlds, images and the number of training workspaces of ``config``'s scenario
+    (:func:`training.transitions.world_list`); vision: the family of ``config.workspace_seed``,
+    whatever the experiment ``seed``."""
+    return world_list(robot, config.scenario, workspace_seed=config.workspace_seed)
+
+
 def train(config: RewardModelConfig, *, out_dir: Path | None = None,
           data_cache: Path | None = None) -> tuple[TransitionModel, dict]:
     """Collect data (or load it from ``data_cache``), train ``p~`` then ``r~``, evaluate on
     held-out data, save weights + metrics to ``out_dir``."""
     t0 = time.perf_counter()
     rng = np.random.default_rng(config.seed)
-    robot = RobotModel.from_name(config.robot)
-    worlds, images, n_train_ws = world_list(robot, config.scenario, config.seed)
+    robot = resolve_robot(config.robot)
+    worlds, images, n_train_ws = scenario_worlds(config, robot)
     train_ws = np.arange(n_train_ws)
     log.info("collecting %d training transitions (%s, %d workspaces)", config.transitions, config.scenario,
              n_train_ws)
@@ -460,8 +501,15 @@ def load(path: str | Path) -> TransitionModel:
     if not isinstance(blob, dict) or "state_dict" not in blob or "config" not in blob:
         raise ValueError(f"{path} is not a hybridmp reward-model file")
     config = RewardModelConfig(**blob["config"])
-    model = TransitionModel(RobotModel.from_name(config.robot), config)
-    model.load_state_dict(blob["state_dict"])
+    model = TransitionModel(resolve_robot(config.robot), config)
+    state = dict(blob["state_dict"])
+    if "reward_head.bias" in state:  # an older r~ (linear over every feature): use the exact head
+        log.warning("%s has an older reward head (linear over all features); using the authors' form "
+                    "(class rewards + limit weight) at the MDP's values", path)
+        state.pop("reward_head.bias")
+        state.pop("reward_head.weight")
+        state.update({f"reward_head.{k}": v for k, v in model.reward_head.state_dict().items()})
+    model.load_state_dict(state)
     model.eval()
     return model
 
@@ -474,7 +522,7 @@ def evaluate_saved(path: str | Path, *, n: int = 200_000, seed: int = 1,
     model = load(path)
     config = model.config
     kw = _collection_settings(config, near_contact_fraction)
-    worlds, images, n_train_ws = world_list(model.robot, config.scenario, config.seed)
+    worlds, images, n_train_ws = scenario_worlds(config, model.robot)
     held = _collect_holdout(worlds, n_train_ws, n, np.random.default_rng(seed), kw)
     return {"near_contact_fraction": kw["near_contact_fraction"], "seed": seed,
             **{name: evaluate(model, d, images) for name, d in held.items()}}
@@ -504,6 +552,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--near-contact-fraction", type=float, default=RewardModelConfig.near_contact_fraction,
                     help="share of start configurations drawn close to contact")
     ap.add_argument("--seed", type=int, default=0, help="seed of every generator used")
+    ap.add_argument("--workspace-seed", type=int, default=VISION_WORKSPACE_SEED,
+                    help="vision: seed of the workspace family (independent of --seed)")
     ap.add_argument("--out", type=Path, default=None, metavar="DIR",
                     help="run directory for reward_<scenario>.pt/.json (default: runs/reward_<scenario>/ in the "
                          "current directory); training/weights/ is refused: ship a model by copying its files")
@@ -526,7 +576,8 @@ def main(argv: list[str] | None = None) -> None:
                                steps=args.steps, reward_steps=args.reward_steps, batch_size=args.batch_size,
                                fk_features=not args.no_fk_features, encoder=args.encoder,
                                image_features=not args.no_image_features, self_features=not args.no_self_features,
-                               near_contact_fraction=args.near_contact_fraction, seed=args.seed)
+                               near_contact_fraction=args.near_contact_fraction, seed=args.seed,
+                               workspace_seed=args.workspace_seed)
     _, metrics = train(config, out_dir=out, data_cache=args.data_cache)
     print(json.dumps({k: v for k, v in metrics.items()}, indent=1))
 

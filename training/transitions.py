@@ -5,7 +5,11 @@ contact: a colliding configuration within ``near_contact`` rad in a random direc
 0.025-rad directions and goals (a share near the next end-effector point), and labels each
 transition with the environment's true step (certified motion check). The cache stores
 collected arrays in one npz per collection setting and robot (``config`` is any object with the
-fields of ``DATA_KEYS``), with the npz I/O and robot record of :mod:`training.queries`.
+fields of ``DATA_KEYS``), with the npz I/O of :mod:`training.queries` and the robot record of
+:func:`hybridmp.robot.robot_record`.
+
+The vision workspace family comes from its own ``workspace_seed`` (default 0, the family the
+query sets use), never from the experiment's seed.
 """
 
 from __future__ import annotations
@@ -18,24 +22,23 @@ from pathlib import Path
 import numpy as np
 
 from hybridmp.collision import CollisionWorld
-from hybridmp.robot import RobotModel
-from hybridmp.scenarios import fixed_workspace, vision_split, vision_workspaces
+from hybridmp.robot import RobotModel, robot_record
+from hybridmp.scenarios import VISION_TRAIN_WORKSPACES, VISION_WORKSPACE_SEED, scenario_workspaces
 
 from .env import EnvConfig, step_transitions
-from .queries import QueryCacheError, read_npz, robot_record, write_npz
+from .queries import QueryCacheError, read_npz, write_npz
 
 log = logging.getLogger("training.reward_model")
 
 
-def world_list(robot: RobotModel, scenario: str, seed: int) -> tuple[list[CollisionWorld], np.ndarray, int]:
-    """Worlds, their occupancy images ``(K, 55, 111)`` and the number of training workspaces."""
+def world_list(robot: RobotModel, scenario: str, *,
+               workspace_seed: int = VISION_WORKSPACE_SEED) -> tuple[list[CollisionWorld], np.ndarray, int]:
+    """Worlds, their occupancy images ``(K, 55, 111)`` and the number of training workspaces
+    (the first ones). Vision: the family of ``workspace_seed`` (keyword only, so an experiment
+    seed cannot slip in by position; see :func:`hybridmp.scenarios.scenario_workspaces`)."""
     base = CollisionWorld(robot)
-    if scenario == "vision":
-        ws = vision_workspaces(robot=robot, seed=seed)
-        train, _ = vision_split(ws)
-        n_train = len(train)
-    else:
-        ws, n_train = [fixed_workspace(scenario)], 1
+    ws = scenario_workspaces(scenario, robot=robot, workspace_seed=workspace_seed)
+    n_train = len(VISION_TRAIN_WORKSPACES) if scenario == "vision" else 1
     images = np.stack([w.image() for w in ws]).astype(np.float32)
     return [base.with_obstacles(w.obstacles) for w in ws], images, n_train
 
@@ -54,7 +57,7 @@ def collect_transitions(
 ) -> dict[str, np.ndarray]:
     """``n`` random single-step transitions spread evenly over ``workspace_ids``.
 
-    Returns arrays ``joints (n, dof)``, ``actions (n, dof)`` (scaled 0.025 steps), ``goals
+    Returns arrays ``joints (n, dof)``, ``actions (n, dof)`` (unit directions), ``goals
     (n, task_dim)``, ``classes (n,)``, ``rewards (n,)``, ``workspace (n,)``.
     """
     robot = worlds[0].robot
@@ -76,15 +79,15 @@ def collect_transitions(
         if n_near:
             q[:n_near] = _near_contact_samples(world, n_near, rng, near_contact)
         d = rng.normal(size=q.shape)
-        a = env.step_size * d / np.linalg.norm(d, axis=1, keepdims=True)
+        a = d / np.linalg.norm(d, axis=1, keepdims=True)  # unit directions (hybridmp.mdp)
         goals = robot.task_position(goal_q)
         near = rng.random(k) < near_goal_fraction
         if near.any():
-            nxt = robot.task_position(np.clip(q[near] + a[near], robot.lower, robot.upper))
+            nxt = robot.task_position(np.clip(q[near] + env.step_size * a[near], robot.lower, robot.upper))
             ang = rng.uniform(0, 2 * np.pi, near.sum())
             rad = near_goal_radius * np.sqrt(rng.random(near.sum()))
             goals[near] = nxt + rad[:, None] * np.stack([np.cos(ang), np.sin(ang)], axis=1)[:, : robot.task_dim]
-        _, cls, rew, _ = step_transitions(world, q, a, goals, env, normalize=False)
+        _, cls, rew, _ = step_transitions(world, q, a, goals, env)
         for key, val in (("joints", q), ("actions", a), ("goals", goals), ("classes", cls), ("rewards", rew),
                          ("workspace", np.full(k, w))):
             out[key].append(val)
@@ -127,13 +130,14 @@ def _valid_samples(world: CollisionWorld, n: int, rng: np.random.Generator) -> n
 
 
 DATA_KEYS = ("scenario", "robot", "transitions", "holdout", "near_goal_fraction", "near_goal_radius",
-             "near_contact_fraction", "near_contact", "seed")
+             "near_contact_fraction", "near_contact", "seed", "workspace_seed")
 """The fields of a config that decide the collected transitions (and so name the cache file)."""
 _KIND = "hybridmp.training.transitions"
 
 
 def _metadata(config, robot: RobotModel) -> dict:
-    return {"kind": _KIND, "settings": {k: getattr(config, k) for k in DATA_KEYS}, "robot": robot_record(robot)}
+    return {"kind": _KIND, "settings": {k: getattr(config, k) for k in DATA_KEYS}, "robot": robot_record(robot),
+            "actions": "unit directions", "limit_penalty": "per step"}
 
 
 def data_path(cache: Path, config, robot: RobotModel) -> Path:

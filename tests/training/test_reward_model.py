@@ -139,7 +139,7 @@ def test_near_contact_starts_are_valid_and_collide_more_often(widowx, hard_world
     def collision_share(q):
         d = rng.normal(size=q.shape)
         a = 0.025 * d / np.linalg.norm(d, axis=1, keepdims=True)
-        _, cls, _, _ = step_transitions(hard_world, q, a, np.zeros((len(q), 2)), EnvConfig(), normalize=False)
+        _, cls, _, _ = step_transitions(hard_world, q, a, np.zeros((len(q), 2)), EnvConfig())
         return (cls == COLLISION).mean()
 
     assert collision_share(near) > 3 * collision_share(uniform) and collision_share(near) > 0.1
@@ -172,6 +172,22 @@ def test_shipped_hard_model_classifies_fresh_transitions(widowx, hard_world):
     m = evaluate(model, data)
     assert m["collision_count"] > 200 and m["goal_count"] > 200
     assert m["collision_recall"] > 0.9 and m["goal_recall"] > 0.9 and m["free_precision"] > 0.98
+
+
+def test_loading_zeroes_subnormal_weights(widowx):
+    """Weight decay leaves some first-layer weights at ~1e-40 (the shipped models have hundreds);
+    they add nothing representable but make CPU matrix products several times slower."""
+    from training.reward_model import WEIGHTS_DIR, TransitionModel
+
+    tiny = torch.finfo(torch.float32).tiny
+    model = load(WEIGHTS_DIR / "reward_hard.pt")
+    for p in model.parameters():
+        assert not ((p.abs() < tiny) & (p != 0)).any()
+    fresh = TransitionModel(widowx, RewardModelConfig(scenario="hard"))
+    state = fresh.state_dict()
+    state["classifier.0.weight"][0, :3] = torch.tensor([1e-40, -3e-39, 0.5])
+    fresh.load_state_dict(state)
+    assert fresh.classifier[0].weight[0, :3].tolist() == [0.0, 0.0, 0.5]
 
 
 # ---------------------------------------------------------------------------- where runs write

@@ -36,11 +36,12 @@ def _parser(monkeypatch, target: str) -> argparse.ArgumentParser:
     return seen[0]
 
 
-@pytest.mark.parametrize("target", ["training.reward_model", "training.queries", "benchmarks/ompl.py",
-                                    "benchmarks/collision.py", "benchmarks/env.py", "examples/quickstart.py"])
+@pytest.mark.parametrize("target", ["training.reward_model", "training.queries", "training.evaluate", "training.ship",
+                                    "benchmarks/ompl.py", "benchmarks/collision.py", "benchmarks/env.py",
+                                    "benchmarks/ddpgmp.py", "examples/quickstart.py"])
 def test_help_names_every_option_and_its_default(monkeypatch, target):
     parser = _parser(monkeypatch, target)
-    assert issubclass(parser.formatter_class, HelpFormatter)
+    assert issubclass(parser.formatter_class, (HelpFormatter, argparse.ArgumentDefaultsHelpFormatter))
     text = " ".join(parser.format_help().split())
     for action in parser._actions:
         if isinstance(action, argparse._HelpAction):
@@ -48,9 +49,10 @@ def test_help_names_every_option_and_its_default(monkeypatch, target):
         assert action.help and action.help.strip(), f"{target}: {action.option_strings} has no help"
         meaningful = action.default not in (None, False) and not action.required
         if meaningful:
-            shown = (" ".join(map(str, action.default)) if isinstance(action.default, (list, tuple))
-                     else str(action.default))
-            assert f"(default: {shown})" in text or "default:" in action.help, (target, action.option_strings)
+            shown = {str(action.default), " ".join(map(str, action.default))
+                     if isinstance(action.default, (list, tuple)) else str(action.default)}
+            assert any(f"(default: {v})" in text for v in shown) or "default:" in action.help, \
+                (target, action.option_strings)
 
 
 def test_formatter_leaves_out_defaults_that_say_nothing():

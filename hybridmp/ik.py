@@ -6,10 +6,12 @@ seeds at once in numpy, with finite-difference Jacobians of the batched forward 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 
 import numpy as np
 
+from .errors import InvalidOptionError
 from .robot import RobotModel
 
 
@@ -29,6 +31,17 @@ class IKOptions:
     """Task-space error (m) below which a seed counts as solved."""
     fd_step: float = 1e-6
     """Finite-difference step for the Jacobian (rad)."""
+
+    def __post_init__(self) -> None:
+        for name in ("seeds", "iterations"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+                raise InvalidOptionError(f"IKOptions.{name} must be a positive integer, got {value!r}")
+        for name in ("damping", "max_step", "residual", "fd_step"):
+            value = getattr(self, name)
+            ok = isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
+            if not (ok and math.isfinite(value) and value > 0):
+                raise InvalidOptionError(f"IKOptions.{name} must be a positive number, got {value!r}")
 
 
 def solve_ik(
@@ -93,6 +106,7 @@ def goal_configurations(
     *,
     options: IKOptions | None = None,
     max_count: int = 32,
+    near: np.ndarray | None = None,
 ) -> tuple[np.ndarray, bool]:
     """Collision-free IK solutions inside an end-effector goal region.
 
@@ -105,6 +119,9 @@ def goal_configurations(
         rng: generator for the IK seeds.
         options: IK settings.
         max_count: most solutions returned.
+        near: a configuration ``(dof,)`` (the start): solutions are returned nearest to it
+            first (joint-space L2), and the ``max_count`` nearest are kept. Default: in the
+            order the seeds converged.
 
     Returns:
         ``(solutions (K, dof), reached)``: valid solutions (``K`` may be 0) and whether any
@@ -125,4 +142,6 @@ def goal_configurations(
         reached = reached or len(more) > 0
         if len(more):
             valid = more[world.is_valid_batch(more)]
+    if near is not None and len(valid):
+        valid = valid[np.argsort(np.linalg.norm(valid - np.asarray(near, float), axis=1), kind="stable")]
     return valid[:max_count], reached

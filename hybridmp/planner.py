@@ -5,6 +5,7 @@ from __future__ import annotations
 import logging
 import math
 import time
+from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Mapping, Sequence
@@ -21,8 +22,8 @@ from .errors import (
 )
 from .geometry import Obstacle, as_obstacles
 from .goals import EndEffectorGoal
-from .ik import IKOptions, goal_configurations
-from .ompl_planner import OMPLOptions, OMPLPlanner
+from .ik import IKOptions, goal_configurations, solve_ik
+from .ompl_planner import OMPLOptions, OMPLPlanner, ompl_seed
 from .robot import RobotModel, resolve_robot
 
 log = logging.getLogger(__name__)
@@ -44,10 +45,13 @@ class PlanResult:
     path: np.ndarray
     """``(T, dof)`` joint-space waypoints (rad); ``(0, dof)`` on failure."""
     source: str
-    """Who produced the path: ``"ompl"``, ``"nmp"`` (neural planner), ``"trivial"`` (the start
-    already satisfies the goal) or ``"none"``."""
+    """Who produced the path: ``"ompl"`` (an OMPL planner), ``"nmp"`` (the neural planner, not
+    yet in this version), ``"trivial"`` (the start already satisfies the goal: a one-waypoint
+    path) or ``"none"`` (failure)."""
     reason: str = ""
-    """Why planning failed (empty on success)."""
+    """Why planning failed, in plain words (empty on success), e.g. ``"no collision-free path
+    found within the time limit (4.9 s of search); the closest it got was the end effector
+    0.12 m from the goal point (OMPL rrtconnect, timeout 5 s)"``."""
     time_total: float = 0.0
     """Wall-clock seconds of the whole call."""
     time_nmp: float = 0.0
@@ -65,7 +69,11 @@ class PlanResult:
     goal_config: np.ndarray | None = None
     """The final configuration ``(dof,)`` of a successful path."""
     extra: dict = field(default_factory=dict)
-    """Backend-specific details (e.g. OMPL's status string)."""
+    """Backend details: ``"planner"`` (the OMPL planner's name), ``"ompl_status"`` (OMPL's own
+    status, e.g. ``"Exact solution"``, ``"Approximate solution"``, ``"Timeout"``) and, on
+    failure, ``"closest_distance"`` (how near an approximate solution came: metres from the
+    goal point for an end-effector goal, rad from the goal configuration otherwise; None when
+    OMPL had none)."""
 
     @property
     def length(self) -> float:
@@ -84,6 +92,16 @@ class PlanResult:
         return np.vstack(pieces + [self.path[-1:]])
 
 
+def _ompl_options(ompl) -> OMPLOptions:
+    if ompl is None:
+        return OMPLOptions()
+    if isinstance(ompl, str):
+        return OMPLOptions(planner=ompl)
+    if not isinstance(ompl, OMPLOptions):
+        raise InvalidOptionError(f"ompl must be an OMPLOptions or a planner name, got {type(ompl).__name__} {ompl!r}")
+    return ompl
+
+
 class Planner:
     """Plan collision-free joint-space paths for one robot.
 
@@ -92,11 +110,14 @@ class Planner:
             :class:`RobotModel`.
         active_joints, fixed_joints, ee_link, ee_offset, task_axes: robot options (see
             :class:`RobotModel`); for a bundled name they override its defaults.
-        ompl: OMPL settings (planner name, range, simplification).
-        ik: IK settings for end-effector goals.
+        ompl: OMPL settings: an :class:`OMPLOptions`, or a planner name as a shorthand
+            (``"rrtconnect"``, ``"rrt"``, ``"rrtstar"``, ``"prm"``, ``"bitstar"``).
+        ik: IK settings for end-effector goals (:class:`IKOptions`).
         self_collision: test non-adjacent robot links against each other.
-        tolerance: clearance (m) the certified motion check demands.
-        seed: seed of the planner's own random generator (IK seeds).
+        tolerance: clearance (m) the certified motion check demands (> 0).
+        seed: a non-negative integer; every :meth:`plan` call seeds the IK generator and OMPL's
+            process-wide generator from it, so the same seed, robot, options and inputs give
+            the same path whatever was planned before (see :meth:`plan` for the exceptions).
 
     Example:
         >>> planner = Planner(robot="widowx")
@@ -112,7 +133,7 @@ class Planner:
         ee_link: str | None = None,
         ee_offset: Sequence[float] | None = None,
         task_axes: Sequence[int] | None = None,
-        ompl: OMPLOptions | None = None,
+        ompl: OMPLOptions | str | None = None,
         ik: IKOptions | None = None,
         self_collision: bool = True,
         tolerance: float = DEFAULT_TOLERANCE,
@@ -120,10 +141,16 @@ class Planner:
     ) -> None:
         self.robot = resolve_robot(robot, active_joints=active_joints, fixed_joints=fixed_joints,
                                    ee_link=ee_link, ee_offset=ee_offset, task_axes=task_axes)
-        self.ompl_options = ompl or OMPLOptions()
-        self.ik_options = ik or IKOptions()
+        self.ompl_options = _ompl_options(ompl)
+        if ik is None:
+            ik = IKOptions()
+        elif not isinstance(ik, IKOptions):
+            raise InvalidOptionError(f"ik must be an IKOptions, got {type(ik).__name__} {ik!r}")
+        self.ik_options = ik
         self._base_world = CollisionWorld(self.robot, (), self_collision=self_collision, tolerance=tolerance)
-        self._rng = np.random.default_rng(seed)
+        if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+            raise InvalidOptionError(f"seed must be a non-negative integer, got {seed!r}")
+        self.seed = int(seed)
 
     def world(self, obstacles: Sequence[Obstacle] | None = None) -> CollisionWorld:
         """A :class:`CollisionWorld` of this planner's robot with ``obstacles``."""
@@ -139,11 +166,16 @@ class Planner:
                    if not lo <= v <= hi]
             raise JointLimitError(f"{what} configuration is outside the joint limits: {', '.join(bad)}")
         if not world.is_valid(q):
-            raise CollisionError(f"{what} configuration {np.round(q, 4).tolist()} is in collision")
+            contacts = world.contacts(q)
+            raise CollisionError(f"{what} configuration {np.round(q, 4).tolist()} is in collision: "
+                                 f"{'; '.join(map(str, contacts)) or 'touching'}", contacts)
         return q
 
-    def goal_configurations(self, world: CollisionWorld, goal: EndEffectorGoal) -> np.ndarray:
-        """Valid (collision-free) IK solutions ``(K, dof)`` inside the goal region.
+    def goal_configurations(self, world: CollisionWorld, goal: EndEffectorGoal, *,
+                            near: np.ndarray | None = None) -> np.ndarray:
+        """Valid (collision-free) IK solutions ``(K, dof)`` inside the goal region, nearest to
+        ``near`` (the start; joint-space L2) first when given. IK starts from random seeds drawn
+        from a generator seeded with :attr:`seed`.
 
         Raises:
             UnreachableGoalError: no configuration within the joint limits reaches the goal.
@@ -154,16 +186,25 @@ class Planner:
             raise InvalidConfigurationError(
                 f"end-effector goal position must have shape ({self.robot.task_dim},) for {self.robot.name} "
                 f"(task axes {self.robot.task_axes}), got {target.shape}")
-        valid, reached = goal_configurations(world, goal, self._rng, options=self.ik_options,
-                                             max_count=self.ompl_options.goal_samples)
+        valid, reached = goal_configurations(world, goal, np.random.default_rng(self.seed), options=self.ik_options,
+                                             max_count=self.ompl_options.goal_samples, near=near)
         if not reached:
             raise UnreachableGoalError(
                 f"no configuration within the joint limits of {self.robot.name} puts the end effector at "
                 f"{np.round(target, 4).tolist()} (task axes {self.robot.task_axes})")
         if len(valid) == 0:
             raise CollisionError(f"the end-effector goal {np.round(target, 4).tolist()} is reachable only by "
-                                 "configurations in collision")
+                                 f"configurations in collision ({self._blocked_goal_summary(world, target)})")
         return valid
+
+    def _blocked_goal_summary(self, world: CollisionWorld, target: np.ndarray) -> str:
+        """What the IK solutions of a blocked goal collide with, most frequent first."""
+        sols = solve_ik(self.robot, target, np.random.default_rng(self.seed), options=self.ik_options)[:16]
+        counts = Counter(str(c) for q in sols for c in world.contacts(q))
+        if not counts:
+            return "every solution found is in collision"
+        top = [f"{text} in {n} of {len(sols)}" for text, n in counts.most_common(3)]
+        return "of the IK solutions checked: " + "; ".join(top)
 
     # ------------------------------------------------------------------ planning
     def plan(
@@ -186,6 +227,16 @@ class Planner:
             A :class:`PlanResult`; ``success=False`` with a ``reason`` when no path was found
             in time.
 
+        Reproducibility: each call reseeds IK and OMPL from :attr:`seed` (OMPL's generator is
+        process-wide, so a call reseeds it for the whole process). A search that stops because
+        it found a path (RRTConnect, RRT) returns the same path for the same seed and inputs.
+        Neither the search nor the single simplification pass looks at the clock, so a loaded
+        machine gives the same path, only later. Not reproducible: RRT* and BIT* (they improve
+        their path until the timeout, so the result depends on the machine's speed), PRM (its
+        solution is noticed by a second thread), a search that hits the timeout, extra
+        simplification time (:attr:`OMPLOptions.max_simplify_time`), plans made from several
+        threads at once, and timings.
+
         Raises:
             InvalidConfigurationError, JointLimitError, CollisionError, UnreachableGoalError,
             InvalidObstacleError, InvalidOptionError: for bad input (all :class:`HybridMPError`).
@@ -202,7 +253,7 @@ class Planner:
         q0 = self.check_configuration(world, start, "start")
         goal_configs = None
         if isinstance(goal, EndEffectorGoal):
-            goal_configs = self.goal_configurations(world, goal)
+            goal_configs = self.goal_configurations(world, goal, near=q0)
             at_goal = goal.distance(self.robot.task_position(q0)) <= goal.tolerance
         else:
             goal = self.check_configuration(world, goal, "goal")
@@ -213,13 +264,15 @@ class Planner:
         remaining = timeout - (t_checked - t0)
         if remaining <= 0:
             return self._result(world, before, t0, False, None, "none",
-                                reason=f"timeout of {timeout} s used up by input checks and IK",
+                                reason=f"the {timeout:g} s timeout was used up by the input checks and IK "
+                                       "before the search could start",
                                 time_validation=t_checked - t0)
         ompl = OMPLPlanner(world, options=self.ompl_options)
-        res = ompl.plan(q0, goal, timeout=remaining, goal_configs=goal_configs)
+        res = ompl.plan(q0, goal, timeout=remaining, goal_configs=goal_configs, seed=ompl_seed(self.seed))
         extra = {"ompl_status": res.status, "planner": self.ompl_options.planner}
         if not res.success:
-            reason = (f"OMPL ({self.ompl_options.planner}) found no path in {remaining:.3g} s: {res.status}")
+            extra["closest_distance"] = res.closest
+            reason = f"{res.reason} (OMPL {self.ompl_options.planner}, timeout {timeout:g} s)"
             return self._result(world, before, t0, False, None, "none", reason=reason,
                                 time_ompl=res.solve_time + res.simplify_time,
                                 time_validation=t_checked - t0 + res.validate_time, extra=extra)
@@ -241,4 +294,5 @@ class Planner:
         )
 
     def __repr__(self) -> str:
-        return f"Planner(robot={self.robot.name!r}, dof={self.robot.dof}, ompl={self.ompl_options.planner!r})"
+        return (f"Planner(robot={self.robot.name!r}, dof={self.robot.dof}, ompl={self.ompl_options.planner!r}, "
+                f"seed={self.seed})")

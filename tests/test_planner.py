@@ -1,3 +1,5 @@
+import re
+
 import numpy as np
 import pytest
 import trimesh
@@ -69,7 +71,11 @@ def test_no_path_in_time_is_a_failed_result():
     slow = hm.Planner(robot="widowx", ompl=OMPLOptions(planner="rrt", goal_bias=0.0, range=0.001))
     start, goal = np.array([0.43, -0.72, -1.6, -2.53]), np.array([-1.53, -0.05, -1.11, 2.47])
     res = slow.plan(start, goal, HARD, timeout=0.2)
-    assert not res.success and res.source == "none" and "no path" in res.reason
+    assert not res.success and res.source == "none"
+    assert res.reason.startswith("no collision-free path found within the time limit")
+    assert "rad (joint space) from the goal configuration" in res.reason and "Approximate" not in res.reason
+    assert res.extra["ompl_status"] == "Approximate solution" and res.extra["planner"] == "rrt"
+    assert res.extra["closest_distance"] > 1.0  # 1 mm steps for 0.2 s get nowhere near 5 rad
     assert res.path.shape == (0, 4) and res.goal_config is None
     assert 0.15 < res.time_total < 2.0
 
@@ -176,3 +182,102 @@ def test_custom_urdf_path():
     assert planner.robot.dof == 4
     np.testing.assert_allclose(planner.robot.task_position(np.zeros(4)),
                                hm.Planner("widowx").robot.task_position(np.zeros(4)))
+
+
+# ---------------------------------------------------------------------------- reproducibility
+@pytest.mark.parametrize(("name", "kind"), [("rrtconnect", "end_effector"), ("rrt", "joint")])
+def test_same_seed_same_path(name, kind):
+    q = sample_queries(hm.Planner("widowx").world(HARD), 1, np.random.default_rng(7))[0]
+    goal = q.goal_config if kind == "joint" else hm.EndEffectorGoal(tuple(q.goal))
+    first = hm.Planner("widowx", ompl=OMPLOptions(planner=name), seed=3)
+    before = first.plan(q.start, goal, HARD, timeout=10.0)
+    assert before.success
+    # another planner with the same seed, after another query: the same path; then the first again
+    other = hm.Planner("widowx", ompl=OMPLOptions(planner=name), seed=3)
+    other.plan(q.start, np.zeros(4), [], timeout=5.0)
+    for planner in (other, first):
+        res = planner.plan(q.start, goal, HARD, timeout=10.0)
+        assert res.success
+        np.testing.assert_array_equal(res.path, before.path)
+
+
+def test_other_seeds_other_paths():
+    q = sample_queries(hm.Planner("widowx").world(HARD), 1, np.random.default_rng(7))[0]
+    lengths = {round(hm.Planner("widowx", seed=s).plan(q.start, q.goal_config, HARD, timeout=10.0).length, 9)
+               for s in range(3)}
+    assert len(lengths) > 1
+
+
+def test_bad_seed():
+    for seed in (-1, 1.5, "0", True):
+        with pytest.raises(hm.InvalidOptionError, match="seed"):
+            hm.Planner("planar2", seed=seed)
+
+
+# ---------------------------------------------------------------------------- options
+def test_option_objects_are_checked_at_construction():
+    assert hm.Planner("planar2", ompl="rrt").ompl_options == hm.OMPLOptions(planner="rrt")
+    assert hm.OMPLOptions is OMPLOptions and hm.IKOptions().seeds > 0
+    with pytest.raises(hm.InvalidOptionError, match="unknown OMPL planner 'astar'"):
+        hm.Planner("planar2", ompl="astar")
+    with pytest.raises(hm.InvalidOptionError, match="ompl must be an OMPLOptions or a planner name"):
+        hm.Planner("planar2", ompl={"planner": "rrt"})
+    with pytest.raises(hm.InvalidOptionError, match="ik must be an IKOptions"):
+        hm.Planner("planar2", ik=hm.OMPLOptions())
+    for bad in ({"seeds": 0}, {"iterations": 2.5}, {"damping": -1.0}, {"residual": float("nan")}):
+        with pytest.raises(hm.InvalidOptionError, match="IKOptions"):
+            hm.IKOptions(**bad)
+    for bad in ({"range": "far"}, {"goal_bias": 2.0}, {"simplify": "yes"}, {"max_simplify_time": -1.0},
+                {"goal_samples": 0}):
+        with pytest.raises(hm.InvalidOptionError):
+            hm.OMPLOptions(**bad)
+
+
+def test_planner_name_shorthand_plans():
+    planner = hm.Planner("planar2", ompl="rrt")
+    res = planner.plan(np.array([-1.0, 0.5]), np.array([1.0, -0.5]), [], timeout=2.0)
+    assert res.success and res.extra["planner"] == "rrt"
+
+
+# ---------------------------------------------------------------------------- error messages
+def test_collision_errors_say_what_collides(planner):
+    q = np.zeros(4)
+    block = [hm.Box(center=(1.0, 0.0, 1.0), size=(0.05, 0.05, 0.05)),
+             hm.Box(center=planner.robot.ee_position(q), size=(0.05, 0.05, 0.05))]
+    with pytest.raises(hm.CollisionError, match=r"start configuration .* link 'wrist_2_link' hits obstacle 1 \(box") as exc:
+        planner.plan(q, np.array([1.0, -0.5, 0.3, 0.0]), block)
+    assert [(c.link, c.obstacle) for c in exc.value.contacts] == [("wrist_2_link", 1)]
+    folded = np.array([1.571, 1.571, 1.745, 0.0])  # the arm folds into its own base
+    with pytest.raises(hm.CollisionError, match=r"goal configuration .* links 'arm_base_link' and 'forearm_link'"):
+        planner.plan(np.array([1.0, -0.5, 0.3, 0.0]), folded, [])
+    goal_point = planner.robot.task_position(q)
+    wall = [hm.Box(center=(goal_point[0], 0.0, goal_point[1]), size=(0.2, 0.3, 0.2))]
+    with pytest.raises(hm.CollisionError, match=r"reachable only by .* hits obstacle 0 \(box at"):
+        planner.plan(np.array([-1.0, 0.0, 0.0, 0.0]), hm.EndEffectorGoal(tuple(goal_point)), wall)
+
+
+def test_bad_tolerance_is_an_option_error():
+    for tol in (-1, 0.0, float("nan"), "small"):
+        with pytest.raises(hm.InvalidOptionError, match="tolerance"):
+            hm.Planner("planar2", tolerance=tol)
+
+
+def test_widowx_joint_1_needs_fixed_joints_to_be_freed():
+    five = ["joint_1", "joint_2", "joint_3", "joint_4", "joint_5"]
+    with pytest.raises(hm.UnknownRobotError, match=r"holds joint_1=0 fixed by default.*fixed_joints=\{\}"):
+        hm.Planner("widowx", active_joints=five)
+    assert hm.Planner("widowx", active_joints=five, fixed_joints={}).robot.dof == 5
+    with pytest.raises(hm.JointLimitError, match="joint_1"):
+        hm.Planner("widowx", fixed_joints={"joint_1": 3.0})
+
+
+def test_failure_reason_for_an_end_effector_goal():
+    slow = hm.Planner(robot="widowx", ompl=OMPLOptions(planner="rrt", goal_bias=0.0, range=0.001))
+    start = np.array([0.43, -0.72, -1.6, -2.53])
+    goal = hm.EndEffectorGoal(tuple(slow.robot.task_position(np.array([-1.53, -0.05, -1.11, 2.47]))))
+    res = slow.plan(start, goal, HARD, timeout=0.3)
+    assert not res.success and res.source == "none"
+    match = re.search(r"the closest it got was the end effector ([0-9.e-]+) m from the goal point", res.reason)
+    assert match, res.reason
+    assert float(match.group(1)) == pytest.approx(res.extra["closest_distance"], rel=1e-2)
+    assert res.extra["closest_distance"] > goal.tolerance

@@ -62,6 +62,7 @@ from typing import Any
 
 import numpy as np
 
+from hybridmp._cli import HelpFormatter
 from hybridmp.robot import BUNDLED_ROBOTS, RobotModel, resolve_robot, robot_record  # noqa: F401 - re-exported
 from hybridmp.scenarios import QUERY_METHODS, SCENARIOS, SPLITS, check_split, split_workspaces
 from hybridmp.scenarios import VISION_HELD_OUT_WORKSPACES as VISION_HELD_OUT  # noqa: F401 - re-exported
@@ -826,15 +827,19 @@ def load_shipped(scenario: str, split: str, *, robot: str | RobotModel = "widowx
 # ---------------------------------------------------------------------------------- CLI
 def main(argv: list[str] | None = None) -> int:
     d = QueryConfig("hard")
-    ap = argparse.ArgumentParser(prog="python -m training.queries", description=__doc__.split("\n\n")[0])
-    ap.add_argument("--scenario", required=True, help=f"one of {', '.join(SCENARIOS)}")
-    ap.add_argument("--seed", type=int, default=d.seed)
-    ap.add_argument("--n-train", type=int, default=d.n_train)
-    ap.add_argument("--n-test", type=int, default=d.n_test)
-    ap.add_argument("--n-validation", type=int, default=d.n_validation)
-    ap.add_argument("--expert-timeout", type=float, default=d.expert_timeout)
-    ap.add_argument("--workers", type=int, default=d.workers)
-    ap.add_argument("--chunk-size", type=int, default=d.chunk_size)
+    ap = argparse.ArgumentParser(prog="python -m training.queries", description=__doc__.split("\n\n")[0],
+                                 formatter_class=HelpFormatter)
+    ap.add_argument("--scenario", required=True, choices=SCENARIOS, help="which workspaces the queries are in")
+    ap.add_argument("--seed", type=int, default=d.seed, help="seed of the queries and of the experts' random choices")
+    ap.add_argument("--n-train", type=int, default=d.n_train, help="number of train queries")
+    ap.add_argument("--n-test", type=int, default=d.n_test, help="number of test queries")
+    ap.add_argument("--n-validation", type=int, default=d.n_validation, help="number of validation queries")
+    ap.add_argument("--expert-timeout", type=float, default=d.expert_timeout,
+                    help="OMPL time limit per expert path, IK included (s)")
+    ap.add_argument("--workers", type=int, default=d.workers,
+                    help="worker processes (0: generate in this process; does not change the result)")
+    ap.add_argument("--chunk-size", type=int, default=d.chunk_size,
+                    help="queries per worker task and per resumable chunk file")
     ap.add_argument("--workspace-seed", type=int, default=d.workspace_seed,
                     help="seed of the vision workspace family (independent of --seed)")
     ap.add_argument("--method", choices=QUERY_METHODS, default=d.method,

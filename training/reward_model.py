@@ -22,7 +22,10 @@ directions; goals are random valid end-effector points, a share (``near_goal_fra
 close to the arm's next end-effector point so the goal class is not vanishingly rare. Labels
 come from the environment's true step (certified motion check).
 
-    python -m training.reward_model --scenario {simple,hard,vision} [--transitions 1000000]
+    python -m training.reward_model --scenario {simple,hard,vision} [--transitions 1000000] [--out DIR]
+
+A run writes to its run directory (``runs/reward_<scenario>/`` under the current directory by
+default), never into ``training/weights/``: shipping a model there is a deliberate copy.
 """
 
 from __future__ import annotations
@@ -39,6 +42,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from hybridmp._cli import HelpFormatter
 from hybridmp.image_features import signed_distance_field
 from hybridmp.robot import RobotModel, resolve_robot
 from hybridmp.scenarios import SCENARIOS, VISION_WORKSPACE_SEED, check_scenario, fixed_workspace
@@ -50,6 +54,16 @@ from .transitions import collect_transitions, load_data, save_data, world_list
 log = logging.getLogger("training.reward_model")
 
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
+"""The shipped models. Training never writes here; copy a run's files here to ship them."""
+
+
+def default_out_dir(scenario: str) -> Path:
+    """A run's default output folder: ``runs/reward_<scenario>/``, relative to the current directory."""
+    return Path("runs") / f"reward_{scenario}"
+
+
+def _inside(path: Path, folder: Path) -> bool:
+    return path.resolve().is_relative_to(folder.resolve())
 
 
 @dataclass(frozen=True)
@@ -515,31 +529,44 @@ def evaluate_saved(path: str | Path, *, n: int = 200_000, seed: int = 1,
 
 
 def main(argv: list[str] | None = None) -> None:
-    ap = argparse.ArgumentParser(description="Pretrain the DDPG-MP reward/transition model.")
-    ap.add_argument("--scenario", choices=SCENARIOS, default="hard")
-    ap.add_argument("--transitions", type=int, default=RewardModelConfig.transitions)
-    ap.add_argument("--holdout", type=int, default=RewardModelConfig.holdout)
-    ap.add_argument("--steps", type=int, default=RewardModelConfig.steps)
-    ap.add_argument("--reward-steps", type=int, default=RewardModelConfig.reward_steps)
-    ap.add_argument("--batch-size", type=int, default=0)
-    ap.add_argument("--no-fk-features", action="store_true")
+    ap = argparse.ArgumentParser(prog="python -m training.reward_model",
+                                 description="Pretrain the DDPG-MP reward/transition model.",
+                                 formatter_class=HelpFormatter)
+    ap.add_argument("--scenario", choices=SCENARIOS, default="hard", help="workspaces the transitions come from")
+    ap.add_argument("--transitions", type=int, default=RewardModelConfig.transitions,
+                    help="training transitions to collect")
+    ap.add_argument("--holdout", type=int, default=RewardModelConfig.holdout,
+                    help="held-out transitions for the reported metrics")
+    ap.add_argument("--steps", type=int, default=RewardModelConfig.steps, help="classifier updates")
+    ap.add_argument("--reward-steps", type=int, default=RewardModelConfig.reward_steps,
+                    help="reward-head updates (classifier frozen)")
+    ap.add_argument("--batch-size", type=int, default=0,
+                    help="batch size (0: 10,000 for simple/hard, 2,000 for vision)")
+    ap.add_argument("--no-fk-features", action="store_true", help="no forward-kinematics features")
     ap.add_argument("--encoder", choices=("joint", "none"), default=RewardModelConfig.encoder,
                     help="vision: train the paper's conv encoder jointly, or drop it")
     ap.add_argument("--no-image-features", action="store_true",
                     help="no features of the workspace image's signed distance field read at the arm")
     ap.add_argument("--no-self-features", action="store_true",
                     help="no signed distances of the self-collision pairs")
-    ap.add_argument("--near-contact-fraction", type=float, default=RewardModelConfig.near_contact_fraction)
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--near-contact-fraction", type=float, default=RewardModelConfig.near_contact_fraction,
+                    help="share of start configurations drawn close to contact")
+    ap.add_argument("--seed", type=int, default=0, help="seed of every generator used")
     ap.add_argument("--workspace-seed", type=int, default=VISION_WORKSPACE_SEED,
                     help="vision: seed of the workspace family (independent of --seed)")
-    ap.add_argument("--out", type=Path, default=WEIGHTS_DIR)
+    ap.add_argument("--out", type=Path, default=None, metavar="DIR",
+                    help="run directory for reward_<scenario>.pt/.json (default: runs/reward_<scenario>/ in the "
+                         "current directory); training/weights/ is refused: ship a model by copying its files")
     ap.add_argument("--data-cache", type=Path, default=None,
                     help="folder for the collected transitions (reused by runs with the same collection settings)")
     ap.add_argument("--evaluate", type=Path, default=None, metavar="WEIGHTS",
                     help="only evaluate saved weights on fresh held-out transitions (--seed, --holdout, "
                          "--near-contact-fraction pick them)")
     args = ap.parse_args(argv)
+    out = args.out if args.out is not None else default_out_dir(args.scenario)
+    if args.evaluate is None and _inside(out, WEIGHTS_DIR):
+        ap.error(f"--out {out} is inside the shipped weights ({WEIGHTS_DIR}); train into a run directory "
+                 "and copy the files there deliberately")
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s", datefmt="%H:%M:%S")
     if args.evaluate is not None:
         print(json.dumps(evaluate_saved(args.evaluate, n=args.holdout, seed=args.seed,
@@ -551,7 +578,7 @@ def main(argv: list[str] | None = None) -> None:
                                image_features=not args.no_image_features, self_features=not args.no_self_features,
                                near_contact_fraction=args.near_contact_fraction, seed=args.seed,
                                workspace_seed=args.workspace_seed)
-    _, metrics = train(config, out_dir=args.out, data_cache=args.data_cache)
+    _, metrics = train(config, out_dir=out, data_cache=args.data_cache)
     print(json.dumps({k: v for k, v in metrics.items()}, indent=1))
 
 

@@ -14,7 +14,7 @@ import json
 import shutil
 from pathlib import Path
 
-from hybridmp.networks import load_policy
+from hybridmp.networks import load_policy, save_policy
 
 PACKAGE_WEIGHTS = Path(__file__).resolve().parent.parent / "hybridmp" / "weights"
 
@@ -38,7 +38,7 @@ def model_card(name: str, info: dict, scenario: str) -> str:
         f"| test success | {info.get('test_success', '?')} on {info.get('test_queries', '?')} test queries |",
         f"| validation success | {val.get('success', 'not validated')} on {val.get('n', '?')} unseen queries |",
         "",
-        "Re-evaluate: `python -m training.evaluate hybridmp/weights/policy_%s.pt --split validation`." % name,
+        f"Re-evaluate: `python -m training.evaluate hybridmp/weights/policy_{name}.pt --split validation`.",
         "",
         "Full config:",
         "",
@@ -50,10 +50,32 @@ def model_card(name: str, info: dict, scenario: str) -> str:
     return "\n".join(lines)
 
 
+def validate(policy_path: Path) -> dict:
+    """Success of a policy file on its scenario's validation queries (and write it into the
+    file's ``info``, as the trainer does at the end of a run)."""
+    from hybridmp.mdp import MDPConfig
+
+    from .ddpgmp import Setup
+    from .evaluate import evaluate_actor
+
+    pol = load_policy(policy_path)
+    setup = Setup.create(pol.scenario, robot=pol.robot.get("name", "widowx"))
+    q = setup.queries("validation")
+    ev = evaluate_actor(pol.actor, setup.worlds, q.starts, q.goals, workspace=q.workspace,
+                        expert_steps=q.expert_steps, mdp=MDPConfig(**pol.mdp), images=setup.images)
+    save_policy(policy_path, pol.actor, mdp=pol.mdp, robot=pol.robot, scenario=pol.scenario,
+                workspace=pol.workspace, info=dict(pol.info, validation=ev.summary()))
+    return ev.summary()
+
+
 def ship(run_dir: Path, name: str, *, dest: Path = PACKAGE_WEIGHTS) -> Path:
-    """Copy ``run_dir/best_policy.pt`` to ``dest/policy_<name>.pt`` with its model card."""
+    """Copy ``run_dir/best_policy.pt`` to ``dest/policy_<name>.pt`` with its model card
+    (validating it first on the 1000 validation queries if the run did not)."""
     src = Path(run_dir) / "best_policy.pt"
     pol = load_policy(src)
+    if "validation" not in pol.info:
+        validate(src)
+        pol = load_policy(src)
     dest.mkdir(parents=True, exist_ok=True)
     out = dest / f"policy_{name}.pt"
     shutil.copyfile(src, out)

@@ -265,7 +265,8 @@ def test_shipped_sets(scenario, robot):
         out = Q._run_chunk(Q._job(cfg, task, Q._robot_spec(robot), Q._workspace_list(cfg, Q._robot_spec(robot))))
         first = load_shipped(scenario, "test")
         assert np.array_equal(out["starts"][0], first.starts[0]) and np.array_equal(out["goals"][0], first.goals[0])
-        assert out["expert_steps"][0] == first.expert_steps[0]
+        # expert_steps are not compared: the shipped sets were planned with OMPL's earlier, clock-limited
+        # path simplification; the planner now simplifies in one full pass (see training/data/README.md)
 
 
 def test_shipped_set_of_another_robot_is_rejected(tmp_path):

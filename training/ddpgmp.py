@@ -709,12 +709,27 @@ def _expert_job(job: dict) -> Transitions | None:
                          rng=np.random.default_rng(job["seed"]), workspace=w)
 
 
+def _worker_init(parent: int) -> None:
+    """Expert worker start-up: one torch thread, and exit as soon as the trainer is gone (a
+    killed trainer must not leave planners running)."""
+    import threading
+
+    torch.set_num_threads(1)
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(1.0)
+        os._exit(0)
+
+    threading.Thread(target=watch, daemon=True, name="parent-watch").start()
+
+
 def _expert_pool(config: Config):
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor
 
     return ProcessPoolExecutor(max_workers=config.expert_workers, mp_context=mp.get_context("spawn"),
-                               initializer=torch.set_num_threads, initargs=(1,))
+                               initializer=_worker_init, initargs=(os.getpid(),))
 
 
 def _fingerprint(q: QuerySplitData) -> str:

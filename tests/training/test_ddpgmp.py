@@ -299,3 +299,39 @@ def test_batch_tensors_layout(widowx, hard_world):
     b = batch_tensors(buf.sample(5, np.random.default_rng(0)), torch.device("cpu"))
     assert b["obs"].shape == (5, 6) and torch.equal(b["obs"][:, :4], b["joints"]) and torch.equal(b["obs"][:, 4:], b["goals"])
     assert torch.equal(b["free"], (torch.as_tensor(buf.sample(5, np.random.default_rng(0))["classes"]) == FREE).float())
+
+
+def test_a_killed_trainer_leaves_no_expert_worker_behind(tmp_path):
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    proc = subprocess.Popen([sys.executable, "-m", "training.ddpgmp", "--scenario", "simple", "--smoke",
+                             "--episodes", "100000", "--run-dir", str(tmp_path / "run"), "--no-progress"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.time() + 120
+        children: list[int] = []
+        while time.time() < deadline and not (children and (tmp_path / "run" / "checkpoint.pt").exists()):
+            time.sleep(0.5)
+            out = subprocess.run(["ps", "-o", "pid=", "--ppid", str(proc.pid)], capture_output=True, text=True)
+            children = [int(x) for x in out.stdout.split()]
+        assert children, "the trainer started no expert worker"
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait()
+        deadline = time.time() + 15
+        alive = children
+        while alive and time.time() < deadline:
+            time.sleep(0.5)
+            alive = [c for c in children if os.path.exists(f"/proc/{c}") and
+                     "zombie" not in open(f"/proc/{c}/status").read().lower()]
+        assert not alive, f"expert workers {alive} outlived the trainer"
+        # the run left a checkpoint that a resumed run accepts
+        assert (tmp_path / "run" / "checkpoint.pt").exists()
+        r = Trainer(Config(scenario="simple", smoke=True, run_dir=tmp_path / "run", resume=True, progress=False,
+                           episodes=1, expert_workers=0)).run()
+        assert r["episodes"] > 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()

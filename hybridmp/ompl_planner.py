@@ -2,7 +2,8 @@
 
 State validity and motion validity both go through the same collision world; motions use its
 certified check (no tunnelling between samples). An end-effector goal becomes OMPL
-``GoalStates``: valid IK solutions, nearest the start first (see :attr:`OMPLOptions.goal_states`).
+``GoalStates``: valid IK solutions, nearest the start first (see :attr:`OMPLOptions.goal_states`);
+the path simplifier may then move the path's end to another IK solution that shortens it.
 
 Threads. OMPL 2.x's Python bindings keep the GIL while a planner runs, and a Python callback
 (state validity, motion check, a Python goal class) called from one of OMPL's worker threads
@@ -17,7 +18,7 @@ Random numbers. OMPL's generator is process-global (an OMPL design): :func:`seed
 it, and :meth:`OMPLPlanner.plan` does so when given a ``seed``. A seeded search that ends by
 finding a path (RRTConnect, RRT, PRM's graph is built in one thread but its solution is
 noticed by another, so PRM is not) returns the same path every time, and so does the single
-simplification pass (:attr:`OMPLOptions.simplify`); one that runs until its time limit (RRT*,
+simplification (:attr:`OMPLOptions.simplify`); one that runs until its time limit (RRT*,
 BIT*, a failed search, extra simplification time) depends on the machine's speed. Every path
 returned is re-validated before it is reported.
 """
@@ -56,6 +57,10 @@ ANYTIME_PLANNERS = frozenset({"rrtstar", "bitstar"})
 
 WORKER_THREAD_PLANNERS = frozenset({"prm"})
 """Planners that run part of their search in an OMPL worker thread: they get one goal state."""
+
+DEFAULT_GOAL_STATES = 4
+"""Goal states the search gets for an end-effector goal by default (the IK solutions nearest
+the start; PRM gets one)."""
 
 ou.setLogLevel(ou.LOG_WARN)
 
@@ -119,22 +124,23 @@ class OMPLOptions:
     goal_bias: float = 0.05
     """Probability of sampling the goal (RRT, RRT*)."""
     simplify: bool = True
-    """Shorten and smooth the solution: one full pass of OMPL's path simplifier (shortcuts,
-    B-spline smoothing, vertex reduction), with no clock involved, so the result is reproducible
-    for a given seed. Skipped when the search used up the whole timeout."""
+    """Shorten and smooth the solution with OMPL's path simplifier (shortcuts, B-spline
+    smoothing, vertex reduction and, for an end-effector goal, moving the end to another of the
+    ``goal_samples`` IK solutions when that is shorter), until it stops improving the path or
+    after a fixed amount of work (:data:`SIMPLIFY_WORK`), never against the clock: the result
+    is reproducible for a given seed. Skipped when the search used up the whole timeout."""
     max_simplify_time: float = 0.0
-    """Seconds of further simplifier passes after the first, while they still shorten the path
-    (also capped by the remaining timeout). 0 (default) keeps paths reproducible; more can
-    shorten them a little but makes them depend on the machine's speed."""
+    """Seconds of further simplification after that (also capped by the remaining timeout).
+    0 (default) keeps paths reproducible; more makes them depend on the machine's speed."""
     goal_samples: int = 32
     """Valid IK solutions kept for an end-effector goal (the ones nearest the start)."""
-    goal_states: int = 1
-    """How many of those IK solutions OMPL gets as goal states, nearest the start (joint-space
-    L2) first. 1 (default): plan to the goal configuration nearest the start, which gives the
-    shortest, most predictable paths. More: the planner may end at whichever it reaches first
-    (RRTConnect grows its goal tree from the nearest one first and adds the others as it goes),
-    which helps when the nearest one is hard to reach. PRM takes exactly 1 (see the module
-    docstring)."""
+    goal_states: int | None = None
+    """How many of those IK solutions the search gets as goal states, nearest the start
+    (joint-space L2) first; RRTConnect grows its goal tree from the nearest one first and adds
+    the others as it goes, and the path ends at whichever it reaches. None (default):
+    :data:`DEFAULT_GOAL_STATES`, and 1 for PRM, which takes exactly one (see the module
+    docstring). 1 plans to the goal configuration nearest the start. Either way the simplifier
+    may then move the end to another of the ``goal_samples`` solutions if that is shorter."""
 
     def __post_init__(self) -> None:
         if not isinstance(self.planner, str) or self.planner not in PLANNERS:
@@ -149,15 +155,25 @@ class OMPLOptions:
             raise InvalidOptionError(f"max_simplify_time must be a non-negative number, got {self.max_simplify_time!r}")
         for name in ("goal_samples", "goal_states"):
             value = getattr(self, name)
+            if value is None and name == "goal_states":
+                continue
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
                 raise InvalidOptionError(f"{name} must be a positive integer, got {value!r}")
-        if self.goal_states > self.goal_samples:
+        if self.goal_states is not None and self.goal_states > self.goal_samples:
             raise InvalidOptionError(f"goal_states ({self.goal_states}) cannot exceed goal_samples "
                                      f"({self.goal_samples})")
-        if self.planner in WORKER_THREAD_PLANNERS and self.goal_states != 1:
+        if self.planner in WORKER_THREAD_PLANNERS and self.goal_states not in (None, 1):
             raise InvalidOptionError(
                 f"{self.planner} takes one goal state (goal_states=1): it checks for solutions in an OMPL "
                 "worker thread, which would deadlock calling back into Python for more goal states")
+
+
+    @property
+    def search_goal_states(self) -> int:
+        """The number of goal states the search gets (``goal_states`` resolved)."""
+        if self.goal_states is not None:
+            return int(self.goal_states)
+        return 1 if self.planner in WORKER_THREAD_PLANNERS else min(DEFAULT_GOAL_STATES, self.goal_samples)
 
 
 def _is_number(value) -> bool:
@@ -216,6 +232,22 @@ class _CertifiedMotionValidator(ob.MotionValidator):
         return self._world._motion_valid(_to_array(s1, self._dof), _to_array(s2, self._dof))
 
 
+SIMPLIFY_WORK = 2000
+"""Checks of its stop condition after which the path simplifier stops: a bound on its work
+that, unlike a time limit, does not depend on the machine's speed (it rarely binds)."""
+
+
+def _work_budget(n: int):
+    """An OMPL termination condition that turns true once it has been checked ``n`` times."""
+    calls = [0]
+
+    def done() -> bool:
+        calls[0] += 1
+        return calls[0] > n
+
+    return ob.PlannerTerminationCondition(done)
+
+
 def _nearest_first(configs: np.ndarray, start: np.ndarray) -> np.ndarray:
     """``configs`` ``(K, dof)`` sorted by joint-space distance to ``start`` (stable)."""
     order = np.argsort(np.linalg.norm(configs - start, axis=1), kind="stable")
@@ -254,8 +286,9 @@ class OMPLPlanner:
 
         Inputs are assumed checked (see :class:`hybridmp.Planner`); for an
         :class:`EndEffectorGoal`, ``goal_configs`` ``(K, dof)`` are valid IK solutions: the
-        :attr:`OMPLOptions.goal_states` nearest ``start`` become OMPL's goal states, and the path
-        ends exactly at one of them. ``timeout`` (s) bounds solving plus simplification.
+        :attr:`OMPLOptions.search_goal_states` nearest ``start`` become the search's goal
+        states, the simplifier may move the end to any of them, and the path ends exactly at
+        one of them. ``timeout`` (s) bounds solving plus simplification.
         ``seed`` (in ``[1, 2**32)``): reseed OMPL's process-wide generator first
         (:func:`seed_ompl`); None leaves it as it is.
         """
@@ -275,18 +308,15 @@ class OMPLPlanner:
         if isinstance(goal, EndEffectorGoal):
             if goal_configs is None or len(goal_configs) == 0:
                 raise InvalidOptionError("an end-effector goal needs goal_configs (valid IK solutions)")
-            targets = _nearest_first(np.asarray(goal_configs, float).reshape(-1, dof), start)[: opt.goal_states]
+            every_goal = _nearest_first(np.asarray(goal_configs, float).reshape(-1, dof), start)
         else:
-            targets = np.asarray(goal, float).reshape(1, dof)
+            every_goal = np.asarray(goal, float).reshape(1, dof)
+        targets = every_goal[: opt.search_goal_states]
         # GoalState(s) are C++ goals: checking them needs no Python (see the module docstring).
         if len(targets) == 1:
             ss.setGoalState(self._state(si, targets[0]), 1e-9)
         else:
-            goal_states = ob.GoalStates(si)
-            for q in targets:
-                goal_states.addState(self._state(si, q))
-            goal_states.setThreshold(1e-9)
-            ss.setGoal(goal_states)
+            ss.setGoal(self._goal_states(si, targets))
         planner = PLANNERS[opt.planner](si)
         if opt.range is not None and hasattr(planner, "setRange"):
             planner.setRange(opt.range)
@@ -308,22 +338,28 @@ class OMPLPlanner:
             return OMPLResult(False, np.empty((0, dof)), status_text, solve_time=solve_time, reason=reason,
                               closest=closest)
         simplify_time = 0.0
+        sol = ss.getSolutionPath()
         if opt.simplify and float(timeout) - solve_time > 0:
             ts = time.perf_counter()
-            # One pass: a condition that is already true runs OMPL's simplifier exactly once
-            # (its "at least once" pass), whatever the machine's speed.
-            ss.simplifySolution(ob.PlannerTerminationCondition(lambda: True))
+            # First shorten the path to the goal it reached; then a simplifier that knows every
+            # goal configuration may move the end to another IK solution when that is shorter
+            # still (OMPL's findBetterGoal). Each runs until it stops improving the path or
+            # after a fixed amount of work, never against the clock: the result is the same on
+            # a slow machine.
+            og.PathSimplifier(si).simplify(sol, _work_budget(SIMPLIFY_WORK), True)
+            simplifier = og.PathSimplifier(si, self._goal_states(si, every_goal))
+            if len(every_goal) > 1:
+                simplifier.simplify(sol, _work_budget(SIMPLIFY_WORK), True)
             budget = min(opt.max_simplify_time, float(timeout) - (time.perf_counter() - t0))
             if budget > 0:
-                ss.simplifySolution(budget)
+                simplifier.simplify(sol, budget, True)
             simplify_time = time.perf_counter() - ts
-        sol = ss.getSolutionPath()
         path = np.array([_to_array(sol.getState(i), dof) for i in range(sol.getStateCount())])
         path[0] = start  # OMPL copies the start state; make the first waypoint bit-identical
-        end = np.argmin(np.linalg.norm(targets - path[-1], axis=1))
-        path[-1] = targets[end]  # and the goal state it reached
+        end = np.argmin(np.linalg.norm(every_goal - path[-1], axis=1))
+        path[-1] = every_goal[end]  # and the goal state it reached
         tv = time.perf_counter()
-        reason = self._revalidate(path, start, goal, targets)
+        reason = self._revalidate(path, start, goal, every_goal)
         validate_time = time.perf_counter() - tv
         del validator  # keep the Python-side validator alive until OMPL is done with it
         if reason:
@@ -332,6 +368,13 @@ class OMPLPlanner:
                               reason=f"the path OMPL found failed hybridmp's final check ({reason}); "
                                      "please report this as a bug")
         return OMPLResult(True, path, str(status), solve_time, simplify_time, validate_time)
+
+    def _goal_states(self, si, configs: np.ndarray):
+        goal = ob.GoalStates(si)
+        for q in configs:
+            goal.addState(self._state(si, q))
+        goal.setThreshold(1e-9)
+        return goal
 
     @staticmethod
     def _state(si, q: np.ndarray):

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import re
 import runpy
 from pathlib import Path
 
@@ -75,5 +76,5 @@ def test_ompl_benchmark_reports_progress():
                            "--planners", "rrtconnect", "--scenarios", "hard"], cwd=ROOT, capture_output=True,
                           text=True, timeout=300, check=True)
     assert "hard: sampling 2 reachable queries" in proc.stderr
-    assert "hard rrtconnect" in proc.stderr and "2/2" in proc.stderr  # the progress bar
+    assert re.search(r"hard rrtconnect: +\d+%.*\d/2 ", proc.stderr)  # the progress bar
     assert proc.stdout.splitlines()[-1].startswith("hard     rrtconnect")

@@ -80,7 +80,7 @@ PACKAGE_WEIGHTS = Path(__file__).resolve().parent.parent / "hybridmp" / "weights
 _VARIANT = {"ddpgmp": (True, True, False), "ddpgmp-noexpert": (True, False, False), "ddpgmp-her": (True, False, True),
             "ddpg": (False, False, False), "ddpg-her": (False, False, True)}
 # settings that may change when a run is resumed
-_RESUMABLE = {"episodes", "max_wall_time", "resume", "threads", "device", "progress", "target_success", "test_queries",
+_RESUMABLE = {"refill", "episodes", "max_wall_time", "resume", "threads", "device", "progress", "target_success", "test_queries",
               "validation_queries", "expert_workers", "run_dir", "reward_model"}
 
 
@@ -138,6 +138,9 @@ class Config:
     """Processes planning the demonstrations while the updates run (0: plan in this process,
     between collection and updates). With workers, a cycle's demonstrations join the replay
     buffer after the next cycle's updates (one cycle later); the results do not depend on it."""
+    refill: int = 100_000
+    """After resuming from a checkpoint without its replay buffer (``compact.pt``), collect this
+    many transitions before updating again (updates on a near-empty buffer undo training)."""
     max_steps: int = 200
     """Step cap of a training episode (fresh queries have no expert path to scale from)."""
     reward_model: Path | None = None
@@ -445,6 +448,7 @@ class Trainer:
         self.upper = torch.tensor(self.robot.upper, dtype=torch.float32, device=self.device)
         self.test_set = self.setup.queries("test", config.test_queries)
         self.metrics = MetricsLog(self.run_dir)
+        self.learning_starts = 0
 
     # ------------------------------------------------------------------ exploration
     def collect(self) -> tuple[list[Transitions], QuerySplitData, np.ndarray]:
@@ -574,7 +578,7 @@ class Trainer:
             k.transitions += sum(len(e) for e in episodes)
             t0 = time.perf_counter()
             losses = {}
-            if len(self.buffer) >= c.batch_size:
+            if len(self.buffer) >= max(c.batch_size, self.learning_starts):
                 for _ in range(c.updates_per_cycle):
                     losses = self.update()
             times["updates"] = time.perf_counter() - t0
@@ -684,7 +688,11 @@ class Trainer:
         if blob["replay"] is not None:
             self.buffer = ReplayBuffer.from_state(blob["replay"], self.robot.dof, self.robot.task_dim)
         else:
-            log.warning("%s has no replay buffer: it refills from new episodes", path)
+            self.learning_starts = min(self.config.refill, self.config.replay_size)
+            log.warning("%s has no replay buffer: %d transitions are collected before the updates resume", path,
+                        self.learning_starts)
+        if not (self.run_dir / "best_policy.pt").exists():  # e.g. a compact checkpoint copied to a new folder
+            self.counters.best_test = -1.0
         if self.counters.test_set != _fingerprint(self.test_set):
             log.warning("the test queries differ from the checkpoint's: the best test score starts anew")
             self.counters.best_test, self.counters.test_set = -1.0, _fingerprint(self.test_set)

@@ -27,7 +27,7 @@ from hybridmp.collision import CollisionWorld
 from hybridmp.goals import EndEffectorGoal
 from hybridmp.ik import IKOptions
 from hybridmp.ik import goal_configurations as ik_goal_configurations
-from hybridmp.ompl_planner import OMPLOptions, OMPLPlanner
+from hybridmp.ompl_planner import OMPLOptions, OMPLPlanner, seed_ompl  # seed_ompl: re-exported
 
 from .env import FREE, GOAL, EnvConfig, step_transitions
 
@@ -208,27 +208,6 @@ def score_path(
     return Transitions(np.asarray(rows["joints"]), np.asarray(rows["actions"]), np.asarray(rows["rewards"]),
                        np.asarray(rows["next_joints"]), np.asarray(rows["classes"]),
                        np.repeat(goal, t, axis=0), np.full(t, int(workspace)))
-
-
-def seed_ompl(seed: int) -> None:
-    """Seed OMPL's process-global random generator (``ompl.util.RNG.setSeed``, ``seed > 0``).
-
-    OMPL seeds every generator it creates from one seed sequence. In a fresh process, call this
-    before any planner exists; every OMPL search that follows is then reproducible (unless it
-    hits its time limit). Called again later, OMPL logs that sampling already started, but it
-    still restarts its seed sequence, and planners create their generators anew, so the searches
-    that follow are reproducible too; the message is silenced here.
-    """
-    from ompl import util as ou
-
-    if not 0 < int(seed) < 2**32:
-        raise ValueError(f"OMPL seeds must be in [1, 2**32), got {seed}")
-    level = ou.getLogLevel()
-    ou.setLogLevel(ou.LOG_NONE)
-    try:
-        ou.RNG.setSeed(int(seed))
-    finally:
-        ou.setLogLevel(level)
 
 
 def goal_configurations(world: CollisionWorld, goal: EndEffectorGoal, rng: np.random.Generator,

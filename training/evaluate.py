@@ -80,8 +80,6 @@ def evaluate_actor(actor, worlds, starts: np.ndarray, goals: np.ndarray, *, work
         embedding = emb[inv]
     caps = step_caps(expert_steps, n, mdp)
     result = rollout(NumpyActor(actor), robot, starts, goals, mdp=mdp, max_steps=caps, embedding=embedding)
-    solved = np.zeros(n, bool)
-    collided = np.zeros(n, bool)
     first = certify(worlds, result, world_index=ws)
     # the env ends an episode at its first collision: a path that collides anywhere up to its last step failed
     collided = first >= 0
@@ -92,10 +90,19 @@ def evaluate_actor(actor, worlds, starts: np.ndarray, goals: np.ndarray, *, work
                       time.perf_counter() - t0, solved)
 
 
+def evaluate_policy(pol, split: str, *, scenario: str | None = None) -> Evaluation:
+    """A loaded policy file (:class:`hybridmp.networks.PolicyFile`) on the fixed ``test`` or
+    ``validation`` queries of ``scenario`` (default: the policy's own)."""
+    from .ddpgmp import Setup
+
+    setup = Setup.create(scenario or pol.scenario, robot=pol.robot.get("name", "widowx"))
+    q = setup.queries(split)
+    return evaluate_actor(pol.actor, setup.worlds, q.starts, q.goals, workspace=q.workspace,
+                          expert_steps=q.expert_steps, mdp=MDPConfig(**pol.mdp), images=setup.images)
+
+
 def main(argv: list[str] | None = None) -> None:
     from hybridmp.networks import load_policy
-
-    from .ddpgmp import Setup
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.ArgumentDefaultsHelpFormatter)
@@ -107,10 +114,7 @@ def main(argv: list[str] | None = None) -> None:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s", datefmt="%H:%M:%S")
     pol = load_policy(args.policy)
     scenario = args.scenario or pol.scenario
-    setup = Setup.create(scenario, robot=pol.robot.get("name", "widowx"))
-    q = setup.queries(args.split)
-    ev = evaluate_actor(pol.actor, setup.worlds, q.starts, q.goals, workspace=q.workspace,
-                        expert_steps=q.expert_steps, mdp=MDPConfig(**pol.mdp), images=setup.images)
+    ev = evaluate_policy(pol, args.split, scenario=scenario)
     print(json.dumps({"policy": str(args.policy), "scenario": scenario, "split": args.split, **ev.summary()},
                      indent=1))
 

@@ -53,16 +53,10 @@ def model_card(name: str, info: dict, scenario: str) -> str:
 def validate(policy_path: Path) -> dict:
     """Success of a policy file on its scenario's validation queries (and write it into the
     file's ``info``, as the trainer does at the end of a run)."""
-    from hybridmp.mdp import MDPConfig
-
-    from .ddpgmp import Setup
-    from .evaluate import evaluate_actor
+    from .evaluate import evaluate_policy
 
     pol = load_policy(policy_path)
-    setup = Setup.create(pol.scenario, robot=pol.robot.get("name", "widowx"))
-    q = setup.queries("validation")
-    ev = evaluate_actor(pol.actor, setup.worlds, q.starts, q.goals, workspace=q.workspace,
-                        expert_steps=q.expert_steps, mdp=MDPConfig(**pol.mdp), images=setup.images)
+    ev = evaluate_policy(pol, "validation")
     save_policy(policy_path, pol.actor, mdp=pol.mdp, robot=pol.robot, scenario=pol.scenario,
                 workspace=pol.workspace, info=dict(pol.info, validation=ev.summary()))
     return ev.summary()

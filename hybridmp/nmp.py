@@ -14,11 +14,12 @@ of microseconds there, less than torch's per-call overhead.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from .mdp import MDPConfig, goal_reached, next_joints, observation
+from .mdp import MDPConfig, goal_reached, next_joints, normalize, observation
 
 
 class NumpyActor:
@@ -38,19 +39,28 @@ class NumpyActor:
         self.scale = actor.obs_scale.detach().cpu().double().numpy()
         self.image = actor.encoder is not None
         self.dof = actor.dof
+        n = len(self.offset)  # ((x - offset) / scale) @ W0 + b0 = x @ W0' + b0'
+        self._w0 = self.weights[0][:n] / self.scale[:, None]
+        self._b0 = self.biases[0] - (self.offset / self.scale) @ self.weights[0][:n]
 
     def __call__(self, obs: np.ndarray, embedding: np.ndarray | None = None) -> np.ndarray:
-        x = (np.asarray(obs, float) - self.offset) / self.scale
+        x = np.asarray(obs, float)
         if self.image:
             if embedding is None:
                 raise ValueError("an image policy needs the workspace embedding")
-            x = np.concatenate([x, embedding], axis=-1)
-        for i, (w, b) in enumerate(zip(self.weights, self.biases)):
-            x = x @ w + b
-            if i < len(self.weights) - 1:
-                x = np.where(x > 0, x, np.expm1(np.minimum(x, 0.0)))
-        out = np.tanh(x)
-        return out / np.maximum(np.linalg.norm(out, axis=-1, keepdims=True), 1e-6)
+            x = np.concatenate([(x - self.offset) / self.scale, embedding], axis=-1) @ self.weights[0]
+            x += self.biases[0]
+        else:  # the observation scaling is folded into the first layer
+            x = x @ self._w0
+            x += self._b0
+        for w, b in zip(self.weights[1:], self.biases[1:]):
+            np.maximum(x, np.expm1(np.minimum(x, 0.0)), out=x)  # ELU of the layer before
+            x = x @ w
+            x += b
+        np.tanh(x, out=x)
+        x /= np.maximum(np.sqrt(np.einsum("ij,ij->i", x, x))[:, None], 1e-6) if x.ndim == 2 else \
+            max(float(np.sqrt(x @ x)), 1e-6)
+        return x
 
 
 @dataclass
@@ -70,24 +80,27 @@ class Rollout:
 
 
 def rollout(actor, robot, starts: np.ndarray, goals: np.ndarray, *, mdp: MDPConfig | None = None,
-            max_steps: int | np.ndarray = 200, embedding: np.ndarray | None = None) -> Rollout:
+            max_steps: int | np.ndarray = 200, embedding: np.ndarray | None = None,
+            tolerance: float | np.ndarray | None = None) -> Rollout:
     """Roll the actor out from ``starts`` ``(N, dof)`` toward end-effector goals ``goals``
     ``(N, task_dim)`` (m).
 
     ``actor``: a :class:`NumpyActor` or any callable ``(obs, embedding) -> directions``;
     ``max_steps``: one cap or ``(N,)`` caps; ``embedding``: ``(N, E)`` image embeddings for image
-    policies. A start already within the tolerance takes no step.
+    policies; ``tolerance``: one goal radius or ``(N,)`` radii (m; default the MDP's). A start
+    already within the tolerance takes no step.
     """
     mdp = mdp or MDPConfig()
     q = np.array(starts, float, ndmin=2)
     goals = np.array(goals, float, ndmin=2)
     n = len(q)
     caps = np.broadcast_to(np.asarray(max_steps, int), (n,)).copy()
+    tol = np.broadcast_to(np.asarray(mdp.goal_tolerance if tolerance is None else tolerance, float), (n,))
     horizon = int(caps.max()) if n else 0
     paths = np.empty((n, horizon + 1, robot.dof))
     paths[:, 0] = q
     steps = np.zeros(n, int)
-    reached = goal_reached(robot.task_position(q), goals, mdp.goal_tolerance) if n else np.zeros(0, bool)
+    reached = goal_reached(robot.task_position(q), goals, tol) if n else np.zeros(0, bool)
     active = ~reached & (caps > 0)
     for t in range(horizon):
         rows = np.flatnonzero(active)
@@ -100,10 +113,111 @@ def rollout(actor, robot, starts: np.ndarray, goals: np.ndarray, *, mdp: MDPConf
         q[rows] = q_new
         paths[:, t + 1] = q
         steps[rows] += 1
-        hit = goal_reached(robot.task_position(q_new), goals[rows], mdp.goal_tolerance)
+        hit = goal_reached(robot.task_position(q_new), goals[rows], tol[rows])
         reached[rows] = hit
         active[rows] = ~hit & (steps[rows] < caps[rows])
     return Rollout(paths, steps, reached)
+
+
+@dataclass
+class Attempt:
+    """One query's neural attempt: the rolled-out path and how far it is certified."""
+
+    path: np.ndarray
+    """``(T + 1, dof)`` joints from the start, 0.025-rad steps (the MDP's step size): the whole
+    rollout, or up to the end of the chunk where the check found the first invalid segment."""
+    reached: bool
+    """The last point of :attr:`path` is within the goal tolerance."""
+    first_invalid: int
+    """Index of the first segment the certified motion check rejects (``-1``: every segment of
+    :attr:`path` is certified; ``0`` with an invalid start)."""
+
+    @property
+    def success(self) -> bool:
+        """The rollout reached the goal and every segment of it is certified."""
+        return self.reached and self.first_invalid < 0
+
+    @property
+    def certified(self) -> np.ndarray:
+        """The certified prefix ``(K, dof)``: every point up to the first invalid segment."""
+        return self.path if self.first_invalid < 0 else self.path[: self.first_invalid + 1]
+
+
+def rollout_one(actor, world, start: np.ndarray, goal: np.ndarray, *, tolerance: float, step_size: float = 0.025,
+                max_steps: int = 200, chunk: int = 64, embedding: np.ndarray | None = None) -> Attempt:
+    """Roll the actor out for one query and certify it as it goes.
+
+    Every ``chunk`` steps the new segments are checked in one batch (certified motion check of
+    ``world``); the rollout stops at the chunk with the first invalid segment, so a path that
+    collides early costs only that far. ``start`` ``(dof,)`` must be valid (not re-checked);
+    ``goal`` ``(task_dim,)`` an end-effector point (m), ``tolerance`` its radius (m).
+    """
+    robot = world.robot
+    lower, upper = robot.lower, robot.upper
+    path = np.empty((max_steps + 1, robot.dof))
+    path[0] = start
+    goal = np.asarray(goal, float).reshape(1, -1)
+    obs = np.empty((1, robot.dof + goal.shape[1]), np.float32)  # as :func:`observation`
+    obs[0, robot.dof:] = goal[0]
+    emb = None if embedding is None else np.asarray(embedding, float).reshape(1, -1)
+    q = np.array(start, float).reshape(1, -1)
+    # The end effector moves at most ``speed`` m per step: far from the goal, the goal test
+    # (forward kinematics) can skip the steps that provably cannot reach it.
+    speed = robot.ee_speed_bound() * step_size
+    dist = float(np.linalg.norm(robot.task_point(q[0]) - goal[0]))
+    reached = dist <= tolerance
+    skip = _steps_out_of_reach(dist, tolerance, speed)
+    t = checked = 0
+    while not reached and t < max_steps:
+        obs[0, : robot.dof] = q[0]
+        d = actor(obs, emb)
+        q = np.clip(q + step_size * normalize(d), lower, upper)  # as next_joints, bit for bit
+        t += 1
+        path[t] = q[0]
+        if skip > 0:
+            skip -= 1
+        else:
+            dist = float(np.linalg.norm(robot.task_point(q[0]) - goal[0]))
+            reached = dist <= tolerance
+            skip = _steps_out_of_reach(dist, tolerance, speed)
+        if reached or t == max_steps or t - checked == chunk:
+            ok = world.is_motion_valid_batch(path[checked:t], path[checked + 1: t + 1])
+            if not ok.all():
+                return Attempt(path[: t + 1].copy(), reached, checked + int(np.argmin(ok)))
+            checked = t
+    return Attempt(path[: t + 1].copy(), reached, -1)
+
+
+def _steps_out_of_reach(dist: float, tolerance: float, speed: float) -> int:
+    """How many next steps certainly end outside the goal ball (each moves <= ``speed`` m)."""
+    if speed <= 0:
+        return 0
+    return max(int(math.ceil((dist - tolerance) / speed)) - 1, 0) if dist > tolerance else 0
+
+
+def attempts(result: Rollout, first_invalid: np.ndarray) -> list[Attempt]:
+    """The :class:`Attempt` of every row of a batched :func:`rollout` and its :func:`certify`."""
+    return [Attempt(result.path(i).copy(), bool(result.reached[i]), int(first_invalid[i]))
+            for i in range(len(result.steps))]
+
+
+def shortcut(world, path: np.ndarray) -> np.ndarray:
+    """A shorter path with the same ends: from each kept point, jump to the farthest later
+    point whose straight segment the certified motion check accepts (trying the last point,
+    then halving the jump). Every returned segment is certified; ``path`` ``(T, dof)`` must be
+    certified segment by segment already (consecutive points are always a valid jump)."""
+    path = np.asarray(path, float)
+    if len(path) <= 2:
+        return path.copy()
+    keep = [0]
+    i, last = 0, len(path) - 1
+    while i < last:
+        j = last
+        while j > i + 1 and not world._motion_valid(path[i], path[j]):
+            j = i + (j - i) // 2
+        keep.append(j)
+        i = j
+    return path[keep]
 
 
 def certify(worlds, result: Rollout, *, world_index: np.ndarray | None = None) -> np.ndarray:
@@ -133,4 +247,4 @@ def certify(worlds, result: Rollout, *, world_index: np.ndarray | None = None) -
     return first
 
 
-__all__ = ["NumpyActor", "Rollout", "certify", "rollout"]
+__all__ = ["Attempt", "NumpyActor", "Rollout", "attempts", "certify", "rollout", "rollout_one", "shortcut"]

@@ -15,6 +15,7 @@ import numpy as np
 from .collision import DEFAULT_TOLERANCE, CollisionWorld, interpolate
 from .errors import (
     CollisionError,
+    HybridMPError,
     InvalidConfigurationError,
     InvalidOptionError,
     JointLimitError,
@@ -22,13 +23,24 @@ from .errors import (
 )
 from .geometry import Obstacle, as_obstacles
 from .goals import EndEffectorGoal
+from .hybrid import (
+    HybridOptions,
+    finish_path,
+    join_point,
+    joined,
+    neural_attempt,
+    neural_attempts,
+    perturbed_attempt,
+)
 from .ik import IKOptions, goal_configurations, solve_ik
 from .ompl_planner import OMPLOptions, OMPLPlanner, ompl_seed
+from .nmp import Attempt
+from .policy import AUTO, Policy, UnrenderableObstacles, choose, resolve_policy
 from .robot import RobotModel, resolve_robot
 
 log = logging.getLogger(__name__)
 
-SOURCES = ("ompl", "nmp", "trivial", "none")
+SOURCES = ("nmp", "nmp+ompl", "ompl", "trivial", "none")
 
 
 @dataclass
@@ -45,13 +57,16 @@ class PlanResult:
     path: np.ndarray
     """``(T, dof)`` joint-space waypoints (rad); ``(0, dof)`` on failure."""
     source: str
-    """Who produced the path: ``"ompl"`` (an OMPL planner), ``"nmp"`` (the neural planner, not
-    yet in this version), ``"trivial"`` (the start already satisfies the goal: a one-waypoint
-    path) or ``"none"`` (failure)."""
+    """Who produced the path: ``"nmp"`` (the neural planner's rollout, certified; for a joint
+    goal plus one certified straight segment to it), ``"nmp+ompl"`` (a neural prefix joined
+    to an OMPL path at a shared waypoint), ``"ompl"`` (an OMPL planner from the start),
+    ``"trivial"`` (the start already satisfies the goal: a one-waypoint path) or ``"none"``
+    (failure)."""
     reason: str = ""
-    """Why planning failed, in plain words (empty on success), e.g. ``"no collision-free path
-    found within the time limit (4.9 s of search); the closest it got was the end effector
-    0.12 m from the goal point (OMPL rrtconnect, timeout 5 s)"``."""
+    """Why planning failed, in plain words, e.g. ``"no collision-free path found within the
+    time limit (4.9 s of search); the closest it got was the end effector 0.12 m from the goal
+    point (OMPL rrtconnect, timeout 5 s)"``. On success it is empty, or notes why the planner
+    could not work as configured (e.g. an image policy that cannot see the obstacles)."""
     time_total: float = 0.0
     """Wall-clock seconds of the whole call."""
     time_nmp: float = 0.0
@@ -66,14 +81,21 @@ class PlanResult:
     """Segments checked by the certified motion check during the call."""
     narrowphase_checks: int = 0
     """Primitive pairs handed to FCL during the call."""
+    ompl_calls: int = 0
+    """OMPL searches run during the call (0 when the policy solved the query)."""
     goal_config: np.ndarray | None = None
     """The final configuration ``(dof,)`` of a successful path."""
     extra: dict = field(default_factory=dict)
-    """Backend details: ``"planner"`` (the OMPL planner's name), ``"ompl_status"`` (OMPL's own
-    status, e.g. ``"Exact solution"``, ``"Approximate solution"``, ``"Timeout"``) and, on
-    failure, ``"closest_distance"`` (how near an approximate solution came: metres from the
-    goal point for an end-effector goal, rad from the goal configuration otherwise; None when
-    OMPL had none)."""
+    """Backend details: ``"policy"`` (the policy's name, None without one), ``"policy_note"``
+    (set when a fixed-workspace policy was trained for other obstacles), ``"nmp_steps"``,
+    ``"nmp_reached"``, ``"nmp_first_invalid"`` (the rollout's steps, whether it reached the goal
+    region, its first rejected segment or -1), ``"handover"`` (``"join"``, ``"start"``,
+    ``"perturb"``, or ``"connect"`` for a joint goal joined by OMPL), ``"perturbed_rollout"``,
+    ``"over_time"`` (a certified path found after the timeout), ``"planner"`` (the OMPL
+    planner's name), ``"ompl_status"`` (OMPL's own status, e.g. ``"Exact solution"``,
+    ``"Approximate solution"``, ``"Timeout"``) and, on failure, ``"closest_distance"`` (how
+    near an approximate solution came: metres from the goal point for an end-effector goal,
+    rad from the goal configuration otherwise; None when OMPL had none)."""
 
     @property
     def length(self) -> float:
@@ -113,6 +135,12 @@ class Planner:
         ompl: OMPL settings: an :class:`OMPLOptions`, or a planner name as a shorthand
             (``"rrtconnect"``, ``"rrt"``, ``"rrtstar"``, ``"prm"``, ``"bitstar"``).
         ik: IK settings for end-effector goals (:class:`IKOptions`).
+        policy: the neural planner: ``"auto"`` (default: a shipped policy for this robot,
+            picked per call by the obstacles: the one trained on exactly them, else an image
+            policy once one ships, else ``"simple"``; none for robots without one), a shipped
+            name (``"simple"``, ``"hard"``), a policy file path, a :class:`hybridmp.policy.Policy`,
+            or None for OMPL alone.
+        hybrid: how the policy is used and handed over to OMPL (:class:`HybridOptions`).
         self_collision: test non-adjacent robot links against each other.
         tolerance: clearance (m) the certified motion check demands (> 0).
         seed: a non-negative integer; every :meth:`plan` call seeds the IK generator and OMPL's
@@ -135,6 +163,8 @@ class Planner:
         task_axes: Sequence[int] | None = None,
         ompl: OMPLOptions | str | None = None,
         ik: IKOptions | None = None,
+        policy: str | Path | Policy | None = AUTO,
+        hybrid: HybridOptions | None = None,
         self_collision: bool = True,
         tolerance: float = DEFAULT_TOLERANCE,
         seed: int = 0,
@@ -151,6 +181,17 @@ class Planner:
         if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
             raise InvalidOptionError(f"seed must be a non-negative integer, got {seed!r}")
         self.seed = int(seed)
+        if hybrid is None:
+            hybrid = HybridOptions()
+        elif not isinstance(hybrid, HybridOptions):
+            raise InvalidOptionError(f"hybrid must be a HybridOptions, got {type(hybrid).__name__} {hybrid!r}")
+        self.hybrid = hybrid
+        self._policies = resolve_policy(policy, self.robot)
+
+    @property
+    def policies(self) -> list[Policy]:
+        """The policies this planner may use (empty: OMPL alone)."""
+        return list(self._policies or [])
 
     def world(self, obstacles: Sequence[Obstacle] | None = None) -> CollisionWorld:
         """A :class:`CollisionWorld` of this planner's robot with ``obstacles``."""
@@ -217,82 +258,307 @@ class Planner:
     ) -> PlanResult:
         """Plan from ``start`` to ``goal`` among ``obstacles``.
 
+        With a policy (see :class:`Planner`), the policy's rollout comes first: a path it
+        reaches the goal with, every segment certified, is returned as ``source="nmp"``
+        without calling OMPL. Otherwise OMPL takes over as :attr:`HybridOptions.handover`
+        says, with the time left (``"ompl"`` or a joined ``"nmp+ompl"`` path). Joint goals:
+        the policy steers to the goal's end-effector point, then a certified straight segment
+        (or OMPL) reaches the exact goal configuration.
+
         Args:
             start: start configuration ``(dof,)``, rad.
             goal: a goal configuration ``(dof,)`` or an :class:`EndEffectorGoal`.
             obstacles: :class:`Box`, :class:`MeshObstacle` or ``trimesh.Trimesh`` objects.
-            timeout: seconds the planner may search (> 0).
+            timeout: seconds for the whole call (> 0). The rollout (milliseconds) is not cut
+                short; a certified neural path found after the timeout is still returned
+                (``extra["over_time"]``), a failed one leaves OMPL no time and says so.
 
         Returns:
             A :class:`PlanResult`; ``success=False`` with a ``reason`` when no path was found
             in time.
 
         Reproducibility: each call reseeds IK and OMPL from :attr:`seed` (OMPL's generator is
-        process-wide, so a call reseeds it for the whole process). A search that stops because
-        it found a path (RRTConnect, RRT) returns the same path for the same seed and inputs.
-        Neither the search nor the single simplification pass looks at the clock, so a loaded
-        machine gives the same path, only later. Not reproducible: RRT* and BIT* (they improve
-        their path until the timeout, so the result depends on the machine's speed), PRM (its
-        solution is noticed by a second thread), a search that hits the timeout, extra
-        simplification time (:attr:`OMPLOptions.max_simplify_time`), plans made from several
-        threads at once, and timings.
+        process-wide, so a call reseeds it for the whole process). The policy is
+        deterministic. A search that stops because it found a path (RRTConnect, RRT) returns
+        the same path for the same seed and inputs. Neither the search nor the single
+        simplification pass looks at the clock, so a loaded machine gives the same path, only
+        later. Not reproducible: RRT* and BIT* (they improve their path until the timeout, so
+        the result depends on the machine's speed), PRM (its solution is noticed by a second
+        thread), a search that hits the timeout, extra simplification time
+        (:attr:`OMPLOptions.max_simplify_time`), plans made from several threads at once, and
+        timings.
 
         Raises:
             InvalidConfigurationError, JointLimitError, CollisionError, UnreachableGoalError,
             InvalidObstacleError, InvalidOptionError: for bad input (all :class:`HybridMPError`).
         """
         t0 = time.perf_counter()
-        try:
-            timeout = float(timeout)
-        except (TypeError, ValueError):
-            raise InvalidOptionError(f"timeout must be a number of seconds, got {timeout!r}") from None
-        if not (math.isfinite(timeout) and timeout > 0):
-            raise InvalidOptionError(f"timeout must be positive and finite, got {timeout}")
+        timeout = _check_timeout(timeout)
         world = self.world(obstacles)
-        before = world.counter.snapshot()
-        q0 = self.check_configuration(world, start, "start")
-        goal_configs = None
-        if isinstance(goal, EndEffectorGoal):
-            goal_configs = self.goal_configurations(world, goal, near=q0)
-            at_goal = goal.distance(self.robot.task_position(q0)) <= goal.tolerance
-        else:
-            goal = self.check_configuration(world, goal, "goal")
-            at_goal = np.array_equal(q0, goal)
-        t_checked = time.perf_counter()
-        if at_goal:
-            return self._result(world, before, t0, True, q0[None], "trivial", time_validation=t_checked - t0)
-        remaining = timeout - (t_checked - t0)
-        if remaining <= 0:
-            return self._result(world, before, t0, False, None, "none",
-                                reason=f"the {timeout:g} s timeout was used up by the input checks and IK "
-                                       "before the search could start",
-                                time_validation=t_checked - t0)
-        ompl = OMPLPlanner(world, options=self.ompl_options)
-        res = ompl.plan(q0, goal, timeout=remaining, goal_configs=goal_configs, seed=ompl_seed(self.seed))
-        extra = {"ompl_status": res.status, "planner": self.ompl_options.planner}
-        if not res.success:
-            extra["closest_distance"] = res.closest
-            reason = f"{res.reason} (OMPL {self.ompl_options.planner}, timeout {timeout:g} s)"
-            return self._result(world, before, t0, False, None, "none", reason=reason,
-                                time_ompl=res.solve_time + res.simplify_time,
-                                time_validation=t_checked - t0 + res.validate_time, extra=extra)
-        return self._result(world, before, t0, True, res.path, "ompl",
-                            time_ompl=res.solve_time + res.simplify_time,
-                            time_validation=t_checked - t0 + res.validate_time, extra=extra)
+        run = _Run(world, t0, timeout)
+        query = self._query(world, start, goal)
+        run.time_validation += time.perf_counter() - t0
+        if query.at_goal:
+            return run.result(self.robot, True, query.start[None], "trivial")
+        policy, emb, problem = self._policy_setup(world, run)
+        attempt = None
+        if policy is not None and not problem:
+            t = time.perf_counter()
+            attempt = neural_attempt(policy, world, query.start, query.target, query.radius(policy), self.hybrid, emb)
+            run.time_nmp += time.perf_counter() - t
+        return self._complete(run, query, policy, emb, attempt, problem)
 
-    def _result(self, world, before, t0, success, path, source, *, reason="", time_ompl=0.0,
-                time_validation=0.0, extra=None) -> PlanResult:
-        counts = world.counter.since(before)
-        dof = self.robot.dof
-        path = np.empty((0, dof)) if path is None else np.asarray(path, float)
-        return PlanResult(
-            success=success, path=path, source=source, reason=reason,
-            time_total=time.perf_counter() - t0, time_ompl=time_ompl, time_validation=time_validation,
-            state_checks=counts.state_checks, motion_checks=counts.motion_checks,
-            narrowphase_checks=counts.narrowphase, goal_config=path[-1].copy() if success else None,
-            extra=extra or {},
-        )
+    def plan_many(
+        self,
+        starts: np.ndarray,
+        goals: Sequence[np.ndarray | EndEffectorGoal] | np.ndarray,
+        obstacles: Sequence[Obstacle] | None = None,
+        *,
+        timeout: float = 5.0,
+    ) -> list[PlanResult]:
+        """Plan many queries among the same obstacles: one batched rollout of the policy for
+        all of them, one batched certification, OMPL only for the queries it does not solve.
+
+        Each result is what :meth:`plan` returns for that query (same path, source and
+        handover; the batched forward pass may differ from a single one in the last bits).
+        Its ``time_nmp`` is an equal share of the batch's rollout and check time, plus its own
+        handover's; ``time_total`` is that share plus its own completion.
+
+        Args:
+            starts: ``(N, dof)`` start configurations (rad).
+            goals: ``N`` goals, each a configuration ``(dof,)`` or an :class:`EndEffectorGoal`
+                (an ``(N, dof)`` array: configurations).
+            obstacles: as for :meth:`plan`.
+            timeout: seconds per query (as for :meth:`plan`).
+
+        Raises:
+            every error of :meth:`plan`, for the first bad query, before anything is planned
+            (the message names the query's index).
+        """
+        t_batch = time.perf_counter()
+        timeout = _check_timeout(timeout)
+        starts = np.asarray(starts, float)
+        if starts.ndim != 2:
+            raise InvalidConfigurationError(f"starts must be an (N, dof) array, got shape {starts.shape}")
+        goals = list(goals)
+        if len(goals) != len(starts):
+            raise InvalidConfigurationError(f"{len(starts)} starts but {len(goals)} goals")
+        world = self.world(obstacles)
+        queries = []
+        for i, (s, g) in enumerate(zip(starts, goals)):
+            try:
+                queries.append(self._query(world, s, g))
+            except HybridMPError as exc:
+                raise type(exc)(f"query {i}: {exc}", *exc.args[1:]) from exc
+        n = len(queries)
+        shared = _Run(world, t_batch, timeout)
+        policy, emb, problem = self._policy_setup(world, shared)
+        todo = [i for i, q in enumerate(queries) if not q.at_goal]
+        attempts: dict[int, Attempt] = {}
+        t = time.perf_counter()
+        if policy is not None and not problem and todo:
+            found = neural_attempts(policy, world, np.array([queries[i].start for i in todo]),
+                                    np.array([queries[i].target for i in todo]),
+                                    np.array([queries[i].radius(policy) for i in todo]), self.hybrid, emb)
+            attempts = dict(zip(todo, found))
+        share = (time.perf_counter() - t_batch) / max(n, 1)
+        nmp_share = (time.perf_counter() - t) / max(len(todo), 1)
+        counts = world.counter.since(shared.before)
+        out = []
+        for i, q in enumerate(queries):
+            run = _Run(world, time.perf_counter() - share, timeout)
+            run.shared = _share(counts, n)
+            run.time_validation = share - (nmp_share if i in attempts else 0.0)
+            if q.at_goal:
+                out.append(run.result(self.robot, True, q.start[None], "trivial"))
+                continue
+            run.time_nmp = nmp_share if i in attempts else 0.0
+            out.append(self._complete(run, q, policy, emb, attempts.get(i), problem))
+        return out
+
+    # ------------------------------------------------------------------ plan internals
+    def _query(self, world: CollisionWorld, start, goal) -> _Query:
+        q0 = self.check_configuration(world, start, "start")
+        if isinstance(goal, EndEffectorGoal):
+            target = np.asarray(goal.position)
+            if target.shape != (self.robot.task_dim,):
+                raise InvalidConfigurationError(
+                    f"end-effector goal position must have shape ({self.robot.task_dim},) for {self.robot.name} "
+                    f"(task axes {self.robot.task_axes}), got {target.shape}")
+            at_goal = bool(goal.distance(self.robot.task_position(q0)) <= goal.tolerance)
+            return _Query(q0, goal, None, target, goal.tolerance, at_goal)
+        g = self.check_configuration(world, goal, "goal")
+        return _Query(q0, g, g, self.robot.task_position(g), None, bool(np.array_equal(q0, g)))
+
+    def _policy_setup(self, world: CollisionWorld, run: _Run):
+        """The policy for these obstacles, its image embedding, and why it cannot be used."""
+        if not self._policies:
+            run.extra["policy"] = None
+            return None, None, ""
+        policy = choose(self._policies, world.obstacles)
+        run.extra["policy"] = policy.name
+        if not policy.trained_for(world.obstacles):
+            run.extra["policy_note"] = (f"policy {policy.name!r} was trained for another workspace (its "
+                                        f"{len(policy.workspace)} obstacle(s)); its path is certified all the same")
+        t = time.perf_counter()
+        try:
+            emb = policy.embedding(world.obstacles)
+        except UnrenderableObstacles as exc:
+            run.time_validation += time.perf_counter() - t
+            return policy, None, f"the image policy {policy.name!r} cannot see the obstacles ({exc}): OMPL alone"
+        run.time_nmp += time.perf_counter() - t
+        return policy, emb, ""
+
+    def _complete(self, run: _Run, query: _Query, policy, emb, attempt: Attempt | None, problem: str) -> PlanResult:
+        """Everything after the neural attempt: done, connect, or hand over to OMPL."""
+        opts, world, robot = self.hybrid, run.world, self.robot
+        if problem:
+            run.notes.append(problem)
+        if attempt is not None:
+            tol = query.radius(policy)
+            run.extra.update(nmp_steps=len(attempt.path) - 1, nmp_reached=attempt.reached,
+                             nmp_first_invalid=attempt.first_invalid)
+            if attempt.success:
+                if query.goal_config is None:
+                    return run.result(robot, True, finish_path(world, attempt.path, opts), "nmp")
+                last = attempt.path[-1]
+                t = time.perf_counter()
+                straight = np.array_equal(last, query.goal_config) or world._motion_valid(last, query.goal_config)
+                run.time_validation += time.perf_counter() - t
+                if straight:
+                    path = attempt.path if np.array_equal(last, query.goal_config) else \
+                        np.vstack([attempt.path, query.goal_config[None]])
+                    return run.result(robot, True, finish_path(world, path, opts), "nmp")
+                res = self._ompl(run, query, last, fraction=opts.join_fraction)
+                if res is not None:
+                    run.extra["handover"] = "connect"
+                    return run.result(robot, True, finish_path(world, joined(attempt.path, res.path), opts),
+                                      "nmp+ompl")
+            elif opts.handover == "perturb":
+                t = time.perf_counter()
+                found, k = perturbed_attempt(policy, world, query.start, query.target, tol, opts, emb, self.seed)
+                run.time_nmp += time.perf_counter() - t
+                run.extra["handover"] = "perturb"
+                if found is not None:
+                    run.extra["perturbed_rollout"] = k
+                    attempt = found
+                    return self._complete(run, query, policy, emb, attempt, "")
+            elif opts.handover == "join":
+                j = join_point(attempt, opts.backoff)
+                run.extra["handover"] = "join"
+                if j > 0:
+                    prefix = attempt.path[: j + 1]
+                    res = self._ompl(run, query, prefix[-1], fraction=opts.join_fraction)
+                    if res is not None:
+                        return run.result(robot, True, finish_path(world, joined(prefix, res.path), opts),
+                                          "nmp+ompl")
+            else:
+                run.extra["handover"] = "start"
+        if run.remaining() <= 0 and attempt is not None:
+            return run.result(robot, False, None, "none", reason=(
+                f"the {run.timeout:g} s timeout was used up by the neural rollout and checks "
+                f"({run.elapsed():.3g} s): no time left for OMPL"))
+        res = self._ompl(run, query, query.start, fraction=1.0)
+        if res is None:
+            return run.result(robot, False, None, "none", reason=run.failure)
+        return run.result(robot, True, res.path, "ompl")
+
+    def _ompl(self, run: _Run, query: _Query, start: np.ndarray, *, fraction: float):
+        """OMPL from ``start`` to the query's goal with ``fraction`` of the time left: its
+        result on success, else None (the failure is kept in ``run``)."""
+        t = time.perf_counter()
+        goal_configs = None
+        if query.goal_config is None:
+            goal_configs = self.goal_configurations(run.world, query.goal, near=start)
+        run.time_validation += time.perf_counter() - t
+        remaining = run.remaining() * fraction
+        if remaining <= 0:
+            run.failure = run.failure or (f"the {run.timeout:g} s timeout was used up by the input checks, the "
+                                          "neural attempt and IK before the search could start")
+            return None
+        ompl = OMPLPlanner(run.world, options=self.ompl_options)
+        goal = query.goal if query.goal_config is None else query.goal_config
+        res = ompl.plan(start, goal, timeout=remaining, goal_configs=goal_configs, seed=ompl_seed(self.seed))
+        run.ompl_calls += 1
+        run.time_ompl += res.solve_time + res.simplify_time
+        run.time_validation += res.validate_time
+        run.extra.update(ompl_status=res.status, planner=self.ompl_options.planner)
+        if not res.success:
+            run.extra["closest_distance"] = res.closest
+            run.failure = f"{res.reason} (OMPL {self.ompl_options.planner}, timeout {run.timeout:g} s)"
+            return None
+        return res
 
     def __repr__(self) -> str:
-        return (f"Planner(robot={self.robot.name!r}, dof={self.robot.dof}, ompl={self.ompl_options.planner!r}, "
-                f"seed={self.seed})")
+        names = [p.name for p in self._policies or []]
+        return (f"Planner(robot={self.robot.name!r}, dof={self.robot.dof}, policies={names}, "
+                f"ompl={self.ompl_options.planner!r}, seed={self.seed})")
+
+
+@dataclass
+class _Query:
+    """A checked query."""
+
+    start: np.ndarray
+    goal: np.ndarray | EndEffectorGoal
+    goal_config: np.ndarray | None
+    """The goal configuration (joint goals), else None."""
+    target: np.ndarray
+    """The end-effector point the policy steers to (m)."""
+    tolerance: float | None
+    """Its radius (end-effector goals); None: the policy's own (joint goals)."""
+    at_goal: bool
+
+    def radius(self, policy: Policy) -> float:
+        return self.tolerance if self.tolerance is not None else policy.mdp.goal_tolerance
+
+
+class _Run:
+    """Clock, counters and notes of one query being planned."""
+
+    def __init__(self, world: CollisionWorld, t0: float, timeout: float) -> None:
+        self.world, self.t0, self.timeout = world, t0, timeout
+        self.before = world.counter.snapshot()
+        self.time_nmp = self.time_ompl = self.time_validation = 0.0
+        self.ompl_calls = 0
+        self.extra: dict = {}
+        self.notes: list[str] = []
+        self.failure = ""
+        self.shared = (0, 0, 0)
+
+    def elapsed(self) -> float:
+        return time.perf_counter() - self.t0
+
+    def remaining(self) -> float:
+        return self.timeout - self.elapsed()
+
+    def result(self, robot: RobotModel, success: bool, path, source: str, *, reason: str = "") -> PlanResult:
+        counts = self.world.counter.since(self.before)
+        path = np.empty((0, robot.dof)) if path is None else np.asarray(path, float)
+        total = self.elapsed()
+        if success and total > self.timeout:
+            self.extra["over_time"] = True
+        reason = "; ".join([*self.notes, reason] if reason else self.notes)
+        return PlanResult(
+            success=success, path=path, source=source, reason=reason, time_total=total, time_nmp=self.time_nmp,
+            time_ompl=self.time_ompl, time_validation=self.time_validation,
+            state_checks=counts.state_checks + self.shared[0], motion_checks=counts.motion_checks + self.shared[1],
+            narrowphase_checks=counts.narrowphase + self.shared[2], ompl_calls=self.ompl_calls,
+            goal_config=path[-1].copy() if success else None, extra=self.extra,
+        )
+
+
+def _check_timeout(timeout) -> float:
+    try:
+        timeout = float(timeout)
+    except (TypeError, ValueError):
+        raise InvalidOptionError(f"timeout must be a number of seconds, got {timeout!r}") from None
+    if not (math.isfinite(timeout) and timeout > 0):
+        raise InvalidOptionError(f"timeout must be positive and finite, got {timeout}")
+    return timeout
+
+
+def _share(counts, n: int) -> tuple[int, int, int]:
+    """An equal share of a batch's check counts."""
+    n = max(n, 1)
+    return counts.state_checks // n, counts.motion_checks // n, counts.narrowphase // n

@@ -437,6 +437,58 @@ class RobotModel:
         """End-effector point in task space: ``(task_dim,)`` or ``(N, task_dim)``, metres."""
         return self.ee_position(q)[..., list(self.task_axes)]
 
+    def task_point(self, q: np.ndarray) -> np.ndarray:
+        """:meth:`task_position` of one configuration ``(dof,)`` -> ``(task_dim,)`` (m), faster:
+        only the joints between the base and the end-effector link, 2-D matrix products (the
+        neural rollout calls it once per step)."""
+        fast = self.__dict__.get("_ee_fast")
+        if fast is None:
+            fast = self._ee_fast = self._build_ee_fast()
+        cols, A, B, C, active, const, rev, offset, axes = fast
+        values = np.empty(len(cols))
+        values[active[0]] = np.asarray(q, float)[active[1]]
+        values[const[0]] = const[1]
+        angle = values * rev
+        s, c = np.sin(angle), 1.0 - np.cos(angle)
+        T = A[0] + s[0] * B[0] + c[0] * C[0]
+        for k in range(1, len(cols)):
+            T = T @ (A[k] + s[k] * B[k] + c[k] * C[k])
+        return (T[:3, :3] @ offset + T[:3, 3])[axes]
+
+    def ee_speed_bound(self) -> float:
+        """``L`` (m/rad): the end-effector point moves at most ``L * |dq|`` (joint-space L2) in
+        any motion ``dq`` (Cauchy-Schwarz over the joints' lever arms: each revolute joint's
+        arm is at most the summed lengths of the joint offsets after it plus the end-effector
+        offset)."""
+        fast = self.__dict__.get("_ee_fast")
+        if fast is None:
+            fast = self._ee_fast = self._build_ee_fast()
+        cols, A = fast[0], fast[1]
+        lengths = np.linalg.norm(A[:, :3, 3], axis=1)
+        tail = np.linalg.norm(self.ee_offset)
+        arms = [lengths[k + 1:].sum() + tail for k in range(len(cols))]
+        moving = np.isin(np.arange(len(cols)), fast[4][0])
+        return float(np.linalg.norm(np.asarray(arms)[moving]))
+
+    def _build_ee_fast(self):
+        c = self._chain
+        if c["has_prismatic"]:
+            raise NotImplementedError("task_point supports revolute and fixed joints only")
+        parent_joint = {child: j for j, (_parent, child) in enumerate(c["links"])}
+        cols, link = [], self._link_index[self.ee_link]
+        while link in parent_joint:
+            j = parent_joint[link]
+            cols.append(j)
+            link = c["links"][j][0]
+        cols = cols[::-1]
+        where = {j: k for k, j in enumerate(cols)}
+        act = [(where[j], i) for j, i in zip(c["active_cols"], c["active_idx"]) if j in where]
+        con = [(where[j], v) for j, v in zip(c["const_cols"], c["const_values"]) if j in where]
+        active = (np.array([a for a, _ in act], int), np.array([b for _, b in act], int))
+        const = (np.array([a for a, _ in con], int), np.array([b for _, b in con], float))
+        return (cols, c["A"][cols], c["B"][cols], c["C"][cols], active, const, c["is_rev"][cols],
+                np.asarray(self.ee_offset, float), list(self.task_axes))
+
     # ------------------------------------------------------------------ kinematics (torch)
     def torch_kinematics(self):
         """The chain as a :class:`hybridmp.torch_kinematics.TorchKinematics` module (float64

@@ -1,0 +1,147 @@
+"""The hybrid planner's neural half: options, the neural attempt and the OMPL handover.
+
+:class:`hybridmp.Planner` calls :func:`neural_attempt` (the policy's rollout, certified as it
+goes), then, when the attempt does not solve the query, :func:`handover` (OMPL, from where the
+strategy says). Everything the planner returns is certified: neural segments by the rollout's
+check, OMPL's path by :class:`hybridmp.ompl_planner.OMPLPlanner`'s re-validation, and the seam
+of a joined path is a shared waypoint (the OMPL path starts bit for bit where the neural
+prefix ends).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import InvalidOptionError
+from .mdp import goal_reached
+from .nmp import Attempt, certify, rollout, rollout_one, shortcut
+
+HANDOVERS = ("join", "start", "perturb")
+"""Handover strategies: ``"join"`` OMPL from the last certified neural state (a few steps back),
+joined to the neural prefix; ``"start"`` OMPL from the start; ``"perturb"`` a few noisy
+rollouts first, then OMPL from the start."""
+
+
+@dataclass(frozen=True)
+class HybridOptions:
+    """How :class:`hybridmp.Planner` uses its policy."""
+
+    handover: str = "join"
+    """What to do when the policy's path fails: one of :data:`HANDOVERS` (the default is the
+    fastest in ``examples/compare_rrt.py``'s measurements, see the README)."""
+    backoff: int = 4
+    """``"join"``: OMPL starts this many steps before the first rejected segment (room to turn)."""
+    join_fraction: float = 0.5
+    """``"join"``: share of the remaining time OMPL gets from the neural state; if that fails,
+    OMPL from the start gets the rest."""
+    perturbed_rollouts: int = 4
+    """``"perturb"``: noisy rollouts tried (batched) before OMPL."""
+    perturbation: float = 0.3
+    """``"perturb"``: standard deviation of the Gaussian noise added to each unit direction."""
+    shortcut: bool = False
+    """Shortcut the returned path (certified straight jumps between its waypoints): shorter,
+    sparser paths for a few more motion checks."""
+    max_steps: int | None = None
+    """Step cap of a rollout (None: the policy's training cap, 200 for the shipped ones)."""
+    chunk: int = 64
+    """Steps rolled out between two batched certifications of a single query."""
+
+    def __post_init__(self) -> None:
+        if self.handover not in HANDOVERS:
+            raise InvalidOptionError(f"unknown handover {self.handover!r}; choose one of {', '.join(HANDOVERS)}")
+        for name, lo in (("backoff", 0), ("perturbed_rollouts", 1), ("chunk", 1)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lo:
+                raise InvalidOptionError(f"{name} must be an integer >= {lo}, got {v!r}")
+        if self.max_steps is not None and (isinstance(self.max_steps, bool) or not isinstance(
+                self.max_steps, (int, np.integer)) or self.max_steps < 1):
+            raise InvalidOptionError(f"max_steps must be None or a positive integer, got {self.max_steps!r}")
+        if not (isinstance(self.join_fraction, (int, float)) and 0.0 < self.join_fraction <= 1.0):
+            raise InvalidOptionError(f"join_fraction must be in (0, 1], got {self.join_fraction!r}")
+        if not (isinstance(self.perturbation, (int, float)) and math.isfinite(self.perturbation)
+                and self.perturbation > 0):
+            raise InvalidOptionError(f"perturbation must be positive, got {self.perturbation!r}")
+        if not isinstance(self.shortcut, (bool, np.bool_)):
+            raise InvalidOptionError(f"shortcut must be True or False, got {self.shortcut!r}")
+
+
+def step_cap(policy, options: HybridOptions) -> int:
+    return int(options.max_steps or policy.mdp.max_steps)
+
+
+def neural_attempt(policy, world, start: np.ndarray, target: np.ndarray, tolerance: float,
+                   options: HybridOptions, embedding: np.ndarray | None) -> Attempt:
+    """The policy's rollout from ``start`` toward the end-effector point ``target`` (m),
+    certified chunk by chunk (:func:`hybridmp.nmp.rollout_one`)."""
+    return rollout_one(policy.actor, world, start, target, tolerance=tolerance, step_size=policy.mdp.step_size,
+                       max_steps=step_cap(policy, options), chunk=options.chunk, embedding=embedding)
+
+
+def neural_attempts(policy, world, starts: np.ndarray, targets: np.ndarray, tolerances: np.ndarray,
+                    options: HybridOptions, embedding: np.ndarray | None) -> list[Attempt]:
+    """:func:`neural_attempt` for many queries in one world: one batched rollout, one batched
+    certification."""
+    n = len(starts)
+    emb = None if embedding is None else np.repeat(embedding, n, axis=0)
+    res = rollout(policy.actor, world.robot, starts, targets, mdp=policy.mdp, max_steps=step_cap(policy, options),
+                  embedding=emb, tolerance=tolerances)
+    first = certify(world, res)
+    return [Attempt(res.path(i).copy(), bool(res.reached[i]), int(first[i])) for i in range(n)]
+
+
+class _Noisy:
+    """The policy's directions plus Gaussian noise (for ``"perturb"``)."""
+
+    def __init__(self, actor, sigma: float, rng: np.random.Generator) -> None:
+        self.actor, self.sigma, self.rng = actor, sigma, rng
+
+    def __call__(self, obs, embedding=None):
+        d = self.actor(obs, embedding)
+        return d + self.sigma * self.rng.standard_normal(d.shape)
+
+
+def perturbed_attempt(policy, world, start: np.ndarray, target: np.ndarray, tolerance: float,
+                      options: HybridOptions, embedding: np.ndarray | None, seed: int) -> tuple[Attempt | None, int]:
+    """``"perturb"``: ``perturbed_rollouts`` noisy rollouts from ``start`` in one batch; the
+    first that succeeds (and its index), or ``(None, -1)``."""
+    k = options.perturbed_rollouts
+    noisy = _Noisy(policy.actor, options.perturbation, np.random.default_rng([seed, 104729]))
+    emb = None if embedding is None else np.repeat(embedding, k, axis=0)
+    res = rollout(noisy, world.robot, np.repeat(start[None], k, 0), np.repeat(target[None], k, 0), mdp=policy.mdp,
+                  max_steps=step_cap(policy, options), embedding=emb, tolerance=tolerance)
+    first = certify(world, res)
+    for i in range(k):
+        if res.reached[i] and first[i] < 0:
+            return Attempt(res.path(i).copy(), True, -1), i
+    return None, -1
+
+
+def join_point(attempt: Attempt, backoff: int) -> int:
+    """Index of the neural waypoint OMPL starts from for ``"join"``: ``backoff`` steps before
+    the first rejected segment (or before the end of a rollout that ran out of steps)."""
+    last = len(attempt.certified) - 1
+    return max(last - backoff, 0) if attempt.first_invalid >= 0 else last
+
+
+def joined(prefix: np.ndarray, tail: np.ndarray) -> np.ndarray:
+    """``prefix`` ``(K, dof)`` then ``tail`` ``(M, dof)``, whose first waypoint must equal the
+    prefix's last bit for bit (the seam is one shared waypoint)."""
+    if not np.array_equal(prefix[-1], tail[0]):
+        raise AssertionError("joined paths must share the seam waypoint exactly")
+    return np.vstack([prefix, tail[1:]])
+
+
+def finish_path(world, path: np.ndarray, options: HybridOptions) -> np.ndarray:
+    """The returned path: shortcut when asked (every segment certified either way)."""
+    return shortcut(world, path) if options.shortcut else path
+
+
+def within_goal(robot, q: np.ndarray, target: np.ndarray, tolerance: float) -> bool:
+    return bool(goal_reached(robot.task_position(q[None]), target[None], tolerance)[0])
+
+
+__all__ = ["HANDOVERS", "HybridOptions", "join_point", "joined", "neural_attempt", "neural_attempts",
+           "perturbed_attempt"]

@@ -1,0 +1,191 @@
+"""Trained policies as the planner uses them: which one, for which robot and workspace.
+
+A :class:`Policy` wraps a policy file (:func:`hybridmp.networks.load_policy`) for one robot:
+its actor in numpy (:class:`hybridmp.nmp.NumpyActor`), the MDP it was trained with (step
+size, goal tolerance, step cap) and, for a fixed-workspace policy (``simple``, ``hard``), the
+obstacles it was trained among. :func:`resolve_policy` turns the ``policy=`` argument of
+:class:`hybridmp.Planner` into policies.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Sequence, Union
+
+import numpy as np
+
+from .geometry import Box, MeshObstacle, Obstacle
+from .mdp import MDPConfig
+from .networks import PolicyFileError, load_policy, shipped_policies, shipped_policy_path
+from .nmp import NumpyActor
+from .robot import RobotModel, robot_record
+
+AUTO = "auto"
+"""``policy="auto"`` (the default): a shipped policy chosen per call by the obstacles."""
+
+FALLBACK_POLICY = "simple"
+"""The shipped fixed-workspace policy ``"auto"`` uses when no shipped policy was trained on the
+given obstacles (and no image policy ships): the one trained among the fewest obstacles."""
+
+WORKSPACE_MATCH_TOL = 1e-6
+"""Metres / radians within which obstacles count as a policy's training workspace."""
+
+
+@dataclass(frozen=True, eq=False)
+class Policy:
+    """A trained policy for one robot, ready to roll out."""
+
+    name: str
+    """Its name: the shipped name (``"hard"``) or the file's stem."""
+    path: Path
+    """The policy file."""
+    actor: NumpyActor
+    """The actor's forward pass (numpy)."""
+    mdp: MDPConfig
+    """The MDP it was trained with (step size, goal tolerance, step cap)."""
+    scenario: str
+    """The scenario it was trained on."""
+    workspace: tuple[Box, ...] | None
+    """The obstacles of a fixed-workspace policy (None for an image policy)."""
+    info: dict = field(default_factory=dict)
+    """The model card's figures (command, seed, episodes, test and validation success)."""
+    network: object = None
+    """The torch actor (image policies embed the workspace image with it)."""
+
+    @property
+    def image(self) -> bool:
+        """True for a policy that reads the workspace as an occupancy image."""
+        return self.actor.image
+
+    def trained_for(self, obstacles: Sequence[Obstacle]) -> bool:
+        """Whether ``obstacles`` are this fixed-workspace policy's training obstacles (any
+        order, within :data:`WORKSPACE_MATCH_TOL`); always True for an image policy."""
+        if self.workspace is None:
+            return True
+        boxes = list(obstacles)
+        if len(boxes) != len(self.workspace) or not all(isinstance(o, Box) for o in boxes):
+            return False
+        left = list(self.workspace)
+        for o in boxes:
+            hit = next((w for w in left if _same_box(o, w)), None)
+            if hit is None:
+                return False
+            left.remove(hit)
+        return True
+
+    def embedding(self, obstacles: Sequence[Obstacle]) -> np.ndarray | None:
+        """Image policies: the ``(1, E)`` embedding of the obstacles' occupancy image. Raises
+        :class:`UnrenderableObstacles` when the image cannot show them faithfully."""
+        if not self.image:
+            return None
+        import torch
+
+        from .scenarios import occupancy_image
+
+        problem = unrenderable(obstacles)
+        if problem:
+            raise UnrenderableObstacles(problem)
+        img = torch.as_tensor(occupancy_image(tuple(obstacles)))[None]
+        with torch.no_grad():
+            return self.network.embed(img).double().numpy()
+
+    def __repr__(self) -> str:
+        return f"Policy({self.name!r}, scenario={self.scenario!r}, file={str(self.path)!r})"
+
+
+class UnrenderableObstacles(Exception):
+    """The obstacles cannot be drawn into an image policy's occupancy image (the planner then
+    uses OMPL alone and says why in ``PlanResult.reason``)."""
+
+
+def unrenderable(obstacles: Sequence[Obstacle]) -> str:
+    """Why an image policy cannot see ``obstacles`` (empty when it can): each must cross the
+    arm's plane (y = 0) and lie inside the image's window (x in [-0.5, 0.5], z in [0, 0.5] m)."""
+    from .scenarios import IMAGE_X, IMAGE_Z
+
+    for i, o in enumerate(obstacles):
+        if isinstance(o, Box):
+            lo, hi = o.corners().min(axis=0), o.corners().max(axis=0)
+        elif isinstance(o, MeshObstacle):
+            lo, hi = np.asarray(o.mesh.bounds, float)
+        else:
+            return f"obstacle {i} is a {type(o).__name__}"
+        if not lo[1] <= 0.0 <= hi[1]:
+            return f"obstacle {i} does not cross the arm's plane y = 0 (y in [{lo[1]:.3g}, {hi[1]:.3g}] m)"
+        if lo[0] < IMAGE_X[0] or hi[0] > IMAGE_X[1] or lo[2] < IMAGE_Z[0] or hi[2] > IMAGE_Z[1]:
+            return (f"obstacle {i} reaches outside the image window x in {list(IMAGE_X)}, z in {list(IMAGE_Z)} m "
+                    f"(x [{lo[0]:.3g}, {hi[0]:.3g}], z [{lo[2]:.3g}, {hi[2]:.3g}])")
+    return ""
+
+
+def _same_box(a: Box, b: Box) -> bool:
+    return all(np.allclose(getattr(a, k), getattr(b, k), atol=WORKSPACE_MATCH_TOL, rtol=0)
+               for k in ("center", "size", "rpy"))
+
+
+def load(spec: Union[str, os.PathLike], robot: RobotModel) -> Policy:
+    """A shipped policy by name (``"simple"``, ``"hard"``, ``"vision"`` when it ships) or a
+    policy file path, checked against ``robot``.
+
+    Raises:
+        PolicyFileError: no such shipped policy or file, a corrupt file, or one trained for
+            another robot (the message names both).
+    """
+    text = os.fspath(spec)
+    is_path = isinstance(spec, os.PathLike) or text.endswith(".pt") or os.sep in text
+    path = Path(text) if is_path else shipped_policy_path(text)
+    pf = load_policy(path, robot_record=robot_record(robot))
+    workspace = None if pf.workspace is None else tuple(
+        Box(tuple(b["center"]), tuple(b["size"]), tuple(b.get("rpy", (0.0, 0.0, 0.0)))) for b in pf.workspace)
+    name = text if not is_path else path.stem
+    return Policy(name, path, NumpyActor(pf.actor), MDPConfig(**pf.mdp), pf.scenario, workspace, dict(pf.info),
+                  pf.actor)
+
+
+def shipped_for(robot: RobotModel) -> list[Policy]:
+    """Every shipped policy trained for ``robot`` (others are skipped)."""
+    out = []
+    for name in shipped_policies():
+        try:
+            out.append(load(name, robot))
+        except PolicyFileError:
+            continue
+    return out
+
+
+def resolve_policy(policy, robot: RobotModel) -> list[Policy] | None:
+    """The candidates behind :class:`hybridmp.Planner`'s ``policy=``: None (pure OMPL), one
+    :class:`Policy` (a name, a path or a Policy), or for ``"auto"`` every shipped policy for
+    the robot (one is picked per call by :func:`choose`; an empty list when none ships)."""
+    from .errors import InvalidOptionError
+
+    if policy is None:
+        return None
+    if isinstance(policy, Policy):
+        return [policy]
+    if isinstance(policy, str) and policy == AUTO:
+        return shipped_for(robot)
+    if not isinstance(policy, (str, os.PathLike)):
+        raise InvalidOptionError(f"policy must be None, 'auto', a shipped policy name ({', '.join(shipped_policies())}), "
+                                 f"a policy file path or a Policy, got {type(policy).__name__} {policy!r}")
+    return [load(policy, robot)]
+
+
+def choose(candidates: list[Policy], obstacles: Sequence[Obstacle]) -> Policy | None:
+    """The policy for these obstacles: one trained on exactly them, else an image policy,
+    else :data:`FALLBACK_POLICY` (else the first); None when there are no candidates."""
+    if not candidates:
+        return None
+    for p in candidates:
+        if p.workspace is not None and p.trained_for(obstacles):
+            return p
+    for p in candidates:
+        if p.image:
+            return p
+    return next((p for p in candidates if p.name == FALLBACK_POLICY), candidates[0])
+
+
+__all__ = ["AUTO", "FALLBACK_POLICY", "Policy", "UnrenderableObstacles", "choose", "load", "resolve_policy",
+           "shipped_for", "unrenderable"]

@@ -15,7 +15,9 @@ from .errors import (
 )
 from .geometry import Box, MeshObstacle
 from .goals import EndEffectorGoal
+from .hybrid import HybridOptions
 from .ik import IKOptions
+from .networks import PolicyFileError
 from .ompl_planner import OMPLOptions
 from .planner import Planner, PlanResult
 
@@ -26,6 +28,7 @@ __all__ = [
     "CollisionError",
     "EndEffectorGoal",
     "HybridMPError",
+    "HybridOptions",
     "IKOptions",
     "InvalidConfigurationError",
     "InvalidObstacleError",
@@ -33,6 +36,7 @@ __all__ = [
     "JointLimitError",
     "MeshObstacle",
     "OMPLOptions",
+    "PolicyFileError",
     "PlanResult",
     "Planner",
     "UnknownRobotError",

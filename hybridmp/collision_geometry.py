@@ -106,7 +106,7 @@ class RobotPrimitive:
         self.obj = fcl.CollisionObject(self.geom, fcl.Transform())
         self.dist_obj = fcl.CollisionObject(self.dist_geom, fcl.Transform())
 
-    def copy(self) -> "RobotPrimitive":
+    def copy(self) -> RobotPrimitive:
         """A primitive sharing the geometry but with its own FCL objects (poses)."""
         return RobotPrimitive(self.link, self.local_R, self.local_t, self.radius, self.kind, self.dims,
                               self.geom, self.dist_geom, self.planes, self.half_extents)
@@ -211,8 +211,7 @@ def _load_mesh(urdf_dir: Path, filename: str, scale):
 
     name = filename
     for prefix in ("file://", "package://"):
-        if name.startswith(prefix):
-            name = name[len(prefix):]
+        name = name.removeprefix(prefix)
     path = Path(name)
     if not path.is_absolute():
         path = urdf_dir / path

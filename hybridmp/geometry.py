@@ -83,7 +83,7 @@ class Box:
 class MeshObstacle:
     """A triangle-mesh obstacle (a ``trimesh.Trimesh`` in world coordinates, metres)."""
 
-    mesh: "object"
+    mesh: object
     name: str = field(default="mesh")
 
     def __post_init__(self) -> None:

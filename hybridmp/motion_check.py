@@ -15,7 +15,8 @@ bounds decide which pairs need an FCL distance at all (branch and bound).
 from __future__ import annotations
 
 import logging
-from typing import TYPE_CHECKING, Sequence
+from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -27,7 +28,7 @@ if TYPE_CHECKING:
 log = logging.getLogger("hybridmp.collision")
 
 
-def certify_segments(world, q0: np.ndarray, q1: np.ndarray, group: "ObstacleGroup | None" = None,
+def certify_segments(world, q0: np.ndarray, q1: np.ndarray, group: ObstacleGroup | None = None,
                  row_group: np.ndarray | None = None) -> np.ndarray:
     """Certify segments by covering ``s in [0, 1]`` with provably free intervals.
 

@@ -45,6 +45,11 @@ class NumpyActor:
 
     def __call__(self, obs: np.ndarray, embedding: np.ndarray | None = None) -> np.ndarray:
         x = np.asarray(obs, float)
+        if x.ndim == 2 and len(x) == 1:
+            # One row goes through BLAS's matrix-vector kernel, which rounds differently from the
+            # matrix-matrix one; a duplicated row makes a single rollout bit-identical to the
+            # same row in a batch (Planner.plan and plan_many agree exactly).
+            return self(np.repeat(x, 2, axis=0), None if embedding is None else np.repeat(embedding, 2, axis=0))[:1]
         if self.image:
             if embedding is None:
                 raise ValueError("an image policy needs the workspace embedding")
@@ -192,7 +197,7 @@ def _steps_out_of_reach(dist: float, tolerance: float, speed: float) -> int:
     """How many next steps certainly end outside the goal ball (each moves <= ``speed`` m)."""
     if speed <= 0:
         return 0
-    return max(int(math.ceil((dist - tolerance) / speed)) - 1, 0) if dist > tolerance else 0
+    return max(math.ceil((dist - tolerance) / speed) - 1, 0) if dist > tolerance else 0
 
 
 def attempts(result: Rollout, first_invalid: np.ndarray) -> list[Attempt]:

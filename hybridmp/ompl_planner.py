@@ -228,7 +228,7 @@ class _CertifiedMotionValidator(ob.MotionValidator):
         self._world = world
         self._dof = world.robot.dof
 
-    def checkMotion(self, s1, s2) -> bool:  # noqa: N802 - OMPL's name
+    def checkMotion(self, s1, s2) -> bool:
         return self._world._motion_valid(_to_array(s1, self._dof), _to_array(s2, self._dof))
 
 

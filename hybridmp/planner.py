@@ -6,13 +6,13 @@ import logging
 import math
 import time
 from collections import Counter
-from dataclasses import dataclass, field
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Mapping, Sequence
 
 import numpy as np
 
-from .collision import DEFAULT_TOLERANCE, CollisionWorld, interpolate
+from .collision import DEFAULT_TOLERANCE, CollisionWorld
 from .errors import (
     CollisionError,
     HybridMPError,
@@ -33,85 +33,14 @@ from .hybrid import (
     perturbed_attempt,
 )
 from .ik import IKOptions, goal_configurations, solve_ik
-from .ompl_planner import OMPLOptions, OMPLPlanner, ompl_seed
 from .nmp import Attempt
+from .ompl_planner import OMPLOptions, OMPLPlanner, ompl_seed
 from .policy import AUTO, Policy, UnrenderableObstacles, choose, resolve_policy
+from .result import PlanResult, Run, share_counts
 from .robot import RobotModel, resolve_robot
 
 log = logging.getLogger(__name__)
 
-SOURCES = ("nmp", "nmp+ompl", "ompl", "trivial", "none")
-
-
-@dataclass
-class PlanResult:
-    """Outcome of :meth:`Planner.plan`.
-
-    A successful path is certified collision-free along every segment (continuously, with
-    :attr:`CollisionWorld.tolerance` clearance), stays within the joint limits, starts exactly
-    at the start and ends at the goal configuration or within the end-effector goal tolerance.
-    """
-
-    success: bool
-    """True if :attr:`path` solves the query."""
-    path: np.ndarray
-    """``(T, dof)`` joint-space waypoints (rad); ``(0, dof)`` on failure."""
-    source: str
-    """Who produced the path: ``"nmp"`` (the neural planner's rollout, certified; for a joint
-    goal plus one certified straight segment to it), ``"nmp+ompl"`` (a neural prefix joined
-    to an OMPL path at a shared waypoint), ``"ompl"`` (an OMPL planner from the start),
-    ``"trivial"`` (the start already satisfies the goal: a one-waypoint path) or ``"none"``
-    (failure)."""
-    reason: str = ""
-    """Why planning failed, in plain words, e.g. ``"no collision-free path found within the
-    time limit (4.9 s of search); the closest it got was the end effector 0.12 m from the goal
-    point (OMPL rrtconnect, timeout 5 s)"``. On success it is empty, or notes why the planner
-    could not work as configured (e.g. an image policy that cannot see the obstacles)."""
-    time_total: float = 0.0
-    """Wall-clock seconds of the whole call."""
-    time_nmp: float = 0.0
-    """Seconds spent in the neural planner (0 when not used)."""
-    time_ompl: float = 0.0
-    """Seconds spent in OMPL (solve + simplify)."""
-    time_validation: float = 0.0
-    """Seconds spent checking inputs, solving IK and re-validating the path."""
-    state_checks: int = 0
-    """Configurations collision-checked during the call."""
-    motion_checks: int = 0
-    """Segments checked by the certified motion check during the call."""
-    narrowphase_checks: int = 0
-    """Primitive pairs handed to FCL during the call."""
-    ompl_calls: int = 0
-    """OMPL searches run during the call (0 when the policy solved the query)."""
-    goal_config: np.ndarray | None = None
-    """The final configuration ``(dof,)`` of a successful path."""
-    extra: dict = field(default_factory=dict)
-    """Backend details: ``"policy"`` (the policy's name, None without one), ``"policy_note"``
-    (set when a fixed-workspace policy was trained for other obstacles), ``"nmp_steps"``,
-    ``"nmp_reached"``, ``"nmp_first_invalid"`` (the rollout's steps, whether it reached the goal
-    region, its first rejected segment or -1), ``"handover"`` (``"join"``, ``"start"``,
-    ``"perturb"``, or ``"connect"`` for a joint goal joined by OMPL), ``"perturbed_rollout"``,
-    ``"over_time"`` (a certified path found after the timeout), ``"planner"`` (the OMPL
-    planner's name), ``"ompl_status"`` (OMPL's own status, e.g. ``"Exact solution"``,
-    ``"Approximate solution"``, ``"Timeout"``) and, on failure, ``"closest_distance"`` (how
-    near an approximate solution came: metres from the goal point for an end-effector goal,
-    rad from the goal configuration otherwise; None when OMPL had none)."""
-
-    @property
-    def length(self) -> float:
-        """Joint-space length of the path (rad, sum of segment L2 norms)."""
-        if len(self.path) < 2:
-            return 0.0
-        return float(np.linalg.norm(np.diff(self.path, axis=0), axis=1).sum())
-
-    def interpolated(self, resolution: float = 0.025) -> np.ndarray:
-        """The path resampled so consecutive points are at most ``resolution`` apart (rad)."""
-        if not resolution > 0:
-            raise InvalidOptionError(f"resolution must be positive, got {resolution}")
-        if len(self.path) < 2:
-            return self.path.copy()
-        pieces = [interpolate(a, b, resolution)[:-1] for a, b in zip(self.path[:-1], self.path[1:])]
-        return np.vstack(pieces + [self.path[-1:]])
 
 
 def _ompl_options(ompl) -> OMPLOptions:
@@ -295,7 +224,7 @@ class Planner:
         t0 = time.perf_counter()
         timeout = _check_timeout(timeout)
         world = self.world(obstacles)
-        run = _Run(world, t0, timeout)
+        run = Run(world, t0, timeout)
         query = self._query(world, start, goal)
         run.time_validation += time.perf_counter() - t0
         if query.at_goal:
@@ -351,7 +280,7 @@ class Planner:
             except HybridMPError as exc:
                 raise type(exc)(f"query {i}: {exc}", *exc.args[1:]) from exc
         n = len(queries)
-        shared = _Run(world, t_batch, timeout)
+        shared = Run(world, t_batch, timeout)
         policy, emb, problem = self._policy_setup(world, shared)
         todo = [i for i, q in enumerate(queries) if not q.at_goal]
         attempts: dict[int, Attempt] = {}
@@ -366,8 +295,8 @@ class Planner:
         counts = world.counter.since(shared.before)
         out = []
         for i, q in enumerate(queries):
-            run = _Run(world, time.perf_counter() - share, timeout)
-            run.shared = _share(counts, n)
+            run = Run(world, time.perf_counter() - share, timeout)
+            run.shared = share_counts(counts, n)
             run.time_validation = share - (nmp_share if i in attempts else 0.0)
             if q.at_goal:
                 out.append(run.result(self.robot, True, q.start[None], "trivial"))
@@ -390,7 +319,7 @@ class Planner:
         g = self.check_configuration(world, goal, "goal")
         return _Query(q0, g, g, self.robot.task_position(g), None, bool(np.array_equal(q0, g)))
 
-    def _policy_setup(self, world: CollisionWorld, run: _Run):
+    def _policy_setup(self, world: CollisionWorld, run: Run):
         """The policy for these obstacles, its image embedding, and why it cannot be used."""
         if not self._policies:
             run.extra["policy"] = None
@@ -409,7 +338,7 @@ class Planner:
         run.time_nmp += time.perf_counter() - t
         return policy, emb, ""
 
-    def _complete(self, run: _Run, query: _Query, policy, emb, attempt: Attempt | None, problem: str) -> PlanResult:
+    def _complete(self, run: Run, query: _Query, policy, emb, attempt: Attempt | None, problem: str) -> PlanResult:
         """Everything after the neural attempt: done, connect, or hand over to OMPL."""
         opts, world, robot = self.hybrid, run.world, self.robot
         if problem:
@@ -463,7 +392,7 @@ class Planner:
             return run.result(robot, False, None, "none", reason=run.failure)
         return run.result(robot, True, res.path, "ompl")
 
-    def _ompl(self, run: _Run, query: _Query, start: np.ndarray, *, fraction: float):
+    def _ompl(self, run: Run, query: _Query, start: np.ndarray, *, fraction: float):
         """OMPL from ``start`` to the query's goal with ``fraction`` of the time left: its
         result on success, else None (the failure is kept in ``run``)."""
         t = time.perf_counter()
@@ -513,41 +442,6 @@ class _Query:
         return self.tolerance if self.tolerance is not None else policy.mdp.goal_tolerance
 
 
-class _Run:
-    """Clock, counters and notes of one query being planned."""
-
-    def __init__(self, world: CollisionWorld, t0: float, timeout: float) -> None:
-        self.world, self.t0, self.timeout = world, t0, timeout
-        self.before = world.counter.snapshot()
-        self.time_nmp = self.time_ompl = self.time_validation = 0.0
-        self.ompl_calls = 0
-        self.extra: dict = {}
-        self.notes: list[str] = []
-        self.failure = ""
-        self.shared = (0, 0, 0)
-
-    def elapsed(self) -> float:
-        return time.perf_counter() - self.t0
-
-    def remaining(self) -> float:
-        return self.timeout - self.elapsed()
-
-    def result(self, robot: RobotModel, success: bool, path, source: str, *, reason: str = "") -> PlanResult:
-        counts = self.world.counter.since(self.before)
-        path = np.empty((0, robot.dof)) if path is None else np.asarray(path, float)
-        total = self.elapsed()
-        if success and total > self.timeout:
-            self.extra["over_time"] = True
-        reason = "; ".join([*self.notes, reason] if reason else self.notes)
-        return PlanResult(
-            success=success, path=path, source=source, reason=reason, time_total=total, time_nmp=self.time_nmp,
-            time_ompl=self.time_ompl, time_validation=self.time_validation,
-            state_checks=counts.state_checks + self.shared[0], motion_checks=counts.motion_checks + self.shared[1],
-            narrowphase_checks=counts.narrowphase + self.shared[2], ompl_calls=self.ompl_calls,
-            goal_config=path[-1].copy() if success else None, extra=self.extra,
-        )
-
-
 def _check_timeout(timeout) -> float:
     try:
         timeout = float(timeout)
@@ -556,9 +450,3 @@ def _check_timeout(timeout) -> float:
     if not (math.isfinite(timeout) and timeout > 0):
         raise InvalidOptionError(f"timeout must be positive and finite, got {timeout}")
     return timeout
-
-
-def _share(counts, n: int) -> tuple[int, int, int]:
-    """An equal share of a batch's check counts."""
-    n = max(n, 1)
-    return counts.state_checks // n, counts.motion_checks // n, counts.narrowphase // n

@@ -10,9 +10,9 @@ obstacles it was trained among. :func:`resolve_policy` turns the ``policy=`` arg
 from __future__ import annotations
 
 import os
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Sequence, Union
 
 import numpy as np
 
@@ -125,7 +125,7 @@ def _same_box(a: Box, b: Box) -> bool:
                for k in ("center", "size", "rpy"))
 
 
-def load(spec: Union[str, os.PathLike], robot: RobotModel) -> Policy:
+def load(spec: str | os.PathLike, robot: RobotModel) -> Policy:
     """A shipped policy by name (``"simple"``, ``"hard"``, ``"vision"`` when it ships) or a
     policy file path, checked against ``robot``.
 

@@ -9,10 +9,10 @@ from __future__ import annotations
 
 import logging
 import math
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
-from typing import Mapping, Sequence
 
 import numpy as np
 
@@ -271,7 +271,7 @@ class RobotModel:
 
     # ------------------------------------------------------------------ construction helpers
     @classmethod
-    def from_name(cls, name: str) -> "RobotModel":
+    def from_name(cls, name: str) -> RobotModel:
         """Load a bundled robot (``"widowx"`` or ``"planar2"``)."""
         if name not in BUNDLED_ROBOTS:
             raise UnknownRobotError(f"unknown robot {name!r}; bundled robots: {sorted(BUNDLED_ROBOTS)} "

@@ -17,7 +17,7 @@ from hybridmp.networks import (
     observation_scaling,
     save_policy,
 )
-from hybridmp.nmp import NumpyActor, Rollout, certify, rollout
+from hybridmp.nmp import NumpyActor, Rollout, attempts, certify, rollout, rollout_one, shortcut
 
 SMALL = NetworkConfig(actor_hidden=(16, 16))
 
@@ -117,3 +117,44 @@ def test_policy_file_round_trip_and_errors(widowx, planar2, tmp_path):
     truncated.write_bytes(path.read_bytes()[:200])
     with pytest.raises(PolicyFileError):
         load_policy(truncated)
+
+
+def test_single_rollout_is_the_batched_one_bit_for_bit(widowx, rng):
+    """rollout_one (chunked certification, FK skipped out of reach) = rollout + certify."""
+    actor = NumpyActor(_actor(widowx, seed=3))
+    world = CollisionWorld(widowx, [Box((0.15, 0.0, 0.25), (0.05, 0.1, 0.05)), Box((-0.2, 0.0, 0.2), (0.1, 0.1, 0.05))])
+    starts = widowx.random_configurations(40, rng)
+    starts = starts[world.is_valid_batch(starts)][:12]
+    goals = np.vstack([widowx.task_position(starts[::-1][:6]), rng.uniform(-0.3, 0.3, (len(starts) - 6, 2))])
+    batch = attempts(res := rollout(actor, widowx, starts, goals, max_steps=120), certify(world, res))
+    kinds = {(b.reached, b.first_invalid >= 0) for b in batch}
+    assert (True, False) in kinds and (False, True) in kinds, kinds  # goals reached and collisions, both
+    for s, g, b in zip(starts, goals, batch):
+        for chunk in (1, 7, 64):
+            one = rollout_one(actor, world, s, g, tolerance=0.04, max_steps=120, chunk=chunk)
+            assert (one.reached, one.first_invalid) == (b.reached, b.first_invalid)
+            np.testing.assert_array_equal(one.certified, b.certified)
+            if b.first_invalid < 0:
+                np.testing.assert_array_equal(one.path, b.path)
+
+
+def test_task_point_and_speed_bound(widowx, planar2, rng):
+    for robot in (widowx, planar2):
+        q = robot.random_configurations(200, rng)
+        np.testing.assert_array_equal(np.array([robot.task_point(x) for x in q]), robot.task_position(q))
+        dq = rng.normal(size=q.shape)
+        dq *= 0.025 / np.linalg.norm(dq, axis=1, keepdims=True)
+        moved = np.linalg.norm(robot.task_position(q + dq) - robot.task_position(q), axis=1)
+        assert np.all(moved <= robot.ee_speed_bound() * 0.025 + 1e-12)
+        assert moved.max() > 0.5 * robot.ee_speed_bound() * 0.025  # and not uselessly loose
+
+
+def test_shortcut_keeps_the_ends_and_certifies_every_jump(widowx):
+    world = CollisionWorld(widowx, [Box((0.0, 0.0, 0.42), (0.3, 0.1, 0.02))])
+    path = np.array([0.0, 0.0, 0.0, 0.0]) + np.outer(np.arange(60), [0.025, 0.0, 0.0, 0.0])
+    path = np.vstack([path, path[-1] + np.outer(np.arange(1, 40), [0.0, 0.0, 0.025, 0.0])])
+    assert np.all(world.is_motion_valid_batch(path[:-1], path[1:]))
+    short = shortcut(world, path)
+    assert np.array_equal(short[0], path[0]) and np.array_equal(short[-1], path[-1])
+    assert 2 <= len(short) < len(path)
+    assert np.all(world.is_motion_valid_batch(short[:-1], short[1:]))

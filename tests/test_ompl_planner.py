@@ -90,7 +90,7 @@ _EVERY_PLANNER = textwrap.dedent("""
     from hybridmp.scenarios import fixed_workspace, sample_queries
     obstacles = fixed_workspace("hard").obstacles
     for name in sorted(PLANNERS):
-        planner = hm.Planner("widowx", ompl=OMPLOptions(planner=name))
+        planner = hm.Planner("widowx", ompl=OMPLOptions(planner=name), policy=None)
         queries = sample_queries(planner.world(obstacles), 3, np.random.default_rng(5))
         for kind in ("joint", "end_effector"):
             for q in queries if (name == "prm" and kind == "end_effector") else queries[:1]:

@@ -12,7 +12,7 @@ from hybridmp.scenarios import fixed_workspace, sample_queries
 
 @pytest.fixture(scope="module")
 def planner():
-    return hm.Planner(robot="widowx", seed=0)
+    return hm.Planner(robot="widowx", seed=0, policy=None)
 
 
 HARD = fixed_workspace("hard").obstacles
@@ -68,7 +68,7 @@ def test_start_already_at_goal(planner):
 
 def test_no_path_in_time_is_a_failed_result():
     # RRT with no goal bias and a 1 mm range cannot hit an exact joint goal 5 rad away in 0.2 s.
-    slow = hm.Planner(robot="widowx", ompl=OMPLOptions(planner="rrt", goal_bias=0.0, range=0.001))
+    slow = hm.Planner(robot="widowx", ompl=OMPLOptions(planner="rrt", goal_bias=0.0, range=0.001), policy=None)
     start, goal = np.array([0.43, -0.72, -1.6, -2.53]), np.array([-1.53, -0.05, -1.11, 2.47])
     res = slow.plan(start, goal, HARD, timeout=0.2)
     assert not res.success and res.source == "none"
@@ -189,11 +189,11 @@ def test_custom_urdf_path():
 def test_same_seed_same_path(name, kind):
     q = sample_queries(hm.Planner("widowx").world(HARD), 1, np.random.default_rng(7))[0]
     goal = q.goal_config if kind == "joint" else hm.EndEffectorGoal(tuple(q.goal))
-    first = hm.Planner("widowx", ompl=OMPLOptions(planner=name), seed=3)
+    first = hm.Planner("widowx", ompl=OMPLOptions(planner=name), seed=3, policy=None)
     before = first.plan(q.start, goal, HARD, timeout=10.0)
     assert before.success
     # another planner with the same seed, after another query: the same path; then the first again
-    other = hm.Planner("widowx", ompl=OMPLOptions(planner=name), seed=3)
+    other = hm.Planner("widowx", ompl=OMPLOptions(planner=name), seed=3, policy=None)
     other.plan(q.start, np.zeros(4), [], timeout=5.0)
     for planner in (other, first):
         res = planner.plan(q.start, goal, HARD, timeout=10.0)
@@ -203,7 +203,7 @@ def test_same_seed_same_path(name, kind):
 
 def test_other_seeds_other_paths():
     q = sample_queries(hm.Planner("widowx").world(HARD), 1, np.random.default_rng(7))[0]
-    lengths = {round(hm.Planner("widowx", seed=s).plan(q.start, q.goal_config, HARD, timeout=10.0).length, 9)
+    lengths = {round(hm.Planner("widowx", seed=s, policy=None).plan(q.start, q.goal_config, HARD, timeout=10.0).length, 9)
                for s in range(3)}
     assert len(lengths) > 1
 
@@ -272,7 +272,7 @@ def test_widowx_joint_1_needs_fixed_joints_to_be_freed():
 
 
 def test_failure_reason_for_an_end_effector_goal():
-    slow = hm.Planner(robot="widowx", ompl=OMPLOptions(planner="rrt", goal_bias=0.0, range=0.001))
+    slow = hm.Planner(robot="widowx", ompl=OMPLOptions(planner="rrt", goal_bias=0.0, range=0.001), policy=None)
     start = np.array([0.43, -0.72, -1.6, -2.53])
     goal = hm.EndEffectorGoal(tuple(slow.robot.task_position(np.array([-1.53, -0.05, -1.11, 2.47]))))
     res = slow.plan(start, goal, HARD, timeout=0.3)

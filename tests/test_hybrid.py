@@ -1,0 +1,232 @@
+"""The hybrid planner: the shipped policy first, certified, OMPL only when needed."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+import hybridmp as hm
+from hybridmp.collision import interpolate
+from hybridmp.hybrid import HybridOptions
+from hybridmp.mdp import MDPConfig
+from hybridmp.networks import (
+    Actor,
+    NetworkConfig,
+    PolicyFileError,
+    observation_scaling,
+    save_policy,
+)
+from hybridmp.robot import resolve_robot, robot_record
+from hybridmp.scenarios import fixed_workspace
+
+DATA = Path(__file__).resolve().parents[1] / "training" / "data"
+SIMPLE = fixed_workspace("simple").obstacles
+HARD = fixed_workspace("hard").obstacles
+
+
+def _test_queries(scenario: str, n: int):
+    z = np.load(DATA / f"queries-{scenario}.npz", allow_pickle=False)
+    return z["test__starts"][:n], z["test__goals"][:n], z["test__goal_configs"][:n]
+
+
+@pytest.fixture(scope="module")
+def planner():
+    return hm.Planner("widowx", seed=0)
+
+
+@pytest.fixture(scope="module")
+def simple_queries(planner):
+    """Simple test queries split by whether the shipped simple policy alone solves them."""
+    # (it solves nearly all: tests that need a failing rollout block its path with a box)
+    starts, goals, configs = _test_queries("simple", 30)
+    solved, unsolved = [], []
+    for s, g, c in zip(starts, goals, configs):
+        res = planner.plan(s, hm.EndEffectorGoal(tuple(g)), SIMPLE, timeout=10.0)
+        (solved if res.source == "nmp" else unsolved).append((s, g, c))
+    assert len(solved) >= 20, "the shipped simple policy should solve most simple test queries"
+    return solved, unsolved
+
+
+def assert_valid(planner, res, start, goal, obstacles):
+    """Success, exact start, goal reached, joint limits, certified and densely collision-free."""
+    assert res.success, res.reason
+    world = planner.world(obstacles)
+    assert np.array_equal(res.path[0], start)
+    assert np.all(planner.robot.within_limits(res.path))
+    assert np.all(world.is_motion_valid_batch(res.path[:-1], res.path[1:]))
+    for a, b in zip(res.path[:-1], res.path[1:]):
+        assert np.all(world.is_valid_batch(interpolate(a, b, 0.002)))
+    if isinstance(goal, hm.EndEffectorGoal):
+        assert goal.distance(planner.robot.task_position(res.path[-1])) <= goal.tolerance
+    else:
+        assert np.array_equal(res.path[-1], goal)
+
+
+# ------------------------------------------------------------------------------------- nmp
+def test_a_query_the_policy_solves_never_calls_ompl(planner, simple_queries):
+    s, g, _ = simple_queries[0][0]
+    goal = hm.EndEffectorGoal(tuple(g))
+    res = planner.plan(s, goal, SIMPLE)
+    assert res.source == "nmp" and res.ompl_calls == 0 and res.time_ompl == 0.0
+    assert res.extra["policy"] == "simple" and "policy_note" not in res.extra
+    assert res.extra["nmp_reached"] and res.extra["nmp_first_invalid"] == -1
+    assert res.motion_checks >= len(res.path) - 1 and res.time_nmp > 0
+    assert_valid(planner, res, s, goal, SIMPLE)
+
+
+def test_the_policy_for_the_workspace_is_chosen(planner):
+    start = np.zeros(4)
+    goal = hm.EndEffectorGoal(tuple(planner.robot.task_position(np.array([0.3, 0.2, 0.1, 0.0]))))
+    assert planner.plan(start, goal, HARD).extra["policy"] == "hard"
+    assert planner.plan(start, goal, list(reversed(SIMPLE))).extra["policy"] == "simple"
+    other = planner.plan(start, goal, [])
+    assert other.extra["policy"] == "simple" and "another workspace" in other.extra["policy_note"]
+    assert hm.Planner("widowx", policy=None).plan(start, goal, HARD).extra["policy"] is None
+    assert hm.Planner("planar2").policies == []
+
+
+def test_joint_goal_reaches_the_exact_configuration(planner, simple_queries):
+    for s, _g, c in simple_queries[0][:3]:
+        res = planner.plan(s, c, SIMPLE)
+        assert res.source in ("nmp", "nmp+ompl"), res.source
+        assert_valid(planner, res, s, c, SIMPLE)
+
+
+def test_shortcut_gives_a_shorter_certified_path(simple_queries):
+    s, g, _ = simple_queries[0][1]
+    goal = hm.EndEffectorGoal(tuple(g))
+    dense = hm.Planner("widowx").plan(s, goal, SIMPLE)
+    short_planner = hm.Planner("widowx", hybrid=HybridOptions(shortcut=True))
+    short = short_planner.plan(s, goal, SIMPLE)
+    assert dense.source == short.source == "nmp"
+    assert len(short.path) < len(dense.path) and short.length <= dense.length + 1e-9
+    assert_valid(short_planner, short, s, goal, SIMPLE)
+
+
+# -------------------------------------------------------------------------------- handover
+def _blocked(planner, s, g):
+    """The simple obstacles plus a small box on the policy's own path (its middle waypoint)."""
+    path = planner.plan(s, hm.EndEffectorGoal(tuple(g)), SIMPLE).path
+    world = planner.world(SIMPLE)
+    for k in range(len(path) // 2, len(path) - 5):
+        p = planner.robot.ee_position(path[k])
+        box = hm.Box(tuple(p), (0.02, 0.05, 0.02))
+        if world.with_obstacles([*SIMPLE, box]).is_valid(s):
+            return [*SIMPLE, box]
+    pytest.skip("no blocking box found")
+
+
+@pytest.mark.parametrize("handover", ["join", "start", "perturb"])
+def test_a_blocked_policy_path_gives_a_valid_ompl_or_joined_path(planner, simple_queries, handover):
+    s, g, _ = simple_queries[0][2]
+    obstacles = _blocked(planner, s, g)
+    goal = hm.EndEffectorGoal(tuple(g))
+    hp = hm.Planner("widowx", policy="simple", hybrid=HybridOptions(handover=handover))
+    res = hp.plan(s, goal, obstacles, timeout=20.0)
+    assert res.extra["nmp_first_invalid"] >= 0 and res.extra["handover"] == handover
+    assert res.source in ("ompl", "nmp+ompl", "nmp")
+    assert res.source == "nmp" or res.ompl_calls >= 1
+    assert "another workspace" in res.extra["policy_note"]
+    assert_valid(hp, res, s, goal, obstacles)
+
+
+def test_joined_paths_are_continuous_and_certified_at_the_seam(planner, simple_queries):
+    s, g, _ = simple_queries[0][2]
+    obstacles = _blocked(planner, s, g)
+    goal = hm.EndEffectorGoal(tuple(g))
+    res = planner.plan(s, goal, obstacles, timeout=20.0)
+    assert res.source == "nmp+ompl", res.source
+    # the neural prefix: 0.025-rad steps up to the seam, then OMPL's (longer) segments
+    steps = np.linalg.norm(np.diff(res.path, axis=0), axis=1)
+    k = res.extra["nmp_first_invalid"] - HybridOptions().backoff
+    np.testing.assert_allclose(steps[:k], 0.025, atol=1e-9)
+    world = planner.world(obstacles)
+    seam = res.path[k - 1: k + 2]
+    assert np.all(world.is_motion_valid_batch(seam[:-1], seam[1:]))
+    assert_valid(planner, res, s, goal, obstacles)
+
+
+# ------------------------------------------------------------------------------- plan_many
+@pytest.mark.parametrize("scenario", ["simple", "hard"])
+def test_plan_many_agrees_with_plan(planner, scenario):
+    starts, points, configs = _test_queries(scenario, 6)
+    obstacles = fixed_workspace(scenario).obstacles
+    goals = [hm.EndEffectorGoal(tuple(g)) for g in points[:-1]] + [configs[-1]]  # one joint goal too
+    many = planner.plan_many(starts, goals, obstacles, timeout=30.0)
+    assert len(many) == len(starts)
+    if scenario == "hard":  # the hard policy fails some of them: OMPL runs for those only
+        assert any(m.ompl_calls for m in many)
+    for s, goal, m in zip(starts, goals, many):
+        one = planner.plan(s, goal, obstacles, timeout=30.0)
+        assert (m.success, m.source, m.ompl_calls) == (one.success, one.source, one.ompl_calls)
+        np.testing.assert_allclose(m.path, one.path, atol=1e-9)
+        assert m.time_total > 0 and m.motion_checks > 0
+        assert_valid(planner, m, s, goal, obstacles)
+
+
+def test_plan_many_checks_every_query_first(planner):
+    starts = np.zeros((2, 4))
+    with pytest.raises(hm.JointLimitError, match="query 1"):
+        planner.plan_many(starts, [np.zeros(4), np.full(4, 9.0)], SIMPLE)
+    with pytest.raises(hm.InvalidConfigurationError, match="2 starts but 1 goals"):
+        planner.plan_many(starts, [np.zeros(4)], SIMPLE)
+
+
+# ------------------------------------------------------------------------------- bad input
+def _save(path, robot, *, image=False, scenario="test", workspace=None):
+    off, scale = observation_scaling(robot)
+    actor = Actor(off, scale, robot.dof, NetworkConfig(image=image, embed_dim=16))
+    torch.manual_seed(0)
+    return save_policy(path, actor, mdp=dataclasses.asdict(MDPConfig()),
+                       robot=robot_record(robot), scenario=scenario, workspace=workspace)
+
+
+def test_policy_for_another_robot_is_refused(tmp_path):
+    path = _save(tmp_path / "planar.pt", resolve_robot("planar2"))
+    with pytest.raises(PolicyFileError, match="planar2.*widowx|widowx.*planar2"):
+        hm.Planner("widowx", policy=path)
+
+
+def test_corrupt_or_missing_policy_file(tmp_path):
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"not a policy")
+    with pytest.raises(PolicyFileError, match="bad.pt"):
+        hm.Planner("widowx", policy=bad)
+    with pytest.raises(PolicyFileError, match="does not exist"):
+        hm.Planner("widowx", policy=tmp_path / "missing.pt")
+    with pytest.raises(PolicyFileError, match="no shipped policy 'vision'"):
+        hm.Planner("widowx", policy="vision")
+    with pytest.raises(hm.InvalidOptionError, match="policy must be"):
+        hm.Planner("widowx", policy=3)
+    with pytest.raises(hm.InvalidOptionError, match="handover"):
+        HybridOptions(handover="teleport")
+    with pytest.raises(hm.InvalidOptionError, match="hybrid must be"):
+        hm.Planner("widowx", hybrid={"handover": "join"})
+
+
+def test_obstacles_an_image_policy_cannot_see_fall_back_to_ompl(tmp_path):
+    widowx = resolve_robot("widowx")
+    path = _save(tmp_path / "image.pt", widowx, image=True, scenario="vision")
+    planner = hm.Planner("widowx", policy=path)
+    start, goal = np.zeros(4), np.array([0.4, 0.3, -0.2, 0.1])
+    outside = [hm.Box((0.0, 0.3, 0.3), (0.05, 0.05, 0.05))]  # off the arm's plane
+    res = planner.plan(start, goal, outside)
+    assert res.success and res.source == "ompl" and "cannot see" in res.reason and "plane" in res.reason
+    seen = planner.plan(start, goal, [hm.Box((0.3, 0.0, 0.4), (0.05, 0.05, 0.05))])
+    assert seen.success and "cannot see" not in seen.reason and "nmp_steps" in seen.extra
+
+
+def test_a_timeout_shorter_than_the_rollout_gives_an_honest_result(planner, simple_queries):
+    s, g, _ = simple_queries[0][0]
+    goal = hm.EndEffectorGoal(tuple(g))
+    solved = planner.plan(s, goal, SIMPLE, timeout=1e-6)
+    assert solved.success and solved.source == "nmp" and solved.extra["over_time"]
+    assert_valid(planner, solved, s, goal, SIMPLE)
+    obstacles = _blocked(planner, s, g)
+    failed = planner.plan(s, goal, obstacles, timeout=1e-6)
+    assert not failed.success and failed.source == "none" and "no time left" in failed.reason
+    assert failed.ompl_calls == 0 and failed.extra["nmp_first_invalid"] >= 0

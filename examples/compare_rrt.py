@@ -1,0 +1,449 @@
+"""The hybrid planner against the policy alone and pure OMPL RRTConnect and RRT, side by side.
+
+    python examples/compare_rrt.py [--scenario simple hard] [--queries 200] [--timeout 5]
+        [--handovers join start perturb] [--seed 0] [--out runs/compare_rrt] [--no-progress]
+
+On the first ``--queries`` shipped test queries of each scenario (``training/data``: drawn the
+authors' way, i.e. uniform starts and goals, challenging, each solved by the OMPL expert in
+5 s), among that scenario's obstacles, with one time limit, it runs for every query:
+
+* ``policy``: the shipped policy's rollout alone, no OMPL (start check + certified rollout,
+  ``hybridmp.hybrid.neural_attempt``); solved when it reaches the goal with every segment
+  certified. Its collision world is built once, outside the timing (``Planner.plan`` builds
+  one per call, about a millisecond, inside its ``time_total``); no time limit (milliseconds).
+* ``hybrid-<handover>``: ``Planner(policy="auto", hybrid=HybridOptions(handover=...))`` for
+  each of ``--handovers`` (the rollout, then OMPL RRTConnect as the handover says).
+* ``rrtconnect`` and ``rrt``: ``Planner(policy=None)``, pure OMPL (IK, search, simplification).
+
+The methods are interleaved (query i: every method, in an order rotated by one each query;
+then query i + 1) so that machine noise hits them alike; every method first plans one untimed
+warm-up query per scenario. Times are ``PlanResult.time_total`` (everything: input checks, IK,
+rollout, motion checks, OMPL, re-validation); a failure counts with the time it took.
+
+Reports per scenario and method: success rate; mean, median and p95 time; mean certified
+motion checks per query; mean joint-space length of the successful paths; the hybrids' source
+counts and speedups over pure RRTConnect and RRT (ratio of mean times and of median times);
+on the queries the policy alone solves, the hybrid's total time over the time the same checker
+takes to re-validate the path it returned (``world.is_motion_valid_batch`` on its segments,
+timed after the plan): the hybrid's overhead over bare certification. Every successful path is
+checked (starts exactly at the start, ends within 0.04 m of the goal point, within the joint
+limits, every segment certified); violations are counted (there should be none).
+
+Prints the markdown table (stdout) and writes ``OUT/compare_rrt.md`` (table and run details),
+``OUT/compare_rrt.json`` (settings, summary and every per-query record) and
+``OUT/compare_rrt.png`` (time distributions). Progress goes to stderr (tqdm where installed,
+else a log line every 10 queries). ``--queries 5`` takes under a minute; a full default run
+(2 scenarios x 200 queries x 6 methods) about half an hour on a 2-core machine, nearly all of
+it the OMPL searches on hard (about 7 s per query for the six methods together).
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import logging
+import os
+import platform
+import subprocess
+import sys
+import time
+from collections import Counter
+from pathlib import Path
+
+# The checkout's root first: ``training`` (the shipped queries) is not installed with hybridmp.
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import numpy as np  # noqa: E402
+
+import hybridmp as hm  # noqa: E402
+from hybridmp._cli import HelpFormatter  # noqa: E402
+from hybridmp.hybrid import HANDOVERS, HybridOptions, neural_attempt  # noqa: E402
+from hybridmp.policy import choose, load  # noqa: E402
+from hybridmp.scenarios import fixed_workspace  # noqa: E402
+
+log = logging.getLogger("examples.compare_rrt")
+
+TOLERANCE = 0.04
+"""End-effector goal radius (m), the paper's."""
+SCENARIOS = ("simple", "hard")
+OMPL_METHODS = ("rrtconnect", "rrt")
+WARMUP_TIMEOUT = 1.0
+"""Time limit (s) of the untimed warm-up plans (they only load and cache)."""
+REVALIDATE_REPEATS = 3
+"""Timed re-validations of a hybrid's neural path (the fastest counts)."""
+
+
+# ---------------------------------------------------------------------------------- methods
+class PolicyAlone:
+    """The policy's certified rollout, no OMPL: what ``Planner`` does before any handover."""
+
+    name = "policy"
+
+    def __init__(self, checker: hm.Planner, policy, world) -> None:
+        self.checker, self.policy, self.world = checker, policy, world
+        self.options = HybridOptions()
+
+    def __call__(self, start: np.ndarray, goal: np.ndarray, timeout: float) -> dict:
+        before = self.world.counter.snapshot()
+        t0 = time.perf_counter()
+        q0 = self.checker.check_configuration(self.world, start)
+        attempt = neural_attempt(self.policy, self.world, q0, goal, TOLERANCE, self.options, None)
+        elapsed = time.perf_counter() - t0
+        counts = self.world.counter.since(before)
+        ok = bool(attempt.success)
+        return dict(success=ok, source="nmp" if ok else "none", time_total=elapsed, wall=elapsed,
+                    motion_checks=counts.motion_checks, state_checks=counts.state_checks, ompl_calls=0,
+                    path=attempt.path if ok else None, reason="" if ok else _rollout_failure(attempt),
+                    nmp_steps=len(attempt.path) - 1, policy=self.policy.name)
+
+
+def _rollout_failure(attempt) -> str:
+    if attempt.first_invalid >= 0:
+        return f"segment {attempt.first_invalid} rejected by the motion check"
+    return f"goal not reached in {len(attempt.path) - 1} steps"
+
+
+class Planned:
+    """One :class:`hybridmp.Planner` (hybrid or pure OMPL) on one scenario's obstacles."""
+
+    def __init__(self, name: str, planner: hm.Planner, obstacles) -> None:
+        self.name, self.planner, self.obstacles = name, planner, obstacles
+
+    def __call__(self, start: np.ndarray, goal: np.ndarray, timeout: float) -> dict:
+        t0 = time.perf_counter()
+        try:
+            res = self.planner.plan(start, hm.EndEffectorGoal(tuple(goal), TOLERANCE), self.obstacles,
+                                    timeout=timeout)
+        except hm.HybridMPError as exc:  # not expected for the shipped queries; counted as a failure
+            wall = time.perf_counter() - t0
+            return dict(success=False, source="error", time_total=wall, wall=wall, motion_checks=0,
+                        state_checks=0, ompl_calls=0, path=None, reason=f"{type(exc).__name__}: {exc}", error=True)
+        wall = time.perf_counter() - t0
+        x = res.extra
+        return dict(success=bool(res.success), source=res.source, time_total=res.time_total, wall=wall,
+                    time_nmp=res.time_nmp, time_ompl=res.time_ompl, time_validation=res.time_validation,
+                    motion_checks=res.motion_checks, state_checks=res.state_checks, ompl_calls=res.ompl_calls,
+                    path=res.path if res.success else None, reason=res.reason, policy=x.get("policy"),
+                    handover=x.get("handover"), nmp_steps=x.get("nmp_steps"), nmp_reached=x.get("nmp_reached"),
+                    ompl_status=x.get("ompl_status"), over_time=bool(x.get("over_time", False)))
+
+
+def make_methods(scenario: str, handovers: list[str], seed: int) -> tuple[list, hm.Planner, object]:
+    """The methods for one scenario, the plain planner and a verification world."""
+    obstacles = fixed_workspace(scenario).obstacles
+    base = hm.Planner(robot="widowx", policy=None, seed=seed)
+    policy = load(scenario, base.robot)
+    hybrids = {h: hm.Planner(robot="widowx", policy="auto", hybrid=HybridOptions(handover=h), seed=seed)
+               for h in handovers}
+    for h, p in hybrids.items():  # the hybrid must roll out the same policy as "policy alone"
+        picked = choose(p.policies, obstacles)
+        if picked is None or picked.name != policy.name:
+            log.warning("%s: hybrid-%s uses policy %r, the policy-alone row %r", scenario, h,
+                        getattr(picked, "name", None), policy.name)
+    methods = [PolicyAlone(base, policy, base.world(obstacles))]
+    methods += [Planned(f"hybrid-{h}", p, obstacles) for h, p in hybrids.items()]
+    methods.append(Planned("rrtconnect", base, obstacles))
+    methods.append(Planned("rrt", hm.Planner(robot="widowx", policy=None, ompl="rrt", seed=seed), obstacles))
+    return methods, base, base.world(obstacles)
+
+
+# ---------------------------------------------------------------------------------- checks
+def verify(planner: hm.Planner, world, path: np.ndarray, start: np.ndarray, goal: np.ndarray, repeats: int = 1):
+    """Violations of a returned path (empty: a valid solution) and the seconds the certified
+    motion check takes to re-validate its segments (the fastest of ``repeats`` checks: a few
+    milliseconds for a neural path, so one timing is noisy)."""
+    robot = planner.robot
+    bad = []
+    if path.ndim != 2 or len(path) == 0 or path.shape[1] != robot.dof:
+        return [f"path has shape {path.shape}"], 0.0
+    if not np.array_equal(path[0], start):
+        bad.append("does not start exactly at the start")
+    miss = float(np.linalg.norm(robot.task_position(path[-1]) - goal))
+    if not miss <= TOLERANCE:
+        bad.append(f"ends {miss:.4f} m from the goal point")
+    if not np.all(robot.within_limits(path)):
+        bad.append("leaves the joint limits")
+    seconds = np.inf
+    for _ in range(max(repeats, 1)):
+        t0 = time.perf_counter()
+        if len(path) > 1:
+            ok = world.is_motion_valid_batch(path[:-1], path[1:])
+        else:
+            ok = np.array([world.is_valid(path[0])])
+        seconds = min(seconds, time.perf_counter() - t0)
+    if not ok.all():
+        bad.append(f"{int((~ok).sum())} segment(s) not certified")
+    return bad, seconds
+
+
+# ---------------------------------------------------------------------------------- running
+def _progress(items, desc: str, show: bool):
+    """Iterate ``items`` with progress on stderr: tqdm if installed, else a log line every 10."""
+    if not show:
+        yield from items
+        return
+    try:
+        from tqdm import tqdm
+    except ImportError:  # pragma: no cover - tqdm comes with the [train] and [dev] extras
+        tqdm = None
+    if tqdm is not None:
+        yield from tqdm(items, desc=desc, unit="query", file=sys.stderr, leave=False)
+        return
+    t0 = time.perf_counter()
+    for i, item in enumerate(items):
+        yield item
+        if (i + 1) % 10 == 0 or i + 1 == len(items):
+            log.info("%s: %d/%d queries, %.0f s", desc, i + 1, len(items), time.perf_counter() - t0)
+
+
+def run_scenario(scenario: str, args) -> tuple[list[dict], list[str]]:
+    from training.queries import load_shipped
+
+    test = load_shipped(scenario, "test")
+    n = min(args.queries, len(test))
+    if n < args.queries:
+        log.warning("%s: only %d shipped test queries, not %d", scenario, n, args.queries)
+    methods, planner, world = make_methods(scenario, args.handovers, args.seed)
+    names = [m.name for m in methods]
+    log.info("%s: %d queries x %d methods (%s), timeout %g s", scenario, n, len(methods), ", ".join(names),
+             args.timeout)
+    for m in methods:  # untimed: imports, lazy kinematics caches, OMPL set-up
+        m(test.starts[0], test.goals[0], min(args.timeout, WARMUP_TIMEOUT))
+    records = []
+    t0 = time.perf_counter()
+    for i in _progress(range(n), scenario, args.progress):
+        start, goal = test.starts[i], test.goals[i]
+        k = i % len(methods)
+        for m in methods[k:] + methods[:k]:
+            rec = m(start, goal, args.timeout)
+            path = rec.pop("path")
+            rec.update(scenario=scenario, query=i, method=m.name, length=None, waypoints=0, violations=[],
+                       revalidate_s=None)
+            if rec["success"]:
+                repeats = REVALIDATE_REPEATS if rec["source"] == "nmp" and m.name.startswith("hybrid-") else 1
+                rec["violations"], rec["revalidate_s"] = verify(planner, world, path, start, goal, repeats)
+                rec["length"] = float(np.linalg.norm(np.diff(path, axis=0), axis=1).sum())
+                rec["waypoints"] = len(path)
+                for v in rec["violations"]:
+                    log.error("%s query %d %s: %s", scenario, i, m.name, v)
+            records.append(rec)
+    log.info("%s: done in %.0f s", scenario, time.perf_counter() - t0)
+    return records, names
+
+
+# ---------------------------------------------------------------------------------- summary
+def summarize(records: list[dict], scenarios: list[str], methods: dict[str, list[str]]) -> list[dict]:
+    rows = []
+    for sc in scenarios:
+        by = {m: [r for r in records if r["scenario"] == sc and r["method"] == m] for m in methods[sc]}
+        times = {m: np.array([r["time_total"] for r in rs]) for m, rs in by.items()}
+        solved_by_policy = {r["query"] for r in by.get("policy", []) if r["success"]}
+        for m, rs in by.items():
+            t = times[m]
+            ok = [r for r in rs if r["success"]]
+            row = dict(scenario=sc, method=m, queries=len(rs), solved=len(ok), success=len(ok) / max(len(rs), 1),
+                       mean_s=float(t.mean()), median_s=float(np.median(t)), p95_s=float(np.percentile(t, 95)),
+                       motion_checks=float(np.mean([r["motion_checks"] for r in rs])),
+                       length=float(np.mean([r["length"] for r in ok])) if ok else None,
+                       violations=sum(len(r["violations"]) for r in rs),
+                       errors=sum(bool(r.get("error")) for r in rs),
+                       over_time=sum(bool(r.get("over_time")) for r in rs))
+            if m.startswith("hybrid-"):
+                row["sources"] = dict(Counter(r["source"] for r in rs).most_common())
+                for base in OMPL_METHODS:
+                    if base in times:
+                        row[f"speedup_{base}"] = dict(mean=float(times[base].mean() / t.mean()),
+                                                      median=float(np.median(times[base]) / np.median(t)))
+                ratios = [r["time_total"] / r["revalidate_s"] for r in ok
+                          if r["query"] in solved_by_policy and r["revalidate_s"]]
+                row["total_over_revalidate"] = dict(n=len(ratios), median=float(np.median(ratios)),
+                                                    max=float(np.max(ratios))) if ratios else None
+            rows.append(row)
+    return rows
+
+
+def _speed(row: dict, base: str) -> str:
+    s = row.get(f"speedup_{base}")
+    return f"{s['mean']:.1f}× / {s['median']:.1f}×" if s else "–"
+
+
+def markdown_table(rows: list[dict]) -> str:
+    head = ["scenario", "method", "success", "mean s", "median s", "p95 s", "motion checks", "length rad",
+            "sources", "speedup vs RRTConnect (mean / median)", "speedup vs RRT (mean / median)",
+            "total / re-validation (median / max, n)", "violations"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "|".join(["---"] * 2 + ["---:"] * (len(head) - 2)) + "|"]
+    for r in rows:
+        src = ", ".join(f"{k} {v}" for k, v in r["sources"].items()) if "sources" in r else "–"
+        ratio = r.get("total_over_revalidate")
+        ratio = f"{ratio['median']:.1f} / {ratio['max']:.1f} ({ratio['n']})" if ratio else "–"
+        cells = [r["scenario"], r["method"], f"{r['success']:.0%} ({r['solved']}/{r['queries']})",
+                 f"{r['mean_s']:.3f}", f"{r['median_s']:.3f}", f"{r['p95_s']:.3f}", f"{r['motion_checks']:.0f}",
+                 "–" if r["length"] is None else f"{r['length']:.2f}", src, _speed(r, "rrtconnect"),
+                 _speed(r, "rrt"), ratio, str(r["violations"])]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def machine() -> str:
+    cpu = platform.processor() or platform.machine()
+    return f"{os.cpu_count()} CPU cores ({cpu}, {platform.system()}), Python {platform.python_version()}"
+
+
+def git_commit() -> str | None:
+    try:
+        out = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"], capture_output=True,
+                             text=True, timeout=10)
+        dirty = subprocess.run(["git", "-C", str(ROOT), "status", "--porcelain", "--untracked-files=no"],
+                               capture_output=True, text=True, timeout=10).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return (out.stdout.strip() + ("+dirty" if dirty else "")) if out.returncode == 0 else None
+
+
+# ---------------------------------------------------------------------------------- figure
+def plot(records: list[dict], scenarios: list[str], methods: dict[str, list[str]], path: Path, args) -> None:
+    """Top row: fraction of queries solved within t (ECDF of the solved queries' times); bottom
+    row: every query's time (box and points; x: failed); one column per scenario."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    order = list(dict.fromkeys(m for sc in scenarios for m in methods[sc]))
+    colours = {m: plt.get_cmap("tab10")(i) for i, m in enumerate(order)}
+    styles = {m: "--" if m in OMPL_METHODS else "-" for m in order}
+    fig, axes = plt.subplots(2, len(scenarios), figsize=(6.4 * len(scenarios), 8.8), squeeze=False,
+                             layout="constrained")
+    times = [r["time_total"] for r in records]
+    lo, hi = max(min(times) / 2, 1e-5), max(max(times), args.timeout) * 1.6
+    for c, sc in enumerate(scenarios):
+        ecdf, box = axes[0, c], axes[1, c]
+        names = methods[sc]
+        by = {m: [r for r in records if r["scenario"] == sc and r["method"] == m] for m in names}
+        n = len(by[names[0]])
+        for m in names:
+            solved = np.sort([r["time_total"] for r in by[m] if r["success"]])
+            xs = np.concatenate([[lo], solved, [hi]])
+            ys = np.concatenate([[0], np.arange(1, len(solved) + 1), [len(solved)]]) / max(len(by[m]), 1)
+            ecdf.step(xs, ys, where="post", color=colours[m], ls=styles[m], lw=1.8, alpha=0.9)
+        ecdf.axvline(args.timeout, color="0.4", ls=":", lw=1.2)
+        ecdf.text(args.timeout, 0.5, "timeout ", color="0.3", fontsize=8, rotation=90, va="center", ha="right")
+        ecdf.set(xscale="log", xlim=(lo, hi), ylim=(0, 1.03), xlabel="time_total (s, log scale)",
+                 ylabel="fraction of queries solved within t", title=f"{sc}: solved within time t ({n} queries)")
+        ecdf.grid(True, which="major", alpha=0.4)
+        ecdf.grid(True, which="minor", alpha=0.12)
+
+        data = [[r["time_total"] for r in by[m]] for m in names]
+        box.boxplot(data, whis=(5, 95), showfliers=False, widths=0.6, medianprops=dict(color="k", lw=1.5),
+                    boxprops=dict(color="0.45"), whiskerprops=dict(color="0.45"), capprops=dict(color="0.45"))
+        rng = np.random.default_rng(0)
+        for k, m in enumerate(names):
+            x = k + 1 + rng.uniform(-0.2, 0.2, len(by[m]))
+            ok = np.array([r["success"] for r in by[m]], bool)
+            t = np.array(data[k])
+            box.scatter(x[ok], t[ok], s=14, color=colours[m], alpha=0.75, lw=0, zorder=3)
+            box.scatter(x[~ok], t[~ok], s=26, color=colours[m], marker="x", lw=1.3, zorder=3)
+        box.axhline(args.timeout, color="0.4", ls=":", lw=1.2)
+        box.text(0.55, args.timeout, "timeout", color="0.3", fontsize=8, va="bottom")
+        labels = [f"{m}\n{np.mean([r['success'] for r in by[m]]):.0%} solved" for m in names]
+        box.set_xticks(range(1, len(names) + 1), labels, rotation=30, ha="right", rotation_mode="anchor",
+                       fontsize=9)
+        box.set(yscale="log", ylim=(lo, hi), ylabel="time_total per query (s, log scale)",
+                title=f"{sc}: time per query (box 25-75 %, whiskers 5-95 %)")
+        box.grid(True, axis="y", which="major", alpha=0.4)
+        box.grid(True, axis="y", which="minor", alpha=0.12)
+    handles = [plt.Line2D([], [], color=colours[m], ls=styles[m], lw=2, label=m) for m in order]
+    handles += [plt.Line2D([], [], ls="", marker="o", color="0.3", label="solved"),
+                plt.Line2D([], [], ls="", marker="x", color="0.3", label="failed")]
+    fig.legend(handles=handles, loc="outside lower center", ncol=len(handles), fontsize=9, frameon=False)
+    fig.suptitle(f"hybrid vs policy alone vs pure OMPL: the first {n} shipped test queries per scenario, "
+                 f"timeout {args.timeout:g} s, seed {args.seed}\n{machine()}, load average {args.load_start:.1f} "
+                 f"at the start", fontsize=10)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+# ---------------------------------------------------------------------------------- main
+def _json_default(o):
+    if isinstance(o, (np.integer,)):
+        return int(o)
+    if isinstance(o, (np.floating,)):
+        return float(o)
+    if isinstance(o, (np.bool_,)):
+        return bool(o)
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=HelpFormatter)
+    ap.add_argument("--scenario", nargs="+", default=list(SCENARIOS), choices=SCENARIOS,
+                    help="fixed workspaces whose shipped test queries to plan")
+    ap.add_argument("--queries", type=int, default=200, help="the first N shipped test queries of each scenario")
+    ap.add_argument("--timeout", type=float, default=5.0, help="planning time limit per query and method (s)")
+    ap.add_argument("--handovers", nargs="+", default=list(HANDOVERS), choices=HANDOVERS,
+                    help="hybrid handover strategies to compare (HybridOptions.handover)")
+    ap.add_argument("--seed", type=int, default=0, help="seed of every Planner (IK and OMPL)")
+    ap.add_argument("--out", default="runs/compare_rrt/", help="folder for the table, the JSON records and the PNG")
+    ap.add_argument("--no-progress", dest="progress", action="store_false",
+                    help="no progress bar or progress lines on stderr (default: show them)")
+    args = ap.parse_args(argv)
+    if args.queries < 1:
+        ap.error("--queries must be at least 1")
+    if not args.timeout > 0:
+        ap.error("--timeout must be positive")
+    args.scenario = list(dict.fromkeys(args.scenario))
+    args.handovers = list(dict.fromkeys(args.handovers))
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s", datefmt="%H:%M:%S")
+
+    args.load_start = os.getloadavg()[0]
+    started = datetime.datetime.now().astimezone()
+    t0 = time.perf_counter()
+    records, methods = [], {}
+    for sc in args.scenario:
+        recs, methods[sc] = run_scenario(sc, args)
+        records += recs
+    elapsed = time.perf_counter() - t0
+    load_end = os.getloadavg()[0]
+
+    rows = summarize(records, args.scenario, methods)
+    table = markdown_table(rows)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    command = "python examples/compare_rrt.py " + " ".join(sys.argv[1:] if argv is None else argv)
+    details = [f"`{command.strip()}`", "",
+               f"{started:%Y-%m-%d %H:%M %Z}, commit {git_commit()}, {machine()}; load average "
+               f"{args.load_start:.1f} at the start, {load_end:.1f} at the end; {elapsed:.0f} s in all.",
+               f"Timeout {args.timeout:g} s, seed {args.seed}, goal tolerance {TOLERANCE} m, the first "
+               f"{args.queries} shipped test queries per scenario.", ""]
+    notes = ["", "Times are `PlanResult.time_total` over all queries (a failure counts with the time it took); "
+             "length: mean joint-space length of the successful paths; speedup: the pure planner's mean "
+             "(median) time over the hybrid's; total / re-validation: on the queries the policy alone solves, "
+             "the hybrid's total time over the time `world.is_motion_valid_batch` takes to re-check the path "
+             "it returned; violations: successful paths that do not start at the start, miss the goal, leave "
+             "the joint limits or have an uncertified segment."]
+    (out / "compare_rrt.md").write_text("\n".join(["# compare_rrt", ""] + details + [table] + notes) + "\n")
+    meta = dict(command=command.strip(), started=started.isoformat(), elapsed_s=elapsed, commit=git_commit(),
+                machine=machine(), cpu_count=os.cpu_count(), load_start=args.load_start, load_end=load_end,
+                scenarios=args.scenario, queries=args.queries, timeout=args.timeout, seed=args.seed,
+                handovers=args.handovers, tolerance=TOLERANCE, methods=methods)
+    with open(out / "compare_rrt.json", "w") as f:
+        json.dump(dict(settings=meta, summary=rows, records=records), f, indent=1, default=_json_default)
+    plot(records, args.scenario, methods, out / "compare_rrt.png", args)
+    log.info("wrote %s, %s and %s (%.0f s)", out / "compare_rrt.md", out / "compare_rrt.json",
+             out / "compare_rrt.png", elapsed)
+    print(table)
+    bad = sum(r["violations"] for r in rows)
+    if bad:
+        log.error("%d violation(s) in returned paths: see the JSON records", bad)
+    for r in rows:
+        if r["errors"] or r["over_time"]:
+            log.warning("%s %s: %d planning error(s), %d path(s) returned after the timeout (JSON records)",
+                        r["scenario"], r["method"], r["errors"], r["over_time"])
+
+
+if __name__ == "__main__":
+    main()

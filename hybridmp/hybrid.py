@@ -30,10 +30,11 @@ class HybridOptions:
     """How :class:`hybridmp.Planner` uses its policy."""
 
     handover: str = "join"
-    """What to do when the policy's path fails: one of :data:`HANDOVERS` (the default is the
-    fastest in ``examples/compare_rrt.py``'s measurements, see the README)."""
+    """What to do when the policy's path fails: one of :data:`HANDOVERS` (measured side by side
+    by ``examples/compare_rrt.py``; results in the README)."""
     backoff: int = 4
-    """``"join"``: OMPL starts this many steps before the first rejected segment (room to turn)."""
+    """``"join"``: OMPL starts at least this many steps before the first rejected segment (room to
+    turn), at the certified waypoint nearest the goal."""
     join_fraction: float = 0.5
     """``"join"``: share of the remaining time OMPL gets from the neural state; if that fails,
     OMPL from the start gets the rest."""
@@ -42,8 +43,11 @@ class HybridOptions:
     perturbation: float = 0.3
     """``"perturb"``: standard deviation of the Gaussian noise added to each unit direction."""
     shortcut: bool = False
-    """Shortcut the returned path (certified straight jumps between its waypoints): shorter,
+    """Shortcut every returned path (certified straight jumps between its waypoints): shorter,
     sparser paths for a few more motion checks."""
+    shortcut_prefix: bool = True
+    """Shortcut the neural prefix of a joined ``"nmp+ompl"`` path (its OMPL part is simplified
+    by OMPL); cheap next to the OMPL search it follows."""
     max_steps: int | None = None
     """Step cap of a rollout (None: the policy's training cap, 200 for the shipped ones)."""
     chunk: int = 64
@@ -64,8 +68,9 @@ class HybridOptions:
         if not (isinstance(self.perturbation, (int, float)) and math.isfinite(self.perturbation)
                 and self.perturbation > 0):
             raise InvalidOptionError(f"perturbation must be positive, got {self.perturbation!r}")
-        if not isinstance(self.shortcut, (bool, np.bool_)):
-            raise InvalidOptionError(f"shortcut must be True or False, got {self.shortcut!r}")
+        for name in ("shortcut", "shortcut_prefix"):
+            if not isinstance(getattr(self, name), (bool, np.bool_)):
+                raise InvalidOptionError(f"{name} must be True or False, got {getattr(self, name)!r}")
 
 
 def step_cap(policy, options: HybridOptions) -> int:
@@ -105,25 +110,28 @@ class _Noisy:
 
 def perturbed_attempt(policy, world, start: np.ndarray, target: np.ndarray, tolerance: float,
                       options: HybridOptions, embedding: np.ndarray | None, seed: int) -> tuple[Attempt | None, int]:
-    """``"perturb"``: ``perturbed_rollouts`` noisy rollouts from ``start`` in one batch; the
-    first that succeeds (and its index), or ``(None, -1)``."""
-    k = options.perturbed_rollouts
+    """``"perturb"``: up to ``perturbed_rollouts`` noisy rollouts from ``start``, one after the
+    other, each certified as it goes (stopping at its first rejected chunk); the first that
+    succeeds (and its index), or ``(None, -1)``."""
     noisy = _Noisy(policy.actor, options.perturbation, np.random.default_rng([seed, 104729]))
-    emb = None if embedding is None else np.repeat(embedding, k, axis=0)
-    res = rollout(noisy, world.robot, np.repeat(start[None], k, 0), np.repeat(target[None], k, 0), mdp=policy.mdp,
-                  max_steps=step_cap(policy, options), embedding=emb, tolerance=tolerance)
-    first = certify(world, res)
-    for i in range(k):
-        if res.reached[i] and first[i] < 0:
-            return Attempt(res.path(i).copy(), True, -1), i
+    for i in range(options.perturbed_rollouts):
+        att = rollout_one(noisy, world, start, target, tolerance=tolerance, step_size=policy.mdp.step_size,
+                          max_steps=step_cap(policy, options), chunk=options.chunk, embedding=embedding)
+        if att.success:
+            return att, i
     return None, -1
 
 
-def join_point(attempt: Attempt, backoff: int) -> int:
-    """Index of the neural waypoint OMPL starts from for ``"join"``: ``backoff`` steps before
-    the first rejected segment (or before the end of a rollout that ran out of steps)."""
-    last = len(attempt.certified) - 1
-    return max(last - backoff, 0) if attempt.first_invalid >= 0 else last
+def join_point(attempt: Attempt, robot, target: np.ndarray, backoff: int) -> int:
+    """Index of the neural waypoint OMPL starts from for ``"join"``: of the certified waypoints
+    up to ``backoff`` steps before the first rejected segment (all of them for a rollout that
+    ran out of steps), the one whose end-effector point is nearest the goal (0: no progress)."""
+    certified = attempt.certified
+    last = len(certified) - 1
+    if attempt.first_invalid >= 0:
+        last = max(last - backoff, 0)
+    dist = np.linalg.norm(robot.task_position(certified[: last + 1]) - target, axis=1)
+    return int(np.argmin(dist))
 
 
 def joined(prefix: np.ndarray, tail: np.ndarray) -> np.ndarray:
@@ -139,9 +147,14 @@ def finish_path(world, path: np.ndarray, options: HybridOptions) -> np.ndarray:
     return shortcut(world, path) if options.shortcut else path
 
 
+def join_prefix(world, prefix: np.ndarray, options: HybridOptions) -> np.ndarray:
+    """The neural prefix of a joined path, shortcut unless told not to (same ends)."""
+    return shortcut(world, prefix) if options.shortcut_prefix or options.shortcut else prefix
+
+
 def within_goal(robot, q: np.ndarray, target: np.ndarray, tolerance: float) -> bool:
     return bool(goal_reached(robot.task_position(q[None]), target[None], tolerance)[0])
 
 
-__all__ = ["HANDOVERS", "HybridOptions", "join_point", "joined", "neural_attempt", "neural_attempts",
-           "perturbed_attempt"]
+__all__ = ["HANDOVERS", "HybridOptions", "finish_path", "join_point", "join_prefix", "joined", "neural_attempt",
+           "neural_attempts", "perturbed_attempt"]

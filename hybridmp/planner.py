@@ -27,6 +27,7 @@ from .hybrid import (
     HybridOptions,
     finish_path,
     join_point,
+    join_prefix,
     joined,
     neural_attempt,
     neural_attempts,
@@ -361,8 +362,8 @@ class Planner:
                 res = self._ompl(run, query, last, fraction=opts.join_fraction)
                 if res is not None:
                     run.extra["handover"] = "connect"
-                    return run.result(robot, True, finish_path(world, joined(attempt.path, res.path), opts),
-                                      "nmp+ompl")
+                    path = joined(join_prefix(world, attempt.path, opts), res.path)
+                    return run.result(robot, True, finish_path(world, path, opts), "nmp+ompl")
             elif opts.handover == "perturb":
                 t = time.perf_counter()
                 found, k = perturbed_attempt(policy, world, query.start, query.target, tol, opts, emb, self.seed)
@@ -373,10 +374,13 @@ class Planner:
                     attempt = found
                     return self._complete(run, query, policy, emb, attempt, "")
             elif opts.handover == "join":
-                j = join_point(attempt, opts.backoff)
+                t = time.perf_counter()
+                j = join_point(attempt, robot, query.target, opts.backoff)
+                prefix = join_prefix(world, attempt.path[: j + 1], opts) if j > 0 else None
+                run.time_nmp += time.perf_counter() - t
                 run.extra["handover"] = "join"
                 if j > 0:
-                    prefix = attempt.path[: j + 1]
+                    run.extra["join_step"] = j
                     res = self._ompl(run, query, prefix[-1], fraction=opts.join_fraction)
                     if res is not None:
                         return run.result(robot, True, finish_path(world, joined(prefix, res.path), opts),

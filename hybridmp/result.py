@@ -46,7 +46,8 @@ class PlanResult:
     time_ompl: float = 0.0
     """Seconds spent in OMPL (solve + simplify)."""
     time_validation: float = 0.0
-    """Seconds spent checking inputs, solving IK and re-validating the path."""
+    """Seconds spent building the collision world, checking inputs, solving IK (only when
+    OMPL runs, for end-effector goals) and re-validating OMPL's path."""
     state_checks: int = 0
     """Configurations collision-checked during the call."""
     motion_checks: int = 0

@@ -138,16 +138,21 @@ def test_joined_paths_are_continuous_and_certified_at_the_seam(planner, simple_q
     s, g, _ = simple_queries[0][2]
     obstacles = _blocked(planner, s, g)
     goal = hm.EndEffectorGoal(tuple(g))
-    res = planner.plan(s, goal, obstacles, timeout=20.0)
+    dense = hm.Planner("widowx", hybrid=HybridOptions(shortcut_prefix=False))
+    res = dense.plan(s, goal, obstacles, timeout=20.0)
     assert res.source == "nmp+ompl", res.source
-    # the neural prefix: 0.025-rad steps up to the seam, then OMPL's (longer) segments
-    steps = np.linalg.norm(np.diff(res.path, axis=0), axis=1)
-    k = res.extra["nmp_first_invalid"] - HybridOptions().backoff
-    np.testing.assert_allclose(steps[:k], 0.025, atol=1e-9)
-    world = planner.world(obstacles)
+    k = res.extra["join_step"]
+    assert 0 < k <= res.extra["nmp_first_invalid"] - HybridOptions().backoff
+    # the neural prefix (the policy's own 0.025-rad steps up to the seam), then OMPL's path
+    alone = dense.plan(s, goal, SIMPLE)  # the same rollout, unblocked
+    np.testing.assert_array_equal(res.path[: k + 1], alone.path[: k + 1])
+    world = dense.world(obstacles)
     seam = res.path[k - 1: k + 2]
     assert np.all(world.is_motion_valid_batch(seam[:-1], seam[1:]))
-    assert_valid(planner, res, s, goal, obstacles)
+    assert_valid(dense, res, s, goal, obstacles)
+    short = planner.plan(s, goal, obstacles, timeout=20.0)  # default: the prefix shortcut
+    assert short.source == "nmp+ompl" and len(short.path) < len(res.path)
+    assert_valid(planner, short, s, goal, obstacles)
 
 
 # ------------------------------------------------------------------------------- plan_many

@@ -81,7 +81,7 @@ _VARIANT = {"ddpgmp": (True, True, False), "ddpgmp-noexpert": (True, False, Fals
             "ddpg": (False, False, False), "ddpg-her": (False, False, True)}
 # settings that may change when a run is resumed
 _RESUMABLE = {"refill", "episodes", "max_wall_time", "resume", "threads", "device", "progress", "target_success", "test_queries",
-              "validation_queries", "expert_workers", "run_dir", "reward_model"}
+              "validation_queries", "expert_workers", "run_dir", "reward_model", "policy_average"}
 
 
 @dataclass(frozen=True)
@@ -147,6 +147,9 @@ class Config:
     """Reward/transition model file (default ``training/weights/reward_<scenario>.pt``)."""
     test_every: int = 25
     """Test (and checkpoint) every this many cycles."""
+    policy_average: float = 0.005
+    """Rate per update of an exponential moving average of the actor's weights, tested beside
+    the actor (the better of the two can become the best policy; 0: the actor only)."""
     test_queries: int = 200
     """Test queries (the first ones of the test split)."""
     validation_queries: int = 1000
@@ -367,6 +370,8 @@ class Agent:
     target_critic: Critic
     actor_opt: torch.optim.Optimizer
     critic_opt: torch.optim.Optimizer
+    average_actor: Actor
+    """Moving average of the actor's weights (``Config.policy_average``), for testing only."""
 
     @classmethod
     def create(cls, robot: RobotModel, config: Config, device: torch.device) -> Agent:
@@ -379,18 +384,22 @@ class Agent:
         t_actor, t_critic = Actor(offset, scale, robot.dof, net).to(device), Critic(offset, scale, robot.dof, net).to(device)
         t_actor.load_state_dict(actor.state_dict())
         t_critic.load_state_dict(critic.state_dict())
-        for p in list(t_actor.parameters()) + list(t_critic.parameters()):
+        avg = Actor(offset, scale, robot.dof, net).to(device)
+        avg.load_state_dict(actor.state_dict())
+        for p in list(t_actor.parameters()) + list(t_critic.parameters()) + list(avg.parameters()):
             p.requires_grad_(False)
         return cls(actor, critic, t_actor, t_critic, torch.optim.Adam(actor.parameters(), lr=config.actor_lr),
-                   torch.optim.Adam(critic.parameters(), lr=config.critic_lr))
+                   torch.optim.Adam(critic.parameters(), lr=config.critic_lr), avg)
 
     def state_dict(self) -> dict:
         return {k: getattr(self, k).state_dict() for k in
-                ("actor", "critic", "target_actor", "target_critic", "actor_opt", "critic_opt")}
+                ("actor", "critic", "target_actor", "target_critic", "actor_opt", "critic_opt", "average_actor")}
 
     def load_state_dict(self, state: dict) -> None:
         for k, v in state.items():
             getattr(self, k).load_state_dict(v)
+        if "average_actor" not in state:  # a checkpoint from before the average: start it here
+            self.average_actor.load_state_dict(self.actor.state_dict())
 
 
 def explore(directions: np.ndarray, p_random: float, sigma: float, rng: np.random.Generator) -> np.ndarray:
@@ -524,6 +533,8 @@ class Trainer:
         ag.actor_opt.step()
         soft_update(ag.target_actor, ag.actor, c.tau)
         soft_update(ag.target_critic, ag.critic, c.tau)
+        if c.policy_average > 0:
+            soft_update(ag.average_actor, ag.actor, c.policy_average)
         self.counters.updates += 1
         return {"losses/critic": lc.item(), "losses/actor": la.item()}
 
@@ -596,17 +607,25 @@ class Trainer:
             if k.cycle % c.test_every == 0 or k.episodes >= c.episodes:
                 ev = self.test(self.test_set)
                 scalars.update({"eval/test_success": ev.success, "eval/test_collided": ev.collided})
-                k.history.append({"episodes": k.episodes, "wall": k.wall, "test_success": ev.success})
-                if ev.success > k.best_test:
-                    k.best_test, k.best_episode = ev.success, k.episodes
-                    self.save_policy(self.run_dir / "best_policy.pt", ev.success)
-                if ev.success >= c.target_success:
-                    stop = f"test success {ev.success:.3f} reached the target {c.target_success}"
+                best, best_actor, which = ev.success, self.agent.actor, "actor"
+                if c.policy_average > 0:
+                    ev_avg = self.test(self.test_set, self.agent.average_actor)
+                    scalars["eval/test_success_average"] = ev_avg.success
+                    if ev_avg.success > best:
+                        best, best_actor, which = ev_avg.success, self.agent.average_actor, "average"
+                k.history.append({"episodes": k.episodes, "wall": k.wall, "test_success": ev.success,
+                                  "test_success_average": scalars.get("eval/test_success_average")})
+                if best > k.best_test:
+                    k.best_test, k.best_episode = best, k.episodes
+                    self.save_policy(self.run_dir / "best_policy.pt", best, best_actor, which)
+                if best >= c.target_success:
+                    stop = f"test success {best:.3f} ({which}) reached the target {c.target_success}"
                 self.save_checkpoint()
                 self.metrics.curve(k.history, c)
                 if bar is not None:
                     bar.set_postfix(test=f"{ev.success:.3f}", best=f"{k.best_test:.3f}", demos=k.demos)
-                log.info("cycle %d  episodes %d  test %.3f (best %.3f)  wall %.0f s", k.cycle, k.episodes, ev.success,
+                log.info("cycle %d  episodes %d  test %.3f (average %s, best %.3f)  wall %.0f s", k.cycle, k.episodes,
+                         ev.success, f"{scalars['eval/test_success_average']:.3f}" if c.policy_average > 0 else "-",
                          k.best_test, k.wall)
             self.metrics.scalars(k.episodes, k.wall, scalars)
             if bar is not None:
@@ -643,16 +662,17 @@ class Trainer:
         return out
 
     # ------------------------------------------------------------------ files
-    def save_policy(self, path: Path, test_success: float) -> None:
+    def save_policy(self, path: Path, test_success: float, actor: Actor | None = None, which: str = "actor") -> None:
         c, k = self.config, self.counters
+        actor = actor or self.agent.actor
         ws = None if c.scenario == "vision" else [
             {"center": list(map(float, o.center)), "size": list(map(float, o.size)), "rpy": list(map(float, o.rpy))}
             for o in fixed_workspace(c.scenario).obstacles]
         info = {"command": f"python -m training.ddpgmp --scenario {c.scenario} --variant {c.variant} --seed {c.seed}",
                 "config": c.to_json(), "episodes": k.episodes, "updates": k.updates, "wall_s": round(k.wall, 1),
-                "test_success": test_success, "test_queries": len(self.test_set.starts),
+                "test_success": test_success, "test_queries": len(self.test_set.starts), "weights": which,
                 "machine": f"{os.cpu_count()} CPU cores, torch {torch.__version__}, {c.threads} thread(s)"}
-        save_policy(path, _cpu_copy(self.agent.actor), mdp=dataclasses.asdict(self.mdp), robot=robot_record(self.robot),
+        save_policy(path, _cpu_copy(actor), mdp=dataclasses.asdict(self.mdp), robot=robot_record(self.robot),
                     scenario=c.scenario, workspace=ws, info=info)
 
     def save_checkpoint(self, *, replay: bool = True) -> Path:
@@ -837,8 +857,13 @@ class MetricsLog:
         wall = [h["wall"] / 60 for h in history]
         s = [h["test_success"] for h in history]
         fig, axes = plt.subplots(1, 2, figsize=(10, 3.6), sharey=True)
+        avg = [h.get("test_success_average") for h in history]
         for ax, x, label in ((axes[0], ep, "episodes"), (axes[1], wall, "wall time (min)")):
-            ax.plot(x, s, "-o", ms=3)
+            ax.plot(x, s, "-o", ms=3, label="actor")
+            pts = [(xi, a) for xi, a in zip(x, avg) if a is not None]
+            if pts:
+                ax.plot(*zip(*pts), "-s", ms=3, alpha=0.8, label="weight average")
+                ax.legend(loc="lower right", fontsize=8)
             ax.set_xlabel(label)
             ax.grid(alpha=0.3)
             ax.set_ylim(0, 1.02)

@@ -13,6 +13,7 @@ from torch import nn
 from hybridmp.mdp import COLLISION, FREE, GOAL, MDPConfig, rewards
 from hybridmp.networks import Actor, Critic, NetworkConfig, observation_scaling
 from training.ddpgmp import (
+    Agent,
     Config,
     Trainer,
     _expert_job,
@@ -251,6 +252,7 @@ def test_smoke_run_end_to_end(tmp_path, scenario):
     assert "validation" in pol.info
     csv_text = (tmp_path / "run" / "metrics.csv").read_text()
     assert "losses/critic" in csv_text and "eval/test_success" in csv_text and "charts/train_success" in csv_text
+    assert "eval/test_success_average" in csv_text and pol.info["weights"] in ("actor", "average")
     assert time.perf_counter() - t0 < 300  # a generous bound against runaway loops, not a benchmark
 
 
@@ -272,6 +274,27 @@ def test_resumed_run_continues_where_the_checkpoint_left_off(tmp_path):
         Trainer(Config(**base, run_dir=tmp_path / "b")).run()
     with pytest.raises(ValueError, match="another config"):
         Trainer(Config(**{**base, "variant": "ddpg"}, run_dir=tmp_path / "b", resume=True)).run()
+
+
+def test_the_weight_average_follows_the_actor_at_its_rate(widowx):
+    import copy
+
+    cfg = Config(scenario="hard", smoke=True, policy_average=0.25).resolved()
+    agent = Agent.create(widowx, cfg, torch.device("cpu"))
+    before = copy.deepcopy(agent.average_actor.state_dict())
+    with torch.no_grad():
+        for p in agent.actor.parameters():
+            p.add_(1.0)
+    soft_update(agent.average_actor, agent.actor, cfg.policy_average)
+    for k, v in agent.average_actor.state_dict().items():
+        if v.dtype.is_floating_point and k not in ("obs_offset", "obs_scale"):
+            torch.testing.assert_close(v, before[k] + 0.25)
+    state = agent.state_dict()
+    assert "average_actor" in state
+    del state["average_actor"]  # a checkpoint from before the average: it restarts at the actor
+    agent.load_state_dict(state)
+    for a, b in zip(agent.average_actor.parameters(), agent.actor.parameters()):
+        torch.testing.assert_close(a, b)
 
 
 def test_bad_input_is_rejected_clearly(tmp_path):

@@ -24,14 +24,19 @@ import numpy as np
 import torch
 
 
-def _median_ms(fn, repeats: int) -> float:
-    fn()  # warm-up
-    times = []
+def _interleaved_ms(fns: list, repeats: int) -> tuple[list[float], list[float]]:
+    """Median ms of each function, timed in turn within every repetition (machine noise hits
+    them alike), and the median over repetitions of each one's time relative to the second's."""
+    for fn in fns:
+        fn()  # warm-up
+    times = [[] for _ in fns]
     for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return 1000 * statistics.median(times)
+        for i, fn in enumerate(fns):
+            t0 = time.perf_counter()
+            fn()
+            times[i].append(time.perf_counter() - t0)
+    ratios = [statistics.median(a / b for a, b in zip(t, times[1])) for t in times]
+    return [1000 * statistics.median(t) for t in times], ratios
 
 
 def main() -> None:
@@ -90,15 +95,14 @@ def main() -> None:
         def full_update():
             tr.update()
 
-        rows = [("critic update (fwd+bwd, targets)", _median_ms(critic_step, args.repeats)),
-                ("plain DDPG actor (fwd+bwd)", _median_ms(plain_actor, args.repeats)),
-                ("model-based actor (fwd+bwd)", _median_ms(mb_actor, args.repeats)),
-                ("reward-model features alone (fwd+bwd)", _median_ms(features, args.repeats)),
-                ("one full DDPG-MP update (critic+actor+targets+opt)", _median_ms(full_update, args.repeats))]
-        print(f"# {args.scenario}, batch {args.batch}, {args.threads} thread(s), torch {torch.__version__}")
-        for name, ms in rows:
-            print(f"{name:55s} {ms:8.1f} ms")
-        print(f"{'model-based / plain actor update':55s} {rows[2][1] / rows[1][1]:8.2f} x")
+        names = ["critic update (fwd+bwd, targets)", "plain DDPG actor (fwd+bwd)", "model-based actor (fwd+bwd)",
+                 "reward-model features alone (fwd+bwd)", "one full DDPG-MP update (critic+actor+targets+opt)"]
+        ms, ratios = _interleaved_ms([critic_step, plain_actor, mb_actor, features, full_update], args.repeats)
+        print(f"# {args.scenario}, batch {args.batch}, {args.threads} thread(s), torch {torch.__version__}, "
+              f"timed in turn, medians of {args.repeats}")
+        for name, t, r in zip(names, ms, ratios):
+            print(f"{name:55s} {t:8.1f} ms  {r:5.2f} x plain actor")
+        print(f"{'model-based / plain actor update (median ratio)':55s} {ratios[2]:8.2f} x")
         if args.cycles:
             t_env = t_exp = t_upd = 0.0
             n_ep = 0

@@ -124,8 +124,16 @@ class Planner:
         return list(self._policies or [])
 
     def world(self, obstacles: Sequence[Obstacle] | None = None) -> CollisionWorld:
-        """A :class:`CollisionWorld` of this planner's robot with ``obstacles``."""
-        return self._base_world.with_obstacles(as_obstacles(obstacles))
+        """A :class:`CollisionWorld` of this planner's robot with ``obstacles``. The last one is
+        kept: the same obstacles again (equal boxes, the same mesh objects) reuse it, which
+        saves rebuilding the FCL geometry (about a millisecond) on every call in one scene."""
+        key = as_obstacles(obstacles)
+        cached = self.__dict__.get("_last_world")
+        if cached is not None and cached[0] == key:
+            return cached[1]
+        world = self._base_world.with_obstacles(key)
+        self._last_world = (key, world)
+        return world
 
     # ------------------------------------------------------------------ checks
     def check_configuration(self, world: CollisionWorld, q, what: str = "start") -> np.ndarray:

@@ -281,3 +281,11 @@ def test_failure_reason_for_an_end_effector_goal():
     assert match, res.reason
     assert float(match.group(1)) == pytest.approx(res.extra["closest_distance"], rel=1e-2)
     assert res.extra["closest_distance"] > goal.tolerance
+
+
+def test_the_last_world_is_reused_for_the_same_obstacles(planner):
+    first = planner.world(HARD)
+    assert planner.world(list(HARD)) is first  # equal boxes: the same FCL world
+    other = planner.world(HARD[:2])
+    assert other is not first and len(other.obstacles) == 2
+    assert planner.world(HARD) is not first  # one world is kept, the last

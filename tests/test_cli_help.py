@@ -39,7 +39,8 @@ def _parser(monkeypatch, target: str) -> argparse.ArgumentParser:
 
 @pytest.mark.parametrize("target", ["training.reward_model", "training.queries", "training.evaluate", "training.ship",
                                     "benchmarks/ompl.py", "benchmarks/collision.py", "benchmarks/env.py",
-                                    "benchmarks/ddpgmp.py", "examples/quickstart.py"])
+                                    "benchmarks/ddpgmp.py", "examples/quickstart.py", "examples/compare_rrt.py",
+                                    "training.ablations"])
 def test_help_names_every_option_and_its_default(monkeypatch, target):
     parser = _parser(monkeypatch, target)
     assert issubclass(parser.formatter_class, (HelpFormatter, argparse.ArgumentDefaultsHelpFormatter))
@@ -48,7 +49,8 @@ def test_help_names_every_option_and_its_default(monkeypatch, target):
         if isinstance(action, argparse._HelpAction):
             continue
         assert action.help and action.help.strip(), f"{target}: {action.option_strings} has no help"
-        meaningful = action.default not in (None, False) and not action.required
+        meaningful = (action.default not in (None, False) and not action.required
+                      and not isinstance(action, argparse._StoreFalseAction))
         if meaningful:
             shown = {str(action.default), " ".join(map(str, action.default))
                      if isinstance(action.default, (list, tuple)) else str(action.default)}
@@ -59,12 +61,13 @@ def test_help_names_every_option_and_its_default(monkeypatch, target):
 def test_formatter_leaves_out_defaults_that_say_nothing():
     ap = argparse.ArgumentParser(formatter_class=HelpFormatter)
     ap.add_argument("--flag", action="store_true", help="a flag")
+    ap.add_argument("--no-bar", dest="bar", action="store_false", help="no bar")
     ap.add_argument("--path", default=None, help="a path")
     ap.add_argument("--n", type=int, default=3, help="a count")
     ap.add_argument("--names", nargs="+", default=["a", "b"], help="names")
     ap.add_argument("--share", default="5%", help="a share")
     text = " ".join(ap.format_help().split())
-    assert "a flag --path" in text and "a path --n" in text
+    assert "a flag --no-bar" in text and "no bar --path" in text and "a path --n" in text
     assert "a count (default: 3)" in text and "names (default: a b)" in text and "a share (default: 5%)" in text
 
 

@@ -55,13 +55,13 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-import numpy as np  # noqa: E402
+import numpy as np
 
-import hybridmp as hm  # noqa: E402
-from hybridmp._cli import HelpFormatter  # noqa: E402
-from hybridmp.hybrid import HANDOVERS, HybridOptions, neural_attempt  # noqa: E402
-from hybridmp.policy import choose, load  # noqa: E402
-from hybridmp.scenarios import fixed_workspace  # noqa: E402
+import hybridmp as hm
+from hybridmp._cli import HelpFormatter
+from hybridmp.hybrid import HANDOVERS, HybridOptions, neural_attempt
+from hybridmp.policy import choose, load
+from hybridmp.scenarios import fixed_workspace
 
 log = logging.getLogger("examples.compare_rrt")
 

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .mdp import MDPConfig, goal_reached, next_joints, normalize, observation
+from .mdp import MDPConfig, goal_reached, normalize, observation
 
 
 class NumpyActor:
@@ -39,6 +39,7 @@ class NumpyActor:
         self.scale = actor.obs_scale.detach().cpu().double().numpy()
         self.image = actor.encoder is not None
         self.dof = actor.dof
+        self.unit = True  # its directions have unit norm: the rollout need not normalise them again
         n = len(self.offset)  # ((x - offset) / scale) @ W0 + b0 = x @ W0' + b0'
         self._w0 = self.weights[0][:n] / self.scale[:, None]
         self._b0 = self.biases[0] - (self.offset / self.scale) @ self.weights[0][:n]
@@ -114,7 +115,7 @@ def rollout(actor, robot, starts: np.ndarray, goals: np.ndarray, *, mdp: MDPConf
             break
         emb = embedding[rows] if embedding is not None else None
         d = actor(observation(q[rows], goals[rows]), emb)
-        q_new, _ = next_joints(q[rows], d, robot.lower, robot.upper, mdp.step_size)
+        q_new = _step(q[rows], d, robot.lower, robot.upper, mdp.step_size, getattr(actor, "unit", False))
         q[rows] = q_new
         paths[:, t + 1] = q
         steps[rows] += 1
@@ -162,9 +163,12 @@ def rollout_one(actor, world, start: np.ndarray, goal: np.ndarray, *, tolerance:
     path = np.empty((max_steps + 1, robot.dof))
     path[0] = start
     goal = np.asarray(goal, float).reshape(1, -1)
-    obs = np.empty((1, robot.dof + goal.shape[1]), np.float32)  # as :func:`observation`
-    obs[0, robot.dof:] = goal[0]
-    emb = None if embedding is None else np.asarray(embedding, float).reshape(1, -1)
+    # Two identical rows: the actor's matrix-matrix products then round exactly as for the same
+    # row inside a batch (see NumpyActor), without copying the row at every step.
+    obs = np.empty((2, robot.dof + goal.shape[1]), np.float32)  # as :func:`observation`
+    obs[:, robot.dof:] = goal[0]
+    emb = None if embedding is None else np.repeat(np.asarray(embedding, float).reshape(1, -1), 2, axis=0)
+    unit = getattr(actor, "unit", False)
     q = np.array(start, float).reshape(1, -1)
     # The end effector moves at most ``speed`` m per step: far from the goal, the goal test
     # (forward kinematics) can skip the steps that provably cannot reach it.
@@ -174,9 +178,9 @@ def rollout_one(actor, world, start: np.ndarray, goal: np.ndarray, *, tolerance:
     skip = _steps_out_of_reach(dist, tolerance, speed)
     t = checked = 0
     while not reached and t < max_steps:
-        obs[0, : robot.dof] = q[0]
-        d = actor(obs, emb)
-        q = np.clip(q + step_size * normalize(d), lower, upper)  # as next_joints, bit for bit
+        obs[:, : robot.dof] = q[0]
+        d = actor(obs, emb)[:1]
+        q = _step(q, d, lower, upper, step_size, unit)
         t += 1
         path[t] = q[0]
         if skip > 0:
@@ -191,6 +195,13 @@ def rollout_one(actor, world, start: np.ndarray, goal: np.ndarray, *, tolerance:
                 return Attempt(path[: t + 1].copy(), reached, checked + int(np.argmin(ok)))
             checked = t
     return Attempt(path[: t + 1].copy(), reached, -1)
+
+
+def _step(q: np.ndarray, d: np.ndarray, lower: np.ndarray, upper: np.ndarray, step_size: float,
+          unit: bool) -> np.ndarray:
+    """:func:`hybridmp.mdp.next_joints` (the same arithmetic); ``unit``: ``d`` already holds unit
+    directions (a :class:`NumpyActor`'s output), so they are not normalised a second time."""
+    return np.clip(q + step_size * (d if unit else normalize(d)), lower, upper)
 
 
 def _steps_out_of_reach(dist: float, tolerance: float, speed: float) -> int:

@@ -1,0 +1,22 @@
+"""training.ablations reads real run directories (here: one smoke run) into the table."""
+
+from __future__ import annotations
+
+import json
+
+from training.ablations import PAPER_HARD, run_row, table
+from training.ddpgmp import Config, Trainer
+
+
+def test_ablation_row_and_table_from_a_smoke_run(tmp_path):
+    run = tmp_path / "abl"
+    Trainer(Config(scenario="hard", variant="ddpg", smoke=True, run_dir=run, progress=False)).run()
+    result = json.loads((run / "result.json").read_text())
+    row = run_row(run, result["episodes"])
+    assert row["variant"] == "ddpg" and row["scenario"] == "hard"
+    assert 0.0 <= row["best_test"] <= 1.0 and row["best_episode"] <= result["episodes"]
+    assert row["validation"] == result["validation"]["success"]
+    text = table([row], result["episodes"])
+    assert f"| ddpg | {row['best_test']:.3f}" in text and str(PAPER_HARD["ddpg"]) in text
+    early = run_row(run, 16)  # a smaller budget: only the tests up to it, no validation
+    assert early["last_episode"] <= 16 and early["validation"] is None

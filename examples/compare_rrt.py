@@ -1,9 +1,9 @@
 """The hybrid planner against the policy alone and pure OMPL RRTConnect and RRT, side by side.
 
-    python examples/compare_rrt.py [--scenario simple hard] [--queries 200] [--timeout 5]
+    python examples/compare_rrt.py [--scenario simple hard] [--queries 200] [--split test] [--timeout 5]
         [--handovers join start perturb] [--seed 0] [--out runs/compare_rrt] [--no-progress]
 
-On the first ``--queries`` shipped test queries of each scenario (``training/data``: drawn the
+On the first ``--queries`` shipped test (or ``--split validation``) queries of each scenario (``training/data``: drawn the
 authors' way, i.e. uniform starts and goals, challenging, each solved by the OMPL expert in
 5 s), among that scenario's obstacles, with one time limit, it runs for every query:
 
@@ -152,7 +152,7 @@ def make_methods(scenario: str, handovers: list[str], seed: int) -> tuple[list, 
 # ---------------------------------------------------------------------------------- checks
 def verify(planner: hm.Planner, world, path: np.ndarray, start: np.ndarray, goal: np.ndarray, repeats: int = 1):
     """Violations of a returned path (empty: a valid solution) and the seconds the certified
-    motion check takes to re-validate its segments (the fastest of ``repeats`` checks: a few
+    motion check takes to re-validate its segments (the median of ``repeats`` checks: a few
     milliseconds for a neural path, so one timing is noisy)."""
     robot = planner.robot
     bad = []
@@ -165,14 +165,15 @@ def verify(planner: hm.Planner, world, path: np.ndarray, start: np.ndarray, goal
         bad.append(f"ends {miss:.4f} m from the goal point")
     if not np.all(robot.within_limits(path)):
         bad.append("leaves the joint limits")
-    seconds = np.inf
+    times = []
     for _ in range(max(repeats, 1)):
         t0 = time.perf_counter()
         if len(path) > 1:
             ok = world.is_motion_valid_batch(path[:-1], path[1:])
         else:
             ok = np.array([world.is_valid(path[0])])
-        seconds = min(seconds, time.perf_counter() - t0)
+        times.append(time.perf_counter() - t0)
+    seconds = float(np.median(times))
     if not ok.all():
         bad.append(f"{int((~ok).sum())} segment(s) not certified")
     return bad, seconds
@@ -201,10 +202,10 @@ def _progress(items, desc: str, show: bool):
 def run_scenario(scenario: str, args) -> tuple[list[dict], list[str]]:
     from training.queries import load_shipped
 
-    test = load_shipped(scenario, "test")
+    test = load_shipped(scenario, args.split)
     n = min(args.queries, len(test))
     if n < args.queries:
-        log.warning("%s: only %d shipped test queries, not %d", scenario, n, args.queries)
+        log.warning("%s: only %d shipped %s queries, not %d", scenario, n, args.split, args.queries)
     methods, planner, world = make_methods(scenario, args.handovers, args.seed)
     names = [m.name for m in methods]
     log.info("%s: %d queries x %d methods (%s), timeout %g s", scenario, n, len(methods), ", ".join(names),
@@ -358,7 +359,7 @@ def plot(records: list[dict], scenarios: list[str], methods: dict[str, list[str]
     handles += [plt.Line2D([], [], ls="", marker="o", color="0.3", label="solved"),
                 plt.Line2D([], [], ls="", marker="x", color="0.3", label="failed")]
     fig.legend(handles=handles, loc="outside lower center", ncol=len(handles), fontsize=9, frameon=False)
-    fig.suptitle(f"hybrid vs policy alone vs pure OMPL: the first {n} shipped test queries per scenario, "
+    fig.suptitle(f"hybrid vs policy alone vs pure OMPL: the first {n} shipped {args.split} queries per scenario, "
                  f"timeout {args.timeout:g} s, seed {args.seed}\n{machine()}, load average {args.load_start:.1f} "
                  f"at the start", fontsize=10)
     fig.savefig(path, dpi=110)
@@ -382,7 +383,10 @@ def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=HelpFormatter)
     ap.add_argument("--scenario", nargs="+", default=list(SCENARIOS), choices=SCENARIOS,
                     help="fixed workspaces whose shipped test queries to plan")
-    ap.add_argument("--queries", type=int, default=200, help="the first N shipped test queries of each scenario")
+    ap.add_argument("--queries", type=int, default=200, help="the first N shipped queries of each scenario")
+    ap.add_argument("--split", default="test", choices=("test", "validation"),
+                    help="which shipped queries: the 200 test queries (the trainer picks its best policy on "
+                         "them) or the 1000 validation queries (never seen in training or selection)")
     ap.add_argument("--timeout", type=float, default=5.0, help="planning time limit per query and method (s)")
     ap.add_argument("--handovers", nargs="+", default=list(HANDOVERS), choices=HANDOVERS,
                     help="hybrid handover strategies to compare (HybridOptions.handover)")
@@ -418,7 +422,7 @@ def main(argv: list[str] | None = None) -> None:
                f"{started:%Y-%m-%d %H:%M %Z}, commit {git_commit()}, {machine()}; load average "
                f"{args.load_start:.1f} at the start, {load_end:.1f} at the end; {elapsed:.0f} s in all.",
                f"Timeout {args.timeout:g} s, seed {args.seed}, goal tolerance {TOLERANCE} m, the first "
-               f"{args.queries} shipped test queries per scenario.", ""]
+               f"{args.queries} shipped {args.split} queries per scenario.", ""]
     notes = ["", "Times are `PlanResult.time_total` over all queries (a failure counts with the time it took); "
              "length: mean joint-space length of the successful paths; speedup: the pure planner's mean "
              "(median) time over the hybrid's; total / re-validation: on the queries the policy alone solves, "
@@ -428,7 +432,7 @@ def main(argv: list[str] | None = None) -> None:
     (out / "compare_rrt.md").write_text("\n".join(["# compare_rrt", ""] + details + [table] + notes) + "\n")
     meta = dict(command=command.strip(), started=started.isoformat(), elapsed_s=elapsed, commit=git_commit(),
                 machine=machine(), cpu_count=os.cpu_count(), load_start=args.load_start, load_end=load_end,
-                scenarios=args.scenario, queries=args.queries, timeout=args.timeout, seed=args.seed,
+                scenarios=args.scenario, queries=args.queries, split=args.split, timeout=args.timeout, seed=args.seed,
                 handovers=args.handovers, tolerance=TOLERANCE, methods=methods)
     with open(out / "compare_rrt.json", "w") as f:
         json.dump(dict(settings=meta, summary=rows, records=records), f, indent=1, default=_json_default)

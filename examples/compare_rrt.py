@@ -72,7 +72,7 @@ OMPL_METHODS = ("rrtconnect", "rrt")
 WARMUP_TIMEOUT = 1.0
 """Time limit (s) of the untimed warm-up plans (they only load and cache)."""
 REVALIDATE_REPEATS = 3
-"""Timed re-validations of a hybrid's neural path (the fastest counts)."""
+"""Timed re-validations of a hybrid's neural path (their median counts)."""
 
 
 # ---------------------------------------------------------------------------------- methods

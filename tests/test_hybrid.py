@@ -235,3 +235,15 @@ def test_a_timeout_shorter_than_the_rollout_gives_an_honest_result(planner, simp
     failed = planner.plan(s, goal, obstacles, timeout=1e-6)
     assert not failed.success and failed.source == "none" and "no time left" in failed.reason
     assert failed.ompl_calls == 0 and failed.extra["nmp_first_invalid"] >= 0
+
+
+def test_goals_the_policy_cannot_reach_raise_as_without_it(planner):
+    """The policy tries first; the bad goal is then reported as pure OMPL reports it."""
+    with pytest.raises(hm.UnreachableGoalError):
+        planner.plan(np.zeros(4), hm.EndEffectorGoal((1.5, 0.2)), [])
+    goal_point = planner.robot.task_position(np.zeros(4))
+    block = [hm.Box(center=(goal_point[0], 0.0, goal_point[1]), size=(0.2, 0.3, 0.2))]
+    with pytest.raises(hm.CollisionError, match="reachable only"):
+        planner.plan(np.array([-1.0, 0.0, 0.0, 0.0]), hm.EndEffectorGoal(tuple(goal_point)), block)
+    with pytest.raises(hm.InvalidConfigurationError, match=r"shape \(2,\)"):
+        planner.plan(np.zeros(4), hm.EndEffectorGoal((0.1, 0.0, 0.2)), [])

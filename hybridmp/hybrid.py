@@ -94,7 +94,16 @@ def neural_attempts(policy, world, starts: np.ndarray, targets: np.ndarray, tole
     res = rollout(policy.actor, world.robot, starts, targets, mdp=policy.mdp, max_steps=step_cap(policy, options),
                   embedding=emb, tolerance=tolerances)
     first = certify(world, res)
-    return [Attempt(res.path(i).copy(), bool(res.reached[i]), int(first[i])) for i in range(n)]
+    return [_as_chunked(res.path(i), bool(res.reached[i]), int(first[i]), options.chunk) for i in range(n)]
+
+
+def _as_chunked(path: np.ndarray, reached: bool, first_invalid: int, chunk: int) -> Attempt:
+    """A batched row cut where :func:`hybridmp.nmp.rollout_one` stops: at the end of the chunk
+    holding the first rejected segment (so ``plan`` and ``plan_many`` report the same attempt)."""
+    if first_invalid < 0:
+        return Attempt(path.copy(), reached, -1)
+    end = min((first_invalid // chunk + 1) * chunk, len(path) - 1)
+    return Attempt(path[: end + 1].copy(), reached and end == len(path) - 1, first_invalid)
 
 
 class _Noisy:

@@ -233,6 +233,15 @@ def shipped_policy_path(name: str) -> Path:
     return path
 
 
+def check_robot_record(trained: dict[str, Any], robot: dict[str, Any], what: str) -> None:
+    """Raise :class:`PolicyFileError` naming both sides unless the policy's robot record
+    ``trained`` matches the robot's (name, URDF hash, joints, end effector, task axes)."""
+    mismatch = [f"{k}: policy {trained.get(k)!r} vs robot {v!r}" for k, v in robot.items() if trained.get(k) != v]
+    if mismatch:
+        raise PolicyFileError(f"{what} was trained for robot {trained.get('name')!r}, not this "
+                              f"robot {robot.get('name')!r}: " + "; ".join(mismatch))
+
+
 def load_policy(path: str | os.PathLike, *, robot_record: dict[str, Any] | None = None) -> PolicyFile:
     """Load a policy file written by :func:`save_policy`.
 
@@ -251,11 +260,7 @@ def load_policy(path: str | os.PathLike, *, robot_record: dict[str, Any] | None 
         got = blob.get("format") if isinstance(blob, dict) else type(blob).__name__
         raise PolicyFileError(f"{path} is not a {POLICY_FORMAT} policy file (format: {got!r})")
     if robot_record is not None:
-        mismatch = [f"{k}: file {blob['robot'].get(k)!r} vs robot {v!r}" for k, v in robot_record.items()
-                    if blob["robot"].get(k) != v]
-        if mismatch:
-            raise PolicyFileError(f"{path} was trained for robot {blob['robot'].get('name')!r}, not this "
-                                  f"robot {robot_record.get('name')!r}: " + "; ".join(mismatch))
+        check_robot_record(blob["robot"], robot_record, str(path))
     network = NetworkConfig.from_dict(blob["network"])
     sd = blob["state_dict"]
     actor = Actor(np.zeros(blob["obs_dim"], np.float32), np.ones(blob["obs_dim"], np.float32), blob["dof"], network)
@@ -276,6 +281,7 @@ __all__ = [
     "NetworkConfig",
     "PolicyFile",
     "PolicyFileError",
+    "check_robot_record",
     "load_policy",
     "mlp",
     "observation_scaling",

@@ -21,7 +21,7 @@ from .errors import (
     JointLimitError,
     UnreachableGoalError,
 )
-from .geometry import Obstacle, as_obstacles
+from .geometry import Box, Obstacle, as_obstacles
 from .goals import EndEffectorGoal
 from .hybrid import (
     HybridOptions,
@@ -124,15 +124,17 @@ class Planner:
         return list(self._policies or [])
 
     def world(self, obstacles: Sequence[Obstacle] | None = None) -> CollisionWorld:
-        """A :class:`CollisionWorld` of this planner's robot with ``obstacles``. The last one is
-        kept: the same obstacles again (equal boxes, the same mesh objects) reuse it, which
-        saves rebuilding the FCL geometry (about a millisecond) on every call in one scene."""
+        """A :class:`CollisionWorld` of this planner's robot with ``obstacles``. The last world
+        of boxes only is kept: equal boxes again reuse it, which saves rebuilding the FCL
+        geometry (about a millisecond) on every call in one scene. Worlds with meshes are always
+        built anew (a mesh may have been changed in place since)."""
         key = as_obstacles(obstacles)
         cached = self.__dict__.get("_last_world")
         if cached is not None and cached[0] == key:
             return cached[1]
         world = self._base_world.with_obstacles(key)
-        self._last_world = (key, world)
+        if all(isinstance(o, Box) for o in key):
+            self._last_world = (key, world)
         return world
 
     # ------------------------------------------------------------------ checks
@@ -257,10 +259,11 @@ class Planner:
         """Plan many queries among the same obstacles: one batched rollout of the policy for
         all of them, one batched certification, OMPL only for the queries it does not solve.
 
-        Each result is what :meth:`plan` returns for that query (same path, source and
-        handover; the batched forward pass may differ from a single one in the last bits).
-        Its ``time_nmp`` is an equal share of the batch's rollout and check time, plus its own
-        handover's; ``time_total`` is that share plus its own completion.
+        Each result is what :meth:`plan` returns for that query: the same path (the batched and
+        the single rollout are bit-identical), source, handover and ``extra``. Times and check
+        counts of the shared work are split evenly: the input checks over all queries, the
+        rollout and its certification over the queries the policy attempted; ``time_total`` is
+        a query's shares plus its own completion (handover, OMPL).
 
         Args:
             starts: ``(N, dof)`` start configurations (rad).
@@ -270,8 +273,10 @@ class Planner:
             timeout: seconds per query (as for :meth:`plan`).
 
         Raises:
-            every error of :meth:`plan`, for the first bad query, before anything is planned
-            (the message names the query's index).
+            every error of :meth:`plan`, naming the query's index: bad starts, goals and
+            configuration goals before anything is planned; an end-effector goal that no
+            configuration reaches (``UnreachableGoalError``, ``CollisionError``) when that
+            query's OMPL handover needs its IK solutions (the policy tries first).
         """
         t_batch = time.perf_counter()
         timeout = _check_timeout(timeout)
@@ -282,36 +287,45 @@ class Planner:
         if len(goals) != len(starts):
             raise InvalidConfigurationError(f"{len(starts)} starts but {len(goals)} goals")
         world = self.world(obstacles)
+        shared = Run(world, t_batch, timeout)
         queries = []
         for i, (s, g) in enumerate(zip(starts, goals)):
             try:
                 queries.append(self._query(world, s, g))
             except HybridMPError as exc:
-                raise type(exc)(f"query {i}: {exc}", *exc.args[1:]) from exc
+                raise _indexed(exc, i) from exc
         n = len(queries)
-        shared = Run(world, t_batch, timeout)
-        policy, emb, problem = self._policy_setup(world, shared)
         todo = [i for i, q in enumerate(queries) if not q.at_goal]
+        policy, emb, problem = self._policy_setup(world, shared) if todo else (None, None, "")
+        checks = world.counter.since(shared.before)
+        validation = time.perf_counter() - t_batch - shared.time_nmp  # world, input checks, policy choice
         attempts: dict[int, Attempt] = {}
+        before_rollout = world.counter.snapshot()
         t = time.perf_counter()
         if policy is not None and not problem and todo:
             found = neural_attempts(policy, world, np.array([queries[i].start for i in todo]),
                                     np.array([queries[i].target for i in todo]),
                                     np.array([queries[i].radius(policy) for i in todo]), self.hybrid, emb)
             attempts = dict(zip(todo, found))
-        share = (time.perf_counter() - t_batch) / max(n, 1)
-        nmp_share = (time.perf_counter() - t) / max(len(todo), 1)
-        counts = world.counter.since(shared.before)
+        neural = time.perf_counter() - t + shared.time_nmp  # the rollout, its checks, the embedding
+        rolled = world.counter.since(before_rollout)
         out = []
         for i, q in enumerate(queries):
-            run = Run(world, time.perf_counter() - share, timeout)
-            run.shared = share_counts(counts, n)
-            run.time_validation = share - (nmp_share if i in attempts else 0.0)
+            j = todo.index(i) if i in attempts else -1
+            own_validation, own_nmp = validation / n, (neural / len(attempts) if j >= 0 else 0.0)
+            run = Run(world, time.perf_counter() - own_validation - own_nmp, timeout)
+            run.time_validation, run.time_nmp = own_validation, own_nmp
+            run.shared = share_counts(checks, n, i)
+            if j >= 0:
+                run.shared = tuple(a + b for a, b in zip(run.shared, share_counts(rolled, len(attempts), j)))
             if q.at_goal:
                 out.append(run.result(self.robot, True, q.start[None], "trivial"))
                 continue
-            run.time_nmp = nmp_share if i in attempts else 0.0
-            out.append(self._complete(run, q, policy, emb, attempts.get(i), problem))
+            run.extra.update(shared.extra)
+            try:
+                out.append(self._complete(run, q, policy, emb, attempts.get(i), problem))
+            except HybridMPError as exc:
+                raise _indexed(exc, i) from exc
         return out
 
     # ------------------------------------------------------------------ plan internals
@@ -332,6 +346,9 @@ class Planner:
         """The policy for these obstacles, its image embedding, and why it cannot be used."""
         if not self._policies:
             run.extra["policy"] = None
+            if self._policies is not None:  # "auto" found none
+                run.extra["policy_note"] = (f"no shipped policy was trained for this robot ({self.robot.name}, "
+                                            f"joints {list(self.robot.joint_names)}): OMPL alone")
             return None, None, ""
         policy = choose(self._policies, world.obstacles)
         run.extra["policy"] = policy.name
@@ -356,7 +373,7 @@ class Planner:
             tol = query.radius(policy)
             run.extra.update(nmp_steps=len(attempt.path) - 1, nmp_reached=attempt.reached,
                              nmp_first_invalid=attempt.first_invalid)
-            if attempt.success:
+            if attempt.success and (query.goal_config is None or len(attempt.path) > 1):
                 if query.goal_config is None:
                     return run.result(robot, True, finish_path(world, attempt.path, opts), "nmp")
                 last = attempt.path[-1]
@@ -394,6 +411,8 @@ class Planner:
                         return run.result(robot, True, finish_path(world, joined(prefix, res.path), opts),
                                           "nmp+ompl")
             else:
+                run.extra["handover"] = "start"
+            if attempt.success:  # a joint goal whose end-effector point the start already reaches
                 run.extra["handover"] = "start"
         if run.remaining() <= 0 and attempt is not None:
             return run.result(robot, False, None, "none", reason=(
@@ -452,6 +471,13 @@ class _Query:
 
     def radius(self, policy: Policy) -> float:
         return self.tolerance if self.tolerance is not None else policy.mdp.goal_tolerance
+
+
+def _indexed(exc: HybridMPError, i: int) -> HybridMPError:
+    """The same error, its message prefixed with the query's index (plan_many)."""
+    out = type(exc)(f"query {i}: {exc}", *exc.args[1:])
+    out.__dict__.update(exc.__dict__)
+    return out
 
 
 def _check_timeout(timeout) -> float:

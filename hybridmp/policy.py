@@ -18,7 +18,7 @@ import numpy as np
 
 from .geometry import Box, MeshObstacle, Obstacle
 from .mdp import MDPConfig
-from .networks import PolicyFileError, load_policy, shipped_policies, shipped_policy_path
+from .networks import PolicyFileError, check_robot_record, load_policy, shipped_policies, shipped_policy_path
 from .nmp import NumpyActor
 from .robot import RobotModel, robot_record
 
@@ -53,6 +53,8 @@ class Policy:
     """The model card's figures (command, seed, episodes, test and validation success)."""
     network: object = None
     """The torch actor (image policies embed the workspace image with it)."""
+    robot: dict = field(default_factory=dict)
+    """The robot record it was trained for (:func:`hybridmp.robot.robot_record`)."""
 
     @property
     def image(self) -> bool:
@@ -141,7 +143,7 @@ def load(spec: str | os.PathLike, robot: RobotModel) -> Policy:
         Box(tuple(b["center"]), tuple(b["size"]), tuple(b.get("rpy", (0.0, 0.0, 0.0)))) for b in pf.workspace)
     name = text if not is_path else path.stem
     return Policy(name, path, NumpyActor(pf.actor), MDPConfig(**pf.mdp), pf.scenario, workspace, dict(pf.info),
-                  pf.actor)
+                  pf.actor, dict(pf.robot))
 
 
 def shipped_for(robot: RobotModel) -> list[Policy]:
@@ -164,6 +166,7 @@ def resolve_policy(policy, robot: RobotModel) -> list[Policy] | None:
     if policy is None:
         return None
     if isinstance(policy, Policy):
+        check_robot_record(policy.robot, robot_record(robot), f"policy {policy.name!r} ({policy.path})")
         return [policy]
     if isinstance(policy, str) and policy == AUTO:
         return shipped_for(robot)

@@ -123,10 +123,14 @@ class Run:
 
 
 
-def share_counts(counts, n: int) -> tuple[int, int, int]:
-    """An equal share of a batch's check counts."""
-    n = max(n, 1)
-    return counts.state_checks // n, counts.motion_checks // n, counts.narrowphase // n
+def share_counts(counts, n: int, i: int) -> tuple[int, int, int]:
+    """Query ``i``'s share of a batch's check counts among ``n`` queries (state, motion,
+    narrow-phase): equal parts, the remainders to the first queries, so the shares add up."""
+    out = []
+    for total in (counts.state_checks, counts.motion_checks, counts.narrowphase):
+        base, extra = divmod(total, max(n, 1))
+        out.append(base + (1 if i < extra else 0))
+    return tuple(out)
 
 
 __all__ = ["SOURCES", "PlanResult", "Run", "share_counts"]

@@ -161,16 +161,34 @@ def test_plan_many_agrees_with_plan(planner, scenario):
     starts, points, configs = _test_queries(scenario, 6)
     obstacles = fixed_workspace(scenario).obstacles
     goals = [hm.EndEffectorGoal(tuple(g)) for g in points[:-1]] + [configs[-1]]  # one joint goal too
+    starts = np.vstack([starts, configs[:1]])  # and a trivial query: already at its goal configuration
+    goals.append(configs[0])
     many = planner.plan_many(starts, goals, obstacles, timeout=30.0)
-    assert len(many) == len(starts)
+    assert len(many) == len(starts) and many[-1].source == "trivial"
     if scenario == "hard":  # the hard policy fails some of them: OMPL runs for those only
         assert any(m.ompl_calls for m in many)
     for s, goal, m in zip(starts, goals, many):
         one = planner.plan(s, goal, obstacles, timeout=30.0)
-        assert (m.success, m.source, m.ompl_calls) == (one.success, one.source, one.ompl_calls)
-        np.testing.assert_allclose(m.path, one.path, atol=1e-9)
-        assert m.time_total > 0 and m.motion_checks > 0
-        assert_valid(planner, m, s, goal, obstacles)
+        assert (m.success, m.source, m.ompl_calls, m.reason) == (one.success, one.source, one.ompl_calls, one.reason)
+        np.testing.assert_array_equal(m.path, one.path)
+        assert m.extra == one.extra
+        assert min(m.time_nmp, m.time_ompl, m.time_validation) >= 0
+        assert m.time_total >= m.time_nmp + m.time_ompl
+        if m.source != "trivial":
+            assert m.motion_checks > 0 and m.time_nmp > 0
+            assert_valid(planner, m, s, goal, obstacles)
+
+
+def test_plan_many_shares_add_up(planner):
+    starts, points, _ = _test_queries("simple", 5)
+    goals = [hm.EndEffectorGoal(tuple(g)) for g in points]
+    world = planner.world(SIMPLE)
+    before = world.counter.snapshot()
+    many = planner.plan_many(starts, goals, SIMPLE)
+    spent = world.counter.since(before)
+    assert all(m.source == "nmp" for m in many)
+    assert sum(m.motion_checks for m in many) == spent.motion_checks
+    assert sum(m.state_checks for m in many) == spent.state_checks
 
 
 def test_plan_many_checks_every_query_first(planner):
@@ -179,6 +197,33 @@ def test_plan_many_checks_every_query_first(planner):
         planner.plan_many(starts, [np.zeros(4), np.full(4, 9.0)], SIMPLE)
     with pytest.raises(hm.InvalidConfigurationError, match="2 starts but 1 goals"):
         planner.plan_many(starts, [np.zeros(4)], SIMPLE)
+    with pytest.raises(hm.UnreachableGoalError, match="query 1: no configuration"):
+        planner.plan_many(starts, [np.array([0.3, 0.2, 0.1, 0.0]), hm.EndEffectorGoal((1.5, 0.2))], SIMPLE)
+
+
+def test_a_policy_object_is_checked_against_the_robot(planner):
+    simple = planner.policies[0]
+    five = dict(active_joints=["joint_1", "joint_2", "joint_3", "joint_4", "joint_5"], fixed_joints={})
+    with pytest.raises(PolicyFileError, match="trained for robot"):
+        hm.Planner("widowx", policy=simple, **five)
+    auto = hm.Planner("widowx", **five)  # no shipped policy for the 5-joint arm: OMPL alone, and it says so
+    assert auto.policies == []
+    res = auto.plan(np.zeros(5), np.array([0.0, 0.3, 0.2, 0.1, 0.0]), [])
+    assert res.success and res.extra["policy"] is None and "no shipped policy" in res.extra["policy_note"]
+
+
+def test_a_mesh_changed_in_place_is_seen(planner):
+    import trimesh
+
+    mesh = trimesh.creation.box(extents=(0.05, 0.05, 0.05))
+    mesh.apply_translation((0.4, 0.0, 0.45))
+    obstacle = hm.MeshObstacle(mesh)
+    q = np.zeros(4)
+    assert planner.world([obstacle]).is_valid(q)
+    mesh.apply_translation(np.r_[planner.robot.ee_position(q)] - (0.4, 0.0, 0.45))  # onto the end effector
+    assert not planner.world([obstacle]).is_valid(q)
+    with pytest.raises(hm.CollisionError):
+        planner.plan(q, np.array([0.3, 0.2, 0.1, 0.0]), [obstacle])
 
 
 # ------------------------------------------------------------------------------- bad input

@@ -126,12 +126,18 @@ def test_single_rollout_is_the_batched_one_bit_for_bit(widowx, rng):
     starts = widowx.random_configurations(40, rng)
     starts = starts[world.is_valid_batch(starts)][:12]
     goals = np.vstack([widowx.task_position(starts[::-1][:6]), rng.uniform(-0.3, 0.3, (len(starts) - 6, 2))])
-    batch = attempts(res := rollout(actor, widowx, starts, goals, max_steps=120), certify(world, res))
-    kinds = {(b.reached, b.first_invalid >= 0) for b in batch}
-    assert (True, False) in kinds and (False, True) in kinds, kinds  # goals reached and collisions, both
+    for tol in (0.04, 0.01, 1e-3):
+        batch = attempts(res := rollout(actor, widowx, starts, goals, max_steps=120, tolerance=tol),
+                         certify(world, res))
+        kinds = {(b.reached, b.first_invalid >= 0) for b in batch}
+        assert (True, False) in kinds and (False, True) in kinds, kinds  # goals reached and collisions, both
+        _agree(actor, world, starts, goals, batch, tol)
+
+
+def _agree(actor, world, starts, goals, batch, tol):
     for s, g, b in zip(starts, goals, batch):
         for chunk in (1, 7, 64):
-            one = rollout_one(actor, world, s, g, tolerance=0.04, max_steps=120, chunk=chunk)
+            one = rollout_one(actor, world, s, g, tolerance=tol, max_steps=120, chunk=chunk)
             assert (one.reached, one.first_invalid) == (b.reached, b.first_invalid)
             np.testing.assert_array_equal(one.certified, b.certified)
             if b.first_invalid < 0:

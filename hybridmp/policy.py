@@ -18,7 +18,13 @@ import numpy as np
 
 from .geometry import Box, MeshObstacle, Obstacle
 from .mdp import MDPConfig
-from .networks import PolicyFileError, check_robot_record, load_policy, shipped_policies, shipped_policy_path
+from .networks import (
+    PolicyFileError,
+    check_robot_record,
+    load_policy,
+    shipped_policies,
+    shipped_policy_path,
+)
 from .nmp import NumpyActor
 from .robot import RobotModel, robot_record
 

@@ -27,13 +27,13 @@ Reproducibility. Every chunk draws from a numpy Generator seeded by ``(seed, spl
 and, being a fresh process, seeds OMPL's process-global generator (``ompl.util.RNG.setSeed``)
 from the same seed before creating any planner. The same :class:`QueryConfig` therefore gives
 the same queries *and* the same expert paths, independently of ``workers``. The one caveat is
-OMPL's time limits: a search or a path simplification that hits its time budget
-(``expert_timeout``; simplification at most 0.5 s) stops at a timing-dependent point. Simple's
-experts finish well within both; hard's uniform pairs take about 1 s to plan (several seconds
-on a loaded machine) and their simplification often uses its whole 0.5 s, so hard expert paths
-and ``expert_steps`` can differ between machines or loads, and a search that runs out of budget
-makes a pair infeasible (changing the counts and, through the redraw, the later queries of its
-chunk).
+OMPL's time limit: a search that hits its budget (``expert_timeout``) stops at a
+timing-dependent point (path simplification is work-bounded, not clock-bounded). Simple's
+experts finish well within it; hard's uniform pairs take about 1 s to plan (several seconds on
+a loaded machine), so on a heavily loaded machine a hard search can run out of budget, which
+makes its pair infeasible (changing the counts and, through the redraw, the later queries of
+its chunk). The shipped sets' ``expert_steps`` come from an earlier, clock-limited
+simplification (see ``training/data/README.md``).
 
 Cache. :func:`load_or_build` stores a set as one ``.npz`` named from a hash of the config (all
 fields but ``workers``), the robot (name, settings and URDF sha256) and :data:`FORMAT_VERSION`;

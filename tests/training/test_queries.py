@@ -398,11 +398,12 @@ def test_build_resumes_from_chunks(tmp_path, caplog):
 
 
 def test_killed_build_resumes(tmp_path):
-    """Kill the CLI (and its workers) mid-build; the next build picks up its chunks."""
-    cfg = QueryConfig("hard", seed=8, n_train=3, n_test=1, n_validation=0, chunk_size=1, workers=1)
+    """Kill the CLI (and its workers) mid-build; the next build picks up its chunks. (Simple: its
+    experts finish far within their budget, so the rebuilt reference does not depend on the load.)"""
+    cfg = QueryConfig("simple", seed=8, n_train=3, n_test=1, n_validation=0, chunk_size=1, workers=1)
     final = cache_path(cfg, tmp_path)
     env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
-    cmd = [sys.executable, "-m", "training.queries", "--scenario", "hard", "--seed", "8", "--n-train", "3",
+    cmd = [sys.executable, "-m", "training.queries", "--scenario", "simple", "--seed", "8", "--n-train", "3",
            "--n-test", "1", "--n-validation", "0", "--chunk-size", "1", "--workers", "1", "--cache", str(tmp_path)]
     proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                             start_new_session=True)

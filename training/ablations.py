@@ -4,7 +4,8 @@
 
 For each run directory (its ``config.json`` and ``metrics.csv``) prints one markdown row: the
 variant, the best test success among the tests at or before ``--episodes`` (and where it was
-reached), the last test success at or before the budget, the wall time to the budget and, when
+reached; the actor's or its weight average's, whichever the trainer kept), the last test
+success at or before the budget, the wall time to the budget and, when
 the run's ``result.json`` holds the validation of its best test policy and the run stopped at
 the budget, that validation success. The paper's figures (validation, 1000 queries, 80K
 episodes on hard) are printed beside them.
@@ -31,11 +32,13 @@ def run_row(run_dir: Path, budget: int) -> dict:
             ep = int(r["episodes"])
             if ep <= budget:
                 wall = float(r["wall_s"])
-                if r["name"] == "eval/test_success":
+                if r["name"] in ("eval/test_success", "eval/test_success_average"):
                     tests.append((ep, float(r["value"])))
     if not tests:
         raise ValueError(f"{run_dir}: no test at or before {budget} episodes")
     best_ep, best = max(tests, key=lambda t: (t[1], -t[0]))
+    last_ep = max(ep for ep, _ in tests)
+    last = max(v for ep, v in tests if ep == last_ep)
     val = None
     result = run_dir / "result.json"
     if result.exists():
@@ -43,7 +46,7 @@ def run_row(run_dir: Path, budget: int) -> dict:
         if res.get("episodes") == budget and "validation" in res:
             val = res["validation"]["success"]
     return {"variant": cfg["variant"], "seed": cfg["seed"], "scenario": cfg["scenario"], "best_test": best,
-            "best_episode": best_ep, "last_test": tests[-1][1], "last_episode": tests[-1][0], "wall_s": wall,
+            "best_episode": best_ep, "last_test": last, "last_episode": last_ep, "wall_s": wall,
             "validation": val}
 
 

@@ -48,8 +48,11 @@ class HybridOptions:
     shortcut_prefix: bool = True
     """Shortcut the neural prefix of a joined ``"nmp+ompl"`` path (its OMPL part is simplified
     by OMPL); cheap next to the OMPL search it follows."""
-    max_steps: int | None = None
-    """Step cap of a rollout (None: the policy's training cap, 200 for the shipped ones)."""
+    max_steps: int | None = 400
+    """Step cap of a rollout (None: the policy's training cap, 200 for the shipped ones). Hard
+    queries need up to ~450 steps (1.5x their expert path, the test episodes' cap): on 1000
+    validation queries the shipped hard policy solves 61 % with 200 steps, 85 % with 400 and
+    with 600 (simple: 97.3 %, 98.6 %, 98.6 %)."""
     chunk: int = 64
     """Steps rolled out between two batched certifications of a single query."""
 

@@ -11,7 +11,7 @@ import torch
 
 import hybridmp as hm
 from hybridmp.collision import interpolate
-from hybridmp.hybrid import HybridOptions
+from hybridmp.hybrid import HybridOptions, neural_attempts
 from hybridmp.mdp import MDPConfig
 from hybridmp.networks import (
     Actor,
@@ -20,6 +20,7 @@ from hybridmp.networks import (
     observation_scaling,
     save_policy,
 )
+from hybridmp.policy import choose
 from hybridmp.robot import resolve_robot, robot_record
 from hybridmp.scenarios import fixed_workspace
 
@@ -158,8 +159,18 @@ def test_joined_paths_are_continuous_and_certified_at_the_seam(planner, simple_q
 # ------------------------------------------------------------------------------- plan_many
 @pytest.mark.parametrize("scenario", ["simple", "hard"])
 def test_plan_many_agrees_with_plan(planner, scenario):
-    starts, points, configs = _test_queries(scenario, 6)
+    starts, points, configs = _test_queries(scenario, 60)
     obstacles = fixed_workspace(scenario).obstacles
+    if scenario == "hard":  # 3 queries the policy fails (OMPL takes over) and 3 it solves
+        world = planner.world(obstacles)
+        policy = choose(planner.policies, obstacles)
+        att = neural_attempts(policy, world, starts, points, np.full(len(starts), 0.04), planner.hybrid, None)
+        failed = [i for i, a in enumerate(att) if not a.success][:3]
+        assert len(failed) == 3, "the hard policy should fail some of 60 test queries"
+        keep = failed + [i for i, a in enumerate(att) if a.success][:3]
+    else:
+        keep = list(range(6))
+    starts, points, configs = starts[keep], points[keep], configs[keep]
     goals = [hm.EndEffectorGoal(tuple(g)) for g in points[:-1]] + [configs[-1]]  # one joint goal too
     starts = np.vstack([starts, configs[:1]])  # and a trivial query: already at its goal configuration
     goals.append(configs[0])

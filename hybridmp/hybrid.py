@@ -16,7 +16,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import InvalidOptionError
-from .mdp import goal_reached
 from .nmp import Attempt, certify, rollout, rollout_one, shortcut
 
 HANDOVERS = ("join", "start", "perturb")
@@ -162,10 +161,6 @@ def finish_path(world, path: np.ndarray, options: HybridOptions) -> np.ndarray:
 def join_prefix(world, prefix: np.ndarray, options: HybridOptions) -> np.ndarray:
     """The neural prefix of a joined path, shortcut unless told not to (same ends)."""
     return shortcut(world, prefix) if options.shortcut_prefix or options.shortcut else prefix
-
-
-def within_goal(robot, q: np.ndarray, target: np.ndarray, tolerance: float) -> bool:
-    return bool(goal_reached(robot.task_position(q[None]), target[None], tolerance)[0])
 
 
 __all__ = ["HANDOVERS", "HybridOptions", "finish_path", "join_point", "join_prefix", "joined", "neural_attempt",

@@ -373,7 +373,10 @@ class Planner:
             tol = query.radius(policy)
             run.extra.update(nmp_steps=len(attempt.path) - 1, nmp_reached=attempt.reached,
                              nmp_first_invalid=attempt.first_invalid)
-            if attempt.success and (query.goal_config is None or len(attempt.path) > 1):
+            if attempt.success and len(attempt.path) == 1:
+                # a joint goal whose end-effector point the start already reaches: nothing to join
+                run.extra["handover"] = "start"
+            elif attempt.success:
                 if query.goal_config is None:
                     return run.result(robot, True, finish_path(world, attempt.path, opts), "nmp")
                 last = attempt.path[-1]
@@ -389,6 +392,7 @@ class Planner:
                     run.extra["handover"] = "connect"
                     path = joined(join_prefix(world, attempt.path, opts), res.path)
                     return run.result(robot, True, finish_path(world, path, opts), "nmp+ompl")
+                run.extra["handover"] = "start"
             elif opts.handover == "perturb":
                 t = time.perf_counter()
                 found, k = perturbed_attempt(policy, world, query.start, query.target, tol, opts, emb, self.seed)
@@ -396,8 +400,7 @@ class Planner:
                 run.extra["handover"] = "perturb"
                 if found is not None:
                     run.extra["perturbed_rollout"] = k
-                    attempt = found
-                    return self._complete(run, query, policy, emb, attempt, "")
+                    return self._complete(run, query, policy, emb, found, "")
             elif opts.handover == "join":
                 t = time.perf_counter()
                 j = join_point(attempt, robot, query.target, opts.backoff)
@@ -411,8 +414,6 @@ class Planner:
                         return run.result(robot, True, finish_path(world, joined(prefix, res.path), opts),
                                           "nmp+ompl")
             else:
-                run.extra["handover"] = "start"
-            if attempt.success:  # a joint goal whose end-effector point the start already reaches
                 run.extra["handover"] = "start"
         if run.remaining() <= 0 and attempt is not None:
             return run.result(robot, False, None, "none", reason=(

@@ -303,3 +303,15 @@ def test_goals_the_policy_cannot_reach_raise_as_without_it(planner):
         planner.plan(np.array([-1.0, 0.0, 0.0, 0.0]), hm.EndEffectorGoal(tuple(goal_point)), block)
     with pytest.raises(hm.InvalidConfigurationError, match=r"shape \(2,\)"):
         planner.plan(np.zeros(4), hm.EndEffectorGoal((0.1, 0.0, 0.2)), [])
+
+
+@pytest.mark.parametrize("handover", ["join", "start", "perturb"])
+def test_a_joint_goal_the_start_already_reaches_in_task_space_goes_to_ompl(handover):
+    """The start's end-effector point is within the policy's tolerance of the goal's: the
+    rollout takes no step, so OMPL plans from the start (perturbed rollouts used to recurse)."""
+    planner = hm.Planner("widowx", hybrid=HybridOptions(handover=handover))
+    start = np.array([0.3, 0.2, 0.1, 0.0])
+    goal = start + np.array([0.0, 0.0, 0.0, 0.5])  # the wrist roll barely moves the end-effector point
+    res = planner.plan(start, goal, [])
+    assert res.source == "ompl" and res.extra["nmp_steps"] == 0 and res.extra["handover"] == "start"
+    assert_valid(planner, res, start, goal, [])

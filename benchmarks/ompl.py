@@ -18,7 +18,6 @@ from __future__ import annotations
 import argparse
 import logging
 import sys
-import time
 from pathlib import Path
 
 # This file is named ompl.py: keep its folder off sys.path so `import ompl` finds the library.
@@ -27,28 +26,12 @@ sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__)
 import numpy as np  # noqa: E402
 
 import hybridmp as hm  # noqa: E402
-from hybridmp._cli import HelpFormatter  # noqa: E402
+from hybridmp._cli import HelpFormatter, progress  # noqa: E402
 from hybridmp.collision import interpolate  # noqa: E402
 from hybridmp.ompl_planner import PLANNERS, OMPLOptions  # noqa: E402
 from hybridmp.scenarios import fixed_workspace, sample_queries, vision_split, vision_workspaces  # noqa: E402
 
 log = logging.getLogger("benchmarks.ompl")
-
-
-def _progress(items: list, desc: str):
-    """Iterate ``items`` showing progress on stderr: tqdm if installed, else log lines."""
-    try:
-        from tqdm import tqdm
-    except ImportError:  # pragma: no cover - tqdm comes with the [train] and [dev] extras
-        tqdm = None
-    if tqdm is not None:
-        yield from tqdm(items, desc=desc, unit="query", file=sys.stderr, leave=False)
-        return
-    t0, step = time.perf_counter(), max(len(items) // 10, 1)
-    for i, item in enumerate(items):
-        yield item
-        if (i + 1) % step == 0 or i + 1 == len(items):
-            log.info("%s: %d/%d queries, %.0f s", desc, i + 1, len(items), time.perf_counter() - t0)
 
 
 def queries(planner: hm.Planner, scenario: str, n: int, seed: int):
@@ -58,7 +41,7 @@ def queries(planner: hm.Planner, scenario: str, n: int, seed: int):
         return [(ws.obstacles, q) for q in sample_queries(planner.world(ws.obstacles), n, rng, reachable=True)]
     _, test = vision_split(vision_workspaces(robot=planner.robot, seed=seed))
     out = []
-    for i in _progress(list(range(n)), f"{scenario}: sampling queries"):
+    for i in progress(list(range(n)), f"{scenario}: sampling queries", log):
         ws = test[i % len(test)]
         out.append((ws.obstacles, sample_queries(planner.world(ws.obstacles), 1, rng, workspace=i,
                                                  reachable=True)[0]))
@@ -85,7 +68,7 @@ def main() -> None:
         for name in args.planners:
             planner = hm.Planner("widowx", ompl=OMPLOptions(planner=name), seed=args.seed)
             times, ok, dense_ok = [], 0, 0
-            for obstacles, q in _progress(cases, f"{scenario} {name}"):
+            for obstacles, q in progress(cases, f"{scenario} {name}", log):
                 res = planner.plan(q.start, hm.EndEffectorGoal(tuple(q.goal)), obstacles, timeout=args.timeout)
                 times.append(res.time_total)
                 if res.success:

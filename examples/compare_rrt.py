@@ -58,7 +58,7 @@ sys.path.insert(0, str(ROOT))
 import numpy as np
 
 import hybridmp as hm
-from hybridmp._cli import HelpFormatter
+from hybridmp._cli import HelpFormatter, progress
 from hybridmp.hybrid import HANDOVERS, HybridOptions, neural_attempt
 from hybridmp.policy import choose, load
 from hybridmp.scenarios import fixed_workspace
@@ -180,25 +180,6 @@ def verify(planner: hm.Planner, world, path: np.ndarray, start: np.ndarray, goal
 
 
 # ---------------------------------------------------------------------------------- running
-def _progress(items, desc: str, show: bool):
-    """Iterate ``items`` with progress on stderr: tqdm if installed, else a log line every 10."""
-    if not show:
-        yield from items
-        return
-    try:
-        from tqdm import tqdm
-    except ImportError:  # pragma: no cover - tqdm comes with the [train] and [dev] extras
-        tqdm = None
-    if tqdm is not None:
-        yield from tqdm(items, desc=desc, unit="query", file=sys.stderr, leave=False)
-        return
-    t0 = time.perf_counter()
-    for i, item in enumerate(items):
-        yield item
-        if (i + 1) % 10 == 0 or i + 1 == len(items):
-            log.info("%s: %d/%d queries, %.0f s", desc, i + 1, len(items), time.perf_counter() - t0)
-
-
 def run_scenario(scenario: str, args) -> tuple[list[dict], list[str]]:
     from training.queries import load_shipped
 
@@ -214,7 +195,7 @@ def run_scenario(scenario: str, args) -> tuple[list[dict], list[str]]:
         m(test.starts[0], test.goals[0], min(args.timeout, WARMUP_TIMEOUT))
     records = []
     t0 = time.perf_counter()
-    for i in _progress(range(n), scenario, args.progress):
+    for i in progress(range(n), scenario, log, every=10) if args.progress else range(n):
         start, goal = test.starts[i], test.goals[i]
         k = i % len(methods)
         for m in methods[k:] + methods[:k]:

@@ -52,7 +52,7 @@ class HybridOptions:
     queries need up to ~450 steps (1.5x their expert path, the test episodes' cap): on 1000
     validation queries the shipped hard policy solves 61 % with 200 steps, 85 % with 400 and
     with 600 (simple: 97.3 %, 98.6 %, 98.6 %)."""
-    chunk: int = 64
+    chunk: int = 128
     """Steps rolled out between two batched certifications of a single query."""
 
     def __post_init__(self) -> None:

@@ -129,8 +129,9 @@ def unrenderable(obstacles: Sequence[Obstacle]) -> str:
 
 
 def _same_box(a: Box, b: Box) -> bool:
-    return all(np.allclose(getattr(a, k), getattr(b, k), atol=WORKSPACE_MATCH_TOL, rtol=0)
-               for k in ("center", "size", "rpy"))
+    # plain floats: np.allclose costs ~50 us a call, and the planner asks for every query
+    return all(abs(x - y) <= WORKSPACE_MATCH_TOL
+               for k in ("center", "size", "rpy") for x, y in zip(getattr(a, k), getattr(b, k)))
 
 
 def load(spec: str | os.PathLike, robot: RobotModel) -> Policy:

@@ -459,7 +459,10 @@ class RobotModel:
         """``L`` (m/rad): the end-effector point moves at most ``L * |dq|`` (joint-space L2) in
         any motion ``dq`` (Cauchy-Schwarz over the joints' lever arms: each revolute joint's
         arm is at most the summed lengths of the joint offsets after it plus the end-effector
-        offset)."""
+        offset). Computed once (the rollout asks for every query)."""
+        bound = self.__dict__.get("_ee_speed")
+        if bound is not None:
+            return bound
         fast = self.__dict__.get("_ee_fast")
         if fast is None:
             fast = self._ee_fast = self._build_ee_fast()
@@ -468,7 +471,8 @@ class RobotModel:
         tail = np.linalg.norm(self.ee_offset)
         arms = [lengths[k + 1:].sum() + tail for k in range(len(cols))]
         moving = np.isin(np.arange(len(cols)), fast[4][0])
-        return float(np.linalg.norm(np.asarray(arms)[moving]))
+        self._ee_speed = float(np.linalg.norm(np.asarray(arms)[moving]))
+        return self._ee_speed
 
     def _build_ee_fast(self):
         c = self._chain

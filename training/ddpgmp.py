@@ -81,7 +81,7 @@ _VARIANT = {"ddpgmp": (True, True, False), "ddpgmp-noexpert": (True, False, Fals
             "ddpg": (False, False, False), "ddpg-her": (False, False, True)}
 # settings that may change when a run is resumed
 _RESUMABLE = {"refill", "episodes", "max_wall_time", "resume", "threads", "device", "progress", "target_success", "test_queries",
-              "validation_queries", "expert_workers", "run_dir", "reward_model", "policy_average"}
+              "validation_queries", "expert_workers", "run_dir", "reward_model", "policy_average", "max_steps"}
 
 
 @dataclass(frozen=True)
@@ -142,7 +142,8 @@ class Config:
     """After resuming from a checkpoint without its replay buffer (``compact.pt``), collect this
     many transitions before updating again (updates on a near-empty buffer undo training)."""
     max_steps: int = 200
-    """Step cap of a training episode (fresh queries have no expert path to scale from)."""
+    """Step cap of a training episode (fresh queries have no expert path to scale from); may change
+    on ``--resume`` (a longer cap only lengthens later episodes; stored transitions stay valid)."""
     reward_model: Path | None = None
     """Reward/transition model file (default ``training/weights/reward_<scenario>.pt``)."""
     test_every: int = 25
@@ -205,7 +206,7 @@ class Config:
         if self.smoke:
             c = dataclasses.replace(c, episodes=min(c.episodes, 48), updates_per_cycle=4, batch_size=64,
                                     replay_size=20_000, test_every=1, test_queries=8, validation_queries=8,
-                                    expert_limit=2, expert_timeout=1.0, max_steps=40)
+                                    expert_limit=2, expert_timeout=1.0, max_steps=min(c.max_steps, 40))
         return c
 
     def to_json(self) -> dict:
@@ -701,6 +702,10 @@ class Trainer:
                 if n not in _RESUMABLE and self.config.to_json().get(n) != v]
         if diff:
             raise ValueError(f"checkpoint {path} was made with another config: " + "; ".join(diff))
+        changed = [f"{n} {v!r} -> {self.config.to_json()[n]!r}" for n, v in blob["config"].items()
+                   if n in _RESUMABLE and n not in ("resume", "run_dir") and self.config.to_json().get(n) != v]
+        if changed:
+            log.info("resuming with changed settings: %s", "; ".join(changed))
         self.agent.load_state_dict(blob["agent"])
         self.counters = Counters(**blob["counters"])
         for n, st in blob["rng"].items():

@@ -274,6 +274,10 @@ def test_resumed_run_continues_where_the_checkpoint_left_off(tmp_path):
         Trainer(Config(**base, run_dir=tmp_path / "b")).run()
     with pytest.raises(ValueError, match="another config"):
         Trainer(Config(**{**base, "variant": "ddpg"}, run_dir=tmp_path / "b", resume=True)).run()
+    # the episode cap may change on resume (here shorter: smoke caps it at 40)
+    longer = Trainer(Config(**base, episodes=48, max_steps=30, run_dir=tmp_path / "b", resume=True))
+    longer.load_checkpoint()
+    assert longer.counters.episodes == 48 and longer.mdp.max_steps == 30
 
 
 def test_the_weight_average_follows_the_actor_at_its_rate(widowx):

@@ -81,8 +81,9 @@ def step_cap(policy, options: HybridOptions) -> int:
 
 def neural_attempt(policy, world, start: np.ndarray, target: np.ndarray, tolerance: float,
                    options: HybridOptions, embedding: np.ndarray | None) -> Attempt:
-    """The policy's rollout from ``start`` toward the end-effector point ``target`` (m),
-    certified chunk by chunk (:func:`hybridmp.nmp.rollout_one`)."""
+    """The policy's rollout from ``start`` toward the end-effector point ``target`` (m; a
+    goal-joints policy: the point, then the goal's joints), certified chunk by chunk
+    (:func:`hybridmp.nmp.rollout_one`)."""
     return rollout_one(policy.actor, world, start, target, tolerance=tolerance, step_size=policy.mdp.step_size,
                        max_steps=step_cap(policy, options), chunk=options.chunk, embedding=embedding)
 
@@ -141,7 +142,7 @@ def join_point(attempt: Attempt, robot, target: np.ndarray, backoff: int) -> int
     last = len(certified) - 1
     if attempt.first_invalid >= 0:
         last = max(last - backoff, 0)
-    dist = np.linalg.norm(robot.task_position(certified[: last + 1]) - target, axis=1)
+    dist = np.linalg.norm(robot.task_position(certified[: last + 1]) - target[: robot.task_dim], axis=1)
     return int(np.argmin(dist))
 
 

@@ -10,6 +10,7 @@
   settings, the MDP settings, the robot record (name, settings, URDF sha256) and how it was made.
 
 Observations are ``[joints (dof), goal (task_dim)]`` rows (:func:`hybridmp.mdp.observation`),
+or ``[joints, goal point, goal joints (dof)]`` with :attr:`NetworkConfig.goal_joints`,
 normalised inside the networks by fixed offsets and scales (buffers, saved with the weights).
 """
 
@@ -53,6 +54,9 @@ class NetworkConfig:
     """Rows and columns of the workspace image."""
     embed_dim: int = 512
     """Width of the image embedding (the encoder's last FC layer)."""
+    goal_joints: bool = False
+    """Observations carry the goal's joints after its end-effector point:
+    ``[joints, goal point, goal joints]`` (the authors' code; the paper's text: the point only)."""
 
     def to_dict(self) -> dict[str, Any]:
         return {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(self).items()}
@@ -159,15 +163,16 @@ class Critic(_Normalised):
         return self.head(torch.cat([h, action], dim=-1))[:, 0]
 
 
-def observation_scaling(robot) -> tuple[np.ndarray, np.ndarray]:
-    """Fixed offset and scale ``(dof + task_dim,)`` of observation rows for ``robot``: joints
-    mapped to [-1, 1] by their limits, goal points by the mean and spread of the end-effector
-    point over 4,096 fixed-seed random configurations."""
+def observation_scaling(robot, *, goal_joints: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """Fixed offset and scale ``(dof + task_dim [+ dof],)`` of observation rows for ``robot``:
+    joints (and goal joints) mapped to [-1, 1] by their limits, goal points by the mean and
+    spread of the end-effector point over 4,096 fixed-seed random configurations."""
     lower, upper = np.asarray(robot.lower, float), np.asarray(robot.upper, float)
     q = robot.random_configurations(4096, np.random.default_rng(0))
     ee = robot.task_position(q)
-    offset = np.concatenate([(lower + upper) / 2, ee.mean(0)])
-    scale = np.concatenate([np.maximum((upper - lower) / 2, 1e-6), np.maximum(ee.std(0), 1e-6)])
+    j_off, j_scale = (lower + upper) / 2, np.maximum((upper - lower) / 2, 1e-6)
+    offset = np.concatenate([j_off, ee.mean(0)] + ([j_off] if goal_joints else []))
+    scale = np.concatenate([j_scale, np.maximum(ee.std(0), 1e-6)] + ([j_scale] if goal_joints else []))
     return offset.astype(np.float32), scale.astype(np.float32)
 
 

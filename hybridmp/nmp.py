@@ -89,7 +89,8 @@ def rollout(actor, robot, starts: np.ndarray, goals: np.ndarray, *, mdp: MDPConf
             max_steps: int | np.ndarray = 200, embedding: np.ndarray | None = None,
             tolerance: float | np.ndarray | None = None) -> Rollout:
     """Roll the actor out from ``starts`` ``(N, dof)`` toward end-effector goals ``goals``
-    ``(N, task_dim)`` (m).
+    ``(N, task_dim)`` (m) (for a goal-joints policy, goal rows ``(N, task_dim + dof)``: the
+    point, then the goal's joints; the goal test reads the point).
 
     ``actor``: a :class:`NumpyActor` or any callable ``(obs, embedding) -> directions``;
     ``max_steps``: one cap or ``(N,)`` caps; ``embedding``: ``(N, E)`` image embeddings for image
@@ -106,7 +107,8 @@ def rollout(actor, robot, starts: np.ndarray, goals: np.ndarray, *, mdp: MDPConf
     paths = np.empty((n, horizon + 1, robot.dof))
     paths[:, 0] = q
     steps = np.zeros(n, int)
-    reached = goal_reached(robot.task_position(q), goals, tol) if n else np.zeros(0, bool)
+    points = goals[:, : robot.task_dim]
+    reached = goal_reached(robot.task_position(q), points, tol) if n else np.zeros(0, bool)
     active = ~reached & (caps > 0)
     for t in range(horizon):
         rows = np.flatnonzero(active)
@@ -119,7 +121,7 @@ def rollout(actor, robot, starts: np.ndarray, goals: np.ndarray, *, mdp: MDPConf
         q[rows] = q_new
         paths[:, t + 1] = q
         steps[rows] += 1
-        hit = goal_reached(robot.task_position(q_new), goals[rows], tol[rows])
+        hit = goal_reached(robot.task_position(q_new), points[rows], tol[rows])
         reached[rows] = hit
         active[rows] = ~hit & (steps[rows] < caps[rows])
     return Rollout(paths, steps, reached)
@@ -156,7 +158,8 @@ def rollout_one(actor, world, start: np.ndarray, goal: np.ndarray, *, tolerance:
     Every ``chunk`` steps the new segments are checked in one batch (certified motion check of
     ``world``); the rollout stops at the chunk with the first invalid segment, so a path that
     collides early costs only that far. ``start`` ``(dof,)`` must be valid (not re-checked);
-    ``goal`` ``(task_dim,)`` an end-effector point (m), ``tolerance`` its radius (m).
+    ``goal`` ``(task_dim,)`` an end-effector point (m) (a goal-joints policy: the point, then
+    the goal's joints), ``tolerance`` its radius (m).
     """
     robot = world.robot
     lower, upper = robot.lower, robot.upper
@@ -173,7 +176,8 @@ def rollout_one(actor, world, start: np.ndarray, goal: np.ndarray, *, tolerance:
     # The end effector moves at most ``speed`` m per step: far from the goal, the goal test
     # (forward kinematics) can skip the steps that provably cannot reach it.
     speed = robot.ee_speed_bound() * step_size
-    dist = float(np.linalg.norm(robot.task_point(q[0]) - goal[0]))
+    point = goal[0, : robot.task_dim]
+    dist = float(np.linalg.norm(robot.task_point(q[0]) - point))
     reached = dist <= tolerance
     skip = _steps_out_of_reach(dist, tolerance, speed)
     t = checked = 0
@@ -186,7 +190,7 @@ def rollout_one(actor, world, start: np.ndarray, goal: np.ndarray, *, tolerance:
         if skip > 0:
             skip -= 1
         else:
-            dist = float(np.linalg.norm(robot.task_point(q[0]) - goal[0]))
+            dist = float(np.linalg.norm(robot.task_point(q[0]) - point))
             reached = dist <= tolerance
             skip = _steps_out_of_reach(dist, tolerance, speed)
         if reached or t == max_steps or t - checked == chunk:

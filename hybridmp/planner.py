@@ -243,8 +243,10 @@ class Planner:
         policy, emb, problem = self._policy_setup(world, run)
         attempt = None
         if policy is not None and not problem:
+            self._set_policy_goal(run, query, policy)
             t = time.perf_counter()
-            attempt = neural_attempt(policy, world, query.start, query.target, query.radius(policy), self.hybrid, emb)
+            attempt = neural_attempt(policy, world, query.start, query.policy_goal, query.radius(policy), self.hybrid,
+                                     emb)
             run.time_nmp += time.perf_counter() - t
         return self._complete(run, query, policy, emb, attempt, problem)
 
@@ -276,7 +278,8 @@ class Planner:
             every error of :meth:`plan`, naming the query's index: bad starts, goals and
             configuration goals before anything is planned; an end-effector goal that no
             configuration reaches (``UnreachableGoalError``, ``CollisionError``) when that
-            query's OMPL handover needs its IK solutions (the policy tries first).
+            query's OMPL handover needs its IK solutions (the policy tries first; a goal-joints
+            policy needs one before its rollout).
         """
         t_batch = time.perf_counter()
         timeout = _check_timeout(timeout)
@@ -303,8 +306,13 @@ class Planner:
         before_rollout = world.counter.snapshot()
         t = time.perf_counter()
         if policy is not None and not problem and todo:
+            for i in todo:
+                try:
+                    self._set_policy_goal(shared, queries[i], policy)
+                except HybridMPError as exc:
+                    raise _indexed(exc, i) from exc
             found = neural_attempts(policy, world, np.array([queries[i].start for i in todo]),
-                                    np.array([queries[i].target for i in todo]),
+                                    np.array([queries[i].policy_goal for i in todo]),
                                     np.array([queries[i].radius(policy) for i in todo]), self.hybrid, emb)
             attempts = dict(zip(todo, found))
         neural = time.perf_counter() - t + shared.time_nmp  # the rollout, its checks, the embedding
@@ -364,6 +372,20 @@ class Planner:
         run.time_nmp += time.perf_counter() - t
         return policy, emb, ""
 
+    def _set_policy_goal(self, run: Run, query: _Query, policy: Policy) -> None:
+        """The goal row the policy reads: the end-effector point, and for a goal-joints policy
+        also the goal's joints (a joint goal's own; for an end-effector goal, its valid IK
+        solution nearest the start, timed as validation)."""
+        if not policy.goal_joints:
+            query.policy_goal = query.target
+            return
+        joints = query.goal_config
+        if joints is None:
+            t = time.perf_counter()
+            joints = self.goal_configurations(run.world, query.goal, near=query.start)[0]
+            run.time_validation += time.perf_counter() - t
+        query.policy_goal = np.concatenate([query.target, joints])
+
     def _complete(self, run: Run, query: _Query, policy, emb, attempt: Attempt | None, problem: str) -> PlanResult:
         """Everything after the neural attempt: done, connect, or hand over to OMPL."""
         opts, world, robot = self.hybrid, run.world, self.robot
@@ -395,7 +417,7 @@ class Planner:
                 run.extra["handover"] = "start"
             elif opts.handover == "perturb":
                 t = time.perf_counter()
-                found, k = perturbed_attempt(policy, world, query.start, query.target, tol, opts, emb, self.seed)
+                found, k = perturbed_attempt(policy, world, query.start, query.policy_goal, tol, opts, emb, self.seed)
                 run.time_nmp += time.perf_counter() - t
                 run.extra["handover"] = "perturb"
                 if found is not None:
@@ -469,6 +491,8 @@ class _Query:
     tolerance: float | None
     """Its radius (end-effector goals); None: the policy's own (joint goals)."""
     at_goal: bool
+    policy_goal: np.ndarray | None = None
+    """The goal row the policy reads (:meth:`Planner._set_policy_goal`)."""
 
     def radius(self, policy: Policy) -> float:
         return self.tolerance if self.tolerance is not None else policy.mdp.goal_tolerance

@@ -63,6 +63,11 @@ class Policy:
     """The robot record it was trained for (:func:`hybridmp.robot.robot_record`)."""
 
     @property
+    def goal_joints(self) -> bool:
+        """True for a policy that also reads the goal's joints (``[point, joints]`` goal rows)."""
+        return bool(self.network.config.goal_joints)
+
+    @property
     def image(self) -> bool:
         """True for a policy that reads the workspace as an occupancy image."""
         return self.actor.image
@@ -149,6 +154,11 @@ def load(spec: str | os.PathLike, robot: RobotModel) -> Policy:
     workspace = None if pf.workspace is None else tuple(
         Box(tuple(b["center"]), tuple(b["size"]), tuple(b.get("rpy", (0.0, 0.0, 0.0)))) for b in pf.workspace)
     name = text if not is_path else path.stem
+    want = robot.dof + robot.task_dim + (robot.dof if pf.network.goal_joints else 0)
+    if pf.actor.obs_dim != want:
+        raise PolicyFileError(f"{path}: its actor reads {pf.actor.obs_dim} observation values, but {robot.name} "
+                              f"observations have {want} (joints, goal point"
+                              f"{', goal joints' if pf.network.goal_joints else ''})")
     return Policy(name, path, NumpyActor(pf.actor), MDPConfig(**pf.mdp), pf.scenario, workspace, dict(pf.info),
                   pf.actor, dict(pf.robot))
 

@@ -238,9 +238,9 @@ def test_a_mesh_changed_in_place_is_seen(planner):
 
 
 # ------------------------------------------------------------------------------- bad input
-def _save(path, robot, *, image=False, scenario="test", workspace=None):
-    off, scale = observation_scaling(robot)
-    actor = Actor(off, scale, robot.dof, NetworkConfig(image=image, embed_dim=16))
+def _save(path, robot, *, image=False, scenario="test", workspace=None, goal_joints=False, scaling_joints=None):
+    off, scale = observation_scaling(robot, goal_joints=goal_joints if scaling_joints is None else scaling_joints)
+    actor = Actor(off, scale, robot.dof, NetworkConfig(image=image, embed_dim=16, goal_joints=goal_joints))
     torch.manual_seed(0)
     return save_policy(path, actor, mdp=dataclasses.asdict(MDPConfig()),
                        robot=robot_record(robot), scenario=scenario, workspace=workspace)
@@ -315,3 +315,46 @@ def test_a_joint_goal_the_start_already_reaches_in_task_space_goes_to_ompl(hando
     res = planner.plan(start, goal, [])
     assert res.source == "ompl" and res.extra["nmp_steps"] == 0 and res.extra["handover"] == "start"
     assert_valid(planner, res, start, goal, [])
+
+
+class _Recorder:
+    """The policy's actor, recording the goal columns of every observation it is given."""
+
+    def __init__(self, actor, dof: int) -> None:
+        self.actor, self.image, self.dof, self.seen = actor, actor.image, dof, []
+
+    def __call__(self, obs, embedding=None):
+        self.seen.append(np.array(obs[:, self.dof:], float))
+        return self.actor(obs, embedding)
+
+
+def test_a_goal_joints_policy_reads_the_goal_configuration(tmp_path):
+    """Goal rows [point, joints]: a joint goal's own joints; an end-effector goal's valid IK
+    solution nearest the start; the same rows from plan_many."""
+    from hybridmp.policy import load
+
+    widowx = resolve_robot("widowx")
+    pol = load(_save(tmp_path / "gj.pt", widowx, goal_joints=True), widowx)
+    assert pol.goal_joints and pol.actor.weights[0].shape[0] == 2 * widowx.dof + widowx.task_dim
+    rec = _Recorder(pol.actor, widowx.dof)
+    planner = hm.Planner("widowx", policy=dataclasses.replace(pol, actor=rec))
+    start, goal_q = np.zeros(4), np.array([0.4, 0.3, -0.2, 0.1])
+    point = widowx.task_position(goal_q)
+    planner.plan(start, goal_q, [], timeout=2.0)
+    np.testing.assert_allclose(rec.seen[0][0], np.concatenate([point, goal_q]), atol=1e-6)  # float32 rows
+    ee = hm.EndEffectorGoal(tuple(point), 0.04)
+    ik = planner.goal_configurations(planner.world([]), ee, near=start)[0]
+    rec.seen.clear()
+    planner.plan(start, ee, [], timeout=2.0)
+    np.testing.assert_allclose(rec.seen[0][0], np.concatenate([point, ik]), atol=1e-6)
+    assert np.linalg.norm(widowx.task_position(ik) - point) <= 0.04
+    rec.seen.clear()
+    planner.plan_many(np.array([start, start]), [goal_q, ee], [], timeout=2.0)
+    np.testing.assert_allclose(rec.seen[0], [np.concatenate([point, goal_q]), np.concatenate([point, ik])], atol=1e-6)
+
+
+def test_a_policy_file_whose_inputs_do_not_fit_is_refused(tmp_path):
+    widowx = resolve_robot("widowx")
+    path = _save(tmp_path / "odd.pt", widowx, goal_joints=True, scaling_joints=False)
+    with pytest.raises(PolicyFileError, match="reads 6 observation values.*have 10"):
+        hm.Planner("widowx", policy=path)

@@ -97,7 +97,7 @@ class Config:
     robot: str = "widowx"
     """Bundled robot name."""
     run_dir: Path | None = None
-    """Run directory (default ``runs/<scenario>-<variant>-s<seed>``); never the package's weights."""
+    """Run directory (default ``runs/<scenario>-<variant>[-gj]-s<seed>``, ``-gj`` with ``goal_joints``); never the package's weights."""
     episodes: int = 20_000
     """Stop after this many exploration episodes."""
     max_wall_time: float = 0.0
@@ -148,6 +148,10 @@ class Config:
     """Reward/transition model file (default ``training/weights/reward_<scenario>.pt``)."""
     test_every: int = 25
     """Test (and checkpoint) every this many cycles."""
+    goal_joints: bool = False
+    """Also feed the goal's joints (the query's goal configuration; an expert's demonstration
+    plans to it) to actor and critic, as the authors' code did (the paper's text: the goal
+    point only). The reward model still reads the point."""
     policy_average: float = 0.005
     """Rate per update of an exponential moving average of the actor's weights, tested beside
     the actor (the better of the two can become the best policy; 0: the actor only)."""
@@ -201,7 +205,8 @@ class Config:
             random_action_prob=self.random_action_prob if self.random_action_prob >= 0 else (0.02 if mp_noise else 0.2),
             noise_std=self.noise_std if self.noise_std >= 0 else (0.005 if mp_noise else 0.05),
             her_k=self.her_k if self.her_k >= 0 else (1 if self.scenario == "vision" else 4),
-            run_dir=self.run_dir or Path("runs") / f"{self.scenario}-{self.variant}-s{self.seed}",
+            run_dir=self.run_dir or Path("runs") / f"{self.scenario}-{self.variant}{'-gj' if self.goal_joints else ''}"
+                                                   f"-s{self.seed}",
             reward_model=self.reward_model or WEIGHTS_DIR / f"reward_{self.scenario}.pt")
         if self.smoke:
             c = dataclasses.replace(c, episodes=min(c.episodes, 48), updates_per_cycle=4, batch_size=64,
@@ -217,15 +222,18 @@ class Config:
 @dataclass
 class QuerySplitData:
     """Queries of a split: ``starts (n, dof)``, ``goals (n, task_dim)``, ``workspace (n,)``,
-    ``expert_steps (n,)`` (0: unknown)."""
+    ``expert_steps (n,)`` (0: unknown), ``goal_configs (n, dof)`` (a valid configuration at
+    each goal point)."""
 
     starts: np.ndarray
     goals: np.ndarray
     workspace: np.ndarray
     expert_steps: np.ndarray
+    goal_configs: np.ndarray
 
     def head(self, n: int) -> QuerySplitData:
-        return QuerySplitData(self.starts[:n], self.goals[:n], self.workspace[:n], self.expert_steps[:n])
+        return QuerySplitData(self.starts[:n], self.goals[:n], self.workspace[:n], self.expert_steps[:n],
+                              self.goal_configs[:n])
 
 
 @dataclass
@@ -264,6 +272,7 @@ class Setup:
         pool = self.train_pool if pool is None else pool
         ws = pool[rng.integers(len(pool), size=n)]
         starts, goals = np.empty((n, self.robot.dof)), np.empty((n, self.robot.task_dim))
+        configs = np.empty((n, self.robot.dof))
         for w in np.unique(ws):
             rows = np.flatnonzero(ws == w)
             try:
@@ -271,10 +280,12 @@ class Setup:
             except InvalidOptionError:  # a workspace with (almost) no challenging pair: another one
                 other = self.draw(len(rows), rng, pool=pool[pool != w])
                 starts[rows], goals[rows], ws[rows] = other.starts, other.goals, other.workspace
+                configs[rows] = other.goal_configs
                 continue
             starts[rows] = [q.start for q in qs]
             goals[rows] = [q.goal for q in qs]
-        return QuerySplitData(starts, goals, ws.astype(int), np.zeros(n, int))
+            configs[rows] = [q.goal_config for q in qs]
+        return QuerySplitData(starts, goals, ws.astype(int), np.zeros(n, int), configs)
 
     def queries(self, split: str, n: int | None = None) -> QuerySplitData:
         """The fixed test or validation queries (the same for every run and seed)."""
@@ -282,7 +293,8 @@ class Setup:
 
         if self.scenario in ("simple", "hard"):
             sp = qmod.load_shipped(self.scenario, split, robot=self.robot)
-            data = QuerySplitData(sp.starts, sp.goals, np.asarray(sp.workspace, int), np.asarray(sp.expert_steps, int))
+            data = QuerySplitData(sp.starts, sp.goals, np.asarray(sp.workspace, int), np.asarray(sp.expert_steps, int),
+                                  sp.goal_configs)
             return data if n is None else data.head(n)
         rng = np.random.default_rng([7919, ("test", "validation").index(split)])
         count = n if n is not None else (200 if split == "test" else 1000)
@@ -329,10 +341,12 @@ def model_based_actor_loss(actor: Actor, critic: Critic, model: nn.Module, batch
     """DDPG-MP (paper Eq. ``ddpg-mp-actor-update``), k = 1:
     ``-mean(r~(s, a) + gamma p~_free(s, a) Q(f(s, a), pi(f(s, a))))`` with ``a = pi(s)`` and the
     known step ``f``; gradients flow through ``f``, ``r~``, ``p~``, ``Q`` and ``pi`` at ``f(s, a)``.
-    ``batch`` needs ``obs``, ``joints``, ``goals``, ``workspace``; ``model`` is the frozen
+    ``batch`` needs ``obs``, ``joints``, ``goals`` (points, or goal-joints rows), ``workspace``; ``model`` is the frozen
     :class:`training.reward_model.TransitionModel`."""
     a, pre = actor(batch["obs"], embed_rows(actor, images, batch["workspace"]))
-    logits, r_tilde = model(batch["goals"], batch["joints"], a, fields=fields, index=batch["workspace"])
+    task_dim = actor.obs_dim - actor.dof * (2 if actor.config.goal_joints else 1)
+    points = batch["goals"][:, :task_dim]  # a goal-joints row: the point, then the joints
+    logits, r_tilde = model(points, batch["joints"], a, fields=fields, index=batch["workspace"])
     p_free = torch.softmax(logits, dim=1)[:, FREE]
     q_next, _ = next_joints_torch(batch["joints"], a, lower, upper, step_size)
     obs_next = torch.cat([q_next, batch["goals"]], dim=1)
@@ -376,8 +390,8 @@ class Agent:
 
     @classmethod
     def create(cls, robot: RobotModel, config: Config, device: torch.device) -> Agent:
-        offset, scale = observation_scaling(robot)
-        net = NetworkConfig(image=config.scenario == "vision")
+        offset, scale = observation_scaling(robot, goal_joints=config.goal_joints)
+        net = NetworkConfig(image=config.scenario == "vision", goal_joints=config.goal_joints)
         with torch.random.fork_rng(devices=[]):  # seeded initialisation, global generator untouched
             torch.manual_seed(config.seed)
             actor, critic = Actor(offset, scale, robot.dof, net), Critic(offset, scale, robot.dof, net)
@@ -445,7 +459,9 @@ class Trainer:
         self.mdp = MDPConfig(max_steps=config.max_steps)
         self.env = BatchEnv(self.setup.worlds, self.mdp)
         self.agent = Agent.create(self.robot, config, self.device)
-        self.buffer = ReplayBuffer(config.replay_size, self.robot.dof, self.robot.task_dim)
+        self.goal_dim = self.robot.task_dim + (self.robot.dof if config.goal_joints else 0)
+        """Width of the goal rows the networks read (and the replay buffer stores)."""
+        self.buffer = ReplayBuffer(config.replay_size, self.robot.dof, self.goal_dim)
         seeds = np.random.SeedSequence(config.seed).spawn(3)
         self.rng_env, self.rng_batch, self.rng_expert = (np.random.default_rng(s) for s in seeds)
         self.counters = Counters()
@@ -467,6 +483,7 @@ class Trainer:
         q = self.setup.draw(c.episodes_per_cycle, self.rng_env)
         env = self.env
         obs = env.reset(q.starts, q.goals, workspace=q.workspace)
+        goals = self.goal_rows(q)
         rows: list[list[tuple]] = [[] for _ in range(env.n)]
         emb = None
         if self.agent.actor.encoder is not None:
@@ -474,20 +491,27 @@ class Trainer:
                 emb = embed_rows(self.agent.actor, self.images_t, torch.as_tensor(q.workspace, device=self.device))
         while not env.done.all():
             with torch.no_grad():
-                o = torch.as_tensor(observation(obs["joints"], obs["goal"]), device=self.device)
+                o = torch.as_tensor(observation(obs["joints"], goals), device=self.device)
                 d, _ = self.agent.actor(o, emb)
             actions = explore(d.cpu().double().numpy(), c.random_action_prob, c.noise_std, self.rng_env)
             before = obs["joints"]
             obs, rew, _term, _trunc, info = env.step(actions)
             for i in np.flatnonzero(info["active"]):
                 rows[i].append((before[i], actions[i], rew[i], info["next_joints"][i], info["classes"][i]))
-        episodes = [self._transitions(r, q.goals[i], q.workspace[i]) for i, r in enumerate(rows)]
+        episodes = [self._transitions(r, goals[i], q.workspace[i]) for i, r in enumerate(rows)]
         success = np.array([len(e) > 0 and e.classes[-1] == GOAL for e in episodes])
         return episodes, q, success
 
+    def goal_rows(self, q: QuerySplitData) -> np.ndarray:
+        """The goal rows of the networks: points ``(n, task_dim)``, with ``goal_joints`` the
+        points and the goal configurations ``(n, task_dim + dof)``."""
+        if not self.config.goal_joints:
+            return q.goals
+        return np.concatenate([q.goals, q.goal_configs], axis=1)
+
     def _transitions(self, rows: list[tuple], goal: np.ndarray, w: int) -> Transitions:
         if not rows:
-            return Transitions.empty(self.robot.dof, self.robot.task_dim)
+            return Transitions.empty(self.robot.dof, self.goal_dim)
         j, a, r, nj, cl = (np.asarray(x) for x in zip(*rows))
         return Transitions(j, a, r, nj, cl, np.repeat(goal[None], len(rows), 0), np.full(len(rows), w))
 
@@ -499,6 +523,7 @@ class Trainer:
             seed = int(self.rng_expert.integers(1, 2**31))
             jobs.append({"scenario": self.config.scenario, "robot": self.config.robot, "workspace": int(q.workspace[i]),
                          "start": q.starts[i], "goal": q.goals[i], "timeout": self.config.expert_timeout,
+                         "goal_config": q.goal_configs[i] if self.config.goal_joints else None,
                          "seed": seed, "mdp": dataclasses.asdict(self.mdp)})
         return jobs
 
@@ -545,7 +570,7 @@ class Trainer:
         actor.eval()
         ev = evaluate_actor(actor.to("cpu") if self.device.type != "cpu" else actor, self.setup.worlds, split.starts,
                             split.goals, workspace=split.workspace, expert_steps=split.expert_steps, mdp=self.mdp,
-                            images=self.setup.images)
+                            images=self.setup.images, goal_configs=split.goal_configs)
         actor.to(self.device).train()
         return ev
 
@@ -669,7 +694,8 @@ class Trainer:
         ws = None if c.scenario == "vision" else [
             {"center": list(map(float, o.center)), "size": list(map(float, o.size)), "rpy": list(map(float, o.rpy))}
             for o in fixed_workspace(c.scenario).obstacles]
-        info = {"command": f"python -m training.ddpgmp --scenario {c.scenario} --variant {c.variant} --seed {c.seed}",
+        info = {"command": f"python -m training.ddpgmp --scenario {c.scenario} --variant {c.variant} --seed {c.seed}"
+                           + (" --goal-joints" if c.goal_joints else ""),
                 "config": c.to_json(), "episodes": k.episodes, "updates": k.updates, "wall_s": round(k.wall, 1),
                 "test_success": test_success, "test_queries": len(self.test_set.starts), "weights": which,
                 "machine": f"{os.cpu_count()} CPU cores, torch {torch.__version__}, {c.threads} thread(s)"}
@@ -711,7 +737,7 @@ class Trainer:
         for n, st in blob["rng"].items():
             getattr(self, n).bit_generator.state = st
         if blob["replay"] is not None:
-            self.buffer = ReplayBuffer.from_state(blob["replay"], self.robot.dof, self.robot.task_dim)
+            self.buffer = ReplayBuffer.from_state(blob["replay"], self.robot.dof, self.goal_dim)
         else:
             self.learning_starts = min(self.config.refill, self.config.replay_size)
             log.warning("%s has no replay buffer: %d transitions are collected before the updates resume", path,
@@ -738,8 +764,13 @@ def _expert_job(job: dict) -> Transitions | None:
     setup = _WORKER_SETUP[key]
     seed_ompl(job["seed"])
     w = job["workspace"]
-    return demonstration(setup.worlds[w], job["start"], job["goal"], MDPConfig(**job["mdp"]), timeout=job["timeout"],
-                         rng=np.random.default_rng(job["seed"]), workspace=w)
+    gc = job.get("goal_config")
+    tr = demonstration(setup.worlds[w], job["start"], job["goal"], MDPConfig(**job["mdp"]), timeout=job["timeout"],
+                       rng=np.random.default_rng(job["seed"]), workspace=w, goal_config=gc)
+    if tr is None or gc is None:
+        return tr
+    # goal-joints rows: the demonstration planned to the goal configuration, its rows carry it
+    return dataclasses.replace(tr, goals=np.concatenate([tr.goals, np.repeat(np.asarray(gc, float)[None], len(tr), 0)], 1))
 
 
 def _worker_init(parent: int) -> None:

@@ -60,11 +60,13 @@ def step_caps(expert_steps: np.ndarray | None, n: int, mdp: MDPConfig) -> np.nda
 
 def evaluate_actor(actor, worlds, starts: np.ndarray, goals: np.ndarray, *, workspace: np.ndarray | None = None,
                    expert_steps: np.ndarray | None = None, mdp: MDPConfig | None = None,
-                   images: np.ndarray | None = None) -> Evaluation:
+                   images: np.ndarray | None = None, goal_configs: np.ndarray | None = None) -> Evaluation:
     """Roll ``actor`` (a :class:`hybridmp.networks.Actor`) out on the queries and certify.
 
     ``worlds``: the collision worlds indexed by ``workspace`` ``(n,)``; ``images`` ``(W, H, W')``:
-    the workspaces' occupancy images for an image policy."""
+    the workspaces' occupancy images for an image policy; ``goal_configs`` ``(n, dof)``: the
+    queries' goal configurations, needed by a goal-joints actor (``config.goal_joints``)."""
+    goals = goal_rows(actor, goals, goal_configs)
     t0 = time.perf_counter()
     mdp = mdp or MDPConfig()
     worlds = list(worlds) if isinstance(worlds, (list, tuple)) else [worlds]
@@ -90,6 +92,17 @@ def evaluate_actor(actor, worlds, starts: np.ndarray, goals: np.ndarray, *, work
                       time.perf_counter() - t0, solved)
 
 
+def goal_rows(actor, goals: np.ndarray, goal_configs: np.ndarray | None) -> np.ndarray:
+    """The goal rows ``actor`` reads: the points ``(n, task_dim)``, or for a goal-joints actor
+    the points and the goal configurations side by side ``(n, task_dim + dof)``."""
+    goals = np.asarray(goals, float)
+    if not actor.config.goal_joints:
+        return goals
+    if goal_configs is None:
+        raise ValueError("a goal-joints actor needs the queries' goal configurations")
+    return np.concatenate([goals, np.asarray(goal_configs, float).reshape(len(goals), -1)], axis=1)
+
+
 def evaluate_policy(pol, split: str, *, scenario: str | None = None) -> Evaluation:
     """A loaded policy file (:class:`hybridmp.networks.PolicyFile`) on the fixed ``test`` or
     ``validation`` queries of ``scenario`` (default: the policy's own)."""
@@ -98,7 +111,8 @@ def evaluate_policy(pol, split: str, *, scenario: str | None = None) -> Evaluati
     setup = Setup.create(scenario or pol.scenario, robot=pol.robot.get("name", "widowx"))
     q = setup.queries(split)
     return evaluate_actor(pol.actor, setup.worlds, q.starts, q.goals, workspace=q.workspace,
-                          expert_steps=q.expert_steps, mdp=MDPConfig(**pol.mdp), images=setup.images)
+                          expert_steps=q.expert_steps, mdp=MDPConfig(**pol.mdp), images=setup.images,
+                          goal_configs=q.goal_configs)
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -59,7 +59,8 @@ class Transitions:
     classes: np.ndarray
     """``(T,)`` int transition classes (FREE / GOAL / COLLISION)."""
     goals: np.ndarray
-    """``(T, task_dim)`` goal points (m)."""
+    """``(T, task_dim)`` goal points (m); for goal-joints training ``(T, task_dim + dof)``: the
+    point, then the goal's joints."""
     workspace: np.ndarray
     """``(T,)`` int workspace index of each row."""
 
@@ -234,10 +235,12 @@ def expert_path(
     timeout: float = 5.0,
     rng: np.random.Generator,
     planner_options: OMPLOptions | None = None,
+    goal_config: np.ndarray | None = None,
 ) -> np.ndarray | None:
     """An OMPL path ``(K, dof)`` from ``start`` to within ``config.goal_tolerance`` of the
     end-effector point ``goal_point``, or None (invalid start, start already at the goal, goal
-    unreachable, or no path within ``timeout`` seconds, IK included).
+    unreachable, or no path within ``timeout`` seconds, IK included). With ``goal_config``
+    ``(dof,)`` (a valid configuration at the goal point), the path ends exactly there (no IK).
 
     The path is re-validated by :class:`OMPLPlanner` (certified segments, joint limits); its
     first waypoint is ``start`` bit for bit.
@@ -253,6 +256,9 @@ def expert_path(
     if goal.distance(robot.task_position(start)) <= goal.tolerance:
         return None
     options = planner_options or OMPLOptions()
+    if goal_config is not None:
+        res = OMPLPlanner(world, options=options).plan(start, np.asarray(goal_config, float), timeout=float(timeout))
+        return res.path if res.success else None
     configs = goal_configurations(world, goal, rng, planner_options=options)
     if configs is None:
         return None
@@ -273,12 +279,15 @@ def demonstration(
     rng: np.random.Generator,
     planner_options: OMPLOptions | None = None,
     workspace: int = 0,
+    goal_config: np.ndarray | None = None,
 ) -> Transitions | None:
     """The paper's expert for a failed episode: an OMPL path from ``start`` to the goal, scored
     step by step (:func:`score_path`). None when OMPL finds no path or the scored walk does not
-    end with a GOAL transition (e.g. a corner chord or the final overshoot collides)."""
+    end with a GOAL transition (e.g. a corner chord or the final overshoot collides).
+    ``goal_config``: plan to this goal configuration (see :func:`expert_path`); the
+    transitions' goals stay the end-effector point."""
     path = expert_path(world, start, goal_point, config, timeout=timeout, rng=rng,
-                       planner_options=planner_options)
+                       planner_options=planner_options, goal_config=goal_config)
     if path is None:
         return None
     tr = score_path(world, path, goal_point, config, workspace=workspace)

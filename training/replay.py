@@ -6,8 +6,9 @@ preallocated numpy arrays (float32); :meth:`ReplayBuffer.state` / :meth:`ReplayB
 give plain arrays for checkpoints.
 
 :func:`her_future` is HER's ``future`` strategy: for every step of an episode, ``k`` copies with
-the goal replaced by the end-effector point of a state reached later in the same episode; the
-class (goal or free) and the reward are recomputed for the new goal, collisions stay collisions.
+the goal replaced by the end-effector point of a state reached later in the same episode (and,
+for goal-joints rows, by its joints); the class (goal or free) and the reward are recomputed for
+the new goal, collisions stay collisions.
 """
 
 from __future__ import annotations
@@ -94,8 +95,9 @@ def her_future(episode: Transitions, robot, mdp: MDPConfig, k: int, rng: np.rand
     """
     n = len(episode)
     moved = np.flatnonzero(episode.classes != COLLISION)
+    width = episode.goals.shape[1]  # goal-joints rows (point, joints) are wider than task_dim
     if n == 0 or k <= 0 or len(moved) == 0:
-        return Transitions.empty(robot.dof, robot.task_dim)
+        return Transitions.empty(robot.dof, width)
     t = np.repeat(np.arange(n), k)
     # future moved steps of each t: moved[j] >= t; pick one uniformly
     lo = np.searchsorted(moved, t)
@@ -106,6 +108,8 @@ def her_future(episode: Transitions, robot, mdp: MDPConfig, k: int, rng: np.rand
     truncated = _truncation(episode, t, robot, mdp)
     collided = episode.classes[t] == COLLISION
     hit = goal_reached(robot.task_position(episode.next_joints[t]), achieved, mdp.goal_tolerance)
+    if width > robot.task_dim:  # the relabelled goal's joints: the state reached
+        achieved = np.concatenate([achieved, episode.next_joints[pick]], axis=1)
     classes = np.where(collided, COLLISION, np.where(hit, GOAL, FREE))
     return Transitions(episode.joints[t], episode.actions[t], rewards(classes, truncated, mdp), episode.next_joints[t],
                        classes, achieved, episode.workspace[t])

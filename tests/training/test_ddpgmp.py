@@ -204,6 +204,34 @@ def test_her_future_relabels_goals_classes_and_rewards(widowx, hard_world):
     assert (her.classes == GOAL).any()  # relabelling with the step's own point always reaches
 
 
+def test_her_future_relabels_goal_joints_rows_with_the_reached_joints(widowx, hard_world):
+    ep = _episode(widowx, hard_world, np.random.default_rng(1))
+    wide = Transitions(ep.joints, ep.actions, ep.rewards, ep.next_joints, ep.classes,
+                       np.concatenate([ep.goals, np.repeat(ep.next_joints[-1:], len(ep), 0)], 1), ep.workspace)
+    narrow = her_future(ep, widowx, MDPConfig(), 4, np.random.default_rng(0))
+    her = her_future(wide, widowx, MDPConfig(), 4, np.random.default_rng(0))
+    assert her.goals.shape == (len(narrow), widowx.task_dim + widowx.dof)
+    np.testing.assert_array_equal(her.goals[:, :2], narrow.goals)  # the same draws, the same points
+    np.testing.assert_array_equal(her.classes, narrow.classes)
+    np.testing.assert_allclose(widowx.task_position(her.goals[:, 2:]), her.goals[:, :2], atol=1e-12)
+
+
+def test_goal_joints_smoke_run_stores_points_with_their_joints(tmp_path, widowx):
+    from hybridmp.networks import load_policy
+
+    trainer = Trainer(Config(scenario="hard", smoke=True, goal_joints=True, run_dir=tmp_path / "run", progress=False,
+                             expert_workers=0))
+    result = trainer.run()
+    assert result["episodes"] == 48 and result["demos"] > 0
+    g = trainer.buffer.state()["goals"].astype(float)
+    assert g.shape[1] == widowx.task_dim + widowx.dof
+    # every stored row (episodes and demonstrations) carries a goal point and joints that reach it
+    np.testing.assert_allclose(widowx.task_position(g[:, 2:]), g[:, :2], atol=1e-5)
+    pol = load_policy(tmp_path / "run" / "best_policy.pt")
+    assert pol.network.goal_joints and pol.actor.obs_dim == 2 * widowx.dof + widowx.task_dim
+    assert pol.info["command"].endswith("--goal-joints")
+
+
 def test_replay_buffer_ring_and_state_round_trip(widowx, hard_world):
     ep = _episode(widowx, hard_world, np.random.default_rng(2), steps=10)
     buf = ReplayBuffer(25, 4, 2)

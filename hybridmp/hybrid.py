@@ -18,10 +18,11 @@ import numpy as np
 from .errors import InvalidOptionError
 from .nmp import Attempt, certify, rollout, rollout_one, shortcut
 
-HANDOVERS = ("join", "start", "perturb")
+HANDOVERS = ("join", "start", "perturb", "perturb-join")
 """Handover strategies: ``"join"`` OMPL from the last certified neural state (a few steps back),
 joined to the neural prefix; ``"start"`` OMPL from the start; ``"perturb"`` a few noisy
-rollouts first, then OMPL from the start."""
+rollouts first, then OMPL from the start; ``"perturb-join"`` the noisy rollouts, then ``"join"``
+from the first rollout."""
 
 
 @dataclass(frozen=True)
@@ -32,15 +33,17 @@ class HybridOptions:
     """What to do when the policy's path fails: one of :data:`HANDOVERS` (measured side by side
     by ``examples/compare_rrt.py``; results in the README)."""
     backoff: int = 4
-    """``"join"``: OMPL starts at least this many steps before the first rejected segment (room to
-    turn), at the certified waypoint nearest the goal."""
+    """``"join"``, ``"perturb-join"``: OMPL starts at least this many steps before the first
+    rejected segment (room to turn), at the certified waypoint nearest the goal."""
     join_fraction: float = 0.5
-    """``"join"``: share of the remaining time OMPL gets from the neural state; if that fails,
-    OMPL from the start gets the rest."""
+    """``"join"``, ``"perturb-join"``: share of the remaining time OMPL gets from the neural
+    state; if that fails, OMPL from the start gets the rest."""
     perturbed_rollouts: int = 4
-    """``"perturb"``: noisy rollouts tried (batched) before OMPL."""
+    """``"perturb"``, ``"perturb-join"``: noisy rollouts tried one after another (each stops at
+    its first rejected chunk) before OMPL."""
     perturbation: float = 0.3
-    """``"perturb"``: standard deviation of the Gaussian noise added to each unit direction."""
+    """``"perturb"``, ``"perturb-join"``: standard deviation of the Gaussian noise added to each
+    unit direction."""
     shortcut: bool = False
     """Shortcut every returned path (certified straight jumps between its waypoints): shorter,
     sparser paths for a few more motion checks."""

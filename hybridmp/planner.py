@@ -415,28 +415,24 @@ class Planner:
                     path = joined(join_prefix(world, attempt.path, opts), res.path)
                     return run.result(robot, True, finish_path(world, path, opts), "nmp+ompl")
                 run.extra["handover"] = "start"
-            elif opts.handover == "perturb":
-                t = time.perf_counter()
-                found, k = perturbed_attempt(policy, world, query.start, query.policy_goal, tol, opts, emb, self.seed)
-                run.time_nmp += time.perf_counter() - t
-                run.extra["handover"] = "perturb"
-                if found is not None:
-                    run.extra["perturbed_rollout"] = k
-                    return self._complete(run, query, policy, emb, found, "")
-            elif opts.handover == "join":
-                t = time.perf_counter()
-                j = join_point(attempt, robot, query.target, opts.backoff)
-                prefix = join_prefix(world, attempt.path[: j + 1], opts) if j > 0 else None
-                run.time_nmp += time.perf_counter() - t
-                run.extra["handover"] = "join"
-                if j > 0:
-                    run.extra["join_step"] = j
-                    res = self._ompl(run, query, prefix[-1], fraction=opts.join_fraction)
-                    if res is not None:
-                        return run.result(robot, True, finish_path(world, joined(prefix, res.path), opts),
-                                          "nmp+ompl")
             else:
-                run.extra["handover"] = "start"
+                join = opts.handover == "join"
+                if opts.handover in ("perturb", "perturb-join"):
+                    t = time.perf_counter()
+                    found, k = perturbed_attempt(policy, world, query.start, query.policy_goal, tol, opts, emb,
+                                                 self.seed)
+                    run.time_nmp += time.perf_counter() - t
+                    run.extra["handover"] = opts.handover
+                    if found is not None:
+                        run.extra["perturbed_rollout"] = k
+                        return self._complete(run, query, policy, emb, found, "")
+                    join = opts.handover == "perturb-join"
+                if join:
+                    res = self._join(run, query, attempt)
+                    if res is not None:
+                        return res
+                elif opts.handover == "start":
+                    run.extra["handover"] = "start"
         if run.remaining() <= 0 and attempt is not None:
             return run.result(robot, False, None, "none", reason=(
                 f"the {run.timeout:g} s timeout was used up by the neural rollout and checks "
@@ -445,6 +441,24 @@ class Planner:
         if res is None:
             return run.result(robot, False, None, "none", reason=run.failure)
         return run.result(robot, True, res.path, "ompl")
+
+    def _join(self, run: Run, query: _Query, attempt: Attempt) -> PlanResult | None:
+        """``"join"``: OMPL from the certified neural waypoint nearest the goal (with
+        :attr:`HybridOptions.join_fraction` of the time left), joined to the neural prefix; None
+        when there is no such waypoint or OMPL fails from it."""
+        opts, world = self.hybrid, run.world
+        t = time.perf_counter()
+        j = join_point(attempt, self.robot, query.target, opts.backoff)
+        prefix = join_prefix(world, attempt.path[: j + 1], opts) if j > 0 else None
+        run.time_nmp += time.perf_counter() - t
+        run.extra["handover"] = opts.handover  # "join", or "perturb-join" once its noisy rollouts failed
+        if j == 0:
+            return None
+        run.extra["join_step"] = j
+        res = self._ompl(run, query, prefix[-1], fraction=opts.join_fraction)
+        if res is None:
+            return None
+        return run.result(self.robot, True, finish_path(world, joined(prefix, res.path), opts), "nmp+ompl")
 
     def _ompl(self, run: Run, query: _Query, start: np.ndarray, *, fraction: float):
         """OMPL from ``start`` to the query's goal with ``fraction`` of the time left: its

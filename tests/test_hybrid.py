@@ -121,7 +121,7 @@ def _blocked(planner, s, g):
     pytest.skip("no blocking box found")
 
 
-@pytest.mark.parametrize("handover", ["join", "start", "perturb"])
+@pytest.mark.parametrize("handover", ["join", "start", "perturb", "perturb-join"])
 def test_a_blocked_policy_path_gives_a_valid_ompl_or_joined_path(planner, simple_queries, handover):
     s, g, _ = simple_queries[0][2]
     obstacles = _blocked(planner, s, g)
@@ -305,7 +305,7 @@ def test_goals_the_policy_cannot_reach_raise_as_without_it(planner):
         planner.plan(np.zeros(4), hm.EndEffectorGoal((0.1, 0.0, 0.2)), [])
 
 
-@pytest.mark.parametrize("handover", ["join", "start", "perturb"])
+@pytest.mark.parametrize("handover", ["join", "start", "perturb", "perturb-join"])
 def test_a_joint_goal_the_start_already_reaches_in_task_space_goes_to_ompl(handover):
     """The start's end-effector point is within the policy's tolerance of the goal's: the
     rollout takes no step, so OMPL plans from the start (perturbed rollouts used to recurse)."""

@@ -89,7 +89,11 @@ class PolicyAlone:
         before = self.world.counter.snapshot()
         t0 = time.perf_counter()
         q0 = self.checker.check_configuration(self.world, start)
-        attempt = neural_attempt(self.policy, self.world, q0, goal, TOLERANCE, self.options, None)
+        row = np.asarray(goal, float)
+        if self.policy.goal_joints:  # as the planner does: the IK solution nearest the start
+            ik = self.checker.goal_configurations(self.world, hm.EndEffectorGoal(tuple(goal), TOLERANCE), near=q0)[0]
+            row = np.concatenate([row, ik])
+        attempt = neural_attempt(self.policy, self.world, q0, row, TOLERANCE, self.options, None)
         elapsed = time.perf_counter() - t0
         counts = self.world.counter.since(before)
         ok = bool(attempt.success)

@@ -45,7 +45,8 @@ def run_row(run_dir: Path, budget: int) -> dict:
         res = json.loads(result.read_text())
         if res.get("episodes") == budget and "validation" in res:
             val = res["validation"]["success"]
-    return {"variant": cfg["variant"], "seed": cfg["seed"], "scenario": cfg["scenario"], "best_test": best,
+    return {"variant": cfg["variant"], "label": cfg["variant"] + (" + goal joints" if cfg.get("goal_joints") else ""),
+            "seed": cfg["seed"], "scenario": cfg["scenario"], "best_test": best,
             "best_episode": best_ep, "last_test": last, "last_episode": last_ep, "wall_s": wall,
             "validation": val}
 
@@ -55,8 +56,9 @@ def table(rows: list[dict], budget: int) -> str:
            "|---|---|---|---|---|---|"]
     for r in rows:
         val = f"{r['validation']:.3f}" if r["validation"] is not None else "-"
-        paper = PAPER_HARD.get(r["variant"]) if r["scenario"] == "hard" else None
-        out.append(f"| {r['variant']} | {r['best_test']:.3f} (at {r['best_episode']}) | {r['last_test']:.3f} "
+        paper = PAPER_HARD.get(r["variant"]) if r["scenario"] == "hard" and r.get("label", r["variant"]) == r["variant"] \
+            else None
+        out.append(f"| {r.get('label', r['variant'])} | {r['best_test']:.3f} (at {r['best_episode']}) | {r['last_test']:.3f} "
                    f"(at {r['last_episode']}) | {val} | {r['wall_s'] / 60:.0f} min | "
                    f"{paper if paper is not None else '-'} |")
     return "\n".join(out)

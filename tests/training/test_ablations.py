@@ -20,3 +20,6 @@ def test_ablation_row_and_table_from_a_smoke_run(tmp_path):
     assert f"| ddpg | {row['best_test']:.3f}" in text and str(PAPER_HARD["ddpg"]) in text
     early = run_row(run, 16)  # a smaller budget: only the tests up to it, no validation
     assert early["last_episode"] <= 16 and early["validation"] is None
+    # a goal-joints run is labelled as such and has no paper figure beside it
+    gj = table([dict(row, variant="ddpgmp", label="ddpgmp + goal joints")], result["episodes"])
+    assert "| ddpgmp + goal joints |" in gj and str(PAPER_HARD["ddpgmp"]) not in gj

@@ -81,7 +81,8 @@ _VARIANT = {"ddpgmp": (True, True, False), "ddpgmp-noexpert": (True, False, Fals
             "ddpg": (False, False, False), "ddpg-her": (False, False, True)}
 # settings that may change when a run is resumed
 _RESUMABLE = {"refill", "episodes", "max_wall_time", "resume", "threads", "device", "progress", "target_success", "test_queries",
-              "validation_queries", "expert_workers", "run_dir", "reward_model", "policy_average", "max_steps"}
+              "validation_queries", "expert_workers", "run_dir", "reward_model", "policy_average", "max_steps",
+              "actor_lr", "critic_lr"}
 
 
 @dataclass(frozen=True)
@@ -115,9 +116,9 @@ class Config:
     tau: float = 0.05
     """Soft target update rate (theta' <- tau theta + (1 - tau) theta')."""
     actor_lr: float = 1e-3
-    """Actor Adam learning rate."""
+    """Actor Adam learning rate (may change on ``--resume``, e.g. to fine-tune)."""
     critic_lr: float = 1e-3
-    """Critic Adam learning rate."""
+    """Critic Adam learning rate (may change on ``--resume``)."""
     grad_clip: float = 1.0
     """Gradient-norm clip of both networks."""
     actor_preact_l2: float = 1.0
@@ -733,6 +734,9 @@ class Trainer:
         if changed:
             log.info("resuming with changed settings: %s", "; ".join(changed))
         self.agent.load_state_dict(blob["agent"])
+        for opt, lr in ((self.agent.actor_opt, self.config.actor_lr), (self.agent.critic_opt, self.config.critic_lr)):
+            for group in opt.param_groups:  # the optimiser state holds the old rate: today's applies
+                group["lr"] = lr
         self.counters = Counters(**blob["counters"])
         for n, st in blob["rng"].items():
             getattr(self, n).bit_generator.state = st

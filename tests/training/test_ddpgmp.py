@@ -302,10 +302,12 @@ def test_resumed_run_continues_where_the_checkpoint_left_off(tmp_path):
         Trainer(Config(**base, run_dir=tmp_path / "b")).run()
     with pytest.raises(ValueError, match="another config"):
         Trainer(Config(**{**base, "variant": "ddpg"}, run_dir=tmp_path / "b", resume=True)).run()
-    # the episode cap may change on resume (here shorter: smoke caps it at 40)
-    longer = Trainer(Config(**base, episodes=48, max_steps=30, run_dir=tmp_path / "b", resume=True))
+    # the episode cap and the learning rates may change on resume (here shorter: smoke caps it at 40)
+    longer = Trainer(Config(**base, episodes=48, max_steps=30, actor_lr=1e-4, run_dir=tmp_path / "b", resume=True))
     longer.load_checkpoint()
     assert longer.counters.episodes == 48 and longer.mdp.max_steps == 30
+    assert longer.agent.actor_opt.param_groups[0]["lr"] == 1e-4  # the new rate, not the checkpoint's
+    assert longer.agent.critic_opt.param_groups[0]["lr"] == 1e-3
 
 
 def test_the_weight_average_follows_the_actor_at_its_rate(widowx):

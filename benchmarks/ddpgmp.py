@@ -40,6 +40,7 @@ def _interleaved_ms(fns: list, repeats: int) -> tuple[list[float], list[float]]:
 
 
 def main() -> None:
+    from hybridmp._cli import HelpFormatter
     from training.ddpgmp import (
         Config,
         Trainer,
@@ -50,7 +51,7 @@ def main() -> None:
     )
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
-                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+                                 formatter_class=HelpFormatter)
     ap.add_argument("--scenario", default="hard", choices=("simple", "hard", "vision"), help="scenario")
     ap.add_argument("--batch", type=int, default=512, help="batch size")
     ap.add_argument("--threads", type=int, default=1, help="torch threads")

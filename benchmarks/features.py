@@ -54,8 +54,10 @@ def _time_ms(fn, repeats: int, clock=time.perf_counter) -> tuple[float, float]:
 
 
 def main() -> None:
+    from hybridmp._cli import HelpFormatter
+
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
-                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+                                 formatter_class=HelpFormatter)
     ap.add_argument("--batch", type=int, default=512, help="transitions per call")
     ap.add_argument("--repeats", type=int, default=30, help="timed calls per figure")
     ap.add_argument("--threads", type=int, default=1, help="torch threads")

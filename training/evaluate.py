@@ -116,10 +116,10 @@ def evaluate_policy(pol, split: str, *, scenario: str | None = None) -> Evaluati
 
 
 def main(argv: list[str] | None = None) -> None:
+    from hybridmp._cli import HelpFormatter
     from hybridmp.networks import load_policy
 
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
-                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=HelpFormatter)
     ap.add_argument("policy", help="policy file (hybridmp.policy format)")
     ap.add_argument("--scenario", choices=("simple", "hard", "vision"), default=None,
                     help="scenario of the queries (default: the policy's own)")

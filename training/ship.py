@@ -79,8 +79,10 @@ def ship(run_dir: Path, name: str, *, dest: Path = PACKAGE_WEIGHTS) -> Path:
 
 
 def main(argv: list[str] | None = None) -> None:
+    from hybridmp._cli import HelpFormatter
+
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
-                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+                                 formatter_class=HelpFormatter)
     ap.add_argument("run_dir", type=Path, help="run directory holding best_policy.pt")
     ap.add_argument("--name", required=True, help="shipped name: hybridmp/weights/policy_<name>.pt")
     args = ap.parse_args(argv)

@@ -51,10 +51,10 @@ class HybridOptions:
     """Shortcut the neural prefix of a joined ``"nmp+ompl"`` path (its OMPL part is simplified
     by OMPL); cheap next to the OMPL search it follows."""
     max_steps: int | None = 400
-    """Step cap of a rollout (None: the policy's training cap, 200 for the shipped ones). Hard
+    """Step cap of a rollout (None: the policy's training cap, its MDP's ``max_steps``). Hard
     queries need up to ~450 steps (1.5x their expert path, the test episodes' cap): on 1000
-    validation queries the shipped hard policy solves 61 % with 200 steps, 85 % with 400 and
-    with 600 (simple: 97.3 %, 98.6 %, 98.6 %)."""
+    validation queries the hard policy of 11,200 episodes solved 61 % with 200 steps, 85 % with
+    400 and with 600 (the shipped simple policy: 97.3 %, 98.6 %, 98.6 %)."""
     chunk: int = 128
     """Steps rolled out between two batched certifications of a single query."""
 

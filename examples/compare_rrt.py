@@ -89,10 +89,7 @@ class PolicyAlone:
         before = self.world.counter.snapshot()
         t0 = time.perf_counter()
         q0 = self.checker.check_configuration(self.world, start)
-        row = np.asarray(goal, float)
-        if self.policy.goal_joints:  # as the planner does: the IK solution nearest the start
-            ik = self.checker.goal_configurations(self.world, hm.EndEffectorGoal(tuple(goal), TOLERANCE), near=q0)[0]
-            row = np.concatenate([row, ik])
+        row = self.checker.policy_goal(self.world, self.policy, hm.EndEffectorGoal(tuple(goal), TOLERANCE), q0)
         attempt = neural_attempt(self.policy, self.world, q0, row, TOLERANCE, self.options, None)
         elapsed = time.perf_counter() - t0
         counts = self.world.counter.since(before)

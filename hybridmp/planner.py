@@ -372,19 +372,29 @@ class Planner:
         run.time_nmp += time.perf_counter() - t
         return policy, emb, ""
 
+    def policy_goal(self, world: CollisionWorld, policy: Policy, goal: np.ndarray | EndEffectorGoal,
+                    start: np.ndarray) -> np.ndarray:
+        """The goal row ``policy`` reads for ``goal`` (a checked configuration ``(dof,)`` or an
+        :class:`EndEffectorGoal`): the end-effector point ``(task_dim,)``, and for a goal-joints
+        policy also the goal's joints ``(task_dim + dof,)`` (a joint goal's own; for an
+        end-effector goal, its valid IK solution nearest ``start``, which may raise as
+        :meth:`goal_configurations` does)."""
+        if isinstance(goal, EndEffectorGoal):
+            point = np.asarray(goal.position)
+            joints = self.goal_configurations(world, goal, near=start)[0] if policy.goal_joints else None
+        else:
+            point, joints = self.robot.task_position(goal), goal
+        return np.concatenate([point, joints]) if policy.goal_joints else point
+
     def _set_policy_goal(self, run: Run, query: _Query, policy: Policy) -> None:
-        """The goal row the policy reads: the end-effector point, and for a goal-joints policy
-        also the goal's joints (a joint goal's own; for an end-effector goal, its valid IK
-        solution nearest the start, timed as validation)."""
+        """:meth:`policy_goal` of the query, kept on it (the IK of a goal-joints policy timed as
+        validation)."""
         if not policy.goal_joints:
             query.policy_goal = query.target
             return
-        joints = query.goal_config
-        if joints is None:
-            t = time.perf_counter()
-            joints = self.goal_configurations(run.world, query.goal, near=query.start)[0]
-            run.time_validation += time.perf_counter() - t
-        query.policy_goal = np.concatenate([query.target, joints])
+        t = time.perf_counter()
+        query.policy_goal = self.policy_goal(run.world, policy, query.goal, query.start)
+        run.time_validation += time.perf_counter() - t
 
     def _complete(self, run: Run, query: _Query, policy, emb, attempt: Attempt | None, problem: str) -> PlanResult:
         """Everything after the neural attempt: done, connect, or hand over to OMPL."""

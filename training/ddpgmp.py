@@ -67,7 +67,7 @@ from hybridmp.scenarios import (
 )
 
 from .env import BatchEnv
-from .evaluate import evaluate_actor
+from .evaluate import evaluate_actor, goal_rows
 from .experts import Transitions, demonstration, seed_ompl
 from .replay import ReplayBuffer, her_future
 
@@ -484,7 +484,7 @@ class Trainer:
         q = self.setup.draw(c.episodes_per_cycle, self.rng_env)
         env = self.env
         obs = env.reset(q.starts, q.goals, workspace=q.workspace)
-        goals = self.goal_rows(q)
+        goals = goal_rows(self.agent.actor, q.goals, q.goal_configs)
         rows: list[list[tuple]] = [[] for _ in range(env.n)]
         emb = None
         if self.agent.actor.encoder is not None:
@@ -502,13 +502,6 @@ class Trainer:
         episodes = [self._transitions(r, goals[i], q.workspace[i]) for i, r in enumerate(rows)]
         success = np.array([len(e) > 0 and e.classes[-1] == GOAL for e in episodes])
         return episodes, q, success
-
-    def goal_rows(self, q: QuerySplitData) -> np.ndarray:
-        """The goal rows of the networks: points ``(n, task_dim)``, with ``goal_joints`` the
-        points and the goal configurations ``(n, task_dim + dof)``."""
-        if not self.config.goal_joints:
-            return q.goals
-        return np.concatenate([q.goals, q.goal_configs], axis=1)
 
     def _transitions(self, rows: list[tuple], goal: np.ndarray, w: int) -> Transitions:
         if not rows:
@@ -725,12 +718,13 @@ class Trainer:
             else:
                 raise FileNotFoundError(f"--resume: no checkpoint in {self.run_dir}")
         blob = torch.load(path, map_location=self.device, weights_only=False)
-        diff = [f"{n}: checkpoint {v!r} vs now {self.config.to_json()[n]!r}" for n, v in blob["config"].items()
-                if n not in _RESUMABLE and self.config.to_json().get(n) != v]
+        now = self.config.to_json()
+        diff = [f"{n}: checkpoint {v!r} vs now {now[n]!r}" for n, v in blob["config"].items()
+                if n not in _RESUMABLE and now.get(n) != v]
         if diff:
             raise ValueError(f"checkpoint {path} was made with another config: " + "; ".join(diff))
-        changed = [f"{n} {v!r} -> {self.config.to_json()[n]!r}" for n, v in blob["config"].items()
-                   if n in _RESUMABLE and n not in ("resume", "run_dir") and self.config.to_json().get(n) != v]
+        changed = [f"{n} {v!r} -> {now[n]!r}" for n, v in blob["config"].items()
+                   if n in _RESUMABLE and n not in ("resume", "run_dir") and now.get(n) != v]
         if changed:
             log.info("resuming with changed settings: %s", "; ".join(changed))
         self.agent.load_state_dict(blob["agent"])

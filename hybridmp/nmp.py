@@ -8,8 +8,9 @@ certified motion check over every segment in one batch. Because the actor is det
 does not see collisions, "the rollout reaches the goal and every segment up to it is
 certified" is exactly the environment's success (goal before any collision, within the cap).
 
-:class:`NumpyActor` evaluates the actor's MLP in numpy: at batch 1 a 4x200 MLP costs a few tens
-of microseconds there, less than torch's per-call overhead.
+:class:`NumpyActor` evaluates the actor's MLP on numpy arrays through compiled loops
+(:mod:`hybridmp.numba_mlp`): at batch 1 torch's per-call overhead, and even numpy's, would cost
+more than the arithmetic. :func:`rollout_one` runs whole stretches of steps compiled.
 """
 
 from __future__ import annotations
@@ -23,14 +24,18 @@ from .mdp import MDPConfig, goal_reached, normalize, observation
 
 
 class NumpyActor:
-    """The actor's forward pass in numpy (float64), from a :class:`hybridmp.networks.Actor`.
+    """The actor's forward pass on numpy arrays (float64, compiled: :mod:`hybridmp.numba_mlp`),
+    from a :class:`hybridmp.networks.Actor`.
 
     Call with observation rows ``(N, obs_dim)`` (and, for image policies, embeddings
-    ``(N, embed_dim)``) to get unit directions ``(N, dof)``.
+    ``(N, embed_dim)``) to get unit directions ``(N, dof)``. Each row is computed on its own, so
+    its result does not depend on the batch it is in.
     """
 
     def __init__(self, actor) -> None:
         import torch
+
+        from .numba_mlp import PackedMLP
 
         layers = [m for m in actor.body if isinstance(m, torch.nn.Linear)]
         self.weights = [m.weight.detach().cpu().double().numpy().T.copy() for m in layers]
@@ -40,33 +45,40 @@ class NumpyActor:
         self.image = actor.encoder is not None
         self.dof = actor.dof
         self.unit = True  # its directions have unit norm: the rollout need not normalise them again
-        n = len(self.offset)  # ((x - offset) / scale) @ W0 + b0 = x @ W0' + b0'
-        self._w0 = self.weights[0][:n] / self.scale[:, None]
-        self._b0 = self.biases[0] - (self.offset / self.scale) @ self.weights[0][:n]
+        if self.image:  # the embedding is not scaled: scale the observation part of each row
+            self.mlp = PackedMLP.pack(self.weights, self.biases)
+        else:  # ((x - offset) / scale) @ W0 + b0 = x @ W0' + b0'
+            n = len(self.offset)
+            w0 = self.weights[0][:n] / self.scale[:, None]
+            b0 = self.biases[0] - (self.offset / self.scale) @ self.weights[0][:n]
+            self.mlp = PackedMLP.pack([w0, *self.weights[1:]], [b0, *self.biases[1:]])
+
+    def inputs(self, obs: np.ndarray, embedding: np.ndarray | None = None) -> np.ndarray:
+        """The first layer's input rows ``(N, in)`` (float64) of observations ``(N, obs_dim)``."""
+        x = np.array(obs, float, ndmin=2)
+        if not self.image:
+            return x
+        if embedding is None:
+            raise ValueError("an image policy needs the workspace embedding")
+        return np.concatenate([(x - self.offset) / self.scale, np.array(embedding, float, ndmin=2)], axis=-1)
 
     def __call__(self, obs: np.ndarray, embedding: np.ndarray | None = None) -> np.ndarray:
-        x = np.asarray(obs, float)
-        if x.ndim == 2 and len(x) == 1:
-            # One row goes through BLAS's matrix-vector kernel, which rounds differently from the
-            # matrix-matrix one; a duplicated row makes a single rollout bit-identical to the
-            # same row in a batch (Planner.plan and plan_many agree exactly).
-            return self(np.repeat(x, 2, axis=0), None if embedding is None else np.repeat(embedding, 2, axis=0))[:1]
-        if self.image:
-            if embedding is None:
-                raise ValueError("an image policy needs the workspace embedding")
-            x = np.concatenate([(x - self.offset) / self.scale, embedding], axis=-1) @ self.weights[0]
-            x += self.biases[0]
-        else:  # the observation scaling is folded into the first layer
-            x = x @ self._w0
-            x += self._b0
-        for w, b in zip(self.weights[1:], self.biases[1:]):
-            np.maximum(x, np.expm1(np.minimum(x, 0.0)), out=x)  # ELU of the layer before
-            x = x @ w
-            x += b
-        np.tanh(x, out=x)
-        x /= np.maximum(np.sqrt(np.einsum("ij,ij->i", x, x))[:, None], 1e-6) if x.ndim == 2 else \
-            max(float(np.sqrt(x @ x)), 1e-6)
-        return x
+        from .numba_mlp import forward_rows
+
+        return forward_rows(self.mlp, self.inputs(obs, embedding))
+
+    def step_inputs(self, goal: np.ndarray, embedding: np.ndarray | None = None) -> tuple[np.ndarray, ...]:
+        """For :func:`hybridmp.numba_mlp.advance`: the input row after the joints (the goal row
+        ``(goal_dim,)`` as the observation rounds it, scaled for image policies, then the
+        embedding) and the joints' offset and scale (empty where folded into the first layer)."""
+        g = np.asarray(goal, np.float32).astype(float).ravel()
+        if not self.image:
+            return g, np.zeros(0), np.zeros(0)
+        if embedding is None:
+            raise ValueError("an image policy needs the workspace embedding")
+        d = self.dof
+        fixed = np.concatenate([(g - self.offset[d:]) / self.scale[d:], np.asarray(embedding, float).ravel()])
+        return fixed, self.offset[:d].copy(), self.scale[:d].copy()
 
 
 @dataclass
@@ -159,46 +171,68 @@ def rollout_one(actor, world, start: np.ndarray, goal: np.ndarray, *, tolerance:
     ``world``); the rollout stops at the chunk with the first invalid segment, so a path that
     collides early costs only that far. ``start`` ``(dof,)`` must be valid (not re-checked);
     ``goal`` ``(task_dim,)`` an end-effector point (m) (a goal-joints policy: the point, then
-    the goal's joints), ``tolerance`` its radius (m).
+    the goal's joints), ``tolerance`` its radius (m). A :class:`NumpyActor` runs its steps
+    compiled (:func:`hybridmp.numba_mlp.advance`); any other callable
+    ``(obs (1, obs_dim), embedding) -> directions (1, dof)`` step by step. Both give the path of
+    :func:`rollout` bit for bit.
     """
     robot = world.robot
-    lower, upper = robot.lower, robot.upper
+    if chunk < 1 or max_steps < 0:
+        raise ValueError(f"chunk must be >= 1 and max_steps >= 0, got {chunk}, {max_steps}")
     path = np.empty((max_steps + 1, robot.dof))
     path[0] = start
-    goal = np.asarray(goal, float).reshape(1, -1)
-    # Two identical rows: the actor's matrix-matrix products then round exactly as for the same
-    # row inside a batch (see NumpyActor), without copying the row at every step.
-    obs = np.empty((2, robot.dof + goal.shape[1]), np.float32)  # as :func:`observation`
-    obs[:, robot.dof:] = goal[0]
-    emb = None if embedding is None else np.repeat(np.asarray(embedding, float).reshape(1, -1), 2, axis=0)
-    unit = getattr(actor, "unit", False)
-    q = np.array(start, float).reshape(1, -1)
+    goal = np.asarray(goal, float).ravel()
     # The end effector moves at most ``speed`` m per step: far from the goal, the goal test
     # (forward kinematics) can skip the steps that provably cannot reach it.
     speed = robot.ee_speed_bound() * step_size
-    point = goal[0, : robot.task_dim]
-    dist = float(np.linalg.norm(robot.task_point(q[0]) - point))
+    point = goal[: robot.task_dim]
+    dist = float(np.linalg.norm(robot.task_point(path[0]) - point))
     reached = dist <= tolerance
     skip = _steps_out_of_reach(dist, tolerance, speed)
+    steps = _compiled_steps(actor, goal, embedding, robot, step_size) if isinstance(actor, NumpyActor) else \
+        _python_steps(actor, goal, embedding, robot, step_size)
     t = checked = 0
     while not reached and t < max_steps:
-        obs[:, : robot.dof] = q[0]
-        d = actor(obs, emb)[:1]
-        q = _step(q, d, lower, upper, step_size, unit)
-        t += 1
-        path[t] = q[0]
-        if skip > 0:
-            skip -= 1
-        else:
-            dist = float(np.linalg.norm(robot.task_point(q[0]) - point))
+        n = min(skip + 1, max_steps - t, chunk - (t - checked))
+        t = steps(path, t, n)
+        if n == skip + 1:  # the last new point may be within reach: test it
+            dist = float(np.linalg.norm(robot.task_point(path[t]) - point))
             reached = dist <= tolerance
             skip = _steps_out_of_reach(dist, tolerance, speed)
+        else:
+            skip -= n
         if reached or t == max_steps or t - checked == chunk:
             ok = world.is_motion_valid_batch(path[checked:t], path[checked + 1: t + 1])
             if not ok.all():
                 return Attempt(path[: t + 1].copy(), reached, checked + int(np.argmin(ok)))
             checked = t
     return Attempt(path[: t + 1].copy(), reached, -1)
+
+
+def _compiled_steps(actor: NumpyActor, goal: np.ndarray, embedding, robot, step_size: float):
+    from .numba_mlp import advance
+
+    fixed, offset, scale = actor.step_inputs(goal, embedding)
+    lower, upper = np.asarray(robot.lower, float), np.asarray(robot.upper, float)
+
+    def steps(path: np.ndarray, t: int, n: int) -> int:
+        return advance(actor.mlp, path, t, n, fixed, offset=offset, scale=scale, lower=lower, upper=upper,
+                       step_size=step_size)
+    return steps
+
+
+def _python_steps(actor, goal: np.ndarray, embedding, robot, step_size: float):
+    obs = np.empty((1, robot.dof + len(goal)), np.float32)  # as :func:`observation`
+    obs[0, robot.dof:] = goal
+    emb = None if embedding is None else np.asarray(embedding, float).reshape(1, -1)
+    unit = getattr(actor, "unit", False)
+
+    def steps(path: np.ndarray, t: int, n: int) -> int:
+        for s in range(t, t + n):
+            obs[0, : robot.dof] = path[s]
+            path[s + 1] = _step(path[s: s + 1], actor(obs, emb)[:1], robot.lower, robot.upper, step_size, unit)[0]
+        return t + n
+    return steps
 
 
 def _step(q: np.ndarray, d: np.ndarray, lower: np.ndarray, upper: np.ndarray, step_size: float,

@@ -24,8 +24,9 @@ def _dense_ok(world, path):
 def test_every_planner_finds_a_valid_path(simple_world, name):
     rng = np.random.default_rng(1)
     q = sample_queries(simple_world, 1, rng)[0]
-    # RRT* and BIT* keep improving until the timeout: give them a short one
-    timeout = 2.0 if name in ("rrtstar", "bitstar") else 5.0
+    # RRT* and BIT* keep improving until the timeout (RRT* found nothing within 2 s once, on a
+    # slow machine under load): the same 5 s for all
+    timeout = 5.0
     res = OMPLPlanner(simple_world, options=OMPLOptions(planner=name)).plan(q.start, q.goal_config, timeout=timeout)
     assert res.success, res.status
     assert np.array_equal(res.path[0], q.start) and np.array_equal(res.path[-1], q.goal_config)

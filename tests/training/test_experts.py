@@ -206,14 +206,23 @@ def test_demonstrations_limit_and_workspaces(widowx_world, queries):
     worlds = [simple, widowx_world]
     starts = np.stack([q.start for q in queries])
     goals = np.stack([q.goal for q in queries])
-    tr = demonstrations(worlds, starts, goals, CFG, workspace=np.array([1, 1, 0]), limit=2,
+    # what the first two episodes give one by one, with the same generators (OMPL's and IK's);
+    # a demonstration may fail (its scored 0.025-rad walk can cut a corner of the OMPL path)
+    seed_ompl(2024)
+    rng = np.random.default_rng(3)
+    singles = [demonstration(widowx_world, starts[i], goals[i], CFG, timeout=30.0, rng=rng, workspace=1)
+               for i in range(2)]
+    singles = [t for t in singles if t is not None]
+    assert singles  # at least one succeeds: the test checks something
+    seed_ompl(2024)
+    # a generous budget: RRTConnect stops at its first solution
+    tr = demonstrations(worlds, starts, goals, CFG, workspace=np.array([1, 1, 0]), limit=2, timeout=30.0,
                         rng=np.random.default_rng(3))
-    assert len(tr) > 0
     assert set(tr.workspace.tolist()) == {1}  # the third episode (workspace 0) is past the limit
     assert {tuple(g) for g in tr.goals} <= {tuple(goals[0]), tuple(goals[1])}
-    assert int((tr.classes == GOAL).sum()) == 2  # with this OMPL seed both experts succeed
-    ends = np.flatnonzero(tr.classes == GOAL)
-    assert np.array_equal(tr.joints[0], starts[0]) and np.array_equal(tr.joints[ends[0] + 1], starts[1])
+    assert int((tr.classes == GOAL).sum()) == len(singles)  # one GOAL per successful demonstration
+    np.testing.assert_array_equal(tr.joints, np.concatenate([t.joints for t in singles]))
+    assert np.array_equal(tr.joints[0], singles[0].joints[0])
     none = demonstrations(worlds, starts, goals, CFG, limit=0, rng=np.random.default_rng(3))
     assert len(none) == 0 and none.joints.shape == (0, robot.dof) and none.goals.shape == (0, robot.task_dim)
 

@@ -1,0 +1,177 @@
+"""The actor's MLP and the policy's joint steps, compiled with numba.
+
+A rollout is sequential (each step needs the previous joints), so at planning time the actor
+runs on one row at a time. Through numpy, a 4x200 MLP on one row costs one BLAS call and about
+ten small array operations per layer; compiled, the whole step (observation, forward pass, unit
+direction, joint step, limit clip) is one loop nest with no allocation.
+
+Every row sees the same arithmetic in the same order at any batch size (:func:`forward_rows`
+runs the rows one after the other through :func:`_forward_row`), so a row's result does not
+depend on which other rows share its batch: ``Planner.plan`` and ``Planner.plan_many`` give
+identical paths. (At large batches numpy's BLAS would be about twice as fast per row on the
+forward pass, a small share of a batch's time next to the certified motion checks; measured
+on 2 cores: compiled 40 us per row at any batch, BLAS 66 us at 2 rows, 19 us at 50-200.) Nothing
+is compiled with ``fastmath`` (no reassociation, no fused multiply-add), so the float64
+arithmetic is exactly what the loops say.
+
+Layers travel as one flat weight array, one flat bias array and a ``(L, 2)`` table of their
+shapes: any depth and width, no Python lists inside compiled code.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+
+@dataclass(frozen=True)
+class PackedMLP:
+    """The layers of an ELU MLP with a tanh output normalised to unit L2 norm (the actor)."""
+
+    weights: np.ndarray
+    """All weight matrices, each ``(in, out)`` row-major, one after the other (float64)."""
+    biases: np.ndarray
+    """All bias vectors, one after the other (float64)."""
+    shapes: np.ndarray
+    """``(L, 2)`` int64: ``(in, out)`` of each layer."""
+    width: int
+    """Widest layer output (scratch size)."""
+
+    @classmethod
+    def pack(cls, weights: list[np.ndarray], biases: list[np.ndarray]) -> PackedMLP:
+        """From weights ``[(in, out), ...]`` and biases ``[(out,), ...]``."""
+        if len(weights) != len(biases) or not weights:
+            raise ValueError("need one bias per weight matrix, at least one layer")
+        for i, (w, b) in enumerate(zip(weights, biases)):
+            if w.ndim != 2 or b.shape != (w.shape[1],) or (i and w.shape[0] != weights[i - 1].shape[1]):
+                raise ValueError(f"layer {i}: weight {w.shape} and bias {b.shape} do not chain")
+        return cls(np.concatenate([np.ascontiguousarray(w, np.float64).ravel() for w in weights]),
+                   np.concatenate([np.asarray(b, np.float64) for b in biases]),
+                   np.array([w.shape for w in weights], np.int64),
+                   int(max(w.shape[1] for w in weights)))
+
+    @property
+    def n_in(self) -> int:
+        return int(self.shapes[0, 0])
+
+    @property
+    def n_out(self) -> int:
+        return int(self.shapes[-1, 1])
+
+
+@njit(cache=True)
+def _layer(src, w, b, dst, elu):  # pragma: no cover - compiled
+    """``dst = src @ w + b`` (``w`` ``(in, out)``), summed in input order; then ELU if ``elu``."""
+    n_in, n_out = w.shape
+    for j in range(n_out):
+        dst[j] = b[j]
+    for i in range(n_in):
+        xi = src[i]
+        for j in range(n_out):
+            dst[j] += xi * w[i, j]
+    if elu:
+        for j in range(n_out):
+            v = dst[j]
+            if v < 0.0:
+                dst[j] = np.expm1(v)
+
+
+@njit(cache=True)
+def _forward_row(x, weights, biases, shapes, h0, h1, out):  # pragma: no cover - compiled
+    """One row ``x`` ``(in,)`` through the layers into ``out`` ``(dof,)``: ELU between layers,
+    tanh after the last, then unit L2 norm (at least 1e-6 before dividing). ``h0``, ``h1``:
+    scratch of the widest layer."""
+    w_at = 0
+    b_at = 0
+    n_layers = shapes.shape[0]
+    for k in range(n_layers):
+        n_in = shapes[k, 0]
+        n_out = shapes[k, 1]
+        w = weights[w_at: w_at + n_in * n_out].reshape((n_in, n_out))
+        b = biases[b_at: b_at + n_out]
+        if k == 0:
+            src = x
+        elif k % 2 == 1:
+            src = h0[:n_in]
+        else:
+            src = h1[:n_in]
+        if k == n_layers - 1:
+            _layer(src, w, b, out, False)
+        elif k % 2 == 0:
+            _layer(src, w, b, h0[:n_out], True)
+        else:
+            _layer(src, w, b, h1[:n_out], True)
+        w_at += n_in * n_out
+        b_at += n_out
+    s = 0.0
+    for j in range(out.shape[0]):
+        v = np.tanh(out[j])
+        out[j] = v
+        s += v * v
+    s = max(np.sqrt(s), 1e-6)
+    for j in range(out.shape[0]):
+        out[j] /= s
+
+
+@njit(cache=True)
+def _forward_rows(x, weights, biases, shapes, width, out):  # pragma: no cover - compiled
+    """:func:`_forward_row` for every row of ``x`` ``(N, in)`` into ``out`` ``(N, dof)``."""
+    h0 = np.empty(width)
+    h1 = np.empty(width)
+    for r in range(x.shape[0]):
+        _forward_row(x[r], weights, biases, shapes, h0, h1, out[r])
+
+
+def forward_rows(mlp: PackedMLP, x: np.ndarray) -> np.ndarray:
+    """Unit directions ``(N, dof)`` of input rows ``x`` ``(N, in)`` (float64), row by row."""
+    x = np.ascontiguousarray(x, np.float64)
+    if x.ndim != 2 or x.shape[1] != mlp.n_in:
+        raise ValueError(f"expected input rows (N, {mlp.n_in}), got {x.shape}")
+    out = np.empty((len(x), mlp.n_out))
+    _forward_rows(x, mlp.weights, mlp.biases, mlp.shapes, mlp.width, out)
+    return out
+
+
+@njit(cache=True)
+def _advance(path, t, n, fixed, offset, scale, weights, biases, shapes, width, lower, upper,
+             step_size):  # pragma: no cover - compiled
+    """Steps ``t + 1 .. t + n`` of one rollout into ``path`` ``(T + 1, dof)``.
+
+    Input row of step ``s``: the joints ``path[s - 1]`` rounded to float32 (as the observation
+    is; then ``(x - offset) / scale`` when ``offset`` is not empty, else the scaling is folded
+    into the first layer), followed by ``fixed`` (the rest of the row, ready). Then the joints
+    move ``step_size`` along the unit direction and are clipped to ``[lower, upper]``
+    (:func:`hybridmp.mdp.next_joints`)."""
+    dof = path.shape[1]
+    x = np.empty(dof + fixed.shape[0])
+    for j in range(fixed.shape[0]):
+        x[dof + j] = fixed[j]
+    d = np.empty(dof)
+    h0 = np.empty(width)
+    h1 = np.empty(width)
+    scaled = offset.shape[0] > 0
+    for s in range(t, t + n):
+        for j in range(dof):
+            v = np.float64(np.float32(path[s, j]))
+            x[j] = (v - offset[j]) / scale[j] if scaled else v
+        _forward_row(x, weights, biases, shapes, h0, h1, d)
+        for j in range(dof):
+            v = path[s, j] + step_size * d[j]
+            path[s + 1, j] = min(max(v, lower[j]), upper[j])
+    return t + n
+
+
+def advance(mlp: PackedMLP, path: np.ndarray, t: int, n: int, fixed: np.ndarray, *, offset: np.ndarray,
+            scale: np.ndarray, lower: np.ndarray, upper: np.ndarray, step_size: float) -> int:
+    """Roll ``n`` policy steps on from ``path[t]`` in place (see :func:`_advance`); returns
+    ``t + n``. ``path`` ``(T + 1, dof)`` float64 C-contiguous with ``t + n <= T``; ``fixed``:
+    the input row after the joints; ``offset``, ``scale``: ``(dof,)`` joint scaling or empty."""
+    if not (0 <= t and t + n < len(path)):
+        raise ValueError(f"steps {t + 1}..{t + n} do not fit a path of {len(path)} points")
+    return _advance(path, t, n, fixed, offset, scale, mlp.weights, mlp.biases, mlp.shapes, mlp.width,
+                    lower, upper, float(step_size))
+
+
+__all__ = ["PackedMLP", "advance", "forward_rows"]

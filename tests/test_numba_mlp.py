@@ -1,0 +1,122 @@
+"""hybridmp.numba_mlp: the compiled actor and policy steps, against torch and the step-by-step loop."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from hybridmp.collision import CollisionWorld
+from hybridmp.mdp import next_joints, observation
+from hybridmp.networks import Actor, NetworkConfig, observation_scaling
+from hybridmp.nmp import NumpyActor, rollout, rollout_one
+from hybridmp.numba_mlp import PackedMLP, advance, forward_rows
+
+
+def _actor(robot, *, seed=0, config=NetworkConfig(actor_hidden=(24, 17, 9))):
+    off, scale = observation_scaling(robot)
+    torch.manual_seed(seed)
+    return Actor(off, scale, robot.dof, config).eval()
+
+
+def test_a_row_does_not_depend_on_its_batch(widowx, rng):
+    actor = NumpyActor(_actor(widowx))
+    obs = np.concatenate([widowx.random_configurations(33, rng), rng.uniform(-0.3, 0.4, (33, 2))], 1)
+    full = actor(obs)
+    for i in (0, 5, 32):
+        np.testing.assert_array_equal(actor(obs[i: i + 1]), full[i: i + 1])  # alone
+        np.testing.assert_array_equal(actor(obs[i:])[0], full[i])  # in another batch
+    with torch.no_grad():
+        ref, _ = _actor(widowx)(torch.as_tensor(obs, dtype=torch.float32))
+    np.testing.assert_allclose(full, ref.numpy(), atol=1e-5)  # odd widths, three hidden layers
+
+
+def test_the_paper_sized_actor_matches_torch(widowx, rng):
+    net = _actor(widowx, config=NetworkConfig())  # 4x200
+    obs = np.concatenate([widowx.random_configurations(20, rng), rng.uniform(-0.3, 0.4, (20, 2))], 1)
+    with torch.no_grad():
+        ref, _ = net(torch.as_tensor(obs, dtype=torch.float32))
+    np.testing.assert_allclose(NumpyActor(net)(obs), ref.numpy(), atol=1e-5)
+
+
+def test_advance_is_the_mdp_step_of_the_actor(widowx, rng):
+    actor = NumpyActor(_actor(widowx, seed=2))
+    start = widowx.random_configurations(1, rng)[0]
+    goal = np.array([0.21, 0.33])
+    path = np.zeros((31, widowx.dof))
+    path[0] = start
+    fixed, off, scale = actor.step_inputs(goal)
+    assert advance(actor.mlp, path, 0, 10, fixed, offset=off, scale=scale, lower=widowx.lower,
+                   upper=widowx.upper, step_size=0.025) == 10
+    assert advance(actor.mlp, path, 10, 20, fixed, offset=off, scale=scale, lower=widowx.lower,
+                   upper=widowx.upper, step_size=0.025) == 30
+    q = start[None]
+    for t in range(30):  # the reference: observation rows (float32), the actor, the MDP step
+        q, _ = next_joints(q, actor(observation(q, goal[None])), widowx.lower, widowx.upper, 0.025)
+        np.testing.assert_array_equal(path[t + 1], q[0])
+    with pytest.raises(ValueError, match="do not fit"):
+        advance(actor.mlp, path, 25, 6, fixed, offset=off, scale=scale, lower=widowx.lower, upper=widowx.upper,
+                step_size=0.025)
+
+
+def test_image_policy_steps_scale_the_observation_not_the_embedding(widowx, rng):
+    config = NetworkConfig(actor_hidden=(16, 16), image=True, embed_dim=8)
+    actor = NumpyActor(_actor(widowx, seed=4, config=config))
+    assert actor.image and actor.mlp.n_in == widowx.dof + 2 + 8
+    world = CollisionWorld(widowx)
+    starts = widowx.random_configurations(40, rng)
+    starts = starts[world.is_valid_batch(starts)][:4]
+    goals = rng.uniform(-0.3, 0.4, (4, 2))
+    emb = rng.normal(size=(1, 8))
+    batch = rollout(actor, widowx, starts, goals, max_steps=25, embedding=np.repeat(emb, 4, axis=0))
+    whole = [_same_prefix(rollout_one(actor, world, starts[i], goals[i], tolerance=0.04, max_steps=25, chunk=7,
+                                      embedding=emb[0]), batch.path(i)) for i in range(4)]
+    assert any(whole)
+    with pytest.raises(ValueError, match="embedding"):
+        actor(observation(starts, goals))
+
+
+def _same_prefix(attempt, path):
+    """rollout_one's path is the batched one, cut at the chunk of a rejected segment; True
+    where it is the whole of it."""
+    np.testing.assert_array_equal(attempt.path, path[: len(attempt.path)])
+    assert attempt.first_invalid >= 0 or len(attempt.path) == len(path)
+    return len(attempt.path) == len(path)
+
+
+class _Wrapped:
+    """Any callable actor (not a NumpyActor): rollout_one steps it in Python."""
+
+    def __init__(self, actor, unit: bool) -> None:
+        self.actor, self.unit = actor, unit
+
+    def __call__(self, obs, embedding=None):
+        return self.actor(obs, embedding)
+
+
+def test_compiled_and_step_by_step_rollouts_agree(widowx, rng):
+    """A NumpyActor runs compiled in rollout_one; any other callable runs the Python loop; both
+    give the batched rollout's paths bit for bit."""
+    actor = NumpyActor(_actor(widowx, seed=5))
+    world = CollisionWorld(widowx)
+    starts = widowx.random_configurations(40, rng)
+    starts, goals = starts[world.is_valid_batch(starts)][:5], rng.uniform(-0.3, 0.4, (5, 2))
+    for wrapped in (actor, _Wrapped(actor, unit=True), _Wrapped(actor, unit=False)):
+        batch = rollout(wrapped, widowx, starts, goals, max_steps=60)
+        whole = []
+        for i in range(5):
+            one = rollout_one(wrapped, world, starts[i], goals[i], tolerance=0.04, max_steps=60, chunk=9)
+            whole.append(_same_prefix(one, batch.path(i)))
+            assert one.reached == batch.reached[i] or one.first_invalid >= 0
+        assert sum(whole) >= 2
+
+
+def test_pack_refuses_layers_that_do_not_chain():
+    w = [np.zeros((3, 4)), np.zeros((5, 2))]
+    with pytest.raises(ValueError, match="layer 1"):
+        PackedMLP.pack(w, [np.zeros(4), np.zeros(2)])
+    with pytest.raises(ValueError, match="one bias"):
+        PackedMLP.pack(w[:1], [])
+    mlp = PackedMLP.pack([np.zeros((3, 4))], [np.zeros(4)])
+    with pytest.raises(ValueError, match=r"\(N, 3\)"):
+        forward_rows(mlp, np.zeros((2, 5)))

@@ -13,7 +13,8 @@ from hybridmp.nmp import NumpyActor, rollout, rollout_one
 from hybridmp.numba_mlp import PackedMLP, advance, forward_rows
 
 
-def _actor(robot, *, seed=0, config=NetworkConfig(actor_hidden=(24, 17, 9))):
+def _actor(robot, *, seed=0, config=None):
+    config = config or NetworkConfig(actor_hidden=(24, 17, 9))
     off, scale = observation_scaling(robot)
     torch.manual_seed(seed)
     return Actor(off, scale, robot.dof, config).eval()

@@ -8,9 +8,10 @@ direction, joint step, limit clip) is one loop nest with no allocation.
 Every row sees the same arithmetic in the same order at any batch size (:func:`forward_rows`
 runs the rows one after the other through :func:`_forward_row`), so a row's result does not
 depend on which other rows share its batch: ``Planner.plan`` and ``Planner.plan_many`` give
-identical paths. (At large batches numpy's BLAS would be about twice as fast per row on the
-forward pass, a small share of a batch's time next to the certified motion checks; measured
-on 2 cores: compiled 40 us per row at any batch, BLAS 66 us at 2 rows, 19 us at 50-200.) Nothing
+identical paths. ``benchmarks/rollout.py`` measures it against torch, numpy's BLAS and the
+certified motion check of a step, side by side (2 cores: a compiled step ~40 us, the BLAS
+forward pass of two rows ~130-220 us, a certified 0.025-rad segment ~120 us; at batches of
+50-200 rows BLAS costs 0.5-1.3x the compiled pass per row, depending on the load). Nothing
 is compiled with ``fastmath`` (no reassociation, no fused multiply-add), so the float64
 arithmetic is exactly what the loops say.
 

@@ -180,6 +180,14 @@ def verify(planner: hm.Planner, world, path: np.ndarray, start: np.ndarray, goal
     return bad, seconds
 
 
+def _percent(fraction: float) -> str:
+    """``fraction`` as a percentage that never rounds a miss up to 100 % (or a hit down to 0 %)."""
+    text = f"{fraction:.0%}"
+    if (text == "100%" and fraction < 1.0) or (text == "0%" and fraction > 0.0):
+        text = f"{fraction:.1%}"
+    return text
+
+
 # ---------------------------------------------------------------------------------- running
 def run_scenario(scenario: str, args) -> tuple[list[dict], list[str]]:
     from training.queries import load_shipped
@@ -261,7 +269,7 @@ def markdown_table(rows: list[dict]) -> str:
         src = ", ".join(f"{k} {v}" for k, v in r["sources"].items()) if "sources" in r else "–"
         ratio = r.get("total_over_revalidate")
         ratio = f"{ratio['median']:.1f} / {ratio['max']:.1f} ({ratio['n']})" if ratio else "–"
-        cells = [r["scenario"], r["method"], f"{r['success']:.0%} ({r['solved']}/{r['queries']})",
+        cells = [r["scenario"], r["method"], f"{_percent(r['success'])} ({r['solved']}/{r['queries']})",
                  f"{r['mean_s']:.3f}", f"{r['median_s']:.3f}", f"{r['p95_s']:.3f}", f"{r['motion_checks']:.0f}",
                  "–" if r["length"] is None else f"{r['length']:.2f}", src, _speed(r, "rrtconnect"),
                  _speed(r, "rrt"), ratio, str(r["violations"])]
@@ -297,7 +305,7 @@ def plot(records: list[dict], scenarios: list[str], methods: dict[str, list[str]
     order = list(dict.fromkeys(m for sc in scenarios for m in methods[sc]))
     colours = {m: plt.get_cmap("tab10")(i) for i, m in enumerate(order)}
     styles = {m: "--" if m in OMPL_METHODS else "-" for m in order}
-    fig, axes = plt.subplots(2, len(scenarios), figsize=(6.4 * len(scenarios), 8.8), squeeze=False,
+    fig, axes = plt.subplots(2, len(scenarios), figsize=(max(6.4 * len(scenarios), 11.0), 8.8), squeeze=False,
                              layout="constrained")
     times = [r["time_total"] for r in records]
     lo, hi = max(min(times) / 2, 1e-5), max(max(times), args.timeout) * 1.6
@@ -330,7 +338,7 @@ def plot(records: list[dict], scenarios: list[str], methods: dict[str, list[str]
             box.scatter(x[~ok], t[~ok], s=26, color=colours[m], marker="x", lw=1.3, zorder=3)
         box.axhline(args.timeout, color="0.4", ls=":", lw=1.2)
         box.text(0.55, args.timeout, "timeout", color="0.3", fontsize=8, va="bottom")
-        labels = [f"{m}\n{np.mean([r['success'] for r in by[m]]):.0%} solved" for m in names]
+        labels = [f"{m}\n{_percent(np.mean([r['success'] for r in by[m]]))} solved" for m in names]
         box.set_xticks(range(1, len(names) + 1), labels, rotation=30, ha="right", rotation_mode="anchor",
                        fontsize=9)
         box.set(yscale="log", ylim=(lo, hi), ylabel="time_total per query (s, log scale)",
@@ -340,7 +348,8 @@ def plot(records: list[dict], scenarios: list[str], methods: dict[str, list[str]
     handles = [plt.Line2D([], [], color=colours[m], ls=styles[m], lw=2, label=m) for m in order]
     handles += [plt.Line2D([], [], ls="", marker="o", color="0.3", label="solved"),
                 plt.Line2D([], [], ls="", marker="x", color="0.3", label="failed")]
-    fig.legend(handles=handles, loc="outside lower center", ncol=len(handles), fontsize=9, frameon=False)
+    fig.legend(handles=handles, loc="outside lower center", ncol=min(len(handles), 5 * len(scenarios)), fontsize=9,
+               frameon=False)
     fig.suptitle(f"hybrid vs policy alone vs pure OMPL: the first {n} shipped {args.split} queries per scenario, "
                  f"timeout {args.timeout:g} s, seed {args.seed}\n{machine()}, load average {args.load_start:.1f} "
                  f"at the start", fontsize=10)

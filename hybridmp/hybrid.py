@@ -29,9 +29,12 @@ from the first rollout."""
 class HybridOptions:
     """How :class:`hybridmp.Planner` uses its policy."""
 
-    handover: str = "join"
+    handover: str = "start"
     """What to do when the policy's path fails: one of :data:`HANDOVERS` (measured side by side
-    by ``examples/compare_rrt.py``; results in the README)."""
+    by ``examples/compare_rrt.py``; results in the README). ``"start"`` by default: OMPL gets
+    the whole remaining time from the start, so the hybrid solves whatever OMPL alone would
+    solve with that time; ``"join"`` often hands over faster, but splits the time between two
+    searches and can miss a query OMPL needs most of the time for."""
     backoff: int = 4
     """``"join"``, ``"perturb-join"``: OMPL starts at least this many steps before the first
     rejected segment (room to turn), at the certified waypoint nearest the goal."""

@@ -10,8 +10,9 @@ runs the rows one after the other through :func:`_forward_row`), so a row's resu
 depend on which other rows share its batch: ``Planner.plan`` and ``Planner.plan_many`` give
 identical paths. ``benchmarks/rollout.py`` measures it against torch, numpy's BLAS and the
 certified motion check of a step, side by side (2 cores: a compiled step ~40 us, the BLAS
-forward pass of two rows ~130-220 us, a certified 0.025-rad segment ~120 us; at batches of
-50-200 rows BLAS costs 0.5-1.3x the compiled pass per row, depending on the load). Nothing
+forward pass of two rows ~130-240 us, a certified 0.025-rad segment ~110-120 us; at batches of
+50-200 rows BLAS is 0.7-2x as fast per row, by the load: a small share of a batch next to its
+certified checks). Nothing
 is compiled with ``fastmath`` (no reassociation, no fused multiply-add), so the float64
 arithmetic is exactly what the loops say.
 

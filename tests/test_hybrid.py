@@ -139,7 +139,7 @@ def test_joined_paths_are_continuous_and_certified_at_the_seam(planner, simple_q
     s, g, _ = simple_queries[0][2]
     obstacles = _blocked(planner, s, g)
     goal = hm.EndEffectorGoal(tuple(g))
-    dense = hm.Planner("widowx", hybrid=HybridOptions(shortcut_prefix=False))
+    dense = hm.Planner("widowx", hybrid=HybridOptions(handover="join", shortcut_prefix=False))
     res = dense.plan(s, goal, obstacles, timeout=20.0)
     assert res.source == "nmp+ompl", res.source
     k = res.extra["join_step"]
@@ -151,9 +151,10 @@ def test_joined_paths_are_continuous_and_certified_at_the_seam(planner, simple_q
     seam = res.path[k - 1: k + 2]
     assert np.all(world.is_motion_valid_batch(seam[:-1], seam[1:]))
     assert_valid(dense, res, s, goal, obstacles)
-    short = planner.plan(s, goal, obstacles, timeout=20.0)  # default: the prefix shortcut
+    joining = hm.Planner("widowx", seed=0, hybrid=HybridOptions(handover="join"))
+    short = joining.plan(s, goal, obstacles, timeout=20.0)  # by default with the prefix shortcut
     assert short.source == "nmp+ompl" and len(short.path) < len(res.path)
-    assert_valid(planner, short, s, goal, obstacles)
+    assert_valid(joining, short, s, goal, obstacles)
 
 
 # ------------------------------------------------------------------------------- plan_many

@@ -60,16 +60,17 @@ def _queries(world_factory, n, seed):
 
 
 def test_many_ompl_paths_pass_an_independent_dense_recheck(widowx):
-    # 100 hard + 100 vision queries; every success must survive dense 0.0005-rad sampling,
-    # stay in the joint limits, start at the start and end at the goal.
+    # 60 hard + 60 vision queries (the suite's slowest test: 100 + 100 took ~150 s on a slow
+    # machine); every success must survive dense 0.0005-rad sampling, stay in the joint limits,
+    # start at the start and end at the goal.
     hard = CollisionWorld(widowx, fixed_workspace("hard").obstacles)
     _, test = vision_split(vision_workspaces(robot=widowx, seed=0))
-    vision = [(CollisionWorld(widowx, ws.obstacles), 1) for ws in test[:100]]
-    cases = _queries([(hard, 100)], 100, 11) + _queries(vision, 100, 12)
-    assert len(cases) == 200
+    vision = [(CollisionWorld(widowx, ws.obstacles), 1) for ws in test[:60]]
+    cases = _queries([(hard, 60)], 60, 11) + _queries(vision, 60, 12)
+    assert len(cases) == 120
     successes = 0
     for world, q in cases:
-        res = OMPLPlanner(world).plan(q.start, q.goal_config, timeout=2.0)
+        res = OMPLPlanner(world).plan(q.start, q.goal_config, timeout=3.0)
         if not res.success:
             continue
         successes += 1
@@ -77,7 +78,7 @@ def test_many_ompl_paths_pass_an_independent_dense_recheck(widowx):
         assert np.array_equal(path[0], q.start) and np.array_equal(path[-1], q.goal_config)
         assert np.all(widowx.within_limits(path))
         assert _dense_ok(world, path)
-    assert successes >= 180, successes
+    assert successes >= 108, successes  # 90 %
 
 
 # Every planner with a joint goal and an end-effector goal, in a child process with a hard

@@ -275,7 +275,7 @@ def test_failure_reason_for_an_end_effector_goal():
     slow = hm.Planner(robot="widowx", ompl=OMPLOptions(planner="rrt", goal_bias=0.0, range=0.001), policy=None)
     start = np.array([0.43, -0.72, -1.6, -2.53])
     goal = hm.EndEffectorGoal(tuple(slow.robot.task_position(np.array([-1.53, -0.05, -1.11, 2.47]))))
-    res = slow.plan(start, goal, HARD, timeout=0.3)
+    res = slow.plan(start, goal, HARD, timeout=1.0)  # 0.3 s once left no search time under load
     assert not res.success and res.source == "none"
     match = re.search(r"the closest it got was the end effector ([0-9.e-]+) m from the goal point", res.reason)
     assert match, res.reason

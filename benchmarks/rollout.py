@@ -33,12 +33,12 @@ from hybridmp.policy import load  # noqa: E402
 from hybridmp.scenarios import fixed_workspace  # noqa: E402
 
 
-def _blas_forward(actor, x: np.ndarray) -> np.ndarray:
-    """The numpy forward pass of the planner before the compiled one (scaling folded in)."""
-    w0 = actor.weights[0] / actor.scale[:, None]
-    b0 = actor.biases[0] - (actor.offset / actor.scale) @ actor.weights[0]
+def _blas_forward(layers: list[tuple[np.ndarray, np.ndarray]], x: np.ndarray) -> np.ndarray:
+    """The numpy forward pass of the planner before the compiled one, on the same layers
+    (``PackedMLP.layers()``: the observation scaling folded into the first)."""
+    (w0, b0), rest = layers[0], layers[1:]
     h = x @ w0 + b0
-    for w, b in zip(actor.weights[1:], actor.biases[1:]):
+    for w, b in rest:
         np.maximum(h, np.expm1(np.minimum(h, 0.0)), out=h)
         h = h @ w + b
     np.tanh(h, out=h)
@@ -82,6 +82,7 @@ def main() -> None:
     scratch = np.empty((args.steps + 1, robot.dof))
     scratch[0] = start
     lower, upper = np.asarray(robot.lower, float), np.asarray(robot.upper, float)
+    layers = actor.mlp.layers()
 
     from hybridmp.networks import load_policy
     torch_actor = load_policy(policy.path).actor.eval()
@@ -93,7 +94,7 @@ def main() -> None:
 
     rows = {
         "torch actor, batch 1": _per_call(torch_forward, 500, args.repeats),
-        "numpy (BLAS) forward, 2 rows": _per_call(lambda: _blas_forward(actor, obs2), 500, args.repeats),
+        "numpy (BLAS) forward, 2 rows": _per_call(lambda: _blas_forward(layers, obs2), 500, args.repeats),
         "compiled forward, 1 row": _per_call(lambda: forward_rows(actor.mlp, x1), 500, args.repeats),
         "compiled step (advance)": _per_call(
             lambda: advance(actor.mlp, scratch, 0, args.steps, fixed, offset=offset, scale=scale, lower=lower,
@@ -110,8 +111,8 @@ def main() -> None:
     for n in (8, 50, 200):
         obs = observation(robot.random_configurations(n, rng), np.repeat(goal[None], n, axis=0))
         xn = actor.inputs(obs)
-        comp = _per_call(lambda: forward_rows(actor.mlp, xn), 20, args.repeats) / n
-        blas = _per_call(lambda: _blas_forward(actor, obs.astype(float)), 20, args.repeats) / n
+        comp = _per_call(lambda xn=xn: forward_rows(actor.mlp, xn), 20, args.repeats) / n
+        blas = _per_call(lambda xn=xn: _blas_forward(layers, xn), 20, args.repeats) / n
         print(f"N = {n:<4} compiled {comp * 1e6:6.1f} us/row   BLAS {blas * 1e6:6.1f} us/row   "
               f"compiled / BLAS {comp / blas:4.2f}")
 

@@ -9,12 +9,11 @@ Every row sees the same arithmetic in the same order at any batch size (:func:`f
 runs the rows one after the other through :func:`_forward_row`), so a row's result does not
 depend on which other rows share its batch: ``Planner.plan`` and ``Planner.plan_many`` give
 identical paths. ``benchmarks/rollout.py`` measures it against torch, numpy's BLAS and the
-certified motion check of a step, side by side (2 cores: a compiled step ~40 us, the BLAS
+certified motion check of a step, side by side (2 cores: a compiled step ~40-53 us, the BLAS
 forward pass of two rows ~130-240 us, a certified 0.025-rad segment ~110-120 us; at batches of
-50-200 rows BLAS is 0.7-2x as fast per row, by the load: a small share of a batch next to its
-certified checks). Nothing
-is compiled with ``fastmath`` (no reassociation, no fused multiply-add), so the float64
-arithmetic is exactly what the loops say.
+50-200 rows BLAS is 0.7-2.3x as fast per row, by the load: a small share of a batch next to its
+certified checks). Nothing is compiled with ``fastmath`` (no reassociation, no fused
+multiply-add), so the float64 arithmetic is exactly what the loops say.
 
 Layers travel as one flat weight array, one flat bias array and a ``(L, 2)`` table of their
 shapes: any depth and width, no Python lists inside compiled code.
@@ -53,6 +52,15 @@ class PackedMLP:
                    np.concatenate([np.asarray(b, np.float64) for b in biases]),
                    np.array([w.shape for w in weights], np.int64),
                    int(max(w.shape[1] for w in weights)))
+
+    def layers(self) -> list[tuple[np.ndarray, np.ndarray]]:
+        """The packed layers again: ``[(weight (in, out), bias (out,)), ...]`` (views)."""
+        out, w_at, b_at = [], 0, 0
+        for n_in, n_out in self.shapes.tolist():
+            out.append((self.weights[w_at: w_at + n_in * n_out].reshape(n_in, n_out), self.biases[b_at: b_at + n_out]))
+            w_at += n_in * n_out
+            b_at += n_out
+        return out
 
     @property
     def n_in(self) -> int:

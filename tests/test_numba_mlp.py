@@ -118,6 +118,11 @@ def test_pack_refuses_layers_that_do_not_chain():
         PackedMLP.pack(w, [np.zeros(4), np.zeros(2)])
     with pytest.raises(ValueError, match="one bias"):
         PackedMLP.pack(w[:1], [])
+    rng = np.random.default_rng(0)
+    w, b = [rng.normal(size=(3, 4)), rng.normal(size=(4, 2))], [rng.normal(size=4), rng.normal(size=2)]
+    for (w1, b1), w0, b0 in zip(PackedMLP.pack(w, b).layers(), w, b, strict=True):  # unpacks what it packed
+        np.testing.assert_array_equal(w1, w0)
+        np.testing.assert_array_equal(b1, b0)
     mlp = PackedMLP.pack([np.zeros((3, 4))], [np.zeros(4)])
     with pytest.raises(ValueError, match=r"\(N, 3\)"):
         forward_rows(mlp, np.zeros((2, 5)))

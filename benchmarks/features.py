@@ -4,7 +4,8 @@
 
 Prints milliseconds per forward + backward (w.r.t. the action, as in the actor update) at
 ``--batch`` transitions on ``--threads`` threads (default 1): the features as first written
-(kept as the reference in tests/training/reference_features.py) and the current ones, all groups
+(kept as the reference in tests/training/reference_features.py) and the current ones, through
+torch (the path other devices take) and with the compiled CPU kernels (the default), all groups
 and each group alone (``base`` is in every row: goal, joints, action, truncated next joints;
 ``fk``, ``field`` and ``self`` each add their group), then the whole shipped TransitionModel
 (hard and vision, parameters frozen) with either. Each figure is the median of ``--repeats``
@@ -98,11 +99,14 @@ def main() -> None:
 
     groups = {"all": {"fk": True, "field": True, "self_distance": True}, "base": {"fk": False},
               "fk": {"fk": True}, "field": {"fk": False, "field": True}, "self": {"fk": False, "self_distance": True}}
-    print(f"\n{'features (hard field)':24s} {'original':>18s} {'current':>18s} {'speed-up':>9s}")
+    print(f"\n{'features (hard field)':24s} {'original':>18s} {'current, torch':>18s} {'compiled':>18s} "
+          f"{'speed-up':>9s} {'vs torch':>9s}")
     for name, kw in groups.items():
         old = _time_ms(features_call(ReferenceFeatures(robot, **kw)), args.repeats, clock)
+        torch_path = _time_ms(features_call(TransitionFeatures(robot, compiled=False, **kw)), args.repeats, clock)
         new = _time_ms(features_call(TransitionFeatures(robot, **kw)), args.repeats, clock)
-        print(f"{name:24s} {old[0]:9.2f} [{old[1]:6.2f}] {new[0]:9.2f} [{new[1]:6.2f}] {old[0] / new[0]:8.1f}x")
+        print(f"{name:24s} {old[0]:9.2f} [{old[1]:6.2f}] {torch_path[0]:9.2f} [{torch_path[1]:6.2f}] "
+              f"{new[0]:9.2f} [{new[1]:6.2f}] {old[0] / new[0]:8.1f}x {torch_path[0] / new[0]:8.2f}x")
 
     print(f"\n{'TransitionModel':24s} {'original features':>18s} {'current':>18s} {'speed-up':>9s}")
     ws = vision_workspaces(64, robot=robot, seed=args.seed)

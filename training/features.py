@@ -18,8 +18,8 @@ the model):
   minus the penetration depth when overlapping), their minimum and a smooth step of it at 0, at
   the next and the mid-step joints.
 
-How it is fast (a batch of 512, forward and backward, in about 10 ms on one CPU core instead of
-200-300): everything runs in the module's dtype (float32) with the batch as the last axis, so
+How it is fast (a batch of 512, forward and backward, in 20-25 ms on one core of a slow 2-core
+CPU instead of 330-380; ``python benchmarks/features.py``): everything runs in the module's dtype (float32) with the batch as the last axis, so
 each operation works on contiguous rows of configurations. Forward kinematics runs once for the
 next and the mid-step joints stacked into one batch (:class:`hybridmp.torch_kinematics.TorchKinematics`);
 points on the links are products of the task-plane rows of the link transforms with fixed
@@ -27,7 +27,8 @@ weights. The field's minimum over each primitive's outline points is found witho
 (``grid_sample`` over all points at once) and only the lowest point is evaluated again with
 autograd; the self distances' values come without autograd too, with their gradient written
 out (the gradient of a minimum is the gradient at its argmin: the same values, the same first
-derivatives). Second derivatives of the self distances are refused.
+derivatives), on a CPU as a compiled kernel (:mod:`training.feature_kernels`). Second
+derivatives of the self distances are refused.
 """
 
 from __future__ import annotations
@@ -50,6 +51,8 @@ from hybridmp.image_features import (
 from hybridmp.robot import RobotModel
 from hybridmp.scenarios import IMAGE_X, IMAGE_Z
 from hybridmp.torch_kinematics import TorchKinematics
+
+from . import feature_kernels
 
 _CORNER_SIGNS = ((1.0, 1.0), (1.0, -1.0), (-1.0, 1.0), (-1.0, -1.0))
 _SAME_SIZE_INT = {torch.float64: torch.int64, torch.float32: torch.int32, torch.float16: torch.int16,
@@ -326,20 +329,46 @@ class _SelfDistance(torch.autograd.Function):
         return _rectangles_grad(g_rect, boxes, rect, k, norm, half), None, None, None, None, None
 
 
+class _CompiledSelfDistance(torch.autograd.Function):
+    """:class:`_SelfDistance` through the compiled kernels (:mod:`training.feature_kernels`), for
+    CPU tensors, from the task-plane transforms ``Tt`` ``(L, 2, 4, C)`` (the boxes are computed
+    inside): the same values and first derivatives. ``sections`` holds the kernels' numpy
+    constants (section links, centres, local axes, half extents, pair indices)."""
+
+    @staticmethod
+    def forward(ctx, Tt: torch.Tensor, sections: tuple[np.ndarray, ...]) -> torch.Tensor:
+        d, *state = feature_kernels.self_distances(Tt.detach().numpy(), *sections)
+        ctx.constants, ctx.state, ctx.shape = sections, state, Tt.shape
+        return torch.from_numpy(d).to(Tt.dtype)
+
+    @staticmethod
+    @once_differentiable
+    def backward(ctx, grad: torch.Tensor) -> tuple[torch.Tensor | None, ...]:
+        g = feature_kernels.self_distances_grad(grad.contiguous().numpy(), ctx.shape[0], *ctx.constants, *ctx.state)
+        return torch.from_numpy(g).to(grad.dtype), None
+
+
 class TransitionFeatures(nn.Module):
     """Feature rows ``(N, n_out)`` of transitions; see the module docstring for the groups.
 
     Computations run in the dtype of the module's buffers (float32 unless moved with ``.to``),
     with the batch as the last axis internally; every constant, index tensors included, is a
     non-persistent buffer, so ``.to(device)`` moves them all and the state dict holds none.
+
+    On a CPU the self distances run as compiled kernels (:mod:`training.feature_kernels`,
+    float64 inside; their numpy constants are float64 copies made here); ``compiled=False``, or
+    tensors on another device, take the torch path. Both give the same features to float
+    precision.
     """
 
     def __init__(self, robot: RobotModel, *, fk: bool = True, field: bool = False, self_distance: bool = False,
-                 spacing: float = 0.01, sharpness: float = 0.002, goal_tolerance: float = 0.04) -> None:
+                 spacing: float = 0.01, sharpness: float = 0.002, goal_tolerance: float = 0.04,
+                 compiled: bool = True) -> None:
         super().__init__()
         if not sharpness > 0:
             raise ValueError(f"sharpness must be > 0, got {sharpness}")
         self.robot = robot
+        self.compiled = compiled
         self.sharpness, self.goal_tolerance = sharpness, goal_tolerance
         self.fk, self.field, self.self_distance = fk, field, self_distance
         dof, k = robot.dof, robot.task_dim
@@ -407,6 +436,12 @@ class TransitionFeatures(nn.Module):
                 W[j, :, i, sec["link"], i, :] = rows
         self._buffer("_rect_weights", W.reshape(len(sections) * 8, L * 8))
         self._buffer("_box_half", np.stack([s["half3"] for s in sections]))  # (S, 3)
+        # numpy constants of the compiled kernel (not tensors: .to() leaves them, float64)
+        self._np_sections = (np.array([sec["link"] for sec in sections], np.int64),
+                             np.stack([sec["t"] for sec in sections]).astype(np.float64),
+                             np.stack([sec["axes3"] for sec in sections]).astype(np.float64),
+                             np.stack([sec["half3"] for sec in sections]).astype(np.float64),
+                             np.array([a for a, _ in pairs], np.int64), np.array([b for _, b in pairs], np.int64))
         self._buffer("_pair_a", [a for a, _ in pairs], torch.long)
         self._buffer("_pair_b", [b for _, b in pairs], torch.long)
         # per corner index 0-7 (see _pair_cases): whether it is B's, its signs along u and v
@@ -420,6 +455,10 @@ class TransitionFeatures(nn.Module):
         """``tanh(d / sharpness)``: a smooth step at a class boundary (contact, goal radius),
         which a small MLP cannot carve out of a raw distance scaled by its spread."""
         return torch.tanh(d / self.sharpness)
+
+    def _use_kernels(self, t: torch.Tensor) -> bool:
+        """Whether the compiled kernels serve tensors like ``t`` (CPU, with values)."""
+        return self.compiled and t.device.type == "cpu"
 
     # ------------------------------------------------------------------ kinematics
     @property
@@ -541,6 +580,8 @@ class TransitionFeatures(nn.Module):
 
     def _self_distances(self, Tt: torch.Tensor) -> torch.Tensor:
         """Batch-last :meth:`self_distances`: ``(n_pairs, C)`` from ``Tt`` ``(L, 2, 4, C)``."""
+        if self._use_kernels(Tt):
+            return _CompiledSelfDistance.apply(Tt, self._np_sections)
         return _SelfDistance.apply(self._boxes(Tt), self._box_half, self._pair_a, self._pair_b,
                                    self._corner_cases, self._axis_cases)
 

@@ -74,9 +74,12 @@ def _columns(f: TransitionFeatures) -> tuple[np.ndarray, dict[int, tuple[int, fl
     return np.array(dist), sharp
 
 
+@pytest.mark.parametrize("compiled", [True, False], ids=["compiled", "torch"])
 @pytest.mark.parametrize("scenario", ["simple", "hard", "vision"])
-def test_features_and_gradients_match_the_reference(widowx, fields, scenario):
-    new = TransitionFeatures(widowx, fk=True, field=True, self_distance=True)
+def test_features_and_gradients_match_the_reference(widowx, fields, scenario, compiled):
+    """(``compiled``: the CPU kernels of training.feature_kernels, or the torch path other
+    devices take.)"""
+    new = TransitionFeatures(widowx, fk=True, field=True, self_distance=True, compiled=compiled)
     old = ReferenceFeatures(widowx, fk=True, field=True, self_distance=True)
     assert new.n_out == old.n_out == 153
     field = fields[scenario]
@@ -106,13 +109,13 @@ def test_features_and_gradients_match_the_reference(widowx, fields, scenario):
     assert err.median() < 1e-5 and (err > 1e-3).float().mean() < 0.005
 
 
-@pytest.mark.parametrize("block", [None, 96])
-def test_group_methods_match_the_reference(widowx, fields, block, monkeypatch):
-    """(``block``: configurations per field lookup; small, the lookups run in several blocks and
-    the per-row fields' re-evaluation takes the gather path.)"""
+@pytest.mark.parametrize(("compiled", "block"), [(True, None), (False, None), (False, 96)])
+def test_group_methods_match_the_reference(widowx, fields, compiled, block, monkeypatch):
+    """(``block``: configurations per field lookup in the torch path; small, the lookups run in
+    several blocks and the per-row fields' re-evaluation takes the gather path.)"""
     if block is not None:
         monkeypatch.setattr("training.features._FIELD_BLOCK", block)
-    new = TransitionFeatures(widowx, fk=False, field=True, self_distance=True)
+    new = TransitionFeatures(widowx, fk=False, field=True, self_distance=True, compiled=compiled)
     old = ReferenceFeatures(widowx, fk=False, field=True, self_distance=True)
     q = torch.as_tensor(widowx.random_configurations(500, np.random.default_rng(2)))  # float64, as tests pass it
     index = torch.as_tensor(np.random.default_rng(3).integers(4, size=500))
@@ -226,3 +229,25 @@ def test_features_follow_to_float64(widowx, fields):
     assert x64.dtype == torch.float64
     dist, _ = _columns(f32)
     assert (x64[:, dist] - x32[:, dist].double()).abs().max() < 1e-5
+
+
+def test_compiled_and_torch_paths_agree(widowx, fields):
+    """The CPU kernels and the torch path: the same features and action gradients, row by row,
+    float32 and float64 (where a minimum's candidates tie to float precision, a row's gradient
+    may take the other candidate's; in float64 the torch path's constants are the float32 ones
+    widened, the kernels' exact: ~1e-8 m apart, up to 500x that in the smooth steps)."""
+    goal, q, a, index = _transitions(widowx, 1000, np.random.default_rng(7), len(fields["vision"]))
+    for dtype in (torch.float32, torch.float64):
+        out = []
+        for compiled in (True, False):
+            f = TransitionFeatures(widowx, fk=True, field=True, self_distance=True, compiled=compiled).to(dtype)
+            act = a.to(dtype).clone().requires_grad_(True)
+            x = f(goal.to(dtype), q.to(dtype), act, fields["vision"], index)
+            x.sum().backward()
+            out.append((x.detach(), act.grad))
+        (x1, g1), (x2, g2) = out
+        assert x1.dtype == x2.dtype == dtype
+        tol = 1e-5 if dtype == torch.float32 else 1e-7
+        assert (x1 - x2).abs().max() < tol * 100 and ((x1 - x2).abs() > tol).float().mean() < 0.001
+        err = (g1 - g2).norm(dim=1) / g2.norm(dim=1).clamp_min(1e-6)
+        assert err.median() < tol and (err > 1e-3).float().mean() < 0.005

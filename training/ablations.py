@@ -45,10 +45,18 @@ def run_row(run_dir: Path, budget: int) -> dict:
         res = json.loads(result.read_text())
         if res.get("episodes") == budget and "validation" in res:
             val = res["validation"]["success"]
-    return {"variant": cfg["variant"], "label": cfg["variant"] + (" + goal joints" if cfg.get("goal_joints") else ""),
+    return {"variant": cfg["variant"], "label": _label(cfg),
             "seed": cfg["seed"], "scenario": cfg["scenario"], "best_test": best,
             "best_episode": best_ep, "last_test": last, "last_episode": last_ep, "wall_s": wall,
             "validation": val}
+
+
+def _label(cfg: dict) -> str:
+    """The variant and what was added to it, from a run's recorded config."""
+    from .ddpgmp import Config
+
+    return Config(scenario=cfg["scenario"], variant=cfg["variant"], goal_joints=bool(cfg.get("goal_joints")),
+                  hindsight=cfg.get("hindsight")).label
 
 
 def table(rows: list[dict], budget: int) -> str:

@@ -82,7 +82,7 @@ _VARIANT = {"ddpgmp": (True, True, False), "ddpgmp-noexpert": (True, False, Fals
 # settings that may change when a run is resumed
 _RESUMABLE = {"refill", "episodes", "max_wall_time", "resume", "threads", "device", "progress", "target_success", "test_queries",
               "validation_queries", "expert_workers", "run_dir", "reward_model", "policy_average", "max_steps",
-              "actor_lr", "critic_lr"}
+              "actor_lr", "critic_lr", "hindsight"}
 
 
 @dataclass(frozen=True)
@@ -98,7 +98,7 @@ class Config:
     robot: str = "widowx"
     """Bundled robot name."""
     run_dir: Path | None = None
-    """Run directory (default ``runs/<scenario>-<variant>[-gj]-s<seed>``, ``-gj`` with ``goal_joints``); never the package's weights."""
+    """Run directory (default ``runs/<scenario>-<variant>[-gj][-withher|-noher]-s<seed>``, ``-gj`` with ``goal_joints``, ``-withher`` / ``-noher`` with ``hindsight`` set); never the package's weights."""
     episodes: int = 20_000
     """Stop after this many exploration episodes."""
     max_wall_time: float = 0.0
@@ -131,6 +131,10 @@ class Config:
     """Gaussian noise on the unit direction (-1: the variant's, 0.005 DDPG-MP / 0.05 otherwise)."""
     her_k: int = -1
     """HER 'future' relabels per step (-1: 4, vision 1)."""
+    hindsight: bool | None = None
+    """HER 'future' relabelling of every episode (None: the variant's choice). True with
+    ``ddpgmp``: experts and HER together, as the authors' code's configuration had it (the
+    paper's text treats HER as an alternative to the experts). May change on ``--resume``."""
     expert_limit: int = 8
     """At most this many expert demonstrations per cycle (for failed episodes)."""
     expert_timeout: float = 2.0
@@ -196,7 +200,14 @@ class Config:
 
     @property
     def her(self) -> bool:
-        return _VARIANT[self.variant][2]
+        return _VARIANT[self.variant][2] if self.hindsight is None else self.hindsight
+
+    @property
+    def label(self) -> str:
+        """The variant with what was added to it (goal joints, HER)."""
+        extra = [" + HER"] if self.hindsight and not _VARIANT[self.variant][2] else []
+        extra += [" without HER"] if self.hindsight is False and _VARIANT[self.variant][2] else []
+        return self.variant + "".join(extra) + (" + goal joints" if self.goal_joints else "")
 
     def resolved(self) -> Config:
         """The config with every 'variant default' filled in (and the smoke budget applied)."""
@@ -207,6 +218,7 @@ class Config:
             noise_std=self.noise_std if self.noise_std >= 0 else (0.005 if mp_noise else 0.05),
             her_k=self.her_k if self.her_k >= 0 else (1 if self.scenario == "vision" else 4),
             run_dir=self.run_dir or Path("runs") / f"{self.scenario}-{self.variant}{'-gj' if self.goal_joints else ''}"
+                                                   f"{'' if self.hindsight is None else '-withher' if self.hindsight else '-noher'}"
                                                    f"-s{self.seed}",
             reward_model=self.reward_model or WEIGHTS_DIR / f"reward_{self.scenario}.pt")
         if self.smoke:
@@ -689,7 +701,8 @@ class Trainer:
             {"center": list(map(float, o.center)), "size": list(map(float, o.size)), "rpy": list(map(float, o.rpy))}
             for o in fixed_workspace(c.scenario).obstacles]
         info = {"command": f"python -m training.ddpgmp --scenario {c.scenario} --variant {c.variant} --seed {c.seed}"
-                           + (" --goal-joints" if c.goal_joints else ""),
+                           + (" --goal-joints" if c.goal_joints else "")
+                           + ("" if c.hindsight is None else f" --hindsight {c.hindsight}"),
                 "config": c.to_json(), "episodes": k.episodes, "updates": k.updates, "wall_s": round(k.wall, 1),
                 "test_success": test_success, "test_queries": len(self.test_set.starts), "weights": which,
                 "machine": f"{os.cpu_count()} CPU cores, torch {torch.__version__}, {c.threads} thread(s)"}
@@ -725,6 +738,9 @@ class Trainer:
             raise ValueError(f"checkpoint {path} was made with another config: " + "; ".join(diff))
         changed = [f"{n} {v!r} -> {now[n]!r}" for n, v in blob["config"].items()
                    if n in _RESUMABLE and n not in ("resume", "run_dir") and now.get(n) != v]
+        defaults = Config().to_json()
+        changed += [f"{n} (new setting) -> {v!r}" for n, v in now.items()
+                    if n not in blob["config"] and n in _RESUMABLE and v != defaults.get(n)]
         if changed:
             log.info("resuming with changed settings: %s", "; ".join(changed))
         self.agent.load_state_dict(blob["agent"])

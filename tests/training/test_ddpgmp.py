@@ -308,6 +308,26 @@ def test_resumed_run_continues_where_the_checkpoint_left_off(tmp_path):
     assert longer.counters.episodes == 48 and longer.mdp.max_steps == 30
     assert longer.agent.actor_opt.param_groups[0]["lr"] == 1e-4  # the new rate, not the checkpoint's
     assert longer.agent.critic_opt.param_groups[0]["lr"] == 1e-3
+    # so may HER (here switched off for a HER variant)
+    no_her = Trainer(Config(**base, episodes=48, hindsight=False, run_dir=tmp_path / "b", resume=True))
+    no_her.load_checkpoint()
+    assert not no_her.config.her and no_her.config.label == "ddpgmp-her without HER"
+
+
+def test_hindsight_adds_her_to_ddpgmp_with_its_experts(tmp_path, widowx):
+    from hybridmp.networks import load_policy
+
+    c = Config(scenario="hard", variant="ddpgmp", hindsight=True)
+    assert c.model_based and c.experts and c.her and c.label == "ddpgmp + HER"
+    assert c.resolved().run_dir.name == "hard-ddpgmp-withher-s0" and c.resolved().random_action_prob == 0.02
+    assert not Config(variant="ddpgmp").her and Config(variant="ddpgmp").label == "ddpgmp"
+    trainer = Trainer(Config(scenario="hard", variant="ddpgmp", hindsight=True, smoke=True, run_dir=tmp_path / "run",
+                             progress=False, expert_workers=0))
+    result = trainer.run()
+    assert result["demos"] > 0
+    # every exploration step is stored once and relabelled (up to) k = 4 times
+    assert trainer.buffer.size > 3 * trainer.counters.transitions
+    assert load_policy(tmp_path / "run" / "best_policy.pt").info["command"].endswith("--hindsight True")
 
 
 def test_the_weight_average_follows_the_actor_at_its_rate(widowx):

@@ -105,7 +105,7 @@ def goal_configurations(
     rng: np.random.Generator,
     *,
     options: IKOptions | None = None,
-    max_count: int = 32,
+    max_count: int | None = 32,
     near: np.ndarray | None = None,
 ) -> tuple[np.ndarray, bool]:
     """Collision-free IK solutions inside an end-effector goal region.
@@ -118,7 +118,7 @@ def goal_configurations(
         goal: an :class:`~hybridmp.goals.EndEffectorGoal`.
         rng: generator for the IK seeds.
         options: IK settings.
-        max_count: most solutions returned.
+        max_count: most solutions returned (None: all).
         near: a configuration ``(dof,)`` (the start): solutions are returned nearest to it
             first (joint-space L2), and the ``max_count`` nearest are kept. Default: in the
             order the seeds converged.

@@ -162,13 +162,23 @@ class Planner:
             UnreachableGoalError: no configuration within the joint limits reaches the goal.
             CollisionError: the goal is reachable only through colliding configurations.
         """
+        return self._goal_configurations(world, goal, near, None)
+
+    def _goal_configurations(self, world: CollisionWorld, goal: EndEffectorGoal, near: np.ndarray | None,
+                             query: _Query | None) -> np.ndarray:
+        """:meth:`goal_configurations`, IK solved once per ``query`` (kept on it) when given."""
         target = np.asarray(goal.position)
         if target.shape != (self.robot.task_dim,):
             raise InvalidConfigurationError(
                 f"end-effector goal position must have shape ({self.robot.task_dim},) for {self.robot.name} "
                 f"(task axes {self.robot.task_axes}), got {target.shape}")
-        valid, reached = goal_configurations(world, goal, np.random.default_rng(self.seed), options=self.ik_options,
-                                             max_count=self.ompl_options.goal_samples, near=near)
+        if query is not None and query.ik is not None:  # a query's IK runs once (policy goal, then OMPL)
+            valid, reached = query.ik
+        else:
+            valid, reached = goal_configurations(world, goal, np.random.default_rng(self.seed), options=self.ik_options,
+                                                 max_count=None)
+            if query is not None:
+                query.ik = (valid, reached)
         if not reached:
             raise UnreachableGoalError(
                 f"no configuration within the joint limits of {self.robot.name} puts the end effector at "
@@ -176,7 +186,9 @@ class Planner:
         if len(valid) == 0:
             raise CollisionError(f"the end-effector goal {np.round(target, 4).tolist()} is reachable only by "
                                  f"configurations in collision ({self._blocked_goal_summary(world, target)})")
-        return valid
+        if near is not None:  # (the order and choice hybridmp.ik.goal_configurations makes with near)
+            valid = valid[np.argsort(np.linalg.norm(valid - np.asarray(near, float), axis=1), kind="stable")]
+        return valid[: self.ompl_options.goal_samples]
 
     def _blocked_goal_summary(self, world: CollisionWorld, target: np.ndarray) -> str:
         """What the IK solutions of a blocked goal collide with, most frequent first."""
@@ -379,9 +391,13 @@ class Planner:
         policy also the goal's joints ``(task_dim + dof,)`` (a joint goal's own; for an
         end-effector goal, its valid IK solution nearest ``start``, which may raise as
         :meth:`goal_configurations` does)."""
+        return self._policy_goal(world, policy, goal, start, None)
+
+    def _policy_goal(self, world: CollisionWorld, policy: Policy, goal: np.ndarray | EndEffectorGoal,
+                     start: np.ndarray, query: _Query | None) -> np.ndarray:
         if isinstance(goal, EndEffectorGoal):
             point = np.asarray(goal.position)
-            joints = self.goal_configurations(world, goal, near=start)[0] if policy.goal_joints else None
+            joints = self._goal_configurations(world, goal, start, query)[0] if policy.goal_joints else None
         else:
             point, joints = self.robot.task_position(goal), goal
         return np.concatenate([point, joints]) if policy.goal_joints else point
@@ -393,7 +409,7 @@ class Planner:
             query.policy_goal = query.target
             return
         t = time.perf_counter()
-        query.policy_goal = self.policy_goal(run.world, policy, query.goal, query.start)
+        query.policy_goal = self._policy_goal(run.world, policy, query.goal, query.start, query)
         run.time_validation += time.perf_counter() - t
 
     def _complete(self, run: Run, query: _Query, policy, emb, attempt: Attempt | None, problem: str) -> PlanResult:
@@ -476,7 +492,7 @@ class Planner:
         t = time.perf_counter()
         goal_configs = None
         if query.goal_config is None:
-            goal_configs = self.goal_configurations(run.world, query.goal, near=start)
+            goal_configs = self._goal_configurations(run.world, query.goal, start, query)
         run.time_validation += time.perf_counter() - t
         remaining = run.remaining() * fraction
         if remaining <= 0:
@@ -517,6 +533,9 @@ class _Query:
     at_goal: bool
     policy_goal: np.ndarray | None = None
     """The goal row the policy reads (:meth:`Planner._set_policy_goal`)."""
+    ik: tuple[np.ndarray, bool] | None = None
+    """End-effector goals: every valid IK solution and whether any reached the goal, once
+    computed (:meth:`Planner.goal_configurations`)."""
 
     def radius(self, policy: Policy) -> float:
         return self.tolerance if self.tolerance is not None else policy.mdp.goal_tolerance

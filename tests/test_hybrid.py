@@ -354,6 +354,27 @@ def test_a_goal_joints_policy_reads_the_goal_configuration(tmp_path):
     np.testing.assert_allclose(rec.seen[0], [np.concatenate([point, goal_q]), np.concatenate([point, ik])], atol=1e-6)
 
 
+def test_ik_runs_once_per_query_for_a_goal_joints_policy(tmp_path, monkeypatch):
+    """An end-effector goal and a goal-joints policy: the IK that gives the policy its goal row
+    also gives OMPL its goal states (the same solutions as a fresh call), not solved twice."""
+    import hybridmp.planner as planner_module
+    from hybridmp.policy import load
+
+    widowx = resolve_robot("widowx")
+    pol = load(_save(tmp_path / "gj.pt", widowx, goal_joints=True), widowx)  # untrained: it hands over
+    planner = hm.Planner("widowx", policy=pol)
+    start = np.zeros(4)
+    ee = hm.EndEffectorGoal(tuple(widowx.task_position(np.array([0.4, 0.3, -0.2, 0.1]))), 0.04)
+    fresh = planner.goal_configurations(planner.world([]), ee, near=start)
+    calls = []
+    real = planner_module.goal_configurations
+    monkeypatch.setattr(planner_module, "goal_configurations", lambda *a, **k: calls.append(1) or real(*a, **k))
+    res = planner.plan(start, ee, [], timeout=5.0)
+    assert res.success and res.source == "ompl" and len(calls) == 1
+    assert np.linalg.norm(widowx.task_position(res.path[-1]) - np.asarray(ee.position)) <= 0.04
+    assert any(np.allclose(res.path[-1], q) for q in fresh)  # OMPL's goal states: the same solutions
+
+
 def test_a_policy_file_whose_inputs_do_not_fit_is_refused(tmp_path):
     widowx = resolve_robot("widowx")
     path = _save(tmp_path / "odd.pt", widowx, goal_joints=True, scaling_joints=False)

@@ -41,14 +41,8 @@ def _interleaved_ms(fns: list, repeats: int) -> tuple[list[float], list[float]]:
 
 def main() -> None:
     from hybridmp._cli import HelpFormatter
-    from training.ddpgmp import (
-        Config,
-        Trainer,
-        batch_tensors,
-        critic_loss,
-        ddpg_actor_loss,
-        model_based_actor_loss,
-    )
+    from training.agent import batch_tensors, critic_loss, ddpg_actor_loss, model_based_actor_loss
+    from training.ddpgmp import Config, Trainer
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                  formatter_class=HelpFormatter)

@@ -1,4 +1,4 @@
-"""DDPG-MP (Jurgenson & Tamar), readable top to bottom: config, pure updates, the loop, main.
+"""DDPG-MP (Jurgenson & Tamar), readable top to bottom: the config, the training loop, main.
 
     python -m training.ddpgmp --scenario hard                 # DDPG-MP on the hard workspace
     python -m training.ddpgmp --scenario simple --variant ddpg
@@ -17,6 +17,10 @@ scored with the true reward; then 40 updates on batches of 512 from the replay b
   tanh pre-activation;
 * targets: ``theta' <- tau * theta + (1 - tau) * theta'`` with ``tau = 0.05``.
 
+(The updates are pure functions in :mod:`training.agent`; the scenario's worlds and queries in
+:mod:`training.scenario`; demonstrations planned in worker processes in
+:mod:`training.expert_pool`; metrics, curve and progress bar in :mod:`training.run_log`.)
+
 Variants: ``ddpgmp`` (model-based actor + experts, exploration p=0.02, sigma=0.005),
 ``ddpgmp-noexpert`` and ``ddpgmp-her`` (model-based actor, DDPG exploration p=0.2, sigma=0.05,
 the latter with HER 'future'), ``ddpg`` and ``ddpg-her``.
@@ -30,7 +34,6 @@ policy is kept (``best_policy.pt``, the hybridmp policy format) and validated at
 
 from __future__ import annotations
 
-import csv
 import dataclasses
 import json
 import logging
@@ -45,31 +48,28 @@ import numpy as np
 import torch
 from torch import nn
 
-from hybridmp.collision import CollisionWorld
-from hybridmp.errors import InvalidOptionError
-from hybridmp.mdp import FREE, GOAL, MDPConfig, next_joints_torch, normalize, observation
-from hybridmp.networks import (
-    Actor,
-    Critic,
-    NetworkConfig,
-    load_policy,
-    observation_scaling,
-    save_policy,
-)
-from hybridmp.robot import RobotModel, resolve_robot, robot_record
-from hybridmp.scenarios import (
-    SCENARIOS,
-    VISION_WORKSPACE_SEED,
-    draw_uniform_queries,
-    fixed_workspace,
-    vision_split,
-    vision_workspaces,
-)
+from hybridmp.mdp import GOAL, MDPConfig, observation
+from hybridmp.networks import Actor, load_policy, save_policy
+from hybridmp.robot import RobotModel, robot_record
+from hybridmp.scenarios import SCENARIOS, fixed_workspace
 
+from .agent import (
+    Agent,
+    batch_tensors,
+    critic_loss,
+    ddpg_actor_loss,
+    embed_rows,
+    explore,
+    model_based_actor_loss,
+    soft_update,
+)
 from .env import BatchEnv
 from .evaluate import evaluate_actor, goal_rows
-from .experts import Transitions, demonstration, seed_ompl
+from .expert_pool import expert_job, expert_pool
+from .experts import Transitions
 from .replay import ReplayBuffer, her_future
+from .run_log import MetricsLog, progress_bar
+from .scenario import QuerySplitData, Setup
 
 log = logging.getLogger("training.ddpgmp")
 
@@ -231,214 +231,6 @@ class Config:
         return {k: str(v) if isinstance(v, Path) else v for k, v in dataclasses.asdict(self).items()}
 
 
-# ================================================================================ the scenario
-@dataclass
-class QuerySplitData:
-    """Queries of a split: ``starts (n, dof)``, ``goals (n, task_dim)``, ``workspace (n,)``,
-    ``expert_steps (n,)`` (0: unknown), ``goal_configs (n, dof)`` (a valid configuration at
-    each goal point)."""
-
-    starts: np.ndarray
-    goals: np.ndarray
-    workspace: np.ndarray
-    expert_steps: np.ndarray
-    goal_configs: np.ndarray
-
-    def head(self, n: int) -> QuerySplitData:
-        return QuerySplitData(self.starts[:n], self.goals[:n], self.workspace[:n], self.expert_steps[:n],
-                              self.goal_configs[:n])
-
-
-@dataclass
-class Setup:
-    """The robot, the collision worlds and images of a scenario, and where its queries come from."""
-
-    scenario: str
-    robot: RobotModel
-    worlds: list[CollisionWorld]
-    images: np.ndarray
-    train_pool: np.ndarray
-    """Workspace indices that training draws from (vision: 0..799)."""
-    held_out_pool: np.ndarray
-    """Workspace indices of the test and validation queries (vision: 800..999)."""
-
-    @classmethod
-    def create(cls, scenario: str, *, robot: str = "widowx") -> Setup:
-        rob = resolve_robot(robot)
-        if scenario == "vision":
-            ws = vision_workspaces(robot=rob, seed=VISION_WORKSPACE_SEED)
-            train, _ = vision_split(ws)
-            train_pool, held = np.arange(len(train)), np.arange(len(train), len(ws))
-        else:
-            ws = [fixed_workspace(scenario)]
-            train_pool = held = np.zeros(1, int)
-        base = CollisionWorld(rob)
-        worlds = [base.with_obstacles(w.obstacles) for w in ws]
-        images = np.stack([w.image() for w in ws]).astype(np.float32)
-        return cls(scenario, rob, worlds, images, train_pool, held)
-
-    def draw(self, n: int, rng: np.random.Generator, *, pool: np.ndarray | None = None) -> QuerySplitData:
-        """``n`` fresh challenging queries drawn the authors' way
-        (:func:`hybridmp.scenarios.draw_uniform_queries`: start and goal independent and uniform
-        among valid configurations, end-effector points above the floor), no planning; vision
-        rows in workspaces drawn uniformly from ``pool`` (default: the training workspaces)."""
-        pool = self.train_pool if pool is None else pool
-        ws = pool[rng.integers(len(pool), size=n)]
-        starts, goals = np.empty((n, self.robot.dof)), np.empty((n, self.robot.task_dim))
-        configs = np.empty((n, self.robot.dof))
-        for w in np.unique(ws):
-            rows = np.flatnonzero(ws == w)
-            try:
-                qs = draw_uniform_queries(self.worlds[w], len(rows), rng, workspace=int(w), max_tries=200_000)
-            except InvalidOptionError:  # a workspace with (almost) no challenging pair: another one
-                other = self.draw(len(rows), rng, pool=pool[pool != w])
-                starts[rows], goals[rows], ws[rows] = other.starts, other.goals, other.workspace
-                configs[rows] = other.goal_configs
-                continue
-            starts[rows] = [q.start for q in qs]
-            goals[rows] = [q.goal for q in qs]
-            configs[rows] = [q.goal_config for q in qs]
-        return QuerySplitData(starts, goals, ws.astype(int), np.zeros(n, int), configs)
-
-    def queries(self, split: str, n: int | None = None) -> QuerySplitData:
-        """The fixed test or validation queries (the same for every run and seed)."""
-        from . import queries as qmod
-
-        if self.scenario in ("simple", "hard"):
-            sp = qmod.load_shipped(self.scenario, split, robot=self.robot)
-            data = QuerySplitData(sp.starts, sp.goals, np.asarray(sp.workspace, int), np.asarray(sp.expert_steps, int),
-                                  sp.goal_configs)
-            return data if n is None else data.head(n)
-        rng = np.random.default_rng([7919, ("test", "validation").index(split)])
-        count = n if n is not None else (200 if split == "test" else 1000)
-        log.warning("no shipped %s %s queries: drawing %d without expert paths (episode cap: max_steps)",
-                    self.scenario, split, count)
-        return self.draw(count, rng, pool=self.held_out_pool)
-
-
-# ================================================================================ pure updates
-def embed_rows(net: nn.Module, images: torch.Tensor | None, workspace: torch.Tensor) -> torch.Tensor | None:
-    """Image embeddings of each row's workspace (each distinct workspace encoded once)."""
-    if net.encoder is None:
-        return None
-    uniq, inv = torch.unique(workspace, return_inverse=True)
-    return net.embed(images[uniq])[inv]
-
-
-def critic_loss(critic: Critic, target_actor: Actor, target_critic: Critic, batch: dict, gamma: float,
-                l2: float, images: torch.Tensor | None = None) -> torch.Tensor:
-    """TD loss: ``mean((r + gamma [free] Q'(s', pi'(s')) - Q(s, a))^2) + l2 * |W|^2``.
-
-    ``batch``: tensors ``obs``, ``next_obs``, ``actions``, ``rewards``, ``free`` (1.0 where the
-    transition did not end the episode), ``workspace``."""
-    with torch.no_grad():
-        a_next, _ = target_actor(batch["next_obs"], embed_rows(target_actor, images, batch["workspace"]))
-        q_next = target_critic(batch["next_obs"], a_next, embed_rows(target_critic, images, batch["workspace"]))
-        y = batch["rewards"] + gamma * batch["free"] * q_next
-    q = critic(batch["obs"], batch["actions"], embed_rows(critic, images, batch["workspace"]))
-    reg = sum((m.weight ** 2).sum() for m in critic.modules() if isinstance(m, nn.Linear))
-    return ((q - y) ** 2).mean() + l2 * reg
-
-
-def ddpg_actor_loss(actor: Actor, critic: Critic, batch: dict, preact_l2: float,
-                    images: torch.Tensor | None = None) -> torch.Tensor:
-    """Plain DDPG: ``-mean(Q(s, pi(s))) + preact_l2 * mean(pre^2)``."""
-    a, pre = actor(batch["obs"], embed_rows(actor, images, batch["workspace"]))
-    q = critic(batch["obs"], a, embed_rows(critic, images, batch["workspace"]))
-    return -q.mean() + preact_l2 * (pre ** 2).mean()
-
-
-def model_based_actor_loss(actor: Actor, critic: Critic, model: nn.Module, batch: dict, *, gamma: float,
-                           preact_l2: float, lower: torch.Tensor, upper: torch.Tensor, step_size: float,
-                           images: torch.Tensor | None = None, fields: torch.Tensor | None = None) -> torch.Tensor:
-    """DDPG-MP (paper Eq. ``ddpg-mp-actor-update``), k = 1:
-    ``-mean(r~(s, a) + gamma p~_free(s, a) Q(f(s, a), pi(f(s, a))))`` with ``a = pi(s)`` and the
-    known step ``f``; gradients flow through ``f``, ``r~``, ``p~``, ``Q`` and ``pi`` at ``f(s, a)``.
-    ``batch`` needs ``obs``, ``joints``, ``goals`` (points, or goal-joints rows), ``workspace``; ``model`` is the frozen
-    :class:`training.reward_model.TransitionModel`."""
-    a, pre = actor(batch["obs"], embed_rows(actor, images, batch["workspace"]))
-    task_dim = actor.obs_dim - actor.dof * (2 if actor.config.goal_joints else 1)
-    points = batch["goals"][:, :task_dim]  # a goal-joints row: the point, then the joints
-    logits, r_tilde = model(points, batch["joints"], a, fields=fields, index=batch["workspace"])
-    p_free = torch.softmax(logits, dim=1)[:, FREE]
-    q_next, _ = next_joints_torch(batch["joints"], a, lower, upper, step_size)
-    obs_next = torch.cat([q_next, batch["goals"]], dim=1)
-    a_next, _ = actor(obs_next, embed_rows(actor, images, batch["workspace"]))
-    q = critic(obs_next, a_next, embed_rows(critic, images, batch["workspace"]))
-    return -(r_tilde + gamma * p_free * q).mean() + preact_l2 * (pre ** 2).mean()
-
-
-@torch.no_grad()
-def soft_update(target: nn.Module, source: nn.Module, tau: float) -> None:
-    """``theta' <- tau * theta + (1 - tau) * theta'`` for every parameter (buffers copied)."""
-    for t, s in zip(target.parameters(), source.parameters()):
-        t.lerp_(s, tau)
-    for t, s in zip(target.buffers(), source.buffers()):
-        t.copy_(s)
-
-
-def batch_tensors(rows: dict[str, np.ndarray], device: torch.device) -> dict[str, torch.Tensor]:
-    """Replay rows -> the tensors the losses read (``obs``, ``next_obs``, ``free``, ...)."""
-    f = lambda x: torch.as_tensor(np.asarray(x, np.float32), device=device)
-    return {"obs": f(observation(rows["joints"], rows["goals"])),
-            "next_obs": f(observation(rows["next_joints"], rows["goals"])),
-            "joints": f(rows["joints"]), "goals": f(rows["goals"]), "actions": f(rows["actions"]),
-            "rewards": f(rows["rewards"]), "free": f(rows["classes"] == FREE),
-            "workspace": torch.as_tensor(rows["workspace"].astype(np.int64), device=device)}
-
-
-# ================================================================================ the agent
-@dataclass
-class Agent:
-    """Actor, critic, their targets and optimisers."""
-
-    actor: Actor
-    critic: Critic
-    target_actor: Actor
-    target_critic: Critic
-    actor_opt: torch.optim.Optimizer
-    critic_opt: torch.optim.Optimizer
-    average_actor: Actor
-    """Moving average of the actor's weights (``Config.policy_average``), for testing only."""
-
-    @classmethod
-    def create(cls, robot: RobotModel, config: Config, device: torch.device) -> Agent:
-        offset, scale = observation_scaling(robot, goal_joints=config.goal_joints)
-        net = NetworkConfig(image=config.scenario == "vision", goal_joints=config.goal_joints)
-        with torch.random.fork_rng(devices=[]):  # seeded initialisation, global generator untouched
-            torch.manual_seed(config.seed)
-            actor, critic = Actor(offset, scale, robot.dof, net), Critic(offset, scale, robot.dof, net)
-        actor, critic = actor.to(device), critic.to(device)
-        t_actor, t_critic = Actor(offset, scale, robot.dof, net).to(device), Critic(offset, scale, robot.dof, net).to(device)
-        t_actor.load_state_dict(actor.state_dict())
-        t_critic.load_state_dict(critic.state_dict())
-        avg = Actor(offset, scale, robot.dof, net).to(device)
-        avg.load_state_dict(actor.state_dict())
-        for p in list(t_actor.parameters()) + list(t_critic.parameters()) + list(avg.parameters()):
-            p.requires_grad_(False)
-        return cls(actor, critic, t_actor, t_critic, torch.optim.Adam(actor.parameters(), lr=config.actor_lr),
-                   torch.optim.Adam(critic.parameters(), lr=config.critic_lr), avg)
-
-    def state_dict(self) -> dict:
-        return {k: getattr(self, k).state_dict() for k in
-                ("actor", "critic", "target_actor", "target_critic", "actor_opt", "critic_opt", "average_actor")}
-
-    def load_state_dict(self, state: dict) -> None:
-        for k, v in state.items():
-            getattr(self, k).load_state_dict(v)
-        if "average_actor" not in state:  # a checkpoint from before the average: start it here
-            self.average_actor.load_state_dict(self.actor.state_dict())
-
-
-def explore(directions: np.ndarray, p_random: float, sigma: float, rng: np.random.Generator) -> np.ndarray:
-    """The exploration policy: a uniformly random unit direction with probability ``p_random``,
-    else the actor's direction plus Gaussian noise ``sigma``, renormalised."""
-    noisy = directions + sigma * rng.normal(size=directions.shape)
-    rand = rng.random(len(directions)) < p_random
-    noisy[rand] = rng.normal(size=(int(rand.sum()), directions.shape[1]))
-    return normalize(noisy)
-
-
 # ================================================================================ the trainer
 @dataclass
 class Counters:
@@ -535,7 +327,7 @@ class Trainer:
 
     def demonstrations(self, q: QuerySplitData, success: np.ndarray) -> list[Transitions]:
         """Expert demonstrations for the failed episodes, planned here (blocking)."""
-        return self._finish([_expert_job(j) for j in self.expert_jobs(q, success)])
+        return self._finish([expert_job(j) for j in self.expert_jobs(q, success)])
 
     def _finish(self, results: list[Transitions | None]) -> list[Transitions]:
         out = [r for r in results if r is not None]
@@ -594,10 +386,10 @@ class Trainer:
                 {"config": c.to_json(), "command": " ".join(sys.argv)}, indent=1))
         k = self.counters
         k.test_set = _fingerprint(self.test_set)
-        bar = _progress(c, k.episodes)
+        bar = progress_bar(c, k.episodes)
         t_start = time.perf_counter() - k.wall
         stop = ""
-        pool = _expert_pool(c) if c.experts and c.expert_workers > 0 else None
+        pool = expert_pool(c.expert_workers) if c.experts and c.expert_workers > 0 else None
         pending: list = []
         while not stop:
             times = {}
@@ -606,7 +398,7 @@ class Trainer:
             times["env"] = time.perf_counter() - t0
             t0 = time.perf_counter()
             jobs = self.expert_jobs(q, success) if c.experts else []
-            demos = self._finish([_expert_job(j) for j in jobs]) if pool is None else []
+            demos = self._finish([expert_job(j) for j in jobs]) if pool is None else []
             times["experts"] = time.perf_counter() - t0
             for e in episodes:
                 self.buffer.add(e)
@@ -615,7 +407,7 @@ class Trainer:
             for d in demos:
                 self.buffer.add(d)
             if pool is not None:
-                pending.append(pool.map(_expert_job, jobs) if jobs else iter(()))
+                pending.append(pool.map(expert_job, jobs) if jobs else iter(()))
             k.cycle += 1
             k.episodes += len(episodes)
             k.transitions += sum(len(e) for e in episodes)
@@ -766,50 +558,6 @@ class Trainer:
 
 
 # ================================================================================ helpers
-_WORKER_SETUP: dict = {}
-
-
-def _expert_job(job: dict) -> Transitions | None:
-    """Plan one demonstration (in a worker process or here): OMPL and numpy seeded by the job."""
-    key = (job["scenario"], job["robot"])
-    if key not in _WORKER_SETUP:
-        _WORKER_SETUP.clear()
-        _WORKER_SETUP[key] = Setup.create(job["scenario"], robot=job["robot"])
-    setup = _WORKER_SETUP[key]
-    seed_ompl(job["seed"])
-    w = job["workspace"]
-    gc = job.get("goal_config")
-    tr = demonstration(setup.worlds[w], job["start"], job["goal"], MDPConfig(**job["mdp"]), timeout=job["timeout"],
-                       rng=np.random.default_rng(job["seed"]), workspace=w, goal_config=gc)
-    if tr is None or gc is None:
-        return tr
-    # goal-joints rows: the demonstration planned to the goal configuration, its rows carry it
-    return dataclasses.replace(tr, goals=np.concatenate([tr.goals, np.repeat(np.asarray(gc, float)[None], len(tr), 0)], 1))
-
-
-def _worker_init(parent: int) -> None:
-    """Expert worker start-up: one torch thread, and exit as soon as the trainer is gone (a
-    killed trainer must not leave planners running)."""
-    import threading
-
-    torch.set_num_threads(1)
-
-    def watch() -> None:
-        while os.getppid() == parent:
-            time.sleep(1.0)
-        os._exit(0)
-
-    threading.Thread(target=watch, daemon=True, name="parent-watch").start()
-
-
-def _expert_pool(config: Config):
-    import multiprocessing as mp
-    from concurrent.futures import ProcessPoolExecutor
-
-    return ProcessPoolExecutor(max_workers=config.expert_workers, mp_context=mp.get_context("spawn"),
-                               initializer=_worker_init, initargs=(os.getpid(),))
-
-
 def _fingerprint(q: QuerySplitData) -> str:
     import hashlib
 
@@ -849,87 +597,6 @@ def _load_reward_model(path: Path, config: Config, robot: RobotModel, setup: Set
         p.requires_grad_(False)
     fields = model.workspace_fields(setup.images)
     return model, (fields.to(device) if fields is not None else None)
-
-
-def _progress(config: Config, start: int):
-    if not config.progress:
-        return None
-    try:
-        from tqdm import tqdm
-    except ImportError:
-        return None
-    return tqdm(total=config.episodes, initial=start, unit="ep", desc=f"{config.scenario}/{config.variant}",
-                dynamic_ncols=True)
-
-
-class MetricsLog:
-    """Scalars to ``metrics.csv`` (episodes, wall, name, value) and TensorBoard; ``curve.png``."""
-
-    def __init__(self, run_dir: Path) -> None:
-        self.run_dir = run_dir
-        self.writer = None
-        self._csv = None
-
-    def _open(self) -> None:
-        self.run_dir.mkdir(parents=True, exist_ok=True)
-        path = self.run_dir / "metrics.csv"
-        new = not path.exists()
-        self._csv = path.open("a", newline="")
-        self._rows = csv.writer(self._csv)
-        if new:
-            self._rows.writerow(["episodes", "wall_s", "name", "value"])
-        try:
-            from torch.utils.tensorboard import SummaryWriter
-
-            self.writer = SummaryWriter(str(self.run_dir / "tb"))
-        except ImportError:  # tensorboard is optional
-            self.writer = None
-
-    def scalars(self, episodes: int, wall: float, values: dict[str, float]) -> None:
-        if self._csv is None:
-            self._open()
-        for name, v in values.items():
-            self._rows.writerow([episodes, f"{wall:.1f}", name, f"{float(v):.6g}"])
-            if self.writer is not None:
-                self.writer.add_scalar(name, float(v), episodes)
-        self._csv.flush()
-
-    def curve(self, history: list[dict], config: Config) -> None:
-        """``curve.png``: test success against episodes and against wall time."""
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-
-        if not history:
-            return
-        ep = [h["episodes"] for h in history]
-        wall = [h["wall"] / 60 for h in history]
-        s = [h["test_success"] for h in history]
-        fig, axes = plt.subplots(1, 2, figsize=(10, 3.6), sharey=True)
-        avg = [h.get("test_success_average") for h in history]
-        for ax, x, label in ((axes[0], ep, "episodes"), (axes[1], wall, "wall time (min)")):
-            ax.plot(x, s, "-o", ms=3, label="actor")
-            pts = [(xi, a) for xi, a in zip(x, avg) if a is not None]
-            if pts:
-                ax.plot(*zip(*pts), "-s", ms=3, alpha=0.8, label="weight average")
-                ax.legend(loc="lower right", fontsize=8)
-            ax.set_xlabel(label)
-            ax.grid(alpha=0.3)
-            ax.set_ylim(0, 1.02)
-        axes[0].set_ylabel(f"test success ({config.test_queries} queries)")
-        fig.suptitle(f"{config.scenario} / {config.variant} / seed {config.seed}")
-        fig.tight_layout()
-        tmp = self.run_dir / "curve.png.tmp.png"
-        fig.savefig(tmp, dpi=90)
-        plt.close(fig)
-        os.replace(tmp, self.run_dir / "curve.png")
-
-    def close(self) -> None:
-        if self.writer is not None:
-            self.writer.close()
-        if self._csv is not None:
-            self._csv.close()
 
 
 def main(argv: list[str] | None = None) -> dict:

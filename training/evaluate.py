@@ -106,7 +106,7 @@ def goal_rows(actor, goals: np.ndarray, goal_configs: np.ndarray | None) -> np.n
 def evaluate_policy(pol, split: str, *, scenario: str | None = None) -> Evaluation:
     """A loaded policy file (:class:`hybridmp.networks.PolicyFile`) on the fixed ``test`` or
     ``validation`` queries of ``scenario`` (default: the policy's own)."""
-    from .ddpgmp import Setup
+    from .scenario import Setup
 
     setup = Setup.create(scenario or pol.scenario, robot=pol.robot.get("name", "widowx"))
     q = setup.queries(split)

@@ -12,18 +12,17 @@ from torch import nn
 
 from hybridmp.mdp import COLLISION, FREE, GOAL, MDPConfig, rewards
 from hybridmp.networks import Actor, Critic, NetworkConfig, observation_scaling
-from training.ddpgmp import (
+from training.agent import (
     Agent,
-    Config,
-    Trainer,
-    _expert_job,
     batch_tensors,
     critic_loss,
     ddpg_actor_loss,
     model_based_actor_loss,
     soft_update,
 )
+from training.ddpgmp import Config, Trainer
 from training.env import step_transitions
+from training.expert_pool import expert_job
 from training.experts import Transitions
 from training.replay import ReplayBuffer, her_future
 
@@ -252,7 +251,7 @@ def test_expert_demonstrations_carry_true_rewards(widowx, hard_world):
     q = sample_queries(hard_world, 1, rng, challenging=True)[0]
     job = {"scenario": "hard", "robot": "widowx", "workspace": 0, "start": q.start, "goal": q.goal, "timeout": 5.0,
            "seed": 11, "mdp": {"max_steps": 200}}
-    tr = _expert_job(job)
+    tr = expert_job(job)
     assert tr is not None and len(tr) > 3
     assert tr.classes[-1] == GOAL and (tr.classes[:-1] == FREE).all()
     np.testing.assert_allclose(np.linalg.norm(tr.actions, axis=1), 1.0)
@@ -260,7 +259,7 @@ def test_expert_demonstrations_carry_true_rewards(widowx, hard_world):
     np.testing.assert_array_equal(cls, tr.classes)
     np.testing.assert_allclose(rew, tr.rewards)
     np.testing.assert_allclose(nxt, tr.next_joints)
-    again = _expert_job(job)  # seeded by the job: the same demonstration
+    again = expert_job(job)  # seeded by the job: the same demonstration
     np.testing.assert_allclose(again.joints, tr.joints)
 
 

@@ -1,0 +1,156 @@
+"""DDPG-MP's networks and their updates: pure loss functions, soft targets, the agent, exploration.
+
+* critic: ``y = r + gamma * [free] * Q'(s', pi'(s'))`` (targets), MSE, L2 on its weights
+  (:func:`critic_loss`);
+* actor, model-based (paper Eq. ``ddpg-mp-actor-update``, :func:`model_based_actor_loss`):
+  maximise ``r~(s, pi(s)) + gamma * p~(s, pi(s)) * Q(f(s, pi(s)), pi(f(s, pi(s))))`` with the
+  known dynamics ``f`` and the pretrained reward / transition models; plain DDPG
+  (:func:`ddpg_actor_loss`) maximises ``Q(s, pi(s))``; both with L2 on the tanh pre-activation;
+* targets: ``theta' <- tau * theta + (1 - tau) * theta'`` (:func:`soft_update`).
+
+The functions take networks and a batch of tensors (:func:`batch_tensors`) and return a loss,
+so tests call them directly; :class:`Agent` holds the networks and optimisers;
+:func:`explore` is the exploration policy. The loop that uses them is
+:class:`training.ddpgmp.Trainer`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+import torch
+from torch import nn
+
+from hybridmp.mdp import FREE, next_joints_torch, normalize, observation
+from hybridmp.networks import Actor, Critic, NetworkConfig, observation_scaling
+from hybridmp.robot import RobotModel
+
+if TYPE_CHECKING:  # pragma: no cover
+    from .ddpgmp import Config
+
+
+def embed_rows(net: nn.Module, images: torch.Tensor | None, workspace: torch.Tensor) -> torch.Tensor | None:
+    """Image embeddings of each row's workspace (each distinct workspace encoded once)."""
+    if net.encoder is None:
+        return None
+    uniq, inv = torch.unique(workspace, return_inverse=True)
+    return net.embed(images[uniq])[inv]
+
+
+def critic_loss(critic: Critic, target_actor: Actor, target_critic: Critic, batch: dict, gamma: float,
+                l2: float, images: torch.Tensor | None = None) -> torch.Tensor:
+    """TD loss: ``mean((r + gamma [free] Q'(s', pi'(s')) - Q(s, a))^2) + l2 * |W|^2``.
+
+    ``batch``: tensors ``obs``, ``next_obs``, ``actions``, ``rewards``, ``free`` (1.0 where the
+    transition did not end the episode), ``workspace``."""
+    with torch.no_grad():
+        a_next, _ = target_actor(batch["next_obs"], embed_rows(target_actor, images, batch["workspace"]))
+        q_next = target_critic(batch["next_obs"], a_next, embed_rows(target_critic, images, batch["workspace"]))
+        y = batch["rewards"] + gamma * batch["free"] * q_next
+    q = critic(batch["obs"], batch["actions"], embed_rows(critic, images, batch["workspace"]))
+    reg = sum((m.weight ** 2).sum() for m in critic.modules() if isinstance(m, nn.Linear))
+    return ((q - y) ** 2).mean() + l2 * reg
+
+
+def ddpg_actor_loss(actor: Actor, critic: Critic, batch: dict, preact_l2: float,
+                    images: torch.Tensor | None = None) -> torch.Tensor:
+    """Plain DDPG: ``-mean(Q(s, pi(s))) + preact_l2 * mean(pre^2)``."""
+    a, pre = actor(batch["obs"], embed_rows(actor, images, batch["workspace"]))
+    q = critic(batch["obs"], a, embed_rows(critic, images, batch["workspace"]))
+    return -q.mean() + preact_l2 * (pre ** 2).mean()
+
+
+def model_based_actor_loss(actor: Actor, critic: Critic, model: nn.Module, batch: dict, *, gamma: float,
+                           preact_l2: float, lower: torch.Tensor, upper: torch.Tensor, step_size: float,
+                           images: torch.Tensor | None = None, fields: torch.Tensor | None = None) -> torch.Tensor:
+    """DDPG-MP (paper Eq. ``ddpg-mp-actor-update``), k = 1:
+    ``-mean(r~(s, a) + gamma p~_free(s, a) Q(f(s, a), pi(f(s, a))))`` with ``a = pi(s)`` and the
+    known step ``f``; gradients flow through ``f``, ``r~``, ``p~``, ``Q`` and ``pi`` at ``f(s, a)``.
+    ``batch`` needs ``obs``, ``joints``, ``goals`` (points, or goal-joints rows), ``workspace``; ``model`` is the frozen
+    :class:`training.reward_model.TransitionModel`."""
+    a, pre = actor(batch["obs"], embed_rows(actor, images, batch["workspace"]))
+    task_dim = actor.obs_dim - actor.dof * (2 if actor.config.goal_joints else 1)
+    points = batch["goals"][:, :task_dim]  # a goal-joints row: the point, then the joints
+    logits, r_tilde = model(points, batch["joints"], a, fields=fields, index=batch["workspace"])
+    p_free = torch.softmax(logits, dim=1)[:, FREE]
+    q_next, _ = next_joints_torch(batch["joints"], a, lower, upper, step_size)
+    obs_next = torch.cat([q_next, batch["goals"]], dim=1)
+    a_next, _ = actor(obs_next, embed_rows(actor, images, batch["workspace"]))
+    q = critic(obs_next, a_next, embed_rows(critic, images, batch["workspace"]))
+    return -(r_tilde + gamma * p_free * q).mean() + preact_l2 * (pre ** 2).mean()
+
+
+@torch.no_grad()
+def soft_update(target: nn.Module, source: nn.Module, tau: float) -> None:
+    """``theta' <- tau * theta + (1 - tau) * theta'`` for every parameter (buffers copied)."""
+    for t, s in zip(target.parameters(), source.parameters()):
+        t.lerp_(s, tau)
+    for t, s in zip(target.buffers(), source.buffers()):
+        t.copy_(s)
+
+
+def batch_tensors(rows: dict[str, np.ndarray], device: torch.device) -> dict[str, torch.Tensor]:
+    """Replay rows -> the tensors the losses read (``obs``, ``next_obs``, ``free``, ...)."""
+    f = lambda x: torch.as_tensor(np.asarray(x, np.float32), device=device)
+    return {"obs": f(observation(rows["joints"], rows["goals"])),
+            "next_obs": f(observation(rows["next_joints"], rows["goals"])),
+            "joints": f(rows["joints"]), "goals": f(rows["goals"]), "actions": f(rows["actions"]),
+            "rewards": f(rows["rewards"]), "free": f(rows["classes"] == FREE),
+            "workspace": torch.as_tensor(rows["workspace"].astype(np.int64), device=device)}
+
+
+@dataclass
+class Agent:
+    """Actor, critic, their targets and optimisers."""
+
+    actor: Actor
+    critic: Critic
+    target_actor: Actor
+    target_critic: Critic
+    actor_opt: torch.optim.Optimizer
+    critic_opt: torch.optim.Optimizer
+    average_actor: Actor
+    """Moving average of the actor's weights (``Config.policy_average``), for testing only."""
+
+    @classmethod
+    def create(cls, robot: RobotModel, config: Config, device: torch.device) -> Agent:
+        offset, scale = observation_scaling(robot, goal_joints=config.goal_joints)
+        net = NetworkConfig(image=config.scenario == "vision", goal_joints=config.goal_joints)
+        with torch.random.fork_rng(devices=[]):  # seeded initialisation, global generator untouched
+            torch.manual_seed(config.seed)
+            actor, critic = Actor(offset, scale, robot.dof, net), Critic(offset, scale, robot.dof, net)
+        actor, critic = actor.to(device), critic.to(device)
+        t_actor, t_critic = Actor(offset, scale, robot.dof, net).to(device), Critic(offset, scale, robot.dof, net).to(device)
+        t_actor.load_state_dict(actor.state_dict())
+        t_critic.load_state_dict(critic.state_dict())
+        avg = Actor(offset, scale, robot.dof, net).to(device)
+        avg.load_state_dict(actor.state_dict())
+        for p in list(t_actor.parameters()) + list(t_critic.parameters()) + list(avg.parameters()):
+            p.requires_grad_(False)
+        return cls(actor, critic, t_actor, t_critic, torch.optim.Adam(actor.parameters(), lr=config.actor_lr),
+                   torch.optim.Adam(critic.parameters(), lr=config.critic_lr), avg)
+
+    def state_dict(self) -> dict:
+        return {k: getattr(self, k).state_dict() for k in
+                ("actor", "critic", "target_actor", "target_critic", "actor_opt", "critic_opt", "average_actor")}
+
+    def load_state_dict(self, state: dict) -> None:
+        for k, v in state.items():
+            getattr(self, k).load_state_dict(v)
+        if "average_actor" not in state:  # a checkpoint from before the average: start it here
+            self.average_actor.load_state_dict(self.actor.state_dict())
+
+
+def explore(directions: np.ndarray, p_random: float, sigma: float, rng: np.random.Generator) -> np.ndarray:
+    """The exploration policy: a uniformly random unit direction with probability ``p_random``,
+    else the actor's direction plus Gaussian noise ``sigma``, renormalised."""
+    noisy = directions + sigma * rng.normal(size=directions.shape)
+    rand = rng.random(len(directions)) < p_random
+    noisy[rand] = rng.normal(size=(int(rand.sum()), directions.shape[1]))
+    return normalize(noisy)
+
+
+__all__ = ["Agent", "batch_tensors", "critic_loss", "ddpg_actor_loss", "embed_rows", "explore",
+           "model_based_actor_loss", "soft_update"]

@@ -1,0 +1,100 @@
+"""What a DDPG-MP run shows and writes as it goes: the progress bar, metrics, the curve.
+
+:class:`MetricsLog` appends scalars to ``metrics.csv`` (``episodes, wall_s, name, value``) and
+TensorBoard (``tb/``, when installed) and draws ``curve.png`` (test success against episodes and
+wall time); :func:`progress_bar` is the tqdm bar (None when disabled or not installed).
+"""
+
+from __future__ import annotations
+
+import csv
+import os
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:  # pragma: no cover
+    from .ddpgmp import Config
+
+
+def progress_bar(config: Config, start: int):
+    if not config.progress:
+        return None
+    try:
+        from tqdm import tqdm
+    except ImportError:
+        return None
+    return tqdm(total=config.episodes, initial=start, unit="ep", desc=f"{config.scenario}/{config.variant}",
+                dynamic_ncols=True)
+
+
+class MetricsLog:
+    """Scalars to ``metrics.csv`` (episodes, wall, name, value) and TensorBoard; ``curve.png``."""
+
+    def __init__(self, run_dir: Path) -> None:
+        self.run_dir = run_dir
+        self.writer = None
+        self._csv = None
+
+    def _open(self) -> None:
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        path = self.run_dir / "metrics.csv"
+        new = not path.exists()
+        self._csv = path.open("a", newline="")
+        self._rows = csv.writer(self._csv)
+        if new:
+            self._rows.writerow(["episodes", "wall_s", "name", "value"])
+        try:
+            from torch.utils.tensorboard import SummaryWriter
+
+            self.writer = SummaryWriter(str(self.run_dir / "tb"))
+        except ImportError:  # tensorboard is optional
+            self.writer = None
+
+    def scalars(self, episodes: int, wall: float, values: dict[str, float]) -> None:
+        if self._csv is None:
+            self._open()
+        for name, v in values.items():
+            self._rows.writerow([episodes, f"{wall:.1f}", name, f"{float(v):.6g}"])
+            if self.writer is not None:
+                self.writer.add_scalar(name, float(v), episodes)
+        self._csv.flush()
+
+    def curve(self, history: list[dict], config: Config) -> None:
+        """``curve.png``: test success against episodes and against wall time."""
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        if not history:
+            return
+        ep = [h["episodes"] for h in history]
+        wall = [h["wall"] / 60 for h in history]
+        s = [h["test_success"] for h in history]
+        fig, axes = plt.subplots(1, 2, figsize=(10, 3.6), sharey=True)
+        avg = [h.get("test_success_average") for h in history]
+        for ax, x, label in ((axes[0], ep, "episodes"), (axes[1], wall, "wall time (min)")):
+            ax.plot(x, s, "-o", ms=3, label="actor")
+            pts = [(xi, a) for xi, a in zip(x, avg) if a is not None]
+            if pts:
+                ax.plot(*zip(*pts), "-s", ms=3, alpha=0.8, label="weight average")
+                ax.legend(loc="lower right", fontsize=8)
+            ax.set_xlabel(label)
+            ax.grid(alpha=0.3)
+            ax.set_ylim(0, 1.02)
+        axes[0].set_ylabel(f"test success ({config.test_queries} queries)")
+        fig.suptitle(f"{config.scenario} / {config.variant} / seed {config.seed}")
+        fig.tight_layout()
+        tmp = self.run_dir / "curve.png.tmp.png"
+        fig.savefig(tmp, dpi=90)
+        plt.close(fig)
+        os.replace(tmp, self.run_dir / "curve.png")
+
+    def close(self) -> None:
+        if self.writer is not None:
+            self.writer.close()
+        if self._csv is not None:
+            self._csv.close()
+
+
+__all__ = ["MetricsLog", "progress_bar"]

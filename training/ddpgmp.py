@@ -51,7 +51,7 @@ from torch import nn
 from hybridmp.mdp import GOAL, MDPConfig, observation
 from hybridmp.networks import Actor, load_policy, save_policy
 from hybridmp.robot import RobotModel, robot_record
-from hybridmp.scenarios import SCENARIOS, fixed_workspace
+from hybridmp.scenarios import SCENARIOS, VISION_SIZE, fixed_workspace
 
 from .agent import (
     Agent,
@@ -65,13 +65,15 @@ from .agent import (
 )
 from .env import BatchEnv
 from .evaluate import evaluate_actor, goal_rows
-from .expert_pool import expert_job, expert_pool
+from .expert_pool import expert_job, expert_pool, share_setup
 from .experts import Transitions
 from .replay import ReplayBuffer, her_future
 from .run_log import MetricsLog, progress_bar
 from .scenario import QuerySplitData, Setup
 
 log = logging.getLogger("training.ddpgmp")
+SMOKE_VISION_SIZE = 20
+"""Workspaces of the vision family a smoke run uses (16 train, 4 held out)."""
 
 VARIANTS = ("ddpgmp", "ddpgmp-noexpert", "ddpgmp-her", "ddpg", "ddpg-her")
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
@@ -175,7 +177,8 @@ class Config:
     progress: bool = True
     """Show a progress bar."""
     smoke: bool = False
-    """Tiny budget for CI: a few cycles, small batches, 8 test queries."""
+    """Tiny budget for CI: a few cycles, small batches, 8 test queries (vision: the first 20
+    workspaces of the family)."""
 
     def __post_init__(self) -> None:
         if self.scenario not in SCENARIOS:
@@ -259,7 +262,9 @@ class Trainer:
         self.device = torch.device(config.device)
         if self.device.type == "cuda" and not torch.cuda.is_available():
             raise ValueError("--device cuda but no CUDA device is available")
-        self.setup = Setup.create(config.scenario, robot=config.robot)
+        self.vision_size = SMOKE_VISION_SIZE if config.smoke else VISION_SIZE
+        self.setup = Setup.create(config.scenario, robot=config.robot, vision_size=self.vision_size)
+        share_setup(self.setup, self.vision_size)  # demonstrations planned in this process reuse it
         self.robot = self.setup.robot
         self.mdp = MDPConfig(max_steps=config.max_steps)
         self.env = BatchEnv(self.setup.worlds, self.mdp)
@@ -319,7 +324,8 @@ class Trainer:
         jobs = []
         for i in np.flatnonzero(~success)[: self.config.expert_limit]:
             seed = int(self.rng_expert.integers(1, 2**31))
-            jobs.append({"scenario": self.config.scenario, "robot": self.config.robot, "workspace": int(q.workspace[i]),
+            jobs.append({"scenario": self.config.scenario, "robot": self.config.robot, "vision_size": self.vision_size,
+                         "workspace": int(q.workspace[i]),
                          "start": q.starts[i], "goal": q.goals[i], "timeout": self.config.expert_timeout,
                          "goal_config": q.goal_configs[i] if self.config.goal_joints else None,
                          "seed": seed, "mdp": dataclasses.asdict(self.mdp)})

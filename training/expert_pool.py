@@ -16,6 +16,7 @@ import numpy as np
 import torch
 
 from hybridmp.mdp import MDPConfig
+from hybridmp.scenarios import VISION_SIZE
 
 from .experts import Transitions, demonstration, seed_ompl
 from .scenario import Setup
@@ -23,12 +24,18 @@ from .scenario import Setup
 _WORKER_SETUP: dict = {}
 
 
+def share_setup(setup: Setup, vision_size: int) -> None:
+    """Let jobs planned in this process use ``setup`` (the trainer's) instead of building their own."""
+    _WORKER_SETUP.clear()
+    _WORKER_SETUP[(setup.scenario, setup.robot.name, vision_size)] = setup
+
+
 def expert_job(job: dict) -> Transitions | None:
     """Plan one demonstration (in a worker process or here): OMPL and numpy seeded by the job."""
-    key = (job["scenario"], job["robot"])
-    if key not in _WORKER_SETUP:
+    key = (job["scenario"], job["robot"], job.get("vision_size", VISION_SIZE))
+    if key not in _WORKER_SETUP:  # (a worker builds the scenario once)
         _WORKER_SETUP.clear()
-        _WORKER_SETUP[key] = Setup.create(job["scenario"], robot=job["robot"])
+        _WORKER_SETUP[key] = Setup.create(key[0], robot=key[1], vision_size=key[2])
     setup = _WORKER_SETUP[key]
     seed_ompl(job["seed"])
     w = job["workspace"]
@@ -64,4 +71,4 @@ def expert_pool(workers: int):
                                initializer=_worker_init, initargs=(os.getpid(),))
 
 
-__all__ = ["expert_job", "expert_pool"]
+__all__ = ["expert_job", "expert_pool", "share_setup"]

@@ -16,6 +16,7 @@ from hybridmp.collision import CollisionWorld
 from hybridmp.errors import InvalidOptionError
 from hybridmp.robot import RobotModel, resolve_robot
 from hybridmp.scenarios import (
+    VISION_SIZE,
     VISION_WORKSPACE_SEED,
     draw_uniform_queries,
     fixed_workspace,
@@ -57,10 +58,12 @@ class Setup:
     """Workspace indices of the test and validation queries (vision: 800..999)."""
 
     @classmethod
-    def create(cls, scenario: str, *, robot: str = "widowx") -> Setup:
+    def create(cls, scenario: str, *, robot: str = "widowx", vision_size: int = VISION_SIZE) -> Setup:
+        """The scenario's setup; ``vision_size``: how many workspaces of the vision family (the
+        first ones, split 80/20 as the whole family is; smoke runs use a few)."""
         rob = resolve_robot(robot)
         if scenario == "vision":
-            ws = vision_workspaces(robot=rob, seed=VISION_WORKSPACE_SEED)
+            ws = vision_workspaces(vision_size, robot=rob, seed=VISION_WORKSPACE_SEED)
             train, _ = vision_split(ws)
             train_pool, held = np.arange(len(train)), np.arange(len(train), len(ws))
         else:

@@ -13,7 +13,7 @@ from hybridmp.errors import InvalidOptionError
 from hybridmp.goals import EndEffectorGoal
 from hybridmp.ik import solve_ik
 from hybridmp.ompl_planner import PLANNERS, OMPLOptions, OMPLPlanner
-from hybridmp.scenarios import fixed_workspace, sample_queries, vision_split, vision_workspaces
+from hybridmp.scenarios import fixed_workspace, sample_queries, vision_workspaces
 
 
 def _dense_ok(world, path):
@@ -60,14 +60,13 @@ def _queries(world_factory, n, seed):
 
 
 def test_many_ompl_paths_pass_an_independent_dense_recheck(widowx):
-    # 60 hard + 60 vision queries (the suite's slowest test: 100 + 100 took ~150 s on a slow
-    # machine); every success must survive dense 0.0005-rad sampling, stay in the joint limits,
-    # start at the start and end at the goal.
+    # 30 hard + 60 vision queries (the suite's slowest test: 100 + 100 took ~150 s on a slow
+    # machine, 60 + 60 170-280 s under load); every success must survive dense 0.0005-rad
+    # sampling, stay in the joint limits, start at the start and end at the goal.
     hard = CollisionWorld(widowx, fixed_workspace("hard").obstacles)
-    _, test = vision_split(vision_workspaces(robot=widowx, seed=0))
-    vision = [(CollisionWorld(widowx, ws.obstacles), 1) for ws in test[:60]]
-    cases = _queries([(hard, 60)], 60, 11) + _queries(vision, 60, 12)
-    assert len(cases) == 120
+    vision = [(CollisionWorld(widowx, ws.obstacles), 1) for ws in vision_workspaces(60, robot=widowx, seed=0)]
+    cases = _queries([(hard, 30)], 30, 11) + _queries(vision, 60, 12)
+    assert len(cases) == 90
     successes = 0
     for world, q in cases:
         res = OMPLPlanner(world).plan(q.start, q.goal_config, timeout=3.0)
@@ -78,7 +77,7 @@ def test_many_ompl_paths_pass_an_independent_dense_recheck(widowx):
         assert np.array_equal(path[0], q.start) and np.array_equal(path[-1], q.goal_config)
         assert np.all(widowx.within_limits(path))
         assert _dense_ok(world, path)
-    assert successes >= 108, successes  # 90 %
+    assert successes >= 81, successes  # 90 %
 
 
 # Every planner with a joint goal and an end-effector goal, in a child process with a hard

@@ -8,7 +8,16 @@ import torch
 
 from hybridmp.collision import CollisionWorld
 from hybridmp.geometry import Box
-from hybridmp.mdp import COLLISION, FREE, GOAL, MDPConfig, next_joints, next_joints_torch, normalize, rewards
+from hybridmp.mdp import (
+    COLLISION,
+    FREE,
+    GOAL,
+    MDPConfig,
+    next_joints,
+    next_joints_torch,
+    normalize,
+    rewards,
+)
 from hybridmp.networks import (
     Actor,
     NetworkConfig,

@@ -5,7 +5,7 @@ contact: a colliding configuration within ``near_contact`` rad in a random direc
 0.025-rad directions and goals (a share near the next end-effector point), and labels each
 transition with the environment's true step (certified motion check). The cache stores
 collected arrays in one npz per collection setting and robot (``config`` is any object with the
-fields of ``DATA_KEYS``), with the npz I/O of :mod:`training.queries` and the robot record of
+fields of ``DATA_KEYS``), with the npz I/O of :mod:`training.query_cache` and the robot record of
 :func:`hybridmp.robot.robot_record`.
 
 The vision workspace family comes from its own ``workspace_seed`` (default 0, the family the
@@ -26,7 +26,7 @@ from hybridmp.robot import RobotModel, robot_record
 from hybridmp.scenarios import VISION_TRAIN_WORKSPACES, VISION_WORKSPACE_SEED, scenario_workspaces
 
 from .env import EnvConfig, step_transitions
-from .queries import QueryCacheError, read_npz, write_npz
+from .query_cache import QueryCacheError, read_npz, write_npz
 
 log = logging.getLogger("training.reward_model")
 
@@ -75,7 +75,7 @@ def collect_transitions(
         world = worlds[w]
         starts = _valid_samples(world, 2 * k, rng)
         q, goal_q = starts[:k], starts[k:]
-        n_near = int(round(near_contact_fraction * k))
+        n_near = int(round(near_contact_fraction * k))  # noqa: RUF046 - k is a numpy integer: keep the explicit int
         if n_near:
             q[:n_near] = _near_contact_samples(world, n_near, rng, near_contact)
         d = rng.normal(size=q.shape)

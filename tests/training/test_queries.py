@@ -22,6 +22,7 @@ from hybridmp.collision import CollisionWorld
 from hybridmp.robot import RobotModel
 from hybridmp.scenarios import Workspace, fixed_workspace, is_challenging
 from training import queries as Q
+from training import query_cache
 from training.env import GOAL
 from training.experts import resample_path, score_path
 from training.queries import (
@@ -365,7 +366,7 @@ def test_cache_of_another_robot_is_detected(tiny, tmp_path, robot):
 
 def test_cache_of_another_format_version_is_detected(tiny, monkeypatch):
     cfg, qs, cache = tiny
-    monkeypatch.setattr(Q, "FORMAT_VERSION", Q.FORMAT_VERSION + 1)
+    monkeypatch.setattr(query_cache, "FORMAT_VERSION", query_cache.FORMAT_VERSION + 1)  # read by metadata()
     target = cache_path(cfg, cache)
     assert target != qs.path
     shutil.copy(qs.path, target)

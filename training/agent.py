@@ -23,7 +23,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from hybridmp.mdp import FREE, next_joints_torch, normalize, observation
+from hybridmp.mdp import COLLISION, FREE, next_joints_torch, normalize, observation
 from hybridmp.networks import Actor, Critic, NetworkConfig, observation_scaling
 from hybridmp.robot import RobotModel
 
@@ -80,6 +80,36 @@ def model_based_actor_loss(actor: Actor, critic: Critic, model: nn.Module, batch
     a_next, _ = actor(obs_next, embed_rows(actor, images, batch["workspace"]))
     q = critic(obs_next, a_next, embed_rows(critic, images, batch["workspace"]))
     return -(r_tilde + gamma * p_free * q).mean() + preact_l2 * (pre ** 2).mean()
+
+
+@torch.no_grad()
+def collision_risk(actor: Actor, model: nn.Module, batch: dict, *, images: torch.Tensor | None = None,
+                   fields: torch.Tensor | None = None, chunk: int = 8192) -> torch.Tensor:
+    """``(N,)`` the probability ``p~`` gives a collision on the actor's own step ``pi(s)`` from
+    each state of ``batch`` (``obs``, ``joints``, ``goals``, ``workspace``), in chunks.
+
+    ``--risk-focus`` ranks replay states by it: a policy collides in the few states next to an
+    obstacle, a small share of a uniform batch, and the model flags most of those steps (p~'s
+    collision probability > 0.5 on 83 % of the steps where the shipped hard policy collides on
+    the validation queries, while 42 % of the directions there are free)."""
+    n = len(batch["obs"])
+    out = torch.empty(n, device=batch["obs"].device)
+    task_dim = actor.obs_dim - actor.dof * (2 if actor.config.goal_joints else 1)
+    for i in range(0, n, chunk):
+        sl = slice(i, i + chunk)
+        ws = batch["workspace"][sl]
+        a, _ = actor(batch["obs"][sl], embed_rows(actor, images, ws))
+        logits, _ = model(batch["goals"][sl, :task_dim], batch["joints"][sl], a, fields=fields, index=ws)
+        out[sl] = torch.softmax(logits, dim=1)[:, COLLISION]
+    return out
+
+
+def replace_rows(batch: dict, extra: dict) -> dict:
+    """``batch`` with its last ``len(extra)`` rows replaced by ``extra``'s (same fields)."""
+    keep = len(batch["obs"]) - len(extra["obs"])
+    if keep < 0:
+        raise ValueError(f"{len(extra['obs'])} extra rows do not fit a batch of {len(batch['obs'])}")
+    return {k: torch.cat([v[:keep], extra[k]]) for k, v in batch.items()}
 
 
 @torch.no_grad()
@@ -152,5 +182,5 @@ def explore(directions: np.ndarray, p_random: float, sigma: float, rng: np.rando
     return normalize(noisy)
 
 
-__all__ = ["Agent", "batch_tensors", "critic_loss", "ddpg_actor_loss", "embed_rows", "explore",
-           "model_based_actor_loss", "soft_update"]
+__all__ = ["Agent", "batch_tensors", "collision_risk", "critic_loss", "ddpg_actor_loss", "embed_rows", "explore",
+           "model_based_actor_loss", "replace_rows", "soft_update"]

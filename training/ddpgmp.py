@@ -56,11 +56,13 @@ from hybridmp.scenarios import SCENARIOS, VISION_SIZE, fixed_workspace
 from .agent import (
     Agent,
     batch_tensors,
+    collision_risk,
     critic_loss,
     ddpg_actor_loss,
     embed_rows,
     explore,
     model_based_actor_loss,
+    replace_rows,
     soft_update,
 )
 from .env import BatchEnv
@@ -84,7 +86,7 @@ _VARIANT = {"ddpgmp": (True, True, False), "ddpgmp-noexpert": (True, False, Fals
 # settings that may change when a run is resumed
 _RESUMABLE = {"refill", "episodes", "max_wall_time", "resume", "threads", "device", "progress", "target_success", "test_queries",
               "validation_queries", "expert_workers", "run_dir", "reward_model", "policy_average", "max_steps",
-              "actor_lr", "critic_lr", "hindsight"}
+              "actor_lr", "critic_lr", "hindsight", "risk_focus", "risk_scan", "risk_keep"}
 
 
 @dataclass(frozen=True)
@@ -159,6 +161,15 @@ class Config:
     """Also feed the goal's joints (the query's goal configuration; an expert's demonstration
     plans to it) to actor and critic, as the authors' code did (the paper's text: the goal
     point only). The reward model still reads the point."""
+    risk_focus: float = 0.0
+    """Share of the model-based actor's batch drawn from *risky* states (0: the paper's uniform
+    batch): before each cycle's updates ``risk_scan`` replay states are ranked by the collision
+    probability ``p~`` gives the actor's own step, and the ``risk_keep`` highest are the pool.
+    May change on ``--resume``."""
+    risk_scan: int = 50_000
+    """Replay states scanned per cycle for ``risk_focus``."""
+    risk_keep: int = 512
+    """Riskiest scanned states kept as the cycle's pool for ``risk_focus``."""
     policy_average: float = 0.005
     """Rate per update of an exponential moving average of the actor's weights, tested beside
     the actor (the better of the two can become the best policy; 0: the actor only)."""
@@ -191,6 +202,12 @@ class Config:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         if not 0 < self.tau <= 1 or not 0 <= self.gamma < 1:
             raise ValueError("tau must be in (0, 1] and gamma in [0, 1)")
+        if not 0 <= self.risk_focus < 1 or self.risk_scan < 1 or self.risk_keep < 1:
+            raise ValueError(f"risk_focus must be in [0, 1), risk_scan and risk_keep >= 1, got {self.risk_focus}, "
+                             f"{self.risk_scan} and {self.risk_keep}")
+        if self.risk_focus > 0 and not self.model_based:
+            raise ValueError(f"risk_focus needs the reward model of a model-based variant; {self.variant!r} "
+                             "has none")
 
     # the variant's choices
     @property
@@ -277,6 +294,8 @@ class Trainer:
         self.counters = Counters()
         self.images_t = torch.as_tensor(self.setup.images, device=self.device) if config.scenario == "vision" else None
         self.model = self.fields = None
+        self.risk_pool: np.ndarray | None = None
+        """Replay rows of this cycle's riskiest states (``--risk-focus``), else None."""
         if config.model_based:
             self.model, self.fields = _load_reward_model(Path(config.reward_model), config, self.robot, self.setup,
                                                          self.device)
@@ -351,6 +370,10 @@ class Trainer:
         lc.backward()
         nn.utils.clip_grad_norm_(ag.critic.parameters(), c.grad_clip)
         ag.critic_opt.step()
+        if self.risk_pool is not None:
+            m = min(len(self.risk_pool), max(1, round(c.risk_focus * c.batch_size)))
+            pick = self.risk_pool[self.rng_batch.integers(len(self.risk_pool), size=m)]
+            b = replace_rows(b, batch_tensors(self.buffer.rows(pick), self.device))
         if c.model_based:
             la = model_based_actor_loss(ag.actor, ag.critic, self.model, b, gamma=c.gamma,
                                         preact_l2=c.actor_preact_l2, lower=self.lower, upper=self.upper,
@@ -367,6 +390,17 @@ class Trainer:
             soft_update(ag.average_actor, ag.actor, c.policy_average)
         self.counters.updates += 1
         return {"losses/critic": lc.item(), "losses/actor": la.item()}
+
+    def scan_risk(self) -> dict[str, float]:
+        """``--risk-focus``: rank ``risk_scan`` replay states by ``collision_risk`` and keep the
+        ``risk_keep`` riskiest as this cycle's pool (``self.risk_pool``, buffer row indices)."""
+        c = self.config
+        idx = self.rng_batch.integers(len(self.buffer), size=min(c.risk_scan, len(self.buffer)))
+        risk = collision_risk(self.agent.actor, self.model, batch_tensors(self.buffer.rows(idx), self.device),
+                              images=self.images_t, fields=self.fields).cpu().numpy()
+        top = np.argsort(-risk, kind="stable")[: c.risk_keep]
+        self.risk_pool = idx[top]
+        return {"charts/risk_share": float((risk > 0.5).mean()), "charts/risk_pool_p": float(risk[top].mean())}
 
     # ------------------------------------------------------------------ testing
     def test(self, split: QuerySplitData, actor: Actor | None = None):
@@ -420,8 +454,10 @@ class Trainer:
             t0 = time.perf_counter()
             losses = {}
             if len(self.buffer) >= max(c.batch_size, self.learning_starts):
+                if c.risk_focus > 0:
+                    losses = self.scan_risk()
                 for _ in range(c.updates_per_cycle):
-                    losses = self.update()
+                    losses = {**losses, **self.update()}
             times["updates"] = time.perf_counter() - t0
             t0 = time.perf_counter()
             flush = k.cycle % c.test_every == 0 or k.episodes >= c.episodes

@@ -298,7 +298,7 @@ class _Episodes:
 class _EpisodesView:
     """Accessors shared by the single and the vector env (both hold ``self._ep``)."""
 
-    _ep: "_Episodes"
+    _ep: _Episodes
 
     @property
     def robot(self) -> RobotModel:

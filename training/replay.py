@@ -65,6 +65,13 @@ class ReplayBuffer:
         idx = rng.integers(self.size, size=batch)
         return {name: arr[idx] for name, arr in self.data.items()}
 
+    def rows(self, idx: np.ndarray) -> dict[str, np.ndarray]:
+        """The rows ``idx`` (indices below ``len(self)``; arrays by field name)."""
+        idx = np.asarray(idx)
+        if len(idx) and (idx.min() < 0 or idx.max() >= self.size):
+            raise IndexError(f"replay rows must be in [0, {self.size}), got [{idx.min()}, {idx.max()}]")
+        return {name: arr[idx] for name, arr in self.data.items()}
+
     def state(self) -> dict[str, np.ndarray | int]:
         """Plain arrays and counters (only the filled rows) for a checkpoint."""
         order = np.arange(self.size) if self.size < self.capacity else \

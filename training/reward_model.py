@@ -370,8 +370,9 @@ def _collection_settings(config: RewardModelConfig, near_contact_fraction: float
     share of near-contact starts)."""
     if near_contact_fraction is None:
         near_contact_fraction = config.near_contact_fraction
-    return dict(env=EnvConfig(), near_goal_fraction=config.near_goal_fraction, near_goal_radius=config.near_goal_radius,
-                near_contact_fraction=near_contact_fraction, near_contact=config.near_contact)
+    return {"env": EnvConfig(), "near_goal_fraction": config.near_goal_fraction,
+            "near_goal_radius": config.near_goal_radius, "near_contact_fraction": near_contact_fraction,
+            "near_contact": config.near_contact}
 
 
 def scenario_worlds(config: RewardModelConfig, robot: RobotModel):

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import copy
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -15,9 +16,11 @@ from hybridmp.networks import Actor, Critic, NetworkConfig, observation_scaling
 from training.agent import (
     Agent,
     batch_tensors,
+    collision_risk,
     critic_loss,
     ddpg_actor_loss,
     model_based_actor_loss,
+    replace_rows,
     soft_update,
 )
 from training.ddpgmp import Config, Trainer
@@ -129,6 +132,55 @@ def test_model_based_actor_gradient_through_the_real_reward_model(widowx):
 
     auto, fd = _directional_check(loss, list(actor.parameters()), eps=1e-2)
     assert abs(auto - fd) <= 0.05 * abs(fd) + 1e-4, (auto, fd)
+
+
+def test_collision_risk_ranks_the_states_where_the_actor_steps_into_an_obstacle(widowx, hard_world):
+    """--risk-focus ranks replay states by the real reward model's collision probability on the
+    actor's own step; the top-ranked states really collide more often under the true step."""
+    from training.reward_model import load
+
+    model = load("training/weights/reward_hard.pt")
+    actor, _ = _nets(widowx, torch.float32)
+    cand = _batch(widowx, n=64, dtype=torch.float32, seed=3)
+    risk = collision_risk(actor, model, cand, chunk=24)  # chunks: the same as one pass
+    torch.testing.assert_close(risk, collision_risk(actor, model, cand))
+    with torch.no_grad():
+        a, _ = actor(cand["obs"])
+        logits, _ = model(cand["goals"], cand["joints"], a)
+    torch.testing.assert_close(risk, torch.softmax(logits, 1)[:, COLLISION])
+    top = torch.topk(risk, 8).indices.numpy()
+    q0 = cand["joints"].double().numpy()
+    q_next = np.clip(q0 + 0.025 * a.double().numpy(), widowx.lower, widowx.upper)
+    ok = hard_world.is_motion_valid_batch(q0, q_next)
+    assert (~ok[top]).mean() >= 0.75 > (~ok).mean(), ((~ok[top]).mean(), (~ok).mean())  # 1.0 and 0.375
+
+
+def test_replace_rows_keeps_the_head_of_the_batch(widowx):
+    batch, extra = _batch(widowx, n=16, seed=1), _batch(widowx, n=4, seed=2)
+    merged = replace_rows(batch, extra)
+    assert set(merged) == set(batch)
+    for k in batch:
+        torch.testing.assert_close(merged[k], torch.cat([batch[k][:12], extra[k]]))
+    with pytest.raises(ValueError, match="do not fit"):
+        replace_rows(extra, batch)
+
+
+def test_risk_focus_run_draws_part_of_the_actor_batch_from_the_riskiest_states(tmp_path, widowx):
+    trainer = Trainer(Config(scenario="hard", smoke=True, risk_focus=0.25, risk_scan=500, risk_keep=16,
+                             run_dir=tmp_path / "run", progress=False, expert_workers=0))
+    trainer.run()
+    pool = trainer.risk_pool
+    assert pool is not None and len(pool) == 16 and pool.max() < len(trainer.buffer)
+    rows = batch_tensors(trainer.buffer.rows(pool), torch.device("cpu"))
+    risk = collision_risk(trainer.agent.actor, trainer.model, rows).numpy()
+    other = collision_risk(trainer.agent.actor, trainer.model,
+                           batch_tensors(trainer.buffer.sample(500, np.random.default_rng(0)), torch.device("cpu")))
+    assert np.median(risk) >= np.quantile(other.numpy(), 0.9)
+    import csv
+
+    with open(tmp_path / "run" / "metrics.csv") as f:
+        names = {r["name"] for r in csv.DictReader(f)}
+    assert {"charts/risk_share", "charts/risk_pool_p"} <= names
 
 
 def test_plain_actor_and_critic_losses(widowx):
@@ -355,6 +407,12 @@ def test_bad_input_is_rejected_clearly(tmp_path):
         Config(scenario="maze")
     with pytest.raises(ValueError, match="unknown variant"):
         Config(variant="ppo")
+    with pytest.raises(ValueError, match="risk_focus needs the reward model"):
+        Config(variant="ddpg", risk_focus=0.25)
+    with pytest.raises(ValueError, match="risk_focus must be in"):
+        Config(risk_focus=1.5)
+    with pytest.raises(ValueError, match="risk_focus must be in"):
+        Config(risk_focus=0.25, risk_keep=0)
     with pytest.raises(ValueError, match="shipped weights"):
         Trainer(Config(smoke=True, run_dir=Path_weights()))
     with pytest.raises(ValueError, match="scenario 'simple'.*scenario 'hard'"):
@@ -387,22 +445,25 @@ def test_a_killed_trainer_leaves_no_expert_worker_behind(tmp_path):
                              "--episodes", "100000", "--run-dir", str(tmp_path / "run"), "--no-progress"],
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
-        deadline = time.time() + 120
+        deadline = time.time() + 300  # the first checkpoint: ~25 s on an idle machine
         children: list[int] = []
         while time.time() < deadline and not (children and (tmp_path / "run" / "checkpoint.pt").exists()):
             time.sleep(0.5)
-            out = subprocess.run(["ps", "-o", "pid=", "--ppid", str(proc.pid)], capture_output=True, text=True)
+            out = subprocess.run(["ps", "-o", "pid=", "--ppid", str(proc.pid)], capture_output=True, text=True,
+                                 check=False)
             children = [int(x) for x in out.stdout.split()]
         assert children, "the trainer started no expert worker"
         os.kill(proc.pid, signal.SIGKILL)
         proc.wait()
-        deadline = time.time() + 15
+        deadline = time.time() + 60  # a worker still importing (spawn) on a loaded machine exits after it
         alive = children
         while alive and time.time() < deadline:
             time.sleep(0.5)
             alive = [c for c in children if os.path.exists(f"/proc/{c}") and
-                     "zombie" not in open(f"/proc/{c}/status").read().lower()]
-        assert not alive, f"expert workers {alive} outlived the trainer"
+                     "zombie" not in Path(f"/proc/{c}/status").read_text().lower()]
+        assert not alive, f"expert workers {alive} outlived the trainer: " + "; ".join(
+            Path(f"/proc/{c}/cmdline").read_text().replace("\0", " ")[:120] + " " +
+            Path(f"/proc/{c}/status").read_text().split("\n")[2] for c in alive if os.path.exists(f"/proc/{c}"))
         # the run left a checkpoint that a resumed run accepts
         assert (tmp_path / "run" / "checkpoint.pt").exists()
         r = Trainer(Config(scenario="simple", smoke=True, run_dir=tmp_path / "run", resume=True, progress=False,

@@ -39,6 +39,12 @@ def embed_rows(net: nn.Module, images: torch.Tensor | None, workspace: torch.Ten
     return net.embed(images[uniq])[inv]
 
 
+def goal_points(actor: Actor, goals: torch.Tensor) -> torch.Tensor:
+    """The end-effector goal points ``(N, task_dim)`` of goal rows (a goal-joints row: the point,
+    then the joints), which the reward model reads."""
+    return goals[:, : actor.obs_dim - actor.dof * (2 if actor.config.goal_joints else 1)]
+
+
 def critic_loss(critic: Critic, target_actor: Actor, target_critic: Critic, batch: dict, gamma: float,
                 l2: float, images: torch.Tensor | None = None) -> torch.Tensor:
     """TD loss: ``mean((r + gamma [free] Q'(s', pi'(s')) - Q(s, a))^2) + l2 * |W|^2``.
@@ -71,9 +77,8 @@ def model_based_actor_loss(actor: Actor, critic: Critic, model: nn.Module, batch
     ``batch`` needs ``obs``, ``joints``, ``goals`` (points, or goal-joints rows), ``workspace``; ``model`` is the frozen
     :class:`training.reward_model.TransitionModel`."""
     a, pre = actor(batch["obs"], embed_rows(actor, images, batch["workspace"]))
-    task_dim = actor.obs_dim - actor.dof * (2 if actor.config.goal_joints else 1)
-    points = batch["goals"][:, :task_dim]  # a goal-joints row: the point, then the joints
-    logits, r_tilde = model(points, batch["joints"], a, fields=fields, index=batch["workspace"])
+    logits, r_tilde = model(goal_points(actor, batch["goals"]), batch["joints"], a, fields=fields,
+                            index=batch["workspace"])
     p_free = torch.softmax(logits, dim=1)[:, FREE]
     q_next, _ = next_joints_torch(batch["joints"], a, lower, upper, step_size)
     obs_next = torch.cat([q_next, batch["goals"]], dim=1)
@@ -94,12 +99,12 @@ def collision_risk(actor: Actor, model: nn.Module, batch: dict, *, images: torch
     the validation queries, while 42 % of the directions there are free)."""
     n = len(batch["obs"])
     out = torch.empty(n, device=batch["obs"].device)
-    task_dim = actor.obs_dim - actor.dof * (2 if actor.config.goal_joints else 1)
+    points = goal_points(actor, batch["goals"])
     for i in range(0, n, chunk):
         sl = slice(i, i + chunk)
         ws = batch["workspace"][sl]
         a, _ = actor(batch["obs"][sl], embed_rows(actor, images, ws))
-        logits, _ = model(batch["goals"][sl, :task_dim], batch["joints"][sl], a, fields=fields, index=ws)
+        logits, _ = model(points[sl], batch["joints"][sl], a, fields=fields, index=ws)
         out[sl] = torch.softmax(logits, dim=1)[:, COLLISION]
     return out
 
@@ -183,4 +188,4 @@ def explore(directions: np.ndarray, p_random: float, sigma: float, rng: np.rando
 
 
 __all__ = ["Agent", "batch_tensors", "collision_risk", "critic_loss", "ddpg_actor_loss", "embed_rows", "explore",
-           "model_based_actor_loss", "replace_rows", "soft_update"]
+           "goal_points", "model_based_actor_loss", "replace_rows", "soft_update"]

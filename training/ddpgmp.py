@@ -454,10 +454,10 @@ class Trainer:
             t0 = time.perf_counter()
             losses = {}
             if len(self.buffer) >= max(c.batch_size, self.learning_starts):
-                if c.risk_focus > 0:
-                    losses = self.scan_risk()
+                risk = self.scan_risk() if c.risk_focus > 0 else {}
                 for _ in range(c.updates_per_cycle):
-                    losses = {**losses, **self.update()}
+                    losses = self.update()
+                losses.update(risk)
             times["updates"] = time.perf_counter() - t0
             t0 = time.perf_counter()
             flush = k.cycle % c.test_every == 0 or k.episodes >= c.episodes

@@ -62,8 +62,7 @@ class ReplayBuffer:
         """``batch`` rows drawn uniformly with replacement (arrays by field name)."""
         if self.size == 0:
             raise ValueError("cannot sample from an empty replay buffer")
-        idx = rng.integers(self.size, size=batch)
-        return {name: arr[idx] for name, arr in self.data.items()}
+        return self.rows(rng.integers(self.size, size=batch))
 
     def rows(self, idx: np.ndarray) -> dict[str, np.ndarray]:
         """The rows ``idx`` (indices below ``len(self)``; arrays by field name)."""

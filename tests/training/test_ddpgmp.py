@@ -11,7 +11,7 @@ import pytest
 import torch
 from torch import nn
 
-from hybridmp.mdp import COLLISION, FREE, GOAL, MDPConfig, rewards
+from hybridmp.mdp import COLLISION, FREE, GOAL, MDPConfig, next_joints, rewards
 from hybridmp.networks import Actor, Critic, NetworkConfig, observation_scaling
 from training.agent import (
     Agent,
@@ -150,7 +150,7 @@ def test_collision_risk_ranks_the_states_where_the_actor_steps_into_an_obstacle(
     torch.testing.assert_close(risk, torch.softmax(logits, 1)[:, COLLISION])
     top = torch.topk(risk, 8).indices.numpy()
     q0 = cand["joints"].double().numpy()
-    q_next = np.clip(q0 + 0.025 * a.double().numpy(), widowx.lower, widowx.upper)
+    q_next, _ = next_joints(q0, a.double().numpy(), widowx.lower, widowx.upper, 0.025)
     ok = hard_world.is_motion_valid_batch(q0, q_next)
     assert (~ok[top]).mean() >= 0.75 > (~ok).mean(), ((~ok[top]).mean(), (~ok).mean())  # 1.0 and 0.375
 

@@ -31,13 +31,13 @@ sys.path.insert(0, str(ROOT))
 import numpy as np
 import torch
 
-from hybridmp.mdp import COLLISION, FREE, MDPConfig
+from hybridmp.mdp import COLLISION, FREE, MDPConfig, normalize
 from hybridmp.networks import load_policy
 from hybridmp.nmp import NumpyActor, certify, rollout
 
-
-def _unit(d: np.ndarray) -> np.ndarray:
-    return d / np.maximum(np.linalg.norm(d, axis=-1, keepdims=True), 1e-12)
+MULTIPLIERS = (1, 2, 4)
+"""Step caps tried, in multiples of the test cap. One rollout at the largest serves all of them:
+the policy is deterministic, so a shorter cap's path is a prefix of the longer one."""
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -63,20 +63,21 @@ def main(argv: list[str] | None = None) -> None:
     caps = step_caps(q.expert_steps, len(q.starts), mdp)
     actor = NumpyActor(pol.actor)
 
-    def run(mult: int):
-        res = rollout(actor, setup.robot, q.starts, goals, mdp=mdp, max_steps=caps * mult)
-        first = certify(setup.worlds, res, world_index=q.workspace)
-        return res, first
+    res = rollout(actor, setup.robot, q.starts, goals, mdp=mdp, max_steps=caps * MULTIPLIERS[-1])
+    first = certify(setup.worlds, res, world_index=q.workspace)
 
-    res, first = run(1)
-    coll = first >= 0
-    solved = res.reached & ~coll
+    def outcome(mult: int) -> tuple[np.ndarray, np.ndarray]:
+        """(solved, collided) ``(N,)`` had the rollout been capped at ``mult`` x the test cap."""
+        cap = caps * mult
+        collided = (first >= 0) & (first < np.minimum(res.steps, cap))
+        return res.reached & (res.steps <= cap) & ~collided, collided
+
+    solved, coll = outcome(1)
     print(f"{pol.scenario} {args.split} ({len(q.starts)} queries), policy {args.policy}")
     print(f"  success {solved.mean():.3f}   collided {coll.mean():.3f}   not reached, no collision "
           f"{(~res.reached & ~coll).mean():.3f}")
-    for m in (2, 4):
-        r2, f2 = run(m)
-        print(f"  success with {m}x the step cap: {(r2.reached & (f2 < 0)).mean():.3f}")
+    for m in MULTIPLIERS[1:]:
+        print(f"  success with {m}x the step cap: {outcome(m)[0].mean():.3f}")
 
     model = load_reward_model(args.reward_model or ROOT / "training" / "weights" / f"reward_{pol.scenario}.pt").eval()
     T = lambda a: torch.as_tensor(np.asarray(a), dtype=torch.float32)
@@ -95,18 +96,18 @@ def main(argv: list[str] | None = None) -> None:
     for back in (0, 1, 2, 3):
         r = rows[first[rows] - back >= 0]
         t = first[r] - back
-        p = probs(points[r], res.paths[r, t], _unit(res.paths[r, t + 1] - res.paths[r, t]))[:, COLLISION]
+        p = probs(points[r], res.paths[r, t], normalize(res.paths[r, t + 1] - res.paths[r, t]))[:, COLLISION]
         label = "the colliding step" if back == 0 else f"{back} step{'s' if back > 1 else ''} before"
         print(f"    {label:<20} median {np.median(p):.3f}   > 0.5: {(p > 0.5).mean():.3f}   (n={len(r)})")
     ok = np.flatnonzero(solved)
     j0 = np.concatenate([res.paths[i, : res.steps[i]] for i in ok])
     j1 = np.concatenate([res.paths[i, 1: res.steps[i] + 1] for i in ok])
     g = np.repeat(points[ok], res.steps[ok], axis=0)
-    pf = probs(g, j0, _unit(j1 - j0))[:, COLLISION]
+    pf = probs(g, j0, normalize(j1 - j0))[:, COLLISION]
     print(f"  free steps of the solved paths: {len(pf)}, p~ collision > 0.5 on {(pf > 0.5).mean():.5f}, "
           f"> 0.1 on {(pf > 0.1).mean():.5f}")
     rng = np.random.default_rng(args.seed)
-    dirs = _unit(rng.normal(size=(args.directions, setup.robot.dof)))
+    dirs = normalize(rng.normal(size=(args.directions, setup.robot.dof)))
     print(f"  a way out: share of {args.directions} random directions with p~ free > 0.9 at the state")
     for back in (0, 1, 2):
         share = []

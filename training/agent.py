@@ -148,6 +148,8 @@ class Agent:
     critic_opt: torch.optim.Optimizer
     average_actor: Actor
     """Moving average of the actor's weights (``Config.policy_average``), for testing only."""
+    slow_actor: Actor
+    """A second, slower moving average (``Config.slow_average``), for testing only."""
 
     @classmethod
     def create(cls, robot: RobotModel, config: Config, device: torch.device) -> Agent:
@@ -160,22 +162,26 @@ class Agent:
         t_actor, t_critic = Actor(offset, scale, robot.dof, net).to(device), Critic(offset, scale, robot.dof, net).to(device)
         t_actor.load_state_dict(actor.state_dict())
         t_critic.load_state_dict(critic.state_dict())
-        avg = Actor(offset, scale, robot.dof, net).to(device)
+        avg, slow = Actor(offset, scale, robot.dof, net).to(device), Actor(offset, scale, robot.dof, net).to(device)
         avg.load_state_dict(actor.state_dict())
-        for p in list(t_actor.parameters()) + list(t_critic.parameters()) + list(avg.parameters()):
-            p.requires_grad_(False)
+        slow.load_state_dict(actor.state_dict())
+        for m in (t_actor, t_critic, avg, slow):
+            m.requires_grad_(False)
         return cls(actor, critic, t_actor, t_critic, torch.optim.Adam(actor.parameters(), lr=config.actor_lr),
-                   torch.optim.Adam(critic.parameters(), lr=config.critic_lr), avg)
+                   torch.optim.Adam(critic.parameters(), lr=config.critic_lr), avg, slow)
 
     def state_dict(self) -> dict:
         return {k: getattr(self, k).state_dict() for k in
-                ("actor", "critic", "target_actor", "target_critic", "actor_opt", "critic_opt", "average_actor")}
+                ("actor", "critic", "target_actor", "target_critic", "actor_opt", "critic_opt", "average_actor",
+                 "slow_actor")}
 
     def load_state_dict(self, state: dict) -> None:
         for k, v in state.items():
             getattr(self, k).load_state_dict(v)
         if "average_actor" not in state:  # a checkpoint from before the average: start it here
             self.average_actor.load_state_dict(self.actor.state_dict())
+        if "slow_actor" not in state:  # from before the slow average: it starts at the average
+            self.slow_actor.load_state_dict(self.average_actor.state_dict())
 
 
 def explore(directions: np.ndarray, p_random: float, sigma: float, rng: np.random.Generator) -> np.ndarray:

@@ -85,7 +85,7 @@ _VARIANT = {"ddpgmp": (True, True, False), "ddpgmp-noexpert": (True, False, Fals
             "ddpg": (False, False, False), "ddpg-her": (False, False, True)}
 # settings that may change when a run is resumed
 _RESUMABLE = {"refill", "episodes", "max_wall_time", "resume", "threads", "device", "progress", "target_success", "test_queries",
-              "validation_queries", "expert_workers", "run_dir", "reward_model", "policy_average", "max_steps",
+              "validation_queries", "expert_workers", "run_dir", "reward_model", "policy_average", "slow_average", "max_steps",
               "actor_lr", "critic_lr", "hindsight", "risk_focus", "risk_scan", "risk_keep"}
 
 
@@ -173,6 +173,10 @@ class Config:
     policy_average: float = 0.005
     """Rate per update of an exponential moving average of the actor's weights, tested beside
     the actor (the better of the two can become the best policy; 0: the actor only)."""
+    slow_average: float = 0.0
+    """Rate per update of a second, slower moving average, tested beside actor and average (and
+    a candidate for the best policy; 0: none). May change on ``--resume``; started then from the
+    average's weights."""
     test_queries: int = 200
     """Test queries (the first ones of the test split)."""
     validation_queries: int = 1000
@@ -205,6 +209,9 @@ class Config:
         if not 0 <= self.risk_focus < 1 or self.risk_scan < 1 or self.risk_keep < 1:
             raise ValueError(f"risk_focus must be in [0, 1), risk_scan and risk_keep >= 1, got {self.risk_focus}, "
                              f"{self.risk_scan} and {self.risk_keep}")
+        if not 0 <= self.policy_average <= 1 or not 0 <= self.slow_average <= 1:
+            raise ValueError(f"policy_average and slow_average must be in [0, 1], got {self.policy_average} and "
+                             f"{self.slow_average}")
         if self.risk_focus > 0 and not self.model_based:
             raise ValueError(f"risk_focus needs the reward model of a model-based variant; {self.variant!r} "
                              "has none")
@@ -388,6 +395,8 @@ class Trainer:
         soft_update(ag.target_critic, ag.critic, c.tau)
         if c.policy_average > 0:
             soft_update(ag.average_actor, ag.actor, c.policy_average)
+        if c.slow_average > 0:
+            soft_update(ag.slow_actor, ag.actor, c.slow_average)
         self.counters.updates += 1
         return {"losses/critic": lc.item(), "losses/actor": la.item()}
 
@@ -474,13 +483,15 @@ class Trainer:
                 ev = self.test(self.test_set)
                 scalars.update({"eval/test_success": ev.success, "eval/test_collided": ev.collided})
                 best, best_actor, which = ev.success, self.agent.actor, "actor"
-                if c.policy_average > 0:
-                    ev_avg = self.test(self.test_set, self.agent.average_actor)
-                    scalars["eval/test_success_average"] = ev_avg.success
-                    if ev_avg.success > best:
-                        best, best_actor, which = ev_avg.success, self.agent.average_actor, "average"
-                k.history.append({"episodes": k.episodes, "wall": k.wall, "test_success": ev.success,
-                                  "test_success_average": scalars.get("eval/test_success_average")})
+                entry = {"episodes": k.episodes, "wall": k.wall, "test_success": ev.success}
+                for name, rate, actor in (("average", c.policy_average, self.agent.average_actor),
+                                          ("slow_average", c.slow_average, self.agent.slow_actor)):
+                    if rate > 0:
+                        success = self.test(self.test_set, actor).success
+                        scalars[f"eval/test_success_{name}"] = entry[f"test_success_{name}"] = success
+                        if success > best:
+                            best, best_actor, which = success, actor, name.replace("_", " ")
+                k.history.append(entry)
                 if best > k.best_test:
                     k.best_test, k.best_episode = best, k.episodes
                     self.save_policy(self.run_dir / "best_policy.pt", best, best_actor, which)
@@ -490,8 +501,9 @@ class Trainer:
                 self.metrics.curve(k.history, c)
                 if bar is not None:
                     bar.set_postfix(test=f"{ev.success:.3f}", best=f"{k.best_test:.3f}", demos=k.demos)
-                log.info("cycle %d  episodes %d  test %.3f (average %s, best %.3f)  wall %.0f s", k.cycle, k.episodes,
-                         ev.success, f"{scalars['eval/test_success_average']:.3f}" if c.policy_average > 0 else "-",
+                log.info("cycle %d  episodes %d  test %.3f (average %s%s, best %.3f)  wall %.0f s", k.cycle,
+                         k.episodes, ev.success, f"{entry['test_success_average']:.3f}" if c.policy_average > 0 else "-",
+                         f", slow {entry['test_success_slow_average']:.3f}" if c.slow_average > 0 else "",
                          k.best_test, k.wall)
             self.metrics.scalars(k.episodes, k.wall, scalars)
             if bar is not None:
@@ -578,6 +590,8 @@ class Trainer:
         if changed:
             log.info("resuming with changed settings: %s", "; ".join(changed))
         self.agent.load_state_dict(blob["agent"])
+        if self.config.slow_average > 0 and not blob["config"].get("slow_average", 0.0):
+            self.agent.slow_actor.load_state_dict(self.agent.average_actor.state_dict())  # it was not kept
         for opt, lr in ((self.agent.actor_opt, self.config.actor_lr), (self.agent.critic_opt, self.config.critic_lr)):
             for group in opt.param_groups:  # the optimiser state holds the old rate: today's applies
                 group["lr"] = lr

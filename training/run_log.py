@@ -72,13 +72,14 @@ class MetricsLog:
         wall = [h["wall"] / 60 for h in history]
         s = [h["test_success"] for h in history]
         fig, axes = plt.subplots(1, 2, figsize=(10, 3.6), sharey=True)
-        avg = [h.get("test_success_average") for h in history]
+        extra = [("test_success_average", "weight average", "-s"), ("test_success_slow_average", "slow average", "-^")]
         for ax, x, label in ((axes[0], ep, "episodes"), (axes[1], wall, "wall time (min)")):
             ax.plot(x, s, "-o", ms=3, label="actor")
-            pts = [(xi, a) for xi, a in zip(x, avg) if a is not None]
-            if pts:
-                ax.plot(*zip(*pts), "-s", ms=3, alpha=0.8, label="weight average")
-                ax.legend(loc="lower right", fontsize=8)
+            for key, name, style in extra:
+                pts = [(xi, h[key]) for xi, h in zip(x, history) if h.get(key) is not None]
+                if pts:
+                    ax.plot(*zip(*pts), style, ms=3, alpha=0.8, label=name)
+                    ax.legend(loc="lower right", fontsize=8)
             ax.set_xlabel(label)
             ax.grid(alpha=0.3)
             ax.set_ylim(0, 1.02)

@@ -35,7 +35,7 @@ def model_card(name: str, info: dict, scenario: str) -> str:
         f"| updates | {info.get('updates', '?')} |",
         f"| wall time | {info.get('wall_s', '?')} s |",
         f"| machine | {info.get('machine', '?')} |",
-        f"| weights | {info.get('weights', 'actor')} (`actor`: the trained actor; `average`: the moving average of its weights) |",
+        f"| weights | {info.get('weights', 'actor')} (`actor`: the trained actor; `average`: the moving average of its weights, `--policy-average` per update; `slow average`: the slower one, `--slow-average`) |",
         f"| test success | {info.get('test_success', '?')} on {info.get('test_queries', '?')} test queries |",
         f"| validation success | {val.get('success', 'not validated')} on {val.get('n', '?')} unseen queries |",
         "",

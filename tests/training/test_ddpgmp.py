@@ -402,6 +402,27 @@ def test_the_weight_average_follows_the_actor_at_its_rate(widowx):
         torch.testing.assert_close(a, b)
 
 
+def test_slow_average_starts_at_the_average_on_resume_and_is_tested(tmp_path):
+    base = {"scenario": "hard", "smoke": True, "progress": False, "expert_workers": 0, "run_dir": tmp_path / "run"}
+    Trainer(Config(**base, episodes=16)).run()
+    resumed = Trainer(Config(**base, episodes=32, slow_average=0.5, resume=True))
+    resumed.load_checkpoint()  # a checkpoint without the slow average: it starts at the weight average
+    for a, b in zip(resumed.agent.slow_actor.parameters(), resumed.agent.average_actor.parameters()):
+        torch.testing.assert_close(a, b)
+    start = [p.clone() for p in resumed.agent.slow_actor.parameters()]
+    resumed.update()  # one update: slow = 0.5 * (slow + the updated actor)
+    for s, s0, a in zip(resumed.agent.slow_actor.parameters(), start, resumed.agent.actor.parameters()):
+        torch.testing.assert_close(s, 0.5 * (s0 + a))
+    Trainer(Config(**base, episodes=32, slow_average=0.5, resume=True)).run()
+    import csv
+
+    with open(tmp_path / "run" / "metrics.csv") as f:
+        slow = [float(r["value"]) for r in csv.DictReader(f) if r["name"] == "eval/test_success_slow_average"]
+    assert len(slow) >= 1 and all(0 <= v <= 1 for v in slow)
+    with pytest.raises(ValueError, match="slow_average must be in"):
+        Config(slow_average=1.5)
+
+
 def test_bad_input_is_rejected_clearly(tmp_path):
     with pytest.raises(ValueError, match="unknown scenario"):
         Config(scenario="maze")

@@ -1,0 +1,192 @@
+"""The config of a DDPG-MP run (:class:`Config`): every field with its docstring, turned into the
+command line of ``python -m training.ddpgmp`` by tyro; the variants and what they switch on; which
+settings may change when a run is resumed."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
+
+from hybridmp.scenarios import SCENARIOS
+
+VARIANTS = ("ddpgmp", "ddpgmp-noexpert", "ddpgmp-her", "ddpg", "ddpg-her")
+WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
+PACKAGE_WEIGHTS = Path(__file__).resolve().parent.parent / "hybridmp" / "weights"
+# what each variant uses: model-based actor, expert demonstrations, HER
+_VARIANT = {"ddpgmp": (True, True, False), "ddpgmp-noexpert": (True, False, False), "ddpgmp-her": (True, False, True),
+            "ddpg": (False, False, False), "ddpg-her": (False, False, True)}
+# settings that may change when a run is resumed
+_RESUMABLE = {"refill", "episodes", "max_wall_time", "resume", "threads", "device", "progress", "target_success", "test_queries",
+              "validation_queries", "expert_workers", "run_dir", "reward_model", "policy_average", "slow_average", "max_steps",
+              "actor_lr", "critic_lr", "hindsight", "risk_focus", "risk_scan", "risk_keep"}
+
+
+@dataclass(frozen=True)
+class Config:
+    """DDPG-MP settings (the paper's values by default)."""
+
+    scenario: Literal["simple", "hard", "vision"] = "hard"
+    """Workspace family to train on."""
+    variant: Literal["ddpgmp", "ddpgmp-noexpert", "ddpgmp-her", "ddpg", "ddpg-her"] = "ddpgmp"
+    """Algorithm: DDPG-MP, its ablations without experts / with HER, or plain DDPG (+HER)."""
+    seed: int = 0
+    """Seed of every generator (networks, queries, exploration, batches, OMPL)."""
+    robot: str = "widowx"
+    """Bundled robot name."""
+    run_dir: Path | None = None
+    """Run directory (default ``runs/<scenario>-<variant>[-gj][-withher|-noher]-s<seed>``, ``-gj`` with ``goal_joints``, ``-withher`` / ``-noher`` with ``hindsight`` set); never the package's weights."""
+    episodes: int = 20_000
+    """Stop after this many exploration episodes."""
+    max_wall_time: float = 0.0
+    """Stop after this many seconds of training (0: no limit); resumable."""
+    episodes_per_cycle: int = 16
+    """Exploration episodes per cycle."""
+    updates_per_cycle: int = 40
+    """Gradient updates per cycle."""
+    batch_size: int = 512
+    """Transitions per update."""
+    replay_size: int = 1_000_000
+    """Replay buffer capacity."""
+    gamma: float = 0.99
+    """Discount."""
+    tau: float = 0.05
+    """Soft target update rate (theta' <- tau theta + (1 - tau) theta')."""
+    actor_lr: float = 1e-3
+    """Actor Adam learning rate (may change on ``--resume``, e.g. to fine-tune)."""
+    critic_lr: float = 1e-3
+    """Critic Adam learning rate (may change on ``--resume``)."""
+    grad_clip: float = 1.0
+    """Gradient-norm clip of both networks."""
+    actor_preact_l2: float = 1.0
+    """L2 coefficient on the actor's tanh pre-activation."""
+    critic_l2: float = 1e-7
+    """L2 coefficient on the critic's weights."""
+    random_action_prob: float = -1.0
+    """Probability of a uniformly random direction (-1: the variant's, 0.02 DDPG-MP / 0.2 otherwise)."""
+    noise_std: float = -1.0
+    """Gaussian noise on the unit direction (-1: the variant's, 0.005 DDPG-MP / 0.05 otherwise)."""
+    her_k: int = -1
+    """HER 'future' relabels per step (-1: 4, vision 1)."""
+    hindsight: bool | None = None
+    """HER 'future' relabelling of every episode (None: the variant's choice). True with
+    ``ddpgmp``: experts and HER together, as the authors' code's configuration had it (the
+    paper's text treats HER as an alternative to the experts). May change on ``--resume``."""
+    expert_limit: int = 8
+    """At most this many expert demonstrations per cycle (for failed episodes)."""
+    expert_timeout: float = 2.0
+    """OMPL budget per demonstration (s)."""
+    expert_workers: int = 1
+    """Processes planning the demonstrations while the updates run (0: plan in this process,
+    between collection and updates). With workers, a cycle's demonstrations join the replay
+    buffer after the next cycle's updates (one cycle later); the results do not depend on it."""
+    refill: int = 100_000
+    """After resuming from a checkpoint without its replay buffer (``compact.pt``), collect this
+    many transitions before updating again (updates on a near-empty buffer undo training)."""
+    max_steps: int = 200
+    """Step cap of a training episode (fresh queries have no expert path to scale from); may change
+    on ``--resume`` (a longer cap only lengthens later episodes; stored transitions stay valid)."""
+    reward_model: Path | None = None
+    """Reward/transition model file (default ``training/weights/reward_<scenario>.pt``)."""
+    test_every: int = 25
+    """Test (and checkpoint) every this many cycles."""
+    goal_joints: bool = False
+    """Also feed the goal's joints (the query's goal configuration; an expert's demonstration
+    plans to it) to actor and critic, as the authors' code did (the paper's text: the goal
+    point only). The reward model still reads the point."""
+    risk_focus: float = 0.0
+    """Share of the model-based actor's batch drawn from *risky* states (0: the paper's uniform
+    batch): before each cycle's updates ``risk_scan`` replay states are ranked by the collision
+    probability ``p~`` gives the actor's own step, and the ``risk_keep`` highest are the pool.
+    May change on ``--resume``."""
+    risk_scan: int = 50_000
+    """Replay states scanned per cycle for ``risk_focus``."""
+    risk_keep: int = 512
+    """Riskiest scanned states kept as the cycle's pool for ``risk_focus``."""
+    policy_average: float = 0.005
+    """Rate per update of an exponential moving average of the actor's weights, tested beside
+    the actor (the better of the two can become the best policy; 0: the actor only)."""
+    slow_average: float = 0.0
+    """Rate per update of a second, slower moving average, tested beside actor and average (and
+    a candidate for the best policy; 0: none). May change on ``--resume``; started then from the
+    average's weights."""
+    test_queries: int = 200
+    """Test queries (the first ones of the test split)."""
+    validation_queries: int = 1000
+    """Validation queries for the best test policy at the end."""
+    target_success: float = 1.0
+    """Stop early once the test success reaches this."""
+    resume: bool = False
+    """Continue the run in ``run_dir`` from its checkpoint."""
+    device: str = "cpu"
+    """Torch device of the networks (``cpu`` or ``cuda``)."""
+    threads: int = 1
+    """Torch CPU threads."""
+    progress: bool = True
+    """Show a progress bar."""
+    smoke: bool = False
+    """Tiny budget for CI: a few cycles, small batches, 8 test queries (vision: the first 20
+    workspaces of the family)."""
+
+    def __post_init__(self) -> None:
+        if self.scenario not in SCENARIOS:
+            raise ValueError(f"unknown scenario {self.scenario!r}; choose one of {', '.join(SCENARIOS)}")
+        if self.variant not in VARIANTS:
+            raise ValueError(f"unknown variant {self.variant!r}; choose one of {', '.join(VARIANTS)}")
+        for name in ("episodes", "episodes_per_cycle", "updates_per_cycle", "batch_size", "replay_size",
+                     "test_every", "test_queries", "max_steps", "threads"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if not 0 < self.tau <= 1 or not 0 <= self.gamma < 1:
+            raise ValueError("tau must be in (0, 1] and gamma in [0, 1)")
+        if not 0 <= self.risk_focus < 1 or self.risk_scan < 1 or self.risk_keep < 1:
+            raise ValueError(f"risk_focus must be in [0, 1), risk_scan and risk_keep >= 1, got {self.risk_focus}, "
+                             f"{self.risk_scan} and {self.risk_keep}")
+        if not 0 <= self.policy_average <= 1 or not 0 <= self.slow_average <= 1:
+            raise ValueError(f"policy_average and slow_average must be in [0, 1], got {self.policy_average} and "
+                             f"{self.slow_average}")
+        if self.risk_focus > 0 and not self.model_based:
+            raise ValueError(f"risk_focus needs the reward model of a model-based variant; {self.variant!r} "
+                             "has none")
+
+    # the variant's choices
+    @property
+    def model_based(self) -> bool:
+        return _VARIANT[self.variant][0]
+
+    @property
+    def experts(self) -> bool:
+        return _VARIANT[self.variant][1]
+
+    @property
+    def her(self) -> bool:
+        return _VARIANT[self.variant][2] if self.hindsight is None else self.hindsight
+
+    @property
+    def label(self) -> str:
+        """The variant with what was added to it (goal joints, HER)."""
+        extra = [" + HER"] if self.hindsight and not _VARIANT[self.variant][2] else []
+        extra += [" without HER"] if self.hindsight is False and _VARIANT[self.variant][2] else []
+        return self.variant + "".join(extra) + (" + goal joints" if self.goal_joints else "")
+
+    def resolved(self) -> Config:
+        """The config with every 'variant default' filled in (and the smoke budget applied)."""
+        mp_noise = self.variant == "ddpgmp"
+        c = dataclasses.replace(
+            self,
+            random_action_prob=self.random_action_prob if self.random_action_prob >= 0 else (0.02 if mp_noise else 0.2),
+            noise_std=self.noise_std if self.noise_std >= 0 else (0.005 if mp_noise else 0.05),
+            her_k=self.her_k if self.her_k >= 0 else (1 if self.scenario == "vision" else 4),
+            run_dir=self.run_dir or Path("runs") / f"{self.scenario}-{self.variant}{'-gj' if self.goal_joints else ''}"
+                                                   f"{'' if self.hindsight is None else '-withher' if self.hindsight else '-noher'}"
+                                                   f"-s{self.seed}",
+            reward_model=self.reward_model or WEIGHTS_DIR / f"reward_{self.scenario}.pt")
+        if self.smoke:
+            c = dataclasses.replace(c, episodes=min(c.episodes, 48), updates_per_cycle=4, batch_size=64,
+                                    replay_size=20_000, test_every=1, test_queries=8, validation_queries=8,
+                                    expert_limit=2, expert_timeout=1.0, max_steps=min(c.max_steps, 40))
+        return c
+
+    def to_json(self) -> dict:
+        return {k: str(v) if isinstance(v, Path) else v for k, v in dataclasses.asdict(self).items()}

@@ -48,7 +48,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from hybridmp.mdp import GOAL, MDPConfig, observation
+from hybridmp.mdp import COLLISION, GOAL, MDPConfig, observation
 from hybridmp.networks import Actor, load_policy, save_policy
 from hybridmp.robot import RobotModel, robot_record
 from hybridmp.scenarios import VISION_SIZE, fixed_workspace
@@ -164,16 +164,23 @@ class Trainer:
         j, a, r, nj, cl = (np.asarray(x) for x in zip(*rows))
         return Transitions(j, a, r, nj, cl, np.repeat(goal[None], len(rows), 0), np.full(len(rows), w))
 
-    def expert_jobs(self, q: QuerySplitData, success: np.ndarray) -> list[dict]:
+    def expert_jobs(self, q: QuerySplitData, success: np.ndarray,
+                    episodes: list[Transitions] | None = None) -> list[dict]:
         """Planning jobs for (at most ``expert_limit``) failed episodes, each with its own seeds
-        (so a demonstration does not depend on which process plans it, or when)."""
+        (so a demonstration does not depend on which process plans it, or when): from the
+        query's start, then (``rescue``, given the cycle's ``episodes``) from where each went wrong."""
+        c = self.config
+        failed = np.flatnonzero(~success)
+        starts = [(i, q.starts[i]) for i in failed]
+        if c.rescue and episodes is not None:
+            starts += [(i, s) for i in failed if (s := rescue_start(episodes[i], c.rescue_back)) is not None]
         jobs = []
-        for i in np.flatnonzero(~success)[: self.config.expert_limit]:
+        for i, start in starts[: c.expert_limit]:
             seed = int(self.rng_expert.integers(1, 2**31))
-            jobs.append({"scenario": self.config.scenario, "robot": self.config.robot, "vision_size": self.vision_size,
+            jobs.append({"scenario": c.scenario, "robot": c.robot, "vision_size": self.vision_size,
                          "workspace": int(q.workspace[i]),
-                         "start": q.starts[i], "goal": q.goals[i], "timeout": self.config.expert_timeout,
-                         "goal_config": q.goal_configs[i] if self.config.goal_joints else None,
+                         "start": np.array(start, float), "goal": q.goals[i], "timeout": c.expert_timeout,
+                         "goal_config": q.goal_configs[i] if c.goal_joints else None,
                          "seed": seed, "mdp": dataclasses.asdict(self.mdp)})
         return jobs
 
@@ -266,7 +273,7 @@ class Trainer:
             episodes, q, success = self.collect()
             times["env"] = time.perf_counter() - t0
             t0 = time.perf_counter()
-            jobs = self.expert_jobs(q, success) if c.experts else []
+            jobs = self.expert_jobs(q, success, episodes) if c.experts else []
             demos = self._finish([expert_job(j) for j in jobs]) if pool is None else []
             times["experts"] = time.perf_counter() - t0
             for e in episodes:
@@ -297,6 +304,7 @@ class Trainer:
             times["expert_wait"] = time.perf_counter() - t0
             k.wall = time.perf_counter() - t_start
             scalars = {**losses, "charts/train_success": float(success.mean()), "charts/demos": len(demos),
+                       "charts/expert_jobs": len(jobs),
                        "charts/buffer": len(self.buffer), "charts/updates": k.updates,
                        **{f"time/{n}": v for n, v in times.items()}}
             if k.cycle % c.test_every == 0 or k.episodes >= c.episodes:
@@ -434,6 +442,19 @@ class Trainer:
 
 
 # ================================================================================ helpers
+def rescue_start(episode: Transitions, back: int) -> np.ndarray | None:
+    """Where a rescue demonstration of a failed ``episode`` starts ``(dof,)``: ``back`` steps
+    before its colliding step, or its last state when it ran out of steps; None for an empty
+    episode or a collision within ``back`` steps of the start (the demonstration from the start
+    covers it)."""
+    if len(episode) == 0:
+        return None
+    if episode.classes[-1] == COLLISION:
+        t = len(episode) - 1 - back
+        return episode.joints[t].copy() if t > 0 else None
+    return episode.next_joints[-1].copy()
+
+
 def _fingerprint(q: QuerySplitData) -> str:
     import hashlib
 

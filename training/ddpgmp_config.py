@@ -20,7 +20,8 @@ _VARIANT = {"ddpgmp": (True, True, False), "ddpgmp-noexpert": (True, False, Fals
 # settings that may change when a run is resumed
 _RESUMABLE = {"refill", "episodes", "max_wall_time", "resume", "threads", "device", "progress", "target_success", "test_queries",
               "validation_queries", "expert_workers", "run_dir", "reward_model", "policy_average", "slow_average", "max_steps",
-              "actor_lr", "critic_lr", "hindsight", "risk_focus", "risk_scan", "risk_keep"}
+              "actor_lr", "critic_lr", "hindsight", "risk_focus", "risk_scan", "risk_keep",
+              "rescue", "rescue_back"}
 
 
 @dataclass(frozen=True)
@@ -104,6 +105,14 @@ class Config:
     """Replay states scanned per cycle for ``risk_focus``."""
     risk_keep: int = 512
     """Riskiest scanned states kept as the cycle's pool for ``risk_focus``."""
+    rescue: bool = False
+    """Also plan a *rescue* demonstration for each failed episode, from where it went wrong to its
+    goal: its last state when it ran out of steps, ``rescue_back`` steps before the step that
+    collided otherwise (the states the policy itself reaches, with the expert's way on from
+    there; the paper plans from the start only). Within ``expert_limit``, after the
+    demonstrations from the start. May change on ``--resume``."""
+    rescue_back: int = 5
+    """Steps before a collision that a rescue demonstration starts from."""
     policy_average: float = 0.005
     """Rate per update of an exponential moving average of the actor's weights, tested beside
     the actor (the better of the two can become the best policy; 0: the actor only)."""
@@ -143,6 +152,10 @@ class Config:
         if not 0 <= self.risk_focus < 1 or self.risk_scan < 1 or self.risk_keep < 1:
             raise ValueError(f"risk_focus must be in [0, 1), risk_scan and risk_keep >= 1, got {self.risk_focus}, "
                              f"{self.risk_scan} and {self.risk_keep}")
+        if self.rescue_back < 0:
+            raise ValueError(f"rescue_back must be >= 0, got {self.rescue_back}")
+        if self.rescue and not self.experts:
+            raise ValueError(f"rescue needs expert demonstrations; {self.variant!r} has none")
         if not 0 <= self.policy_average <= 1 or not 0 <= self.slow_average <= 1:
             raise ValueError(f"policy_average and slow_average must be in [0, 1], got {self.policy_average} and "
                              f"{self.slow_average}")

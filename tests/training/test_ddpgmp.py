@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import dataclasses
 import time
 from pathlib import Path
 
@@ -313,6 +314,51 @@ def test_expert_demonstrations_carry_true_rewards(widowx, hard_world):
     np.testing.assert_allclose(nxt, tr.next_joints)
     again = expert_job(job)  # seeded by the job: the same demonstration
     np.testing.assert_allclose(again.joints, tr.joints)
+
+
+def test_rescue_start_is_where_the_episode_went_wrong(widowx):
+    from training.ddpgmp import rescue_start
+
+    n = 10
+    j = np.linspace(0, 0.2, n + 1)[:, None] * np.ones(widowx.dof)
+    ep = Transitions(j[:-1], np.ones((n, widowx.dof)) / 2, np.full(n, -0.01), j[1:], np.full(n, FREE),
+                     np.zeros((n, 2)), np.zeros(n))
+    np.testing.assert_array_equal(rescue_start(ep, 5), j[-1])  # ran out of steps: its last state
+    ep.classes[-1] = COLLISION
+    np.testing.assert_array_equal(rescue_start(ep, 5), j[n - 1 - 5])  # 5 steps before the colliding one
+    np.testing.assert_array_equal(rescue_start(ep, 0), j[n - 1])  # the state the colliding step left
+    assert rescue_start(ep, 9) is None  # back at the start: the start's demonstration covers it
+    assert rescue_start(Transitions.empty(widowx.dof, 2), 5) is None
+
+
+def test_rescue_jobs_plan_from_the_failure_states_after_the_starts(tmp_path, hard_world):
+    trainer = Trainer(Config(scenario="hard", smoke=True, rescue=True, rescue_back=3,
+                             run_dir=tmp_path / "run", progress=False, expert_workers=0))
+    trainer.config = dataclasses.replace(trainer.config, expert_limit=8)  # (a smoke run caps it at 2)
+    episodes, q, success = trainer.collect()
+    failed = np.zeros(len(success), bool)
+    failed[:3] = True  # three failed episodes (whatever happened): 3 jobs from the start, then rescues
+    from training.ddpgmp import rescue_start
+
+    rescues = [rescue_start(episodes[i], 3) for i in range(3)]
+    jobs = trainer.expert_jobs(q, ~failed, episodes)
+    expected = [q.starts[i] for i in range(3)] + [r for r in rescues if r is not None]
+    assert len(jobs) == len(expected) > 3
+    for job, start in zip(jobs, expected):
+        np.testing.assert_array_equal(job["start"], start)
+    assert len(trainer.expert_jobs(q, ~failed)) == 3  # without the episodes: the paper's jobs only
+    trainer.config = dataclasses.replace(trainer.config, expert_limit=4)
+    assert len(trainer.expert_jobs(q, ~failed, episodes)) == 4  # the limit holds, starts first
+    demos = [(job, expert_job({**job, "timeout": 2.0})) for job in jobs[3:]]  # real ones (OMPL may fail one)
+    demos = [(job, tr) for job, tr in demos if tr is not None]
+    assert demos
+    for job, tr in demos:  # each from its failure state to the goal
+        np.testing.assert_array_equal(tr.joints[0], job["start"])
+        assert tr.classes[-1] == GOAL and (tr.classes[:-1] == FREE).all()
+    with pytest.raises(ValueError, match="rescue needs expert demonstrations"):
+        Config(variant="ddpg", rescue=True)
+    with pytest.raises(ValueError, match="rescue_back must be"):
+        Config(rescue_back=-1)
 
 
 @pytest.mark.parametrize("scenario", ["simple", "hard", "vision"])

@@ -6,7 +6,9 @@ Rolls the policy out on the fixed queries (the trainer's test rule: ``ceil(1.5 x
 certified motion check) and prints:
 
 * success, collided, not reached (no collision) at the test cap, and success at 2x and 4x the cap
-  (is the cap the limit, or the collisions?);
+  (is the cap the limit, or the collisions?); of the rollouts that reach neither goal nor
+  obstacle at 4x, how many are stuck (moved at most two steps over their last 50: a two-state
+  oscillation) and how far from the goal they end;
 * for the steps that collide: the collision probability ``p~`` gives them (the reward model of
   the policy's scenario), and the same for the 1, 2 and 3 steps before;
 * on the free steps of solved paths: how often ``p~`` raises a false alarm;
@@ -38,6 +40,8 @@ from hybridmp.nmp import NumpyActor, certify, rollout
 MULTIPLIERS = (1, 2, 4)
 """Step caps tried, in multiples of the test cap. One rollout at the largest serves all of them:
 the policy is deterministic, so a shorter cap's path is a prefix of the longer one."""
+STUCK_WINDOW = 50
+"""Steps at the end of an unreached rollout over which 'stuck' is judged (net move <= 2 steps)."""
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -75,9 +79,18 @@ def main(argv: list[str] | None = None) -> None:
     solved, coll = outcome(1)
     print(f"{pol.scenario} {args.split} ({len(q.starts)} queries), policy {args.policy}")
     print(f"  success {solved.mean():.3f}   collided {coll.mean():.3f}   not reached, no collision "
-          f"{(~res.reached & ~coll).mean():.3f}")
+          f"{(~solved & ~coll).mean():.3f}")
     for m in MULTIPLIERS[1:]:
         print(f"  success with {m}x the step cap: {outcome(m)[0].mean():.3f}")
+    stuck_rows = np.flatnonzero(~res.reached & (first < 0))  # no goal and no collision, even at the largest cap
+    if len(stuck_rows):
+        tail = [res.paths[i, res.steps[i] - STUCK_WINDOW: res.steps[i] + 1] for i in stuck_rows]
+        net = np.array([np.linalg.norm(t[-1] - t[0]) for t in tail])
+        left = np.linalg.norm(setup.robot.task_position(res.paths[stuck_rows, res.steps[stuck_rows]])
+                              - q.goals[stuck_rows], axis=1)
+        print(f"  not reached at {MULTIPLIERS[-1]}x, no collision: {len(stuck_rows)}; moved at most 2 steps over "
+              f"the last {STUCK_WINDOW} (stuck, oscillating): {(net <= 2 * mdp.step_size + 1e-9).sum()}; "
+              f"end-effector distance left median {np.median(left):.3f} m")
 
     model = load_reward_model(args.reward_model or ROOT / "training" / "weights" / f"reward_{pol.scenario}.pt").eval()
     T = lambda a: torch.as_tensor(np.asarray(a), dtype=torch.float32)

@@ -7,7 +7,7 @@ group of the transition features in torch: dozens of small elementwise operation
 configurations, forward (:func:`self_distances`, which also keeps each pair's case and the
 rectangles) and backward (:func:`self_distances_grad`, straight to the task-plane transforms),
 in float64 whatever the inputs' dtype, with the same definitions as the torch functions in
-:mod:`training.features` (``_rectangles``, ``_pair_cases``, ``_pair_distance_grad``,
+:mod:`training.feature_geometry` (``_rectangles``, ``_pair_cases``, ``_pair_distance_grad``,
 ``_rectangles_grad``), which stay the path for other devices. ``tests/training/test_features.py``
 holds both to the reference features; ``python benchmarks/features.py`` times them side by
 side (the self group 1.7x faster than through torch; the field's search, compiled the same way,

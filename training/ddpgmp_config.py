@@ -19,7 +19,7 @@ _VARIANT = {"ddpgmp": (True, True, False), "ddpgmp-noexpert": (True, False, Fals
             "ddpg": (False, False, False), "ddpg-her": (False, False, True)}
 # settings that may change when a run is resumed
 _RESUMABLE = {"refill", "episodes", "max_wall_time", "resume", "threads", "device", "progress", "target_success", "test_queries",
-              "validation_queries", "expert_workers", "run_dir", "reward_model", "policy_average", "slow_average", "max_steps",
+              "validation_queries", "expert_workers", "expert_timeout", "run_dir", "reward_model", "policy_average", "slow_average", "max_steps",
               "actor_lr", "critic_lr", "hindsight", "risk_focus", "risk_scan", "risk_keep",
               "rescue", "rescue_back"}
 
@@ -77,7 +77,7 @@ class Config:
     expert_limit: int = 8
     """At most this many expert demonstrations per cycle (for failed episodes)."""
     expert_timeout: float = 2.0
-    """OMPL budget per demonstration (s)."""
+    """OMPL budget per demonstration (s). May change on ``--resume``."""
     expert_workers: int = 1
     """Processes planning the demonstrations while the updates run (0: plan in this process,
     between collection and updates). With workers, a cycle's demonstrations join the replay

@@ -429,9 +429,13 @@ class Trainer:
         if blob["replay"] is not None:
             self.buffer = ReplayBuffer.from_state(blob["replay"], self.robot.dof, self.goal_dim)
         else:
-            self.learning_starts = min(self.config.refill, self.config.replay_size)
-            log.warning("%s has no replay buffer: %d transitions are collected before the updates resume", path,
-                        self.learning_starts)
+            kept = blob.get("replay_sample")
+            if kept is not None:  # a compact checkpoint's uniform share of the buffer
+                self.buffer = ReplayBuffer.from_state({**kept, "capacity": self.config.replay_size},
+                                                      self.robot.dof, self.goal_dim)
+            self.learning_starts = min(len(self.buffer) + self.config.refill, self.config.replay_size)
+            log.warning("%s has no full replay buffer (%d of its transitions kept): %d transitions in all are "
+                        "collected before the updates resume", path, len(self.buffer), self.learning_starts)
         if not (self.run_dir / "best_policy.pt").exists():  # e.g. a compact checkpoint copied to a new folder
             self.counters.best_test = -1.0
         if self.counters.test_set != _fingerprint(self.test_set):

@@ -89,6 +89,15 @@ class ReplayBuffer:
         buf.added = int(state["added"])
         return buf
 
+    def sample_state(self, n: int, rng: np.random.Generator) -> dict[str, np.ndarray | int]:
+        """Like :meth:`state`, but ``n`` rows drawn uniformly without replacement (all of them
+        when ``n >= len(self)``), oldest first: a compact checkpoint's share of the buffer."""
+        if n < 0:
+            raise ValueError(f"n must be >= 0, got {n}")
+        full = self.state()
+        keep = np.sort(rng.choice(self.size, size=min(n, self.size), replace=False))
+        return {"capacity": self.capacity, "added": len(keep), **{name: full[name][keep] for name in _FIELDS}}
+
 
 def her_future(episode: Transitions, robot, mdp: MDPConfig, k: int, rng: np.random.Generator) -> Transitions:
     """HER ``future`` relabelling of one episode's transitions (in time order).

@@ -1,0 +1,56 @@
+"""Compact checkpoints (training.compact) on a real smoke run of the trainer."""
+
+from __future__ import annotations
+
+import shutil
+
+import numpy as np
+import pytest
+import torch
+
+from training.compact import compact, main
+from training.ddpgmp import Config, Trainer
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    d = tmp_path_factory.mktemp("compact") / "run"
+    Trainer(Config(scenario="hard", smoke=True, episodes=32, run_dir=d, progress=False, expert_workers=0)).run()
+    return d
+
+
+def test_compact_keeps_a_uniform_share_of_the_replay_and_resumes_from_it(run, tmp_path):
+    full = torch.load(run / "checkpoint.pt", weights_only=False)
+    n = len(full["replay"]["rewards"])
+    out = compact(run / "checkpoint.pt", tmp_path / "new" / "compact.pt", keep_replay=100, seed=3)
+    blob = torch.load(out, weights_only=False)
+    assert blob["replay"] is None and len(blob["replay_sample"]["rewards"]) == 100 < n
+    assert out.stat().st_size < (run / "checkpoint.pt").stat().st_size
+    # the kept rows are rows of the buffer, in its order
+    rows = {tuple(r) for r in np.asarray(full["replay"]["joints"])}
+    assert all(tuple(r) in rows for r in blob["replay_sample"]["joints"])
+    resumed = Trainer(Config(scenario="hard", smoke=True, episodes=48, run_dir=tmp_path / "new", progress=False,
+                             expert_workers=0, refill=50, resume=True))
+    resumed.load_checkpoint()
+    assert len(resumed.buffer) == 100 and resumed.learning_starts == 150
+    np.testing.assert_array_equal(resumed.buffer.rows(np.arange(100))["rewards"], blob["replay_sample"]["rewards"])
+    for a, b in zip(resumed.agent.actor.state_dict().values(), full["agent"]["actor"].values()):
+        torch.testing.assert_close(a, b)
+    result = Trainer(Config(scenario="hard", smoke=True, episodes=48, run_dir=tmp_path / "new", progress=False,
+                            expert_workers=0, refill=50, resume=True)).run()
+    assert result["episodes"] == 48
+
+
+def test_compact_without_rows_and_bad_input(run, tmp_path):
+    shutil.copy(run / "checkpoint.pt", tmp_path / "checkpoint.pt")
+    out = main([str(tmp_path), "--keep-replay", "0"])
+    blob = torch.load(out, weights_only=False)
+    assert out == tmp_path / "compact.pt" and blob["replay"] is None and blob["replay_sample"] is None
+    with pytest.raises(ValueError, match="already compact"):
+        compact(out, tmp_path / "again.pt")
+    with pytest.raises(ValueError, match="would overwrite"):
+        compact(tmp_path / "checkpoint.pt", tmp_path / "checkpoint.pt")
+    with pytest.raises(FileNotFoundError, match="no checkpoint"):
+        compact(tmp_path / "missing.pt", tmp_path / "x.pt")
+    with pytest.raises(ValueError, match="keep_replay must be"):
+        compact(tmp_path / "checkpoint.pt", tmp_path / "x.pt", keep_replay=-1)

@@ -84,7 +84,7 @@ def main(argv: list[str] | None = None) -> None:
         print(f"  success with {m}x the step cap: {outcome(m)[0].mean():.3f}")
     stuck_rows = np.flatnonzero(~res.reached & (first < 0))  # no goal and no collision, even at the largest cap
     if len(stuck_rows):
-        tail = [res.paths[i, res.steps[i] - STUCK_WINDOW: res.steps[i] + 1] for i in stuck_rows]
+        tail = [res.paths[i, max(0, res.steps[i] - STUCK_WINDOW): res.steps[i] + 1] for i in stuck_rows]
         net = np.array([np.linalg.norm(t[-1] - t[0]) for t in tail])
         left = np.linalg.norm(setup.robot.task_position(res.paths[stuck_rows, res.steps[stuck_rows]])
                               - q.goals[stuck_rows], axis=1)

@@ -27,7 +27,7 @@ import torch
 
 from hybridmp._cli import HelpFormatter
 
-from .replay import ReplayBuffer
+from .replay import sample_state
 
 log = logging.getLogger("training.compact")
 
@@ -48,11 +48,7 @@ def compact(checkpoint: str | Path, out: str | Path, *, keep_replay: int = 50_00
     replay = blob.get("replay")
     if replay is None:
         raise ValueError(f"{checkpoint} has no replay buffer (already compact?)")
-    sample = None
-    if keep_replay:
-        dof, task = np.shape(replay["joints"])[1], np.shape(replay["goals"])[1]
-        buf = ReplayBuffer.from_state(replay, dof, task)
-        sample = buf.sample_state(keep_replay, np.random.default_rng(seed))
+    sample = sample_state(replay, keep_replay, np.random.default_rng(seed)) if keep_replay else None
     blob = {**blob, "replay": None, "replay_sample": sample}
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(out.name + ".tmp")

@@ -314,11 +314,11 @@ class Trainer:
                 entry = {"episodes": k.episodes, "wall": k.wall, "test_success": ev.success}
                 for name, rate, actor in (("average", c.policy_average, self.agent.average_actor),
                                           ("slow_average", c.slow_average, self.agent.slow_actor)):
-                    if rate > 0:
-                        success = self.test(self.test_set, actor).success
-                        scalars[f"eval/test_success_{name}"] = entry[f"test_success_{name}"] = success
-                        if success > best:
-                            best, best_actor, which = success, actor, name.replace("_", " ")
+                    if rate > 0:  # (not ``success``: that name holds the cycle's episodes)
+                        avg_success = self.test(self.test_set, actor).success
+                        scalars[f"eval/test_success_{name}"] = entry[f"test_success_{name}"] = avg_success
+                        if avg_success > best:
+                            best, best_actor, which = avg_success, actor, name.replace("_", " ")
                 k.history.append(entry)
                 if best > k.best_test:
                     k.best_test, k.best_episode = best, k.episodes

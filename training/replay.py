@@ -89,14 +89,16 @@ class ReplayBuffer:
         buf.added = int(state["added"])
         return buf
 
-    def sample_state(self, n: int, rng: np.random.Generator) -> dict[str, np.ndarray | int]:
-        """Like :meth:`state`, but ``n`` rows drawn uniformly without replacement (all of them
-        when ``n >= len(self)``), oldest first: a compact checkpoint's share of the buffer."""
-        if n < 0:
-            raise ValueError(f"n must be >= 0, got {n}")
-        full = self.state()
-        keep = np.sort(rng.choice(self.size, size=min(n, self.size), replace=False))
-        return {"capacity": self.capacity, "added": len(keep), **{name: full[name][keep] for name in _FIELDS}}
+
+def sample_state(state: dict, n: int, rng: np.random.Generator) -> dict[str, np.ndarray | int]:
+    """``n`` rows of a buffer's :meth:`ReplayBuffer.state` drawn uniformly without replacement
+    (all of them when it has fewer), still oldest first, in the same format: a compact
+    checkpoint's share of the buffer."""
+    if n < 0:
+        raise ValueError(f"n must be >= 0, got {n}")
+    size = len(state["rewards"])
+    keep = np.sort(rng.choice(size, size=min(n, size), replace=False))
+    return {"capacity": state["capacity"], "added": len(keep), **{name: state[name][keep] for name in _FIELDS}}
 
 
 def her_future(episode: Transitions, robot, mdp: MDPConfig, k: int, rng: np.random.Generator) -> Transitions:
@@ -135,4 +137,4 @@ def _truncation(episode: Transitions, t: np.ndarray, robot, mdp: MDPConfig) -> n
     return np.linalg.norm(raw - np.clip(raw, robot.lower, robot.upper), axis=1)
 
 
-__all__ = ["ReplayBuffer", "her_future"]
+__all__ = ["ReplayBuffer", "her_future", "sample_state"]

@@ -17,12 +17,12 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Sequence
-from dataclasses import dataclass
 
 import fcl
 import numpy as np
 
 from .collision_geometry import build_obstacle, build_robot_primitives
+from .contacts import CheckCounter, Contact, describe_obstacle
 from .errors import InvalidConfigurationError, InvalidOptionError
 from .geometry import Box, Obstacle, as_obstacles
 from .motion_check import ObstacleGroup, WorldGroup, certify_segments  # noqa: F401 - WorldGroup re-exported
@@ -35,57 +35,6 @@ DEFAULT_TOLERANCE = 1e-5
 
 MAX_MOTION_ITERATIONS = 20_000
 """Advancement steps after which a motion check gives up and rejects the segment."""
-
-
-@dataclass(frozen=True)
-class Contact:
-    """One colliding pair at a configuration: a robot link and an obstacle, or two robot links."""
-
-    link: str
-    """The robot link."""
-    obstacle: int | None = None
-    """Index of the obstacle it touches (in :attr:`CollisionWorld.obstacles`), or None."""
-    other_link: str | None = None
-    """The other robot link of a self-collision, or None."""
-    obstacle_description: str = ""
-    """A short description of the obstacle (kind and centre), empty for a self-collision."""
-
-    def __str__(self) -> str:
-        if self.obstacle is not None:
-            extra = f" ({self.obstacle_description})" if self.obstacle_description else ""
-            return f"link {self.link!r} hits obstacle {self.obstacle}{extra}"
-        return f"links {self.link!r} and {self.other_link!r} hit each other"
-
-
-def _describe_obstacle(obstacle: Obstacle) -> str:
-    if isinstance(obstacle, Box):
-        centre = ", ".join(f"{v:.3g}" for v in obstacle.center)
-        size = " x ".join(f"{v:.3g}" for v in obstacle.size)
-        return f"box at ({centre}), size {size} m"
-    return f"mesh {getattr(obstacle, 'name', 'mesh')!r}"
-
-
-@dataclass
-class CheckCounter:
-    """Running counts of collision work done by a :class:`CollisionWorld`."""
-
-    state_checks: int = 0
-    """Configurations tested by the state check (single or batched)."""
-    motion_checks: int = 0
-    """Segments tested by the certified motion check."""
-    motion_iterations: int = 0
-    """Conservative-advancement steps taken by the motion check (all segments)."""
-    narrowphase: int = 0
-    """Pairs handed to FCL (collide or distance)."""
-
-    def snapshot(self) -> CheckCounter:
-        return CheckCounter(self.state_checks, self.motion_checks, self.motion_iterations, self.narrowphase)
-
-    def since(self, before: CheckCounter) -> CheckCounter:
-        return CheckCounter(self.state_checks - before.state_checks,
-                            self.motion_checks - before.motion_checks,
-                            self.motion_iterations - before.motion_iterations,
-                            self.narrowphase - before.narrowphase)
 
 
 class CollisionWorld:
@@ -377,7 +326,7 @@ class CollisionWorld:
                 if key not in seen and self._collide_geom(pi, rots[pi], centers[pi], self._obstacles[oi]):
                     seen.add(key)
                     found.append(Contact(names[key[1]], obstacle=int(oi),
-                                         obstacle_description=_describe_obstacle(self.obstacles[oi])))
+                                         obstacle_description=describe_obstacle(self.obstacles[oi])))
         if self._self_pairs:
             for si in np.flatnonzero(self._self_sphere_bounds(centers[None])[0] <= 0.0):
                 a, b = self._self_pairs[si]

@@ -22,7 +22,7 @@ class JointLimitError(HybridMPError):
 class CollisionError(HybridMPError):
     """A start or goal configuration is in collision (with an obstacle or the robot itself).
 
-    :attr:`contacts` lists what collides (:class:`hybridmp.collision.Contact`: the link and the
+    :attr:`contacts` lists what collides (:class:`hybridmp.contacts.Contact`: the link and the
     obstacle index, or the two links), where known.
     """
 

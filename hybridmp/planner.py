@@ -3,24 +3,14 @@
 from __future__ import annotations
 
 import logging
-import math
 import time
-from collections import Counter
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from .collision import DEFAULT_TOLERANCE, CollisionWorld
-from .errors import (
-    CollisionError,
-    HybridMPError,
-    InvalidConfigurationError,
-    InvalidOptionError,
-    JointLimitError,
-    UnreachableGoalError,
-)
+from .errors import HybridMPError, InvalidConfigurationError, InvalidOptionError
 from .geometry import Box, Obstacle, as_obstacles
 from .goals import EndEffectorGoal
 from .hybrid import (
@@ -33,15 +23,22 @@ from .hybrid import (
     neural_attempts,
     perturbed_attempt,
 )
-from .ik import IKOptions, goal_configurations, solve_ik
+from .ik import IKOptions
 from .nmp import Attempt
 from .ompl_planner import OMPLOptions, OMPLPlanner, ompl_seed
 from .policy import AUTO, Policy, UnrenderableObstacles, choose, resolve_policy
+from .query import (
+    Query,
+    check_configuration,
+    check_query,
+    check_timeout,
+    indexed,
+    valid_goal_configurations,
+)
 from .result import PlanResult, Run, share_counts
 from .robot import RobotModel, resolve_robot
 
 log = logging.getLogger(__name__)
-
 
 
 def _ompl_options(ompl) -> OMPLOptions:
@@ -139,18 +136,9 @@ class Planner:
 
     # ------------------------------------------------------------------ checks
     def check_configuration(self, world: CollisionWorld, q, what: str = "start") -> np.ndarray:
-        """Validate one configuration: shape, finiteness, joint limits, collisions."""
-        q = self.robot.check_configuration(q, what)
-        if not self.robot.within_limits(q):
-            bad = [f"{n}={v:.4f} not in [{lo:.4f}, {hi:.4f}]"
-                   for n, v, lo, hi in zip(self.robot.joint_names, q, self.robot.lower, self.robot.upper)
-                   if not lo <= v <= hi]
-            raise JointLimitError(f"{what} configuration is outside the joint limits: {', '.join(bad)}")
-        if not world.is_valid(q):
-            contacts = world.contacts(q)
-            raise CollisionError(f"{what} configuration {np.round(q, 4).tolist()} is in collision: "
-                                 f"{'; '.join(map(str, contacts)) or 'touching'}", contacts)
-        return q
+        """Validate one configuration: shape, finiteness, joint limits, collisions
+        (:func:`hybridmp.query.check_configuration`)."""
+        return check_configuration(self.robot, world, q, what)
 
     def goal_configurations(self, world: CollisionWorld, goal: EndEffectorGoal, *,
                             near: np.ndarray | None = None) -> np.ndarray:
@@ -165,39 +153,10 @@ class Planner:
         return self._goal_configurations(world, goal, near, None)
 
     def _goal_configurations(self, world: CollisionWorld, goal: EndEffectorGoal, near: np.ndarray | None,
-                             query: _Query | None) -> np.ndarray:
+                             query: Query | None) -> np.ndarray:
         """:meth:`goal_configurations`, IK solved once per ``query`` (kept on it) when given."""
-        target = np.asarray(goal.position)
-        if target.shape != (self.robot.task_dim,):
-            raise InvalidConfigurationError(
-                f"end-effector goal position must have shape ({self.robot.task_dim},) for {self.robot.name} "
-                f"(task axes {self.robot.task_axes}), got {target.shape}")
-        if query is not None and query.ik is not None:  # a query's IK runs once (policy goal, then OMPL)
-            valid, reached = query.ik
-        else:
-            valid, reached = goal_configurations(world, goal, np.random.default_rng(self.seed), options=self.ik_options,
-                                                 max_count=None)
-            if query is not None:
-                query.ik = (valid, reached)
-        if not reached:
-            raise UnreachableGoalError(
-                f"no configuration within the joint limits of {self.robot.name} puts the end effector at "
-                f"{np.round(target, 4).tolist()} (task axes {self.robot.task_axes})")
-        if len(valid) == 0:
-            raise CollisionError(f"the end-effector goal {np.round(target, 4).tolist()} is reachable only by "
-                                 f"configurations in collision ({self._blocked_goal_summary(world, target)})")
-        if near is not None:  # (the order and choice hybridmp.ik.goal_configurations makes with near)
-            valid = valid[np.argsort(np.linalg.norm(valid - np.asarray(near, float), axis=1), kind="stable")]
-        return valid[: self.ompl_options.goal_samples]
-
-    def _blocked_goal_summary(self, world: CollisionWorld, target: np.ndarray) -> str:
-        """What the IK solutions of a blocked goal collide with, most frequent first."""
-        sols = solve_ik(self.robot, target, np.random.default_rng(self.seed), options=self.ik_options)[:16]
-        counts = Counter(str(c) for q in sols for c in world.contacts(q))
-        if not counts:
-            return "every solution found is in collision"
-        top = [f"{text} in {n} of {len(sols)}" for text, n in counts.most_common(3)]
-        return "of the IK solutions checked: " + "; ".join(top)
+        return valid_goal_configurations(self.robot, world, goal, seed=self.seed, ik_options=self.ik_options,
+                                         count=self.ompl_options.goal_samples, near=near, query=query)
 
     # ------------------------------------------------------------------ planning
     def plan(
@@ -245,10 +204,10 @@ class Planner:
             InvalidObstacleError, InvalidOptionError: for bad input (all :class:`HybridMPError`).
         """
         t0 = time.perf_counter()
-        timeout = _check_timeout(timeout)
+        timeout = check_timeout(timeout)
         world = self.world(obstacles)
         run = Run(world, t0, timeout)
-        query = self._query(world, start, goal)
+        query = check_query(self.robot, world, start, goal)
         run.time_validation += time.perf_counter() - t0
         if query.at_goal:
             return run.result(self.robot, True, query.start[None], "trivial")
@@ -294,7 +253,7 @@ class Planner:
             policy needs one before its rollout).
         """
         t_batch = time.perf_counter()
-        timeout = _check_timeout(timeout)
+        timeout = check_timeout(timeout)
         starts = np.asarray(starts, float)
         if starts.ndim != 2:
             raise InvalidConfigurationError(f"starts must be an (N, dof) array, got shape {starts.shape}")
@@ -306,9 +265,9 @@ class Planner:
         queries = []
         for i, (s, g) in enumerate(zip(starts, goals)):
             try:
-                queries.append(self._query(world, s, g))
+                queries.append(check_query(self.robot, world, s, g))
             except HybridMPError as exc:
-                raise _indexed(exc, i) from exc
+                raise indexed(exc, i) from exc
         n = len(queries)
         todo = [i for i, q in enumerate(queries) if not q.at_goal]
         policy, emb, problem = self._policy_setup(world, shared) if todo else (None, None, "")
@@ -322,7 +281,7 @@ class Planner:
                 try:
                     self._set_policy_goal(shared, queries[i], policy)
                 except HybridMPError as exc:
-                    raise _indexed(exc, i) from exc
+                    raise indexed(exc, i) from exc
             found = neural_attempts(policy, world, np.array([queries[i].start for i in todo]),
                                     np.array([queries[i].policy_goal for i in todo]),
                                     np.array([queries[i].radius(policy) for i in todo]), self.hybrid, emb)
@@ -345,23 +304,10 @@ class Planner:
             try:
                 out.append(self._complete(run, q, policy, emb, attempts.get(i), problem))
             except HybridMPError as exc:
-                raise _indexed(exc, i) from exc
+                raise indexed(exc, i) from exc
         return out
 
     # ------------------------------------------------------------------ plan internals
-    def _query(self, world: CollisionWorld, start, goal) -> _Query:
-        q0 = self.check_configuration(world, start, "start")
-        if isinstance(goal, EndEffectorGoal):
-            target = np.asarray(goal.position)
-            if target.shape != (self.robot.task_dim,):
-                raise InvalidConfigurationError(
-                    f"end-effector goal position must have shape ({self.robot.task_dim},) for {self.robot.name} "
-                    f"(task axes {self.robot.task_axes}), got {target.shape}")
-            at_goal = bool(goal.distance(self.robot.task_position(q0)) <= goal.tolerance)
-            return _Query(q0, goal, None, target, goal.tolerance, at_goal)
-        g = self.check_configuration(world, goal, "goal")
-        return _Query(q0, g, g, self.robot.task_position(g), None, bool(np.array_equal(q0, g)))
-
     def _policy_setup(self, world: CollisionWorld, run: Run):
         """The policy for these obstacles, its image embedding, and why it cannot be used."""
         if not self._policies:
@@ -394,7 +340,7 @@ class Planner:
         return self._policy_goal(world, policy, goal, start, None)
 
     def _policy_goal(self, world: CollisionWorld, policy: Policy, goal: np.ndarray | EndEffectorGoal,
-                     start: np.ndarray, query: _Query | None) -> np.ndarray:
+                     start: np.ndarray, query: Query | None) -> np.ndarray:
         if isinstance(goal, EndEffectorGoal):
             point = np.asarray(goal.position)
             joints = self._goal_configurations(world, goal, start, query)[0] if policy.goal_joints else None
@@ -402,7 +348,7 @@ class Planner:
             point, joints = self.robot.task_position(goal), goal
         return np.concatenate([point, joints]) if policy.goal_joints else point
 
-    def _set_policy_goal(self, run: Run, query: _Query, policy: Policy) -> None:
+    def _set_policy_goal(self, run: Run, query: Query, policy: Policy) -> None:
         """:meth:`policy_goal` of the query, kept on it (the IK of a goal-joints policy timed as
         validation)."""
         if not policy.goal_joints:
@@ -412,7 +358,7 @@ class Planner:
         query.policy_goal = self._policy_goal(run.world, policy, query.goal, query.start, query)
         run.time_validation += time.perf_counter() - t
 
-    def _complete(self, run: Run, query: _Query, policy, emb, attempt: Attempt | None, problem: str) -> PlanResult:
+    def _complete(self, run: Run, query: Query, policy, emb, attempt: Attempt | None, problem: str) -> PlanResult:
         """Everything after the neural attempt: done, connect, or hand over to OMPL."""
         opts, world, robot = self.hybrid, run.world, self.robot
         if problem:
@@ -468,7 +414,7 @@ class Planner:
             return run.result(robot, False, None, "none", reason=run.failure)
         return run.result(robot, True, res.path, "ompl")
 
-    def _join(self, run: Run, query: _Query, attempt: Attempt) -> PlanResult | None:
+    def _join(self, run: Run, query: Query, attempt: Attempt) -> PlanResult | None:
         """``"join"``: OMPL from the certified neural waypoint nearest the goal (with
         :attr:`HybridOptions.join_fraction` of the time left), joined to the neural prefix; None
         when there is no such waypoint or OMPL fails from it."""
@@ -486,7 +432,7 @@ class Planner:
             return None
         return run.result(self.robot, True, finish_path(world, joined(prefix, res.path), opts), "nmp+ompl")
 
-    def _ompl(self, run: Run, query: _Query, start: np.ndarray, *, fraction: float):
+    def _ompl(self, run: Run, query: Query, start: np.ndarray, *, fraction: float):
         """OMPL from ``start`` to the query's goal with ``fraction`` of the time left: its
         result on success, else None (the failure is kept in ``run``)."""
         t = time.perf_counter()
@@ -516,43 +462,3 @@ class Planner:
         names = [p.name for p in self._policies or []]
         return (f"Planner(robot={self.robot.name!r}, dof={self.robot.dof}, policies={names}, "
                 f"ompl={self.ompl_options.planner!r}, seed={self.seed})")
-
-
-@dataclass
-class _Query:
-    """A checked query."""
-
-    start: np.ndarray
-    goal: np.ndarray | EndEffectorGoal
-    goal_config: np.ndarray | None
-    """The goal configuration (joint goals), else None."""
-    target: np.ndarray
-    """The end-effector point the policy steers to (m)."""
-    tolerance: float | None
-    """Its radius (end-effector goals); None: the policy's own (joint goals)."""
-    at_goal: bool
-    policy_goal: np.ndarray | None = None
-    """The goal row the policy reads (:meth:`Planner._set_policy_goal`)."""
-    ik: tuple[np.ndarray, bool] | None = None
-    """End-effector goals: every valid IK solution and whether any reached the goal, once
-    computed (:meth:`Planner.goal_configurations`)."""
-
-    def radius(self, policy: Policy) -> float:
-        return self.tolerance if self.tolerance is not None else policy.mdp.goal_tolerance
-
-
-def _indexed(exc: HybridMPError, i: int) -> HybridMPError:
-    """The same error, its message prefixed with the query's index (plan_many)."""
-    out = type(exc)(f"query {i}: {exc}", *exc.args[1:])
-    out.__dict__.update(exc.__dict__)
-    return out
-
-
-def _check_timeout(timeout) -> float:
-    try:
-        timeout = float(timeout)
-    except (TypeError, ValueError):
-        raise InvalidOptionError(f"timeout must be a number of seconds, got {timeout!r}") from None
-    if not (math.isfinite(timeout) and timeout > 0):
-        raise InvalidOptionError(f"timeout must be positive and finite, got {timeout}")
-    return timeout

@@ -357,7 +357,7 @@ def test_a_goal_joints_policy_reads_the_goal_configuration(tmp_path):
 def test_ik_runs_once_per_query_for_a_goal_joints_policy(tmp_path, monkeypatch):
     """An end-effector goal and a goal-joints policy: the IK that gives the policy its goal row
     also gives OMPL its goal states (the same solutions as a fresh call), not solved twice."""
-    import hybridmp.planner as planner_module
+    import hybridmp.query as query_module
     from hybridmp.policy import load
 
     widowx = resolve_robot("widowx")
@@ -367,8 +367,8 @@ def test_ik_runs_once_per_query_for_a_goal_joints_policy(tmp_path, monkeypatch):
     ee = hm.EndEffectorGoal(tuple(widowx.task_position(np.array([0.4, 0.3, -0.2, 0.1]))), 0.04)
     fresh = planner.goal_configurations(planner.world([]), ee, near=start)
     calls = []
-    real = planner_module.goal_configurations
-    monkeypatch.setattr(planner_module, "goal_configurations", lambda *a, **k: calls.append(1) or real(*a, **k))
+    real = query_module.goal_configurations
+    monkeypatch.setattr(query_module, "goal_configurations", lambda *a, **k: calls.append(1) or real(*a, **k))
     res = planner.plan(start, ee, [], timeout=5.0)
     assert res.success and res.source == "ompl" and len(calls) == 1
     assert np.linalg.norm(widowx.task_position(res.path[-1]) - np.asarray(ee.position)) <= 0.04

@@ -48,9 +48,9 @@ import numpy as np
 import torch
 from torch import nn
 
-from hybridmp.mdp import COLLISION, GOAL, MDPConfig, observation
+from hybridmp.mdp import GOAL, MDPConfig, observation
 from hybridmp.networks import Actor, load_policy, save_policy
-from hybridmp.robot import RobotModel, robot_record
+from hybridmp.robot import robot_record
 from hybridmp.scenarios import VISION_SIZE, fixed_workspace
 
 from .agent import (
@@ -69,8 +69,9 @@ from .ddpgmp_config import _RESUMABLE, PACKAGE_WEIGHTS, WEIGHTS_DIR, Config
 from .env import BatchEnv
 from .evaluate import evaluate_actor, goal_rows
 from .expert_pool import expert_job, expert_pool, share_setup
-from .experts import Transitions
+from .experts import Transitions, rescue_start
 from .replay import ReplayBuffer, her_future
+from .reward_model import load_for_training
 from .run_log import MetricsLog, progress_bar
 from .scenario import QuerySplitData, Setup
 
@@ -124,8 +125,8 @@ class Trainer:
         self.risk_pool: np.ndarray | None = None
         """Replay rows of this cycle's riskiest states (``--risk-focus``), else None."""
         if config.model_based:
-            self.model, self.fields = _load_reward_model(Path(config.reward_model), config, self.robot, self.setup,
-                                                         self.device)
+            self.model, self.fields = load_for_training(Path(config.reward_model), scenario=config.scenario,
+                                                        robot=self.robot, images=self.setup.images, device=self.device)
         self.lower = torch.tensor(self.robot.lower, dtype=torch.float32, device=self.device)
         self.upper = torch.tensor(self.robot.upper, dtype=torch.float32, device=self.device)
         self.test_set = self.setup.queries("test", config.test_queries)
@@ -446,19 +447,6 @@ class Trainer:
 
 
 # ================================================================================ helpers
-def rescue_start(episode: Transitions, back: int) -> np.ndarray | None:
-    """Where a rescue demonstration of a failed ``episode`` starts ``(dof,)``: ``back`` steps
-    before its colliding step, or its last state when it ran out of steps; None for an empty
-    episode or a collision within ``back`` steps of the start (the demonstration from the start
-    covers it)."""
-    if len(episode) == 0:
-        return None
-    if episode.classes[-1] == COLLISION:
-        t = len(episode) - 1 - back
-        return episode.joints[t].copy() if t > 0 else None
-    return episode.next_joints[-1].copy()
-
-
 def _fingerprint(q: QuerySplitData) -> str:
     import hashlib
 
@@ -477,27 +465,6 @@ def _refuse_package_dir(run_dir: Path) -> None:
         if r == d.resolve() or d.resolve() in r.parents:
             raise ValueError(f"run directory {run_dir} is inside the shipped weights {d}: training never writes "
                              "there (copy a finished policy deliberately)")
-
-
-def _load_reward_model(path: Path, config: Config, robot: RobotModel, setup: Setup, device: torch.device):
-    from .reward_model import load as load_reward_model
-
-    if not path.exists():
-        raise FileNotFoundError(f"reward model {path} not found (train one with python -m training.reward_model "
-                                f"--scenario {config.scenario})")
-    model = load_reward_model(path)
-    mc = model.config
-    if mc.scenario != config.scenario or mc.robot != robot.name:
-        raise ValueError(f"reward model {path} was trained for scenario {mc.scenario!r} and robot {mc.robot!r}, "
-                         f"but this run is scenario {config.scenario!r} with robot {robot.name!r}")
-    if Path(model.robot.urdf_path).read_bytes() != Path(robot.urdf_path).read_bytes():
-        raise ValueError(f"reward model {path} was made with URDF {model.robot.urdf_path}, which differs from "
-                         f"this run's {robot.urdf_path}")
-    model = model.to(device).eval()
-    for p in model.parameters():
-        p.requires_grad_(False)
-    fields = model.workspace_fields(setup.images)
-    return model, (fields.to(device) if fields is not None else None)
 
 
 def main(argv: list[str] | None = None) -> dict:

@@ -29,7 +29,7 @@ from hybridmp.ik import IKOptions
 from hybridmp.ik import goal_configurations as ik_goal_configurations
 from hybridmp.ompl_planner import OMPLOptions, OMPLPlanner, seed_ompl  # seed_ompl: re-exported
 
-from .env import FREE, GOAL, EnvConfig, step_transitions
+from .env import COLLISION, FREE, GOAL, EnvConfig, step_transitions
 
 __all__ = [
     "Transitions",
@@ -344,3 +344,16 @@ def demonstrations(
         if tr is not None:
             out.append(tr)
     return Transitions.concatenate(out, dof=robot.dof, task_dim=robot.task_dim)
+
+
+def rescue_start(episode: Transitions, back: int) -> np.ndarray | None:
+    """Where a rescue demonstration of a failed ``episode`` starts ``(dof,)``: ``back`` steps
+    before its colliding step, or its last state when it ran out of steps; None for an empty
+    episode or a collision within ``back`` steps of the start (the demonstration from the start
+    covers it)."""
+    if len(episode) == 0:
+        return None
+    if episode.classes[-1] == COLLISION:
+        t = len(episode) - 1 - back
+        return episode.joints[t].copy() if t > 0 else None
+    return episode.next_joints[-1].copy()

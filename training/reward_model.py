@@ -387,6 +387,33 @@ def load(path: str | Path) -> TransitionModel:
     return model
 
 
+def load_for_training(path: Path, *, scenario: str, robot: RobotModel, images: np.ndarray | None,
+                      device: torch.device) -> tuple[TransitionModel, torch.Tensor | None]:
+    """The frozen reward / transition model at ``path`` for a DDPG-MP run on ``scenario`` with
+    ``robot``, on ``device``, and its workspace fields for ``images`` (None without images).
+
+    Raises:
+        FileNotFoundError: no file at ``path`` (says how to train one).
+        ValueError: a model of another scenario, robot or URDF (naming both sides).
+    """
+    if not path.exists():
+        raise FileNotFoundError(f"reward model {path} not found (train one with python -m training.reward_model "
+                                f"--scenario {scenario})")
+    model = load(path)
+    mc = model.config
+    if mc.scenario != scenario or mc.robot != robot.name:
+        raise ValueError(f"reward model {path} was trained for scenario {mc.scenario!r} and robot {mc.robot!r}, "
+                         f"but this run is scenario {scenario!r} with robot {robot.name!r}")
+    if Path(model.robot.urdf_path).read_bytes() != Path(robot.urdf_path).read_bytes():
+        raise ValueError(f"reward model {path} was made with URDF {model.robot.urdf_path}, which differs from "
+                         f"this run's {robot.urdf_path}")
+    model = model.to(device).eval()
+    for p in model.parameters():
+        p.requires_grad_(False)
+    fields = model.workspace_fields(images)
+    return model, (fields.to(device) if fields is not None else None)
+
+
 def evaluate_saved(path: str | Path, *, n: int = 200_000, seed: int = 1,
                    near_contact_fraction: float | None = None) -> dict:
     """Metrics of saved weights on ``n`` fresh held-out transitions drawn with ``seed`` (and the

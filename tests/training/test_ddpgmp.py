@@ -317,7 +317,7 @@ def test_expert_demonstrations_carry_true_rewards(widowx, hard_world):
 
 
 def test_rescue_start_is_where_the_episode_went_wrong(widowx):
-    from training.ddpgmp import rescue_start
+    from training.experts import rescue_start
 
     n = 10
     j = np.linspace(0, 0.2, n + 1)[:, None] * np.ones(widowx.dof)
@@ -338,7 +338,7 @@ def test_rescue_jobs_plan_from_the_failure_states_after_the_starts(tmp_path, har
     episodes, q, success = trainer.collect()
     failed = np.zeros(len(success), bool)
     failed[:3] = True  # three failed episodes (whatever happened): 3 jobs from the start, then rescues
-    from training.ddpgmp import rescue_start
+    from training.experts import rescue_start
 
     rescues = [rescue_start(episodes[i], 3) for i in range(3)]
     jobs = trainer.expert_jobs(q, ~failed, episodes)

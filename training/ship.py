@@ -1,10 +1,18 @@
 """Ship a trained policy: the deliberate copy of a run's best policy into the package.
 
     python -m training.ship runs/hard-ddpgmp-s0 --name hard
+    python -m training.ship runs/simple-ddpgmp-s0 --name simple --from-checkpoint average
 
 copies ``<run>/best_policy.pt`` to ``hybridmp/weights/policy_<name>.pt`` and writes its model card
 ``hybridmp/weights/policy_<name>.md`` (command, seed, episodes, updates, wall time, machine, test
 and validation success) from what the policy file records. Training itself never writes there.
+
+``--from-checkpoint {actor,average,slow-average}`` ships one of the networks of the run's last
+checkpoint instead (``<run>/checkpoint.pt``, as of its last test), written first as
+``<run>/checkpoint_<weights>_<episodes>.pt`` and tested on the 200 test queries. For a run whose
+best-test mark was set long ago: the trainer keeps a new best only when it beats the mark, and
+near 99 % the 200 test queries separate policies by single queries, while the validation set
+(1000) can tell them apart.
 """
 
 from __future__ import annotations
@@ -13,6 +21,8 @@ import argparse
 import json
 import shutil
 from pathlib import Path
+
+import torch
 
 from hybridmp.networks import load_policy, save_policy
 
@@ -37,6 +47,7 @@ def model_card(name: str, info: dict, scenario: str) -> str:
         f"| machine | {info.get('machine', '?')} |",
         f"| weights | {info.get('weights', 'actor')} (`actor`: the trained actor; `average`: the moving average of its weights, `--policy-average` per update; `slow average`: the slower one, `--slow-average`) |",
         f"| test success | {info.get('test_success', '?')} on {info.get('test_queries', '?')} test queries |",
+        *([f"| written from | `{info['source']}` |"] if "source" in info else []),
         f"| validation success | {val.get('success', 'not validated')} on {val.get('n', '?')} unseen queries |",
         "",
         f"Re-evaluate: `python -m training.evaluate hybridmp/weights/policy_{name}.pt --split validation`.",
@@ -63,10 +74,55 @@ def validate(policy_path: Path) -> dict:
     return ev.summary()
 
 
-def ship(run_dir: Path, name: str, *, dest: Path = PACKAGE_WEIGHTS) -> Path:
-    """Copy ``run_dir/best_policy.pt`` to ``dest/policy_<name>.pt`` with its model card
+CHECKPOINT_WEIGHTS = {"actor": "actor", "average": "average_actor", "slow-average": "slow_actor"}
+"""``--from-checkpoint`` choices and the checkpoint's network each names."""
+
+
+def policy_from_checkpoint(run_dir: Path, weights: str) -> Path:
+    """Write network ``weights`` (a :data:`CHECKPOINT_WEIGHTS` key) of ``run_dir/checkpoint.pt``
+    as a policy file ``run_dir/checkpoint_<weights>_<episodes>.pt``, its test success measured
+    on the 200 test queries; the file's robot, MDP and workspace records come from the run's
+    ``best_policy.pt`` (the same run), its episodes, updates, wall time and config from the
+    checkpoint.
+
+    Raises:
+        ValueError: an unknown ``weights`` or a checkpoint without that network.
+        FileNotFoundError: no checkpoint or no best_policy.pt in ``run_dir``.
+    """
+    from .evaluate import evaluate_policy
+
+    if weights not in CHECKPOINT_WEIGHTS:
+        raise ValueError(f"weights must be one of {sorted(CHECKPOINT_WEIGHTS)}, got {weights!r}")
+    run_dir = Path(run_dir)
+    ckpt, template = run_dir / "checkpoint.pt", run_dir / "best_policy.pt"
+    for f in (ckpt, template):
+        if not f.exists():
+            raise FileNotFoundError(f"{f} not found: --from-checkpoint needs a run directory with checkpoint.pt "
+                                    "and best_policy.pt")
+    blob = torch.load(ckpt, map_location="cpu", weights_only=False)
+    key = CHECKPOINT_WEIGHTS[weights]
+    if key not in blob.get("agent", {}):
+        raise ValueError(f"{ckpt} has no {weights} network (it was saved before that network existed)")
+    pol = load_policy(template)
+    pol.actor.load_state_dict(blob["agent"][key])
+    k = blob["counters"]
+    info = {n: v for n, v in pol.info.items() if n not in ("validation", "test_success", "test_queries")}
+    info.update(episodes=k["episodes"], updates=k["updates"], wall_s=round(k["wall"], 1),
+                weights=weights.replace("-", " "), config=blob["config"], source=f"{ckpt} ({weights})")
+    out = run_dir / f"checkpoint_{weights}_{k['episodes']}.pt"
+    save_policy(out, pol.actor, mdp=pol.mdp, robot=pol.robot, scenario=pol.scenario, workspace=pol.workspace,
+                info=info)
+    ev = evaluate_policy(load_policy(out), "test")
+    save_policy(out, pol.actor, mdp=pol.mdp, robot=pol.robot, scenario=pol.scenario, workspace=pol.workspace,
+                info=dict(info, test_success=ev.success, test_queries=ev.n))
+    return out
+
+
+def ship(run_dir: Path, name: str, *, dest: Path = PACKAGE_WEIGHTS, from_checkpoint: str | None = None) -> Path:
+    """Copy ``run_dir/best_policy.pt`` (with ``from_checkpoint``: that network of the run's last
+    checkpoint, :func:`policy_from_checkpoint`) to ``dest/policy_<name>.pt`` with its model card
     (validating it first on the 1000 validation queries if the run did not)."""
-    src = Path(run_dir) / "best_policy.pt"
+    src = Path(run_dir) / "best_policy.pt" if from_checkpoint is None else policy_from_checkpoint(run_dir, from_checkpoint)
     pol = load_policy(src)
     if "validation" not in pol.info:
         validate(src)
@@ -85,8 +141,10 @@ def main(argv: list[str] | None = None) -> None:
                                  formatter_class=HelpFormatter)
     ap.add_argument("run_dir", type=Path, help="run directory holding best_policy.pt")
     ap.add_argument("--name", required=True, help="shipped name: hybridmp/weights/policy_<name>.pt")
+    ap.add_argument("--from-checkpoint", choices=sorted(CHECKPOINT_WEIGHTS), default=None,
+                    help="ship this network of the run's last checkpoint instead of best_policy.pt")
     args = ap.parse_args(argv)
-    print(ship(args.run_dir, args.name))
+    print(ship(args.run_dir, args.name, from_checkpoint=args.from_checkpoint))
 
 
 if __name__ == "__main__":

@@ -13,10 +13,8 @@ from training.ddpgmp import Config, Trainer
 
 
 @pytest.fixture(scope="module")
-def run(tmp_path_factory):
-    d = tmp_path_factory.mktemp("compact") / "run"
-    Trainer(Config(scenario="hard", smoke=True, episodes=32, run_dir=d, progress=False, expert_workers=0)).run()
-    return d
+def run(smoke_hard_run):
+    return smoke_hard_run
 
 
 def test_compact_keeps_a_uniform_share_of_the_replay_and_resumes_from_it(run, tmp_path):

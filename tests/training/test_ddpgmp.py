@@ -316,21 +316,6 @@ def test_expert_demonstrations_carry_true_rewards(widowx, hard_world):
     np.testing.assert_allclose(again.joints, tr.joints)
 
 
-def test_rescue_start_is_where_the_episode_went_wrong(widowx):
-    from training.experts import rescue_start
-
-    n = 10
-    j = np.linspace(0, 0.2, n + 1)[:, None] * np.ones(widowx.dof)
-    ep = Transitions(j[:-1], np.ones((n, widowx.dof)) / 2, np.full(n, -0.01), j[1:], np.full(n, FREE),
-                     np.zeros((n, 2)), np.zeros(n))
-    np.testing.assert_array_equal(rescue_start(ep, 5), j[-1])  # ran out of steps: its last state
-    ep.classes[-1] = COLLISION
-    np.testing.assert_array_equal(rescue_start(ep, 5), j[n - 1 - 5])  # 5 steps before the colliding one
-    np.testing.assert_array_equal(rescue_start(ep, 0), j[n - 1])  # the state the colliding step left
-    assert rescue_start(ep, 9) is None  # back at the start: the start's demonstration covers it
-    assert rescue_start(Transitions.empty(widowx.dof, 2), 5) is None
-
-
 def test_rescue_jobs_plan_from_the_failure_states_after_the_starts(tmp_path, hard_world):
     trainer = Trainer(Config(scenario="hard", smoke=True, rescue=True, rescue_back=3,
                              run_dir=tmp_path / "run", progress=False, expert_workers=0))

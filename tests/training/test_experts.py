@@ -21,6 +21,7 @@ from training.experts import (
     demonstrations,
     expert_path,
     resample_path,
+    rescue_start,
     score_path,
     seed_ompl,
 )
@@ -240,3 +241,16 @@ def test_transitions_container():
     with pytest.raises(ValueError):
         Transitions(np.zeros((2, 4)), np.ones((3, 4)), np.zeros(2), np.zeros((2, 4)), [0, 1], np.zeros((2, 2)),
                     [5, 5])
+
+
+def test_rescue_start_is_where_the_episode_went_wrong(widowx):
+    n = 10
+    j = np.linspace(0, 0.2, n + 1)[:, None] * np.ones(widowx.dof)
+    ep = Transitions(j[:-1], np.ones((n, widowx.dof)) / 2, np.full(n, -0.01), j[1:], np.full(n, FREE),
+                     np.zeros((n, 2)), np.zeros(n))
+    np.testing.assert_array_equal(rescue_start(ep, 5), j[-1])  # ran out of steps: its last state
+    ep.classes[-1] = COLLISION
+    np.testing.assert_array_equal(rescue_start(ep, 5), j[n - 1 - 5])  # 5 steps before the colliding one
+    np.testing.assert_array_equal(rescue_start(ep, 0), j[n - 1])  # the state the colliding step left
+    assert rescue_start(ep, 9) is None  # back at the start: the start's demonstration covers it
+    assert rescue_start(Transitions.empty(widowx.dof, 2), 5) is None

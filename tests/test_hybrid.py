@@ -162,12 +162,12 @@ def test_joined_paths_are_continuous_and_certified_at_the_seam(planner, simple_q
 def test_plan_many_agrees_with_plan(planner, scenario):
     starts, points, configs = _test_queries(scenario, 200 if scenario == "hard" else 60)
     obstacles = fixed_workspace(scenario).obstacles
-    if scenario == "hard":  # up to 3 queries the policy fails (OMPL takes over) and 3 it solves
+    if scenario == "hard":  # 3 queries the policy fails (OMPL takes over) and 3 it solves
         world = planner.world(obstacles)
         policy = choose(planner.policies, obstacles)
         att = neural_attempts(policy, world, starts, points, np.full(len(starts), 0.04), planner.hybrid, None)
         failed = [i for i, a in enumerate(att) if not a.success][:3]
-        assert failed, "the hard policy (test success 0.975) should fail some of the 200 test queries"
+        assert len(failed) == 3, "the hard policy (test success 0.975) should fail some of the 200 test queries"
         keep = failed + [i for i, a in enumerate(att) if a.success][:3]
     else:
         keep = list(range(6))

@@ -71,7 +71,6 @@ from .evaluate import evaluate_actor, goal_rows
 from .expert_pool import expert_job, expert_pool, share_setup
 from .experts import Transitions, rescue_start
 from .replay import ReplayBuffer, her_future
-from .reward_model import load_for_training
 from .run_log import MetricsLog, progress_bar
 from .scenario import QuerySplitData, Setup
 
@@ -124,7 +123,9 @@ class Trainer:
         self.model = self.fields = None
         self.risk_pool: np.ndarray | None = None
         """Replay rows of this cycle's riskiest states (``--risk-focus``), else None."""
-        if config.model_based:
+        if config.model_based:  # (imported here: the plain variants and --help need no reward model)
+            from .reward_model import load_for_training
+
             self.model, self.fields = load_for_training(Path(config.reward_model), scenario=config.scenario,
                                                         robot=self.robot, images=self.setup.images, device=self.device)
         self.lower = torch.tensor(self.robot.lower, dtype=torch.float32, device=self.device)

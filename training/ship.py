@@ -109,10 +109,8 @@ def policy_from_checkpoint(run_dir: Path, weights: str) -> Path:
     info = {n: v for n, v in pol.info.items() if n not in ("validation", "test_success", "test_queries")}
     info.update(episodes=k["episodes"], updates=k["updates"], wall_s=round(k["wall"], 1),
                 weights=weights.replace("-", " "), config=blob["config"], source=f"{ckpt} ({weights})")
+    ev = evaluate_policy(pol, "test")  # (its actor now holds the checkpoint's network)
     out = run_dir / f"checkpoint_{weights}_{k['episodes']}.pt"
-    save_policy(out, pol.actor, mdp=pol.mdp, robot=pol.robot, scenario=pol.scenario, workspace=pol.workspace,
-                info=info)
-    ev = evaluate_policy(load_policy(out), "test")
     save_policy(out, pol.actor, mdp=pol.mdp, robot=pol.robot, scenario=pol.scenario, workspace=pol.workspace,
                 info=dict(info, test_success=ev.success, test_queries=ev.n))
     return out

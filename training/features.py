@@ -24,7 +24,8 @@ each operation works on contiguous rows of configurations. Forward kinematics ru
 next and the mid-step joints stacked into one batch (:class:`hybridmp.torch_kinematics.TorchKinematics`);
 points on the links are products of the task-plane rows of the link transforms with fixed
 weights. The field's minimum over each primitive's outline points is found without autograd
-(``grid_sample`` over all points at once) and only the lowest point is evaluated again with
+(on a CPU a compiled kernel, :func:`training.feature_kernels.outline_argmin`; elsewhere
+``grid_sample`` over all points at once) and only the lowest point is evaluated again with
 autograd; the self distances' values come without autograd too, with their gradient written
 out (the gradient of a minimum is the gradient at its argmin: the same values, the same first
 derivatives; :mod:`training.feature_geometry`), on a CPU as a compiled kernel
@@ -52,6 +53,7 @@ from hybridmp.robot import RobotModel
 from hybridmp.scenarios import IMAGE_X, IMAGE_Z
 from hybridmp.torch_kinematics import TorchKinematics
 
+from . import feature_kernels
 from .feature_geometry import (
     _CORNER_SIGNS,
     _axis_points,
@@ -123,6 +125,8 @@ class TransitionFeatures(nn.Module):
             self._buffer("_field_weights_rows", W2)
             self._buffer("_field_local_h", np.c_[local, np.ones(len(local))].T)  # (4, P): homogeneous
             self._buffer("_field_prim_links", [links[a] for a, _ in self._field_segments], torch.long)
+            # numpy constants of the compiled search (float64 points, as for the self distances)
+            self._np_outline = (local.astype(np.float64), links.astype(np.int64), bounds.astype(np.int64))
             cuts = np.flatnonzero(np.diff(links)) + 1  # runs of points on one link
             self._field_runs = [(int(a), int(b), int(links[a])) for a, b in
                                 zip(np.r_[0, cuts], np.r_[cuts, len(links)])]
@@ -217,6 +221,12 @@ class TransitionFeatures(nn.Module):
         ``images``: each row's field ``(B, 1, H, W)`` if already gathered). Returns indices
         ``(n_prims, C)`` into the outline points."""
         C, P = Tt.shape[-1], self._field_local_h.shape[1]
+        if self._use_kernels(Tt) and fields.numel() < 2**31 - 1:  # (the kernel's flat indices are int32)
+            rows = index.repeat_interleave(group) if group > 1 else index
+            dz, dx = _pixel_size(tuple(fields.shape[-2:]))
+            found = feature_kernels.outline_argmin(Tt.contiguous().numpy(), fields.detach().contiguous().numpy(),
+                                                   rows.long().numpy(), *self._np_outline, IMAGE_X[0], IMAGE_Z[1], dx, dz)
+            return torch.from_numpy(found).long()
         (sx, sz), (bx, bz) = self._grid_affine(fields.shape)
         X = Tt * Tt.new_tensor([sx, sz])[None, :, None, None]  # world -> normalised grid coordinates
         X[:, :, 3] += Tt.new_tensor([bx, bz])[None, :, None]  # (every point has weight 1 on its link's t)

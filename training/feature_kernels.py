@@ -4,14 +4,17 @@ field's search.
 The signed distance of every self-collision pair of rectangles (8 corner distances and 4
 separating-axis gaps per pair, of which only the active one is differentiated) is the costliest
 group of the transition features in torch: dozens of small elementwise operations over
-``(pairs, configurations)`` forward and as many backward. Here it is one loop nest over the
-configurations, forward (:func:`self_distances`, which also keeps each pair's case and the
-rectangles) and backward (:func:`self_distances_grad`, straight to the task-plane transforms),
-in float64 whatever the inputs' dtype, with the same definitions as the torch functions in
+``(pairs, configurations)`` forward and as many backward. Here it is a few loop nests, forward
+(:func:`self_distances`, which also keeps each section's box and rectangle and each pair's
+case) and backward (:func:`self_distances_grad`, straight to the task-plane transforms), in
+float64 whatever the inputs' dtype, with the same definitions as the torch functions in
 :mod:`training.feature_geometry` (``_rectangles``, ``_pair_cases``, ``_pair_distance_grad``,
-``_rectangles_grad``), which stay the path for other devices. ``tests/training/test_features.py``
-holds both to the reference features; ``python benchmarks/features.py`` times them side by
-side.
+``_rectangles_grad``), which stay the path for other devices. The configurations go in chunks
+of 64 through loops without branches (both cases computed, the active one kept), each reading
+one flat scratch array and writing another at fixed rows, which LLVM vectorises: forward 0.8 ms
+and backward 1.1 ms for 1,024 configurations and 28 pairs, against 2.0 and 1.6 ms for the same
+arithmetic one configuration at a time. ``tests/training/test_features.py`` holds both paths to
+the reference features; ``python benchmarks/features.py`` times them side by side.
 
 The field's search (:func:`outline_argmin`, no autograd: which outline point of each primitive
 is lowest) replaces the torch path's point products, ``grid_sample`` and segment minima: one
@@ -30,227 +33,335 @@ import math
 import numpy as np
 from numba import njit
 
-
-@njit(cache=True)
-def _section_boxes(Tt, c, sec_links, sec_t, sec_axes, box):  # pragma: no cover - compiled
-    """Centre and the task-plane projections of the 3 local axes of every section at
-    configuration ``c`` into ``box`` ``(S, 4, 2)`` (m), from ``Tt`` ``(L, 2, 4, C)``; section
-    ``s`` is on link ``sec_links[s]`` with centre ``sec_t[s]`` and local axes ``sec_axes[s]``
-    (rows) in its frame."""
-    for s in range(len(sec_links)):
-        link = sec_links[s]
-        for i in range(2):
-            r0, r1, r2 = Tt[link, i, 0, c], Tt[link, i, 1, c], Tt[link, i, 2, c]
-            box[s, 0, i] = r0 * sec_t[s, 0] + r1 * sec_t[s, 1] + r2 * sec_t[s, 2] + Tt[link, i, 3, c]
-            for j in range(3):
-                box[s, 1 + j, i] = r0 * sec_axes[s, j, 0] + r1 * sec_axes[s, j, 1] + r2 * sec_axes[s, j, 2]
+# ---------------------------------------------------------------------- self distances
+# The configurations go in chunks of _CH; within a chunk every loop reads one flat scratch array
+# and writes another, with rows at fixed offsets (row r of a chunk at r * _CH): LLVM can then
+# tell the rows apart and vectorise the loops (rows of a larger array at run-time offsets would
+# need more run-time alias checks than it allows).
+_CH = 64
 
 
-@njit(cache=True)
-def _rectangle(box, half, s, R):  # pragma: no cover - compiled
-    """Section ``s``'s rectangle into ``R[s]`` (6 numbers): centre, unit axis u (the projected
-    local axis longest in the plane, the first on ties), half extents along u and v = u turned
-    by +90 degrees; ``box`` ``(S, 4, 2)`` from :func:`_section_boxes`. Returns the local axis
-    used for u and its projected length."""
-    k = 0
-    longest = -1.0
-    for j in range(3):
-        a0, a1 = box[s, 1 + j, 0], box[s, 1 + j, 1]
-        sq = a0 * a0 + a1 * a1
-        if sq > longest:
-            longest, k = sq, j
-    norm = math.sqrt(longest)
-    u0, u1 = box[s, 1 + k, 0] / norm, box[s, 1 + k, 1] / norm
-    hu = 0.0
-    hv = 0.0
-    for j in range(3):
-        a0, a1 = box[s, 1 + j, 0], box[s, 1 + j, 1]
-        hu += abs(a0 * u0 + a1 * u1) * half[s, j]
-        hv += abs(a1 * u0 - a0 * u1) * half[s, j]
-    R[s, 0], R[s, 1] = box[s, 0, 0], box[s, 0, 1]
-    R[s, 2], R[s, 3], R[s, 4], R[s, 5] = u0, u1, hu, hv
-    return k, norm
+@njit(cache=True, error_model="numpy")
+def _section_chunk(X, Y, n, t0, t1, t2, e, h0, h1, h2):  # pragma: no cover - compiled
+    """One section over ``n`` configurations: from the task-plane rows of its link's transforms
+    ``X`` (rows ``4 i + j``: row ``i`` (x, z), column ``j``) to ``Y`` rows 0-7 its box (centre
+    x, z; the three projected local axes' x, z), 8-13 its rectangle (centre, unit axis u, half
+    extents along u and v), 14 the local axis used for u, 15 its projected length. ``t`` the
+    section's centre, ``e`` ``(3, 3)`` its local axes (rows) in the link's frame, ``h`` the
+    box's half extents (m)."""
+    for c in range(n):
+        cx = X[0 * _CH + c] * t0 + X[1 * _CH + c] * t1 + X[2 * _CH + c] * t2 + X[3 * _CH + c]
+        cz = X[4 * _CH + c] * t0 + X[5 * _CH + c] * t1 + X[6 * _CH + c] * t2 + X[7 * _CH + c]
+        x0 = X[0 * _CH + c] * e[0, 0] + X[1 * _CH + c] * e[0, 1] + X[2 * _CH + c] * e[0, 2]
+        z0 = X[4 * _CH + c] * e[0, 0] + X[5 * _CH + c] * e[0, 1] + X[6 * _CH + c] * e[0, 2]
+        x1 = X[0 * _CH + c] * e[1, 0] + X[1 * _CH + c] * e[1, 1] + X[2 * _CH + c] * e[1, 2]
+        z1 = X[4 * _CH + c] * e[1, 0] + X[5 * _CH + c] * e[1, 1] + X[6 * _CH + c] * e[1, 2]
+        x2 = X[0 * _CH + c] * e[2, 0] + X[1 * _CH + c] * e[2, 1] + X[2 * _CH + c] * e[2, 2]
+        z2 = X[4 * _CH + c] * e[2, 0] + X[5 * _CH + c] * e[2, 1] + X[6 * _CH + c] * e[2, 2]
+        q0, q1, q2 = x0 * x0 + z0 * z0, x1 * x1 + z1 * z1, x2 * x2 + z2 * z2
+        k = 1.0 if q1 > q0 else 0.0  # the longest projection, the first on ties
+        longest = max(q1, q0)
+        ux, uz = (x1, z1) if q1 > q0 else (x0, z0)
+        k = 2.0 if q2 > longest else k
+        ux, uz = (x2, z2) if q2 > longest else (ux, uz)
+        longest = max(q2, longest)
+        norm = math.sqrt(longest)
+        u0, u1 = ux / norm, uz / norm
+        Y[0 * _CH + c], Y[1 * _CH + c] = cx, cz
+        Y[2 * _CH + c], Y[3 * _CH + c], Y[4 * _CH + c] = x0, z0, x1
+        Y[5 * _CH + c], Y[6 * _CH + c], Y[7 * _CH + c] = z1, x2, z2
+        Y[8 * _CH + c], Y[9 * _CH + c], Y[10 * _CH + c], Y[11 * _CH + c] = cx, cz, u0, u1
+        Y[12 * _CH + c] = abs(x0 * u0 + z0 * u1) * h0 + abs(x1 * u0 + z1 * u1) * h1 + abs(x2 * u0 + z2 * u1) * h2
+        Y[13 * _CH + c] = abs(z0 * u0 - x0 * u1) * h0 + abs(z1 * u0 - x1 * u1) * h1 + abs(z2 * u0 - x2 * u1) * h2
+        Y[14 * _CH + c], Y[15 * _CH + c] = k, norm
 
 
-@njit(cache=True)
-def _corner_excess(R, x, y, s1, s2):  # pragma: no cover - compiled
-    """Corner ``(s1, s2)`` of rectangle ``R[x]`` relative to ``R[y]``'s centre ``(p0, p1)``, in
-    ``R[y]``'s frame ``(lx, lz)``, and its clamped excess beyond ``R[y]`` along both axes
-    (+1e-12, as the features were trained with)."""
-    a, b = s1 * R[x, 4], s2 * R[x, 5]
-    p0 = R[x, 0] - R[y, 0] + a * R[x, 2] - b * R[x, 3]
-    p1 = R[x, 1] - R[y, 1] + a * R[x, 3] + b * R[x, 2]
-    lx = p0 * R[y, 2] + p1 * R[y, 3]
-    lz = p1 * R[y, 2] - p0 * R[y, 3]
-    ox = max(abs(lx) - R[y, 4], 0.0) + 1e-12
-    oz = max(abs(lz) - R[y, 5], 0.0) + 1e-12
-    return p0, p1, lx, lz, ox, oz
+@njit(cache=True, error_model="numpy")
+def _corner_excess(X, x, y, c, s1, s2):  # pragma: no cover - compiled
+    """Corner ``(s1, s2)`` of the rectangle at rows ``x ... x + 5`` of the chunk ``X`` (centre,
+    unit axis u, half extents along u and v = u turned by +90 degrees) relative to the
+    rectangle at rows ``y ...``'s centre ``(p0, p1)``, in the latter's frame ``(lx, lz)``, and
+    its clamped excess beyond it along both axes (+1e-12, as the features were trained with)."""
+    a, b = s1 * X[(x + 4) * _CH + c], s2 * X[(x + 5) * _CH + c]
+    p0 = X[x * _CH + c] - X[y * _CH + c] + a * X[(x + 2) * _CH + c] - b * X[(x + 3) * _CH + c]
+    p1 = X[(x + 1) * _CH + c] - X[(y + 1) * _CH + c] + a * X[(x + 3) * _CH + c] + b * X[(x + 2) * _CH + c]
+    lx = p0 * X[(y + 2) * _CH + c] + p1 * X[(y + 3) * _CH + c]
+    lz = p1 * X[(y + 2) * _CH + c] - p0 * X[(y + 3) * _CH + c]
+    ex, ez = abs(lx) - X[(y + 4) * _CH + c], abs(lz) - X[(y + 5) * _CH + c]
+    return p0, p1, lx, lz, ex, ez, max(ex, 0.0) + 1e-12, max(ez, 0.0) + 1e-12
 
 
-@njit(cache=True)
-def _pair_case(R, ia, ib):  # pragma: no cover - compiled
-    """Signed distance of rectangles ``R[ia]``, ``R[ib]`` (rows of 6: centre, unit axis u, half
-    extents along u and v) and its case: ``(value, case)`` with ``case`` 0-3 the overlapping
-    pair's separating axis (A's u, A's v, B's u, B's v: the largest gap, the first on ties), 4-7
-    A's corner and 8-11 B's corner nearest the other rectangle (signs ``_S1``, ``_S2``) when
-    they are apart."""
-    c = R[ia, 2] * R[ib, 2] + R[ia, 3] * R[ib, 3]
-    s = R[ia, 2] * R[ib, 3] - R[ia, 3] * R[ib, 2]
-    d0, d1 = R[ib, 0] - R[ia, 0], R[ib, 1] - R[ia, 1]
-    pa = d0 * R[ia, 2] + d1 * R[ia, 3]
-    qa = d1 * R[ia, 2] - d0 * R[ia, 3]
-    pb = pa * c + qa * s
-    qb = qa * c - pa * s
-    ac, as_ = abs(c), abs(s)
-    hau, hav, hbu, hbv = R[ia, 4], R[ia, 5], R[ib, 4], R[ib, 5]
-    gap, axis = abs(pa) - hau - hbu * ac - hbv * as_, 0
-    g = abs(qa) - hav - hbu * as_ - hbv * ac
-    if g > gap:
-        gap, axis = g, 1
-    g = abs(pb) - hbu - hau * ac - hav * as_
-    if g > gap:
-        gap, axis = g, 2
-    g = abs(qb) - hbv - hau * as_ - hav * ac
-    if g > gap:
-        gap, axis = g, 3
-    if gap < 0.0:
-        return gap, axis
-    best = np.inf
-    case = 4
-    for k in range(8):
-        x, y = (ia, ib) if k < 4 else (ib, ia)
-        _, _, _, _, ox, oz = _corner_excess(R, x, y, _S1[k % 4], _S2[k % 4])
-        d = ox * ox + oz * oz
-        if d < best:
-            best, case = d, 4 + k
-    return math.sqrt(best), case
+@njit(cache=True, error_model="numpy")
+def _corner_sq(X, x, y, c, s1, s2):  # pragma: no cover - compiled
+    """The squared excess of :func:`_corner_excess`."""
+    _, _, _, _, _, _, ox, oz = _corner_excess(X, x, y, c, s1, s2)
+    return ox * ox + oz * oz
 
 
-_S1 = np.array([1.0, 1.0, -1.0, -1.0])
-_S2 = np.array([1.0, -1.0, 1.0, -1.0])
+@njit(cache=True, error_model="numpy")
+def _pair_chunk(X, value, case, n):  # pragma: no cover - compiled
+    """Signed distance ``value`` and case ``case`` (see :func:`self_distances`) over ``n``
+    configurations of rectangles A (rows 0-5 of ``X``) and B (rows 6-11)."""
+    for c in range(n):
+        co = X[2 * _CH + c] * X[8 * _CH + c] + X[3 * _CH + c] * X[9 * _CH + c]
+        si = X[2 * _CH + c] * X[9 * _CH + c] - X[3 * _CH + c] * X[8 * _CH + c]
+        d0, d1 = X[6 * _CH + c] - X[0 * _CH + c], X[7 * _CH + c] - X[1 * _CH + c]
+        pa = d0 * X[2 * _CH + c] + d1 * X[3 * _CH + c]
+        qa = d1 * X[2 * _CH + c] - d0 * X[3 * _CH + c]
+        pb = pa * co + qa * si
+        qb = qa * co - pa * si
+        ac, as_ = abs(co), abs(si)
+        hau, hav, hbu, hbv = X[4 * _CH + c], X[5 * _CH + c], X[10 * _CH + c], X[11 * _CH + c]
+        gap, axis = abs(pa) - hau - hbu * ac - hbv * as_, 0
+        g = abs(qa) - hav - hbu * as_ - hbv * ac
+        axis = 1 if g > gap else axis
+        gap = max(g, gap)
+        g = abs(pb) - hbu - hau * ac - hav * as_
+        axis = 2 if g > gap else axis
+        gap = max(g, gap)
+        g = abs(qb) - hbv - hau * as_ - hav * ac
+        axis = 3 if g > gap else axis
+        gap = max(g, gap)
+        best, k = _corner_sq(X, 0, 6, c, 1.0, 1.0), 4  # the nearest corner, the first on ties
+        d = _corner_sq(X, 0, 6, c, 1.0, -1.0)
+        k = 5 if d < best else k
+        best = min(d, best)
+        d = _corner_sq(X, 0, 6, c, -1.0, 1.0)
+        k = 6 if d < best else k
+        best = min(d, best)
+        d = _corner_sq(X, 0, 6, c, -1.0, -1.0)
+        k = 7 if d < best else k
+        best = min(d, best)
+        d = _corner_sq(X, 6, 0, c, 1.0, 1.0)
+        k = 8 if d < best else k
+        best = min(d, best)
+        d = _corner_sq(X, 6, 0, c, 1.0, -1.0)
+        k = 9 if d < best else k
+        best = min(d, best)
+        d = _corner_sq(X, 6, 0, c, -1.0, 1.0)
+        k = 10 if d < best else k
+        best = min(d, best)
+        d = _corner_sq(X, 6, 0, c, -1.0, -1.0)
+        k = 11 if d < best else k
+        best = min(d, best)
+        apart = gap >= 0.0
+        value[c] = math.sqrt(best) if apart else gap
+        case[c] = k if apart else axis
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def self_distances(Tt, sec_links, sec_t, sec_axes, half, pair_a, pair_b):  # pragma: no cover - compiled
     """Signed distances ``(M, C)`` (m) of the section pairs ``pair_a[m]``, ``pair_b[m]`` at the
-    task-plane transforms ``Tt`` ``(L, 2, 4, C)`` (sections as in :func:`_section_boxes`, box
-    half extents ``half`` ``(S, 3)``): the nearest corner's distance to the other rectangle where
-    they are apart, the separating-axis gap (minus the penetration depth) where they overlap.
+    task-plane transforms ``Tt`` ``(L, 2, 4, C)``: section ``s`` on link ``sec_links[s]``, its
+    centre ``sec_t[s]`` and local axes ``sec_axes[s]`` (rows) in the link's frame, its box's half
+    extents ``half[s]`` ``(3,)``. The nearest corner's distance to the other rectangle where they
+    are apart, the separating-axis gap (minus the penetration depth) where they overlap.
 
-    Also returns what :func:`self_distances_grad` needs: the boxes ``(C, S, 4, 2)``, rectangles
-    ``(C, S, 6)``, each rectangle's u axis ``(C, S)`` and its projected length ``(C, S)``, and each
-    pair's case ``(C, M)`` (see :func:`_pair_case`)."""
+    Also returns what :func:`self_distances_grad` needs: per section ``(S, 16, C)`` its box (the
+    centre and the task-plane projections of the 3 local axes, x and z each), its rectangle
+    (centre, unit axis u: the projected local axis longest in the plane, the first on ties,
+    half extents along u and v = u turned by +90 degrees), the local axis used for u and its
+    projected length; and each pair's case ``(M, C)``: 0-3 the overlapping pair's separating
+    axis (A's u, A's v, B's u, B's v: the largest gap, the first on ties), 4-7 A's and 8-11 B's
+    corner (signs ``(+, +), (+, -), (-, +), (-, -)`` along u and v) nearest the other
+    rectangle when they are apart."""
     C, S, M = Tt.shape[3], len(sec_links), len(pair_a)
-    out = np.empty((M, C))
-    boxes = np.empty((C, S, 4, 2))
-    R = np.empty((C, S, 6))
-    axis_k = np.empty((C, S), np.int64)
-    norms = np.empty((C, S))
-    cases = np.empty((C, M), np.int64)
-    for c in range(C):
-        _section_boxes(Tt, c, sec_links, sec_t, sec_axes, boxes[c])
+    sections = np.empty((S, 16, C))
+    dist = np.empty((M, C))
+    cases = np.empty((M, C), np.int64)
+    X = np.empty(16 * _CH)
+    Y = np.empty(16 * _CH)
+    value = np.empty(_CH)
+    case = np.empty(_CH, np.int64)
+    for c0 in range(0, C, _CH):
+        n = min(_CH, C - c0)
         for s in range(S):
-            axis_k[c, s], norms[c, s] = _rectangle(boxes[c], half, s, R[c])
+            link = sec_links[s]
+            for r in range(8):
+                row = Tt[link, r // 4, r % 4]
+                for c in range(n):
+                    X[r * _CH + c] = row[c0 + c]
+            _section_chunk(X, Y, n, sec_t[s, 0], sec_t[s, 1], sec_t[s, 2], sec_axes[s], half[s, 0], half[s, 1], half[s, 2])
+            for r in range(16):
+                out = sections[s, r]
+                for c in range(n):
+                    out[c0 + c] = Y[r * _CH + c]
         for m in range(M):
-            out[m, c], cases[c, m] = _pair_case(R[c], pair_a[m], pair_b[m])
-    return out, boxes, R, axis_k, norms, cases
+            for i, s in ((0, pair_a[m]), (6, pair_b[m])):
+                for r in range(6):
+                    row = sections[s, 8 + r]
+                    for c in range(n):
+                        X[(i + r) * _CH + c] = row[c0 + c]
+            _pair_chunk(X, value, case, n)
+            for c in range(n):
+                dist[m, c0 + c] = value[c]
+                cases[m, c0 + c] = case[c]
+    return dist, sections, cases
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
+def _pair_grad_chunk(X, Y, n):  # pragma: no cover - compiled
+    """The derivative of one pair's signed distance w.r.t. its rectangles, over ``n``
+    configurations: ``X`` rows 0-5 rectangle A, 6-11 B, 12 the case, 13 the upstream gradient;
+    ``Y`` rows 0-5 w.r.t. A's rows, 6-11 B's. The derivative of the active case (the chosen
+    corner or separating axis: the gradient of a minimum is the gradient at its argmin); both
+    cases are computed and the active one kept, so that the loop has no branches (and every
+    read is at a fixed row: no row chosen at run time)."""
+    for c in range(n):
+        k, g = X[12 * _CH + c], X[13 * _CH + c]
+        A0, A1, A2, A3, A4, A5 = (X[0 * _CH + c], X[1 * _CH + c], X[2 * _CH + c], X[3 * _CH + c],
+                                  X[4 * _CH + c], X[5 * _CH + c])
+        B0, B1, B2, B3, B4, B5 = (X[6 * _CH + c], X[7 * _CH + c], X[8 * _CH + c], X[9 * _CH + c],
+                                  X[10 * _CH + c], X[11 * _CH + c])
+        # apart: corner (s1, s2) of P (A for cases 4-7) against Q
+        pa_ = k < 8.0
+        P0, P1, P2, P3 = (A0, A1, A2, A3) if pa_ else (B0, B1, B2, B3)
+        P4, P5 = (A4, A5) if pa_ else (B4, B5)
+        Q0, Q1, Q2, Q3 = (B0, B1, B2, B3) if pa_ else (A0, A1, A2, A3)
+        Q4, Q5 = (B4, B5) if pa_ else (A4, A5)
+        corner = k - 4.0 if pa_ else k - 8.0  # 0-3 (meaningless when overlapping)
+        s1 = 1.0 if corner < 2.0 else -1.0
+        s2 = 1.0 if corner == 0.0 or corner == 2.0 else -1.0
+        a, b = s1 * P4, s2 * P5
+        p0 = P0 - Q0 + a * P2 - b * P3
+        p1 = P1 - Q1 + a * P3 + b * P2
+        lx = p0 * Q2 + p1 * Q3
+        lz = p1 * Q2 - p0 * Q3
+        ex, ez = abs(lx) - Q4, abs(lz) - Q5
+        ox, oz = max(ex, 0.0) + 1e-12, max(ez, 0.0) + 1e-12
+        scale = g / math.sqrt(ox * ox + oz * oz)
+        gox = ox * scale if ex >= 0.0 else 0.0
+        goz = oz * scale if ez >= 0.0 else 0.0
+        glx = gox if lx > 0.0 else (-gox if lx < 0.0 else 0.0)
+        glz = goz if lz > 0.0 else (-goz if lz < 0.0 else 0.0)
+        gp0 = glx * Q2 - glz * Q3
+        gp1 = glx * Q3 + glz * Q2
+        cp0, cp1, cp2, cp3 = gp0, gp1, a * gp0 + b * gp1, a * gp1 - b * gp0
+        cp4, cp5 = s1 * (gp0 * P2 + gp1 * P3), s2 * (gp1 * P2 - gp0 * P3)
+        cq0, cq1, cq2, cq3 = -gp0, -gp1, glx * p0 + glz * p1, glx * p1 - glz * p0
+        cq4, cq5 = -gox, -goz
+        # overlapping: the gap along axis e (u or v) of P (A for cases 0-1) against Q
+        pa2 = k < 2.0
+        P0, P1, P2, P3 = (A0, A1, A2, A3) if pa2 else (B0, B1, B2, B3)
+        Q0, Q1, Q2, Q3 = (B0, B1, B2, B3) if pa2 else (A0, A1, A2, A3)
+        Q4, Q5 = (B4, B5) if pa2 else (A4, A5)
+        first = k == 0.0 or k == 2.0
+        e0, e1 = (P2, P3) if first else (-P3, P2)
+        w0, w1 = Q0 - P0, Q1 - P1
+        wd = w0 * e0 + w1 * e1
+        st = g if wd > 0.0 else (-g if wd < 0.0 else 0.0)
+        a1 = Q2 * e0 + Q3 * e1
+        a2 = Q2 * e1 - Q3 * e0
+        k1 = Q4 * g if a1 > 0.0 else (-Q4 * g if a1 < 0.0 else 0.0)
+        k2 = Q5 * g if a2 > 0.0 else (-Q5 * g if a2 < 0.0 else 0.0)
+        ge0 = st * w0 - k1 * Q2 + k2 * Q3  # d/de
+        ge1 = st * w1 - k1 * Q3 - k2 * Q2
+        dp0, dp1 = -st * e0, -st * e1
+        dp2, dp3 = (ge0, ge1) if first else (ge1, -ge0)
+        dp4, dp5 = (-g, 0.0) if first else (0.0, -g)
+        dq0, dq1, dq2, dq3 = st * e0, st * e1, -(k1 * e0 + k2 * e1), k2 * e0 - k1 * e1
+        dq4, dq5 = -abs(a1) * g, -abs(a2) * g
+        # the active case, to A and B
+        apart = k >= 4.0
+        to_a = pa_ if apart else pa2
+        vp, vq = (cp0, cq0) if apart else (dp0, dq0)
+        Y[0 * _CH + c], Y[6 * _CH + c] = (vp, vq) if to_a else (vq, vp)
+        vp, vq = (cp1, cq1) if apart else (dp1, dq1)
+        Y[1 * _CH + c], Y[7 * _CH + c] = (vp, vq) if to_a else (vq, vp)
+        vp, vq = (cp2, cq2) if apart else (dp2, dq2)
+        Y[2 * _CH + c], Y[8 * _CH + c] = (vp, vq) if to_a else (vq, vp)
+        vp, vq = (cp3, cq3) if apart else (dp3, dq3)
+        Y[3 * _CH + c], Y[9 * _CH + c] = (vp, vq) if to_a else (vq, vp)
+        vp, vq = (cp4, cq4) if apart else (dp4, dq4)
+        Y[4 * _CH + c], Y[10 * _CH + c] = (vp, vq) if to_a else (vq, vp)
+        vp, vq = (cp5, cq5) if apart else (dp5, dq5)
+        Y[5 * _CH + c], Y[11 * _CH + c] = (vp, vq) if to_a else (vq, vp)
+
+
+@njit(cache=True, error_model="numpy")
+def _section_grad_chunk(X, Y, n, t0, t1, t2, e, h0, h1, h2):  # pragma: no cover - compiled
+    """One section's derivative, from its rectangle's to its link's transform rows, over ``n``
+    configurations: ``X`` rows 0-15 the section's state (:func:`_section_chunk`), 16-21 the
+    derivative w.r.t. its rectangle's rows; ``Y`` rows ``4 i + j`` w.r.t. the transform's row
+    ``i``, column ``j``."""
+    for c in range(n):
+        u0, u1 = X[10 * _CH + c], X[11 * _CH + c]
+        gx, gz, gu0, gu1 = X[16 * _CH + c], X[17 * _CH + c], X[18 * _CH + c], X[19 * _CH + c]
+        g4, g5 = X[20 * _CH + c], X[21 * _CH + c]
+        ax0, az0, ax1, az1 = X[2 * _CH + c], X[3 * _CH + c], X[4 * _CH + c], X[5 * _CH + c]
+        ax2, az2 = X[6 * _CH + c], X[7 * _CH + c]
+        k, norm = X[14 * _CH + c], X[15 * _CH + c]
+        d0, d1, d2 = ax0 * u0 + az0 * u1, ax1 * u0 + az1 * u1, ax2 * u0 + az2 * u1
+        f0, f1, f2 = az0 * u0 - ax0 * u1, az1 * u0 - ax1 * u1, az2 * u0 - ax2 * u1
+        su0 = (h0 * g4 if d0 > 0.0 else (-h0 * g4 if d0 < 0.0 else 0.0))
+        su1 = (h1 * g4 if d1 > 0.0 else (-h1 * g4 if d1 < 0.0 else 0.0))
+        su2 = (h2 * g4 if d2 > 0.0 else (-h2 * g4 if d2 < 0.0 else 0.0))
+        sv0 = (h0 * g5 if f0 > 0.0 else (-h0 * g5 if f0 < 0.0 else 0.0))
+        sv1 = (h1 * g5 if f1 > 0.0 else (-h1 * g5 if f1 < 0.0 else 0.0))
+        sv2 = (h2 * g5 if f2 > 0.0 else (-h2 * g5 if f2 < 0.0 else 0.0))
+        gu0 += su0 * ax0 + sv0 * az0 + su1 * ax1 + sv1 * az1 + su2 * ax2 + sv2 * az2
+        gu1 += su0 * az0 - sv0 * ax0 + su1 * az1 - sv1 * ax1 + su2 * az2 - sv2 * ax2
+        radial = gu0 * u0 + gu1 * u1
+        nx, nz = (gu0 - radial * u0) / norm, (gu1 - radial * u1) / norm
+        b0x = su0 * u0 - sv0 * u1 + (nx if k == 0.0 else 0.0)
+        b0z = su0 * u1 + sv0 * u0 + (nz if k == 0.0 else 0.0)
+        b1x = su1 * u0 - sv1 * u1 + (nx if k == 1.0 else 0.0)
+        b1z = su1 * u1 + sv1 * u0 + (nz if k == 1.0 else 0.0)
+        b2x = su2 * u0 - sv2 * u1 + (nx if k == 2.0 else 0.0)
+        b2z = su2 * u1 + sv2 * u0 + (nz if k == 2.0 else 0.0)
+        Y[0 * _CH + c] = gx * t0 + b0x * e[0, 0] + b1x * e[1, 0] + b2x * e[2, 0]
+        Y[1 * _CH + c] = gx * t1 + b0x * e[0, 1] + b1x * e[1, 1] + b2x * e[2, 1]
+        Y[2 * _CH + c] = gx * t2 + b0x * e[0, 2] + b1x * e[1, 2] + b2x * e[2, 2]
+        Y[3 * _CH + c] = gx
+        Y[4 * _CH + c] = gz * t0 + b0z * e[0, 0] + b1z * e[1, 0] + b2z * e[2, 0]
+        Y[5 * _CH + c] = gz * t1 + b0z * e[0, 1] + b1z * e[1, 1] + b2z * e[2, 1]
+        Y[6 * _CH + c] = gz * t2 + b0z * e[0, 2] + b1z * e[1, 2] + b2z * e[2, 2]
+        Y[7 * _CH + c] = gz
+
+
+@njit(cache=True, error_model="numpy")
 def self_distances_grad(grad, L, sec_links, sec_t, sec_axes, half, pair_a, pair_b,
-                        boxes, R, axis_k, norms, cases):  # pragma: no cover - compiled
+                        sections, cases):  # pragma: no cover - compiled
     """Gradient ``(L, 2, 4, C)`` w.r.t. the transforms of :func:`self_distances` for the
     upstream gradient ``grad`` ``(M, C)`` (``L`` links; the rest: :func:`self_distances`' inputs
-    and state): the derivative of the active case (the chosen corner or separating axis: the
-    gradient of a minimum is the gradient at its argmin), through the rectangles and the boxes."""
-    C, S, M = grad.shape[1], len(sec_links), len(pair_a)
+    and state), through the rectangles and the boxes."""
+    S, C, M = len(sec_links), grad.shape[1], len(pair_a)
     out = np.zeros((L, 2, 4, C))
-    G = np.empty((S, 6))  # d/d(rectangle rows)
-    gb = np.empty((S, 4, 2))  # d/d(boxes)
-    for c in range(C):
-        Rc = R[c]
+    G = np.empty((S, 6, _CH))  # one chunk's derivative w.r.t. the rectangles
+    X = np.empty(22 * _CH)
+    Y = np.empty(12 * _CH)
+    for c0 in range(0, C, _CH):
+        n = min(_CH, C - c0)
         G[:] = 0.0
         for m in range(M):
-            g = grad[m, c]
-            if g == 0.0:
-                continue
-            ia, ib = pair_a[m], pair_b[m]
-            case = cases[c, m]
-            if case >= 4:  # apart: corner (s1, s2) of X against Y
-                x, y = (ib, ia) if case >= 8 else (ia, ib)
-                s1, s2 = _S1[(case - 4) % 4], _S2[(case - 4) % 4]
-                p0, p1, lx, lz, ox, oz = _corner_excess(Rc, x, y, s1, s2)
-                scale = g / math.sqrt(ox * ox + oz * oz)
-                gox = ox * scale if abs(lx) - Rc[y, 4] >= 0.0 else 0.0
-                goz = oz * scale if abs(lz) - Rc[y, 5] >= 0.0 else 0.0
-                glx, glz = gox * np.sign(lx), goz * np.sign(lz)
-                gp0 = glx * Rc[y, 2] - glz * Rc[y, 3]
-                gp1 = glx * Rc[y, 3] + glz * Rc[y, 2]
-                a, b = s1 * Rc[x, 4], s2 * Rc[x, 5]
-                G[x, 0] += gp0
-                G[x, 1] += gp1
-                G[x, 2] += a * gp0 + b * gp1
-                G[x, 3] += a * gp1 - b * gp0
-                G[x, 4] += s1 * (gp0 * Rc[x, 2] + gp1 * Rc[x, 3])
-                G[x, 5] += s2 * (gp1 * Rc[x, 2] - gp0 * Rc[x, 3])
-                G[y, 0] -= gp0
-                G[y, 1] -= gp1
-                G[y, 2] += glx * p0 + glz * p1
-                G[y, 3] += glx * p1 - glz * p0
-                G[y, 4] -= gox
-                G[y, 5] -= goz
-            else:  # overlapping: the gap along axis e of X (its u or its v) against Y
-                x, y = (ib, ia) if case >= 2 else (ia, ib)
-                first = case % 2 == 0
-                e0, e1 = (Rc[x, 2], Rc[x, 3]) if first else (-Rc[x, 3], Rc[x, 2])
-                w0, w1 = Rc[y, 0] - Rc[x, 0], Rc[y, 1] - Rc[x, 1]
-                st = np.sign(w0 * e0 + w1 * e1) * g
-                a1 = Rc[y, 2] * e0 + Rc[y, 3] * e1
-                a2 = Rc[y, 2] * e1 - Rc[y, 3] * e0
-                k1 = np.sign(a1) * Rc[y, 4] * g
-                k2 = np.sign(a2) * Rc[y, 5] * g
-                ge0 = st * w0 - k1 * Rc[y, 2] + k2 * Rc[y, 3]  # d/de
-                ge1 = st * w1 - k1 * Rc[y, 3] - k2 * Rc[y, 2]
-                G[x, 0] -= st * e0
-                G[x, 1] -= st * e1
-                if first:
-                    G[x, 2] += ge0
-                    G[x, 3] += ge1
-                    G[x, 4] -= g
-                else:
-                    G[x, 2] += ge1
-                    G[x, 3] -= ge0
-                    G[x, 5] -= g
-                G[y, 0] += st * e0
-                G[y, 1] += st * e1
-                G[y, 2] -= k1 * e0 + k2 * e1
-                G[y, 3] += k2 * e0 - k1 * e1
-                G[y, 4] -= abs(a1) * g
-                G[y, 5] -= abs(a2) * g
-        for s in range(S):  # through the rectangles to the boxes
-            u0, u1 = Rc[s, 2], Rc[s, 3]
-            gb[s, 0, 0], gb[s, 0, 1] = G[s, 0], G[s, 1]
-            gu0, gu1 = G[s, 2], G[s, 3]
-            for j in range(3):
-                a0, a1 = boxes[c, s, 1 + j, 0], boxes[c, s, 1 + j, 1]
-                su = np.sign(a0 * u0 + a1 * u1) * half[s, j] * G[s, 4]
-                sv = np.sign(a1 * u0 - a0 * u1) * half[s, j] * G[s, 5]
-                gu0 += su * a0 + sv * a1
-                gu1 += su * a1 - sv * a0
-                gb[s, 1 + j, 0] = su * u0 - sv * u1
-                gb[s, 1 + j, 1] = su * u1 + sv * u0
-            radial = gu0 * u0 + gu1 * u1
-            k = axis_k[c, s]
-            gb[s, 1 + k, 0] += (gu0 - radial * u0) / norms[c, s]
-            gb[s, 1 + k, 1] += (gu1 - radial * u1) / norms[c, s]
-        for s in range(S):  # through the boxes to the transforms' rows
+            for i, s in ((0, pair_a[m]), (6, pair_b[m])):
+                for r in range(6):
+                    row = sections[s, 8 + r]
+                    for c in range(n):
+                        X[(i + r) * _CH + c] = row[c0 + c]
+            for c in range(n):
+                X[12 * _CH + c] = cases[m, c0 + c]
+                X[13 * _CH + c] = grad[m, c0 + c]
+            _pair_grad_chunk(X, Y, n)
+            for i, s in ((0, pair_a[m]), (6, pair_b[m])):
+                for r in range(6):
+                    acc = G[s, r]
+                    for c in range(n):
+                        acc[c] += Y[(i + r) * _CH + c]
+        for s in range(S):
+            for r in range(16):
+                row = sections[s, r]
+                for c in range(n):
+                    X[r * _CH + c] = row[c0 + c]
+            for r in range(6):
+                for c in range(n):
+                    X[(16 + r) * _CH + c] = G[s, r, c]
+            _section_grad_chunk(X, Y, n, sec_t[s, 0], sec_t[s, 1], sec_t[s, 2], sec_axes[s], half[s, 0], half[s, 1], half[s, 2])
             link = sec_links[s]
-            for i in range(2):
-                gc = gb[s, 0, i]
-                out[link, i, 3, c] += gc
-                for col in range(3):
-                    out[link, i, col, c] += (gc * sec_t[s, col] + gb[s, 1, i] * sec_axes[s, 0, col]
-                                             + gb[s, 2, i] * sec_axes[s, 1, col] + gb[s, 3, i] * sec_axes[s, 2, col])
+            for r in range(8):
+                acc = out[link, r // 4, r % 4]
+                for c in range(n):
+                    acc[c0 + c] += Y[r * _CH + c]
     return out
 
 

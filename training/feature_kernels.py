@@ -368,6 +368,9 @@ def self_distances_grad(grad, L, sec_links, sec_t, sec_axes, half, pair_a, pair_
 # ---------------------------------------------------------------------- field search
 
 
+_CHF = 128  # configurations per chunk of the field search
+
+
 @njit(cache=True, error_model="numpy")
 def outline_argmin(Tt, fields, rows, local, links, seg_ptr, x0, z1, dx, dz):  # pragma: no cover - compiled
     """For each configuration and primitive, the outline point where the field is lowest (the
@@ -378,61 +381,68 @@ def outline_argmin(Tt, fields, rows, local, links, seg_ptr, x0, z1, dx, dz):  # 
     ``z1``, pixels ``dx`` wide and ``dz`` high, m): the bilinear lookup of
     :func:`hybridmp.image_features.sample_field` (the border read beyond the image) at every point.
 
-    In float32, with the configurations as the inner loop: the pixel coordinates, then the four
-    pixel reads and the interpolation, then the running minimum, each one pass over the
-    configurations (the first and the last vectorise; the reads cannot)."""
+    In float32, with the configurations as the inner loop, in chunks of 128 (their link
+    transforms and running minima stay in the L1 cache): the pixel coordinates, then the four
+    pixel reads and the interpolation, then the running minimum, each one pass over the chunk
+    (the first and the last vectorise; the reads cannot)."""
     L, C = Tt.shape[0], Tt.shape[3]
     _, H, W = fields.shape
     flat = fields.reshape(-1)
     # world (x, z) -> (column, row) = (x - x0) / dx - 0.5, (z1 - z) / dz - 0.5, per link and configuration
-    A = np.empty((L, 2, 4, C), np.float32)
+    A = np.empty((L, 2, 4, _CHF), np.float32)
     ox, oz = np.float32(-x0 / dx - 0.5), np.float32(z1 / dz - 0.5)
     sx, sz = np.float32(1.0 / dx), np.float32(-1.0 / dz)
-    for m in range(L):
-        for j in range(4):
-            for c in range(C):
-                A[m, 0, j, c] = Tt[m, 0, j, c] * sx
-                A[m, 1, j, c] = Tt[m, 1, j, c] * sz
-        for c in range(C):
-            A[m, 0, 3, c] += ox
-            A[m, 1, 3, c] += oz
-    base = (rows * (H * W)).astype(np.int32)
     n_prims = len(seg_ptr) - 1
     out = np.zeros((n_prims, C), np.int32)
-    best = np.empty(C, np.float32)
-    value = np.empty(C, np.float32)
-    at = np.empty(C, np.int32)
-    fcol = np.empty(C, np.float32)
-    frow = np.empty(C, np.float32)
+    base = np.empty(_CHF, np.int32)
+    best = np.empty(_CHF, np.float32)
+    value = np.empty(_CHF, np.float32)
+    at = np.empty(_CHF, np.int32)
+    fcol = np.empty(_CHF, np.float32)
+    frow = np.empty(_CHF, np.float32)
+    idx = np.empty(_CHF, np.int32)
     cmax, rmax = np.float32(W - 1), np.float32(H - 1)
     c_last, r_last, w = np.int32(W - 2), np.int32(H - 2), np.int32(W)
     zero = np.float32(0.0)
-    for p in range(n_prims):
-        best[:] = np.inf
-        o = out[p]
-        for k in range(seg_ptr[p], seg_ptr[p + 1]):
-            m = links[k]
-            p0, p1, p2 = np.float32(local[k, 0]), np.float32(local[k, 1]), np.float32(local[k, 2])
-            a0, a1, a2, a3 = A[m, 0, 0], A[m, 0, 1], A[m, 0, 2], A[m, 0, 3]
-            b0, b1, b2, b3 = A[m, 1, 0], A[m, 1, 1], A[m, 1, 2], A[m, 1, 3]
-            for c in range(C):
-                col = min(max(a0[c] * p0 + a1[c] * p1 + a2[c] * p2 + a3[c], zero), cmax)
-                row = min(max(b0[c] * p0 + b1[c] * p1 + b2[c] * p2 + b3[c], zero), rmax)
-                c0 = min(np.int32(col), c_last)  # (col >= 0: truncation is floor)
-                r0 = min(np.int32(row), r_last)
-                fcol[c] = col - np.float32(c0)
-                frow[c] = row - np.float32(r0)
-                at[c] = base[c] + r0 * w + c0
-            for c in range(C):
-                i = at[c]
-                top = flat[i] + (flat[i + 1] - flat[i]) * fcol[c]
-                bottom = flat[i + w] + (flat[i + w + 1] - flat[i + w]) * fcol[c]
-                value[c] = top + (bottom - top) * frow[c]
-            kk = np.int32(k)
-            for c in range(C):
-                lower = value[c] < best[c]
-                best[c] = min(value[c], best[c])
-                o[c] = kk if lower else o[c]
+    for s0 in range(0, C, _CHF):
+        n = min(_CHF, C - s0)
+        for m in range(L):
+            for j in range(4):
+                for c in range(n):
+                    A[m, 0, j, c] = Tt[m, 0, j, s0 + c] * sx
+                    A[m, 1, j, c] = Tt[m, 1, j, s0 + c] * sz
+            for c in range(n):
+                A[m, 0, 3, c] += ox
+                A[m, 1, 3, c] += oz
+        for c in range(n):
+            base[c] = rows[s0 + c] * (H * W)
+        for p in range(n_prims):
+            best[:] = np.inf
+            for k in range(seg_ptr[p], seg_ptr[p + 1]):
+                m = links[k]
+                p0, p1, p2 = np.float32(local[k, 0]), np.float32(local[k, 1]), np.float32(local[k, 2])
+                a0, a1, a2, a3 = A[m, 0, 0], A[m, 0, 1], A[m, 0, 2], A[m, 0, 3]
+                b0, b1, b2, b3 = A[m, 1, 0], A[m, 1, 1], A[m, 1, 2], A[m, 1, 3]
+                for c in range(n):
+                    col = min(max(a0[c] * p0 + a1[c] * p1 + a2[c] * p2 + a3[c], zero), cmax)
+                    row = min(max(b0[c] * p0 + b1[c] * p1 + b2[c] * p2 + b3[c], zero), rmax)
+                    c0 = min(np.int32(col), c_last)  # (col >= 0: truncation is floor)
+                    r0 = min(np.int32(row), r_last)
+                    fcol[c] = col - np.float32(c0)
+                    frow[c] = row - np.float32(r0)
+                    at[c] = base[c] + r0 * w + c0
+                for c in range(n):
+                    i = at[c]
+                    top = flat[i] + (flat[i + 1] - flat[i]) * fcol[c]
+                    bottom = flat[i + w] + (flat[i + w + 1] - flat[i + w]) * fcol[c]
+                    value[c] = top + (bottom - top) * frow[c]
+                kk = np.int32(k)
+                for c in range(n):
+                    lower = value[c] < best[c]
+                    best[c] = min(value[c], best[c])
+                    idx[c] = kk if lower else idx[c]
+            for c in range(n):
+                out[p, s0 + c] = idx[c]
     return out
 
 

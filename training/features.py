@@ -18,8 +18,8 @@ the model):
   minus the penetration depth when overlapping), their minimum and a smooth step of it at 0, at
   the next and the mid-step joints.
 
-How it is fast (a batch of 512, forward and backward, in 20-25 ms on one core of a slow 2-core
-CPU instead of 330-380; ``python benchmarks/features.py``): everything runs in the module's dtype (float32) with the batch as the last axis, so
+How it is fast (a batch of 512, forward and backward, in ~9 ms on one core of a slow 2-core
+CPU instead of ~230-370 for the first version; ``python benchmarks/features.py``): everything runs in the module's dtype (float32) with the batch as the last axis, so
 each operation works on contiguous rows of configurations. Forward kinematics runs once for the
 next and the mid-step joints stacked into one batch (:class:`hybridmp.torch_kinematics.TorchKinematics`);
 points on the links are products of the task-plane rows of the link transforms with fixed
@@ -28,7 +28,7 @@ weights. The field's minimum over each primitive's outline points is found witho
 ``grid_sample`` over all points at once) and only the lowest point is evaluated again with
 autograd; the self distances' values come without autograd too, with their gradient written
 out (the gradient of a minimum is the gradient at its argmin: the same values, the same first
-derivatives; :mod:`training.feature_geometry`), on a CPU as a compiled kernel
+derivatives; :mod:`training.feature_geometry`), on a CPU as compiled, vectorised kernels
 (:mod:`training.feature_kernels`). Second
 derivatives of the self distances are refused.
 """
@@ -74,10 +74,11 @@ class TransitionFeatures(nn.Module):
     with the batch as the last axis internally; every constant, index tensors included, is a
     non-persistent buffer, so ``.to(device)`` moves them all and the state dict holds none.
 
-    On a CPU the self distances run as compiled kernels (:mod:`training.feature_kernels`,
-    float64 inside; their numpy constants are float64 copies made here); ``compiled=False``, or
-    tensors on another device, take the torch path. Both give the same features to float
-    precision.
+    On a CPU the self distances (float64 inside) and the field's search for the lowest outline
+    point (float32) run as compiled kernels (:mod:`training.feature_kernels`; their numpy
+    constants are float64 copies made here); ``compiled=False``, or tensors on another device,
+    take the torch path. Both give the same features to float precision (the field's search can
+    pick another of two outline points whose values tie to float precision).
     """
 
     def __init__(self, robot: RobotModel, *, fk: bool = True, field: bool = False, self_distance: bool = False,

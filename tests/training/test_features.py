@@ -16,7 +16,7 @@ import torch
 from reference_features import ReferenceFeatures
 
 from hybridmp.collision import CollisionWorld
-from hybridmp.image_features import signed_distance_field
+from hybridmp.image_features import sample_field, signed_distance_field
 from hybridmp.scenarios import fixed_workspace, vision_workspaces
 from training.features import TransitionFeatures
 
@@ -251,3 +251,30 @@ def test_compiled_and_torch_paths_agree(widowx, fields):
         assert (x1 - x2).abs().max() < tol * 100 and ((x1 - x2).abs() > tol).float().mean() < 0.001
         err = (g1 - g2).norm(dim=1) / g2.norm(dim=1).clamp_min(1e-6)
         assert err.median() < tol and (err > 1e-3).float().mean() < 0.005
+
+
+@pytest.mark.parametrize("scenario", ["hard", "vision"])
+def test_compiled_field_search_picks_the_torch_paths_outline_points(widowx, fields, scenario):
+    """The compiled search (training.feature_kernels.outline_argmin, float32, chunks of 128
+    configurations) and the torch path's ``grid_sample`` search choose the same lowest outline
+    point of every primitive, but where two points' field values tie to float precision."""
+    compiled = TransitionFeatures(widowx, fk=False, field=True)
+    torch_path = TransitionFeatures(widowx, fk=False, field=True, compiled=False)
+    field = fields[scenario]
+    rng = np.random.default_rng(7)
+    q = torch.as_tensor(widowx.random_configurations(1000, rng), dtype=torch.float32)  # 1000: a partial chunk
+    index = torch.as_tensor(rng.integers(len(field), size=500))
+    Tt = compiled.task_transforms(q.T)
+    got = compiled._outline_argmin(Tt, field, index, 2)
+    want = torch_path._outline_argmin(Tt, field, index, 2)
+    assert got.shape == want.shape == (compiled.n_prims, 1000) and got.dtype == torch.long
+    differ = got != want
+    assert differ.float().mean() < 0.002
+    # where they differ, both points read the same field value (float32 precision)
+    rows = index.repeat_interleave(2)
+    local = compiled._field_local_h  # (4, P) homogeneous
+    links = compiled._field_prim_links
+    for p, c in differ.nonzero().tolist():
+        T = Tt[links[p], :, :, c]  # (2, 4)
+        a, b = (sample_field(field, rows[c:c + 1], (T @ local[:, i[p, c]])[None, None]).item() for i in (got, want))
+        assert abs(a - b) < 1e-5

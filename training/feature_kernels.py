@@ -384,7 +384,9 @@ def outline_argmin(Tt, fields, rows, local, links, seg_ptr, x0, z1, dx, dz):  # 
     In float32, with the configurations as the inner loop, in chunks of 128 (their link
     transforms and running minima stay in the L1 cache): the pixel coordinates, then the four
     pixel reads and the interpolation, then the running minimum, each one pass over the chunk
-    (the first and the last vectorise; the reads cannot)."""
+    (the first and the last vectorise; the reads cannot). Non-finite transforms read the
+    field's first pixel and get each primitive's first point, never a read outside the field;
+    ``rows`` must index ``fields`` (the caller checks)."""
     L, C = Tt.shape[0], Tt.shape[3]
     _, H, W = fields.shape
     flat = fields.reshape(-1)
@@ -418,14 +420,17 @@ def outline_argmin(Tt, fields, rows, local, links, seg_ptr, x0, z1, dx, dz):  # 
             base[c] = rows[s0 + c] * (H * W)
         for p in range(n_prims):
             best[:] = np.inf
+            idx[:] = np.int32(seg_ptr[p])  # (a configuration whose values are all NaN gets the first point)
             for k in range(seg_ptr[p], seg_ptr[p + 1]):
                 m = links[k]
                 p0, p1, p2 = np.float32(local[k, 0]), np.float32(local[k, 1]), np.float32(local[k, 2])
                 a0, a1, a2, a3 = A[m, 0, 0], A[m, 0, 1], A[m, 0, 2], A[m, 0, 3]
                 b0, b1, b2, b3 = A[m, 1, 0], A[m, 1, 1], A[m, 1, 2], A[m, 1, 3]
                 for c in range(n):
-                    col = min(max(a0[c] * p0 + a1[c] * p1 + a2[c] * p2 + a3[c], zero), cmax)
-                    row = min(max(b0[c] * p0 + b1[c] * p1 + b2[c] * p2 + b3[c], zero), rmax)
+                    col = a0[c] * p0 + a1[c] * p1 + a2[c] * p2 + a3[c]
+                    row = b0[c] * p0 + b1[c] * p1 + b2[c] * p2 + b3[c]
+                    col = min(col if col > zero else zero, cmax)  # noqa: FURB136 (NaN -> 0: no read outside the field)
+                    row = min(row if row > zero else zero, rmax)  # noqa: FURB136
                     c0 = min(np.int32(col), c_last)  # (col >= 0: truncation is floor)
                     r0 = min(np.int32(row), r_last)
                     fcol[c] = col - np.float32(c0)

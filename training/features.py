@@ -126,7 +126,7 @@ class TransitionFeatures(nn.Module):
             self._buffer("_field_weights_rows", W2)
             self._buffer("_field_local_h", np.c_[local, np.ones(len(local))].T)  # (4, P): homogeneous
             self._buffer("_field_prim_links", [links[a] for a, _ in self._field_segments], torch.long)
-            # numpy constants of the compiled search (float64 points, as for the self distances)
+            # numpy constants of the compiled search (the points in float64; it rounds them to float32)
             self._np_outline = (local.astype(np.float64), links.astype(np.int64), bounds.astype(np.int64))
             cuts = np.flatnonzero(np.diff(links)) + 1  # runs of points on one link
             self._field_runs = [(int(a), int(b), int(links[a])) for a, b in
@@ -223,10 +223,19 @@ class TransitionFeatures(nn.Module):
         ``(n_prims, C)`` into the outline points."""
         C, P = Tt.shape[-1], self._field_local_h.shape[1]
         if self._use_kernels(Tt) and fields.numel() < 2**31 - 1:  # (the kernel's flat indices are int32)
-            rows = index.repeat_interleave(group) if group > 1 else index
+            if fields.shape[0] == 1:  # one field: every configuration reads it, as on the torch path
+                rows = torch.zeros(C, dtype=torch.long)
+            else:  # the kernel does not check its indices: out of range would read outside the fields
+                rows = (index.repeat_interleave(group) if group > 1 else index).long()
+                if len(rows) != C:
+                    raise IndexError(f"expected a field index for each of the {C // group} rows, got {len(index)}")
+                if C and (rows.min() < 0 or rows.max() >= fields.shape[0]):
+                    raise IndexError(f"field indices must lie in [0, {fields.shape[0]}) (one per field), got "
+                                     f"[{int(rows.min())}, {int(rows.max())}]")
             dz, dx = _pixel_size(tuple(fields.shape[-2:]))
-            found = feature_kernels.outline_argmin(Tt.contiguous().numpy(), fields.detach().contiguous().numpy(),
-                                                   rows.long().numpy(), *self._np_outline, IMAGE_X[0], IMAGE_Z[1], dx, dz)
+            found = feature_kernels.outline_argmin(Tt.contiguous().numpy(),
+                                                   fields.detach().to(torch.float32).contiguous().numpy(),
+                                                   rows.numpy(), *self._np_outline, IMAGE_X[0], IMAGE_Z[1], dx, dz)
             return torch.from_numpy(found).long()
         (sx, sz), (bx, bz) = self._grid_affine(fields.shape)
         X = Tt * Tt.new_tensor([sx, sz])[None, :, None, None]  # world -> normalised grid coordinates

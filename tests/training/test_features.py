@@ -278,3 +278,41 @@ def test_compiled_field_search_picks_the_torch_paths_outline_points(widowx, fiel
         T = Tt[links[p], :, :, c]  # (2, 4)
         a, b = (sample_field(field, rows[c:c + 1], (T @ local[:, i[p, c]])[None, None]).item() for i in (got, want))
         assert abs(a - b) < 1e-5
+
+
+def test_compiled_features_match_the_reference_on_a_few_rows(widowx, fields):
+    """Fewer configurations than one chunk of the kernels (5 rows: 10 configurations)."""
+    new = TransitionFeatures(widowx, fk=True, field=True, self_distance=True)
+    old = ReferenceFeatures(widowx, fk=True, field=True, self_distance=True)
+    goal, q, a, index = _transitions(widowx, 5, np.random.default_rng(11), 4)
+    x_new, x_old = new(goal, q, a, fields["vision"], index), old(goal, q, a, fields["vision"], index)
+    dist, _ = _columns(new)
+    assert (x_new - x_old)[:, dist].abs().max() < 1e-5
+
+
+def test_compiled_field_search_survives_non_finite_joints_and_checks_indices(widowx, fields):
+    """A NaN configuration (a diverging actor) gives NaN features, not a crash or a read outside
+    the field; field indices out of range are refused as the torch path refuses them."""
+    feats = TransitionFeatures(widowx, fk=False, field=True)
+    q = torch.as_tensor(widowx.random_configurations(300, np.random.default_rng(12)), dtype=torch.float32)
+    q[[5, 150]] = float("nan")  # one in the first chunk of the search, one in the second
+    Tt = feats.task_transforms(q.T)
+    index = torch.zeros(150, dtype=torch.long)
+    best = feats._outline_argmin(Tt, fields["hard"], index, 2)
+    starts = torch.tensor([a for a, _ in feats._field_segments])
+    assert torch.equal(best[:, 5], starts) and torch.equal(best[:, 150], starts)  # each primitive's first point
+    ends = torch.tensor([b for _, b in feats._field_segments])
+    assert torch.all((best >= starts[:, None]) & (best < ends[:, None]))
+    m = feats.field_minima(q, fields["hard"], torch.zeros(300, dtype=torch.long))
+    assert m.shape == (300, feats.n_prims + 1) and torch.isfinite(m[[0, 6, 151]]).all()
+    # (grid_sample reads a border pixel at NaN coordinates; the feature rows still carry the NaN)
+    x = feats(torch.zeros(300, 2), q, torch.zeros(300, 4), fields["hard"], torch.zeros(300, dtype=torch.long))
+    assert torch.isnan(x[[5, 150]]).any(dim=1).all() and torch.isfinite(x[[0, 6, 151]]).all()
+    vision = fields["vision"]  # 4 fields
+    for bad in (4, -1):
+        with pytest.raises(IndexError, match="field indices must lie in"):  # the search itself checks
+            feats._outline_argmin(Tt[..., :20], vision, torch.full((10,), bad), 2)
+        with pytest.raises(IndexError):
+            feats.field_minima(q[:10], vision, torch.full((10,), bad))
+    with pytest.raises(IndexError, match="a field index for each of the 10 rows, got 9"):
+        feats._outline_argmin(Tt[..., :20], vision, torch.zeros(9, dtype=torch.long), 2)

@@ -18,9 +18,12 @@ the reference features; ``python benchmarks/features.py`` times them side by sid
 
 The field's search (:func:`outline_argmin`, no autograd: which outline point of each primitive
 is lowest) replaces the torch path's point products, ``grid_sample`` and segment minima: one
-pass per point over the configurations, in float32 (~1.7 ms instead of ~4.2 for the next and
-mid-step joints of 512 transitions; a scalar loop per configuration, with or without pruning
-blocks of points by the field's Lipschitz bound, was slower than torch).
+pass per point over the configurations, in float32 (1.4-1.7 ms instead of ~4.2 for the next
+and mid-step joints of 512 transitions; a scalar loop per configuration, with or without
+pruning blocks of points by the field's Lipschitz bound, was slower than torch). On a plateau
+(equal field values, e.g. a field without obstacles) it takes the first point, as the torch
+path would if ``grid_sample``'s bilinear weights summed to exactly 1: where values tie to float
+precision the two paths can choose different points of equal value.
 
 Arrays keep :mod:`training.features`' batch-last layout: task-plane transforms ``Tt``
 ``(L, 2, 4, C)``. Nothing is compiled with ``fastmath``.

@@ -80,25 +80,35 @@ def _section_chunk(X, Y, n, t0, t1, t2, e, h0, h1, h2):  # pragma: no cover - co
 
 
 @njit(cache=True, error_model="numpy")
-def _corner_excess(X, x, y, c, s1, s2):  # pragma: no cover - compiled
-    """Corner ``(s1, s2)`` of the rectangle at rows ``x ... x + 5`` of the chunk ``X`` (centre,
-    unit axis u, half extents along u and v = u turned by +90 degrees) relative to the
-    rectangle at rows ``y ...``'s centre ``(p0, p1)``, in the latter's frame ``(lx, lz)``, and
-    its clamped excess beyond it along both axes (+1e-12, as the features were trained with)."""
-    a, b = s1 * X[(x + 4) * _CH + c], s2 * X[(x + 5) * _CH + c]
-    p0 = X[x * _CH + c] - X[y * _CH + c] + a * X[(x + 2) * _CH + c] - b * X[(x + 3) * _CH + c]
-    p1 = X[(x + 1) * _CH + c] - X[(y + 1) * _CH + c] + a * X[(x + 3) * _CH + c] + b * X[(x + 2) * _CH + c]
-    lx = p0 * X[(y + 2) * _CH + c] + p1 * X[(y + 3) * _CH + c]
-    lz = p1 * X[(y + 2) * _CH + c] - p0 * X[(y + 3) * _CH + c]
-    ex, ez = abs(lx) - X[(y + 4) * _CH + c], abs(lz) - X[(y + 5) * _CH + c]
-    return p0, p1, lx, lz, ex, ez, max(ex, 0.0) + 1e-12, max(ez, 0.0) + 1e-12
+def _rect(X, r, c):  # pragma: no cover - compiled
+    """The rectangle at rows ``r ... r + 5`` of the chunk ``X`` at configuration ``c``: centre,
+    unit axis u, half extents along u and v = u turned by +90 degrees (a 6-tuple)."""
+    return (X[r * _CH + c], X[(r + 1) * _CH + c], X[(r + 2) * _CH + c], X[(r + 3) * _CH + c],
+            X[(r + 4) * _CH + c], X[(r + 5) * _CH + c])
 
 
 @njit(cache=True, error_model="numpy")
-def _corner_sq(X, x, y, c, s1, s2):  # pragma: no cover - compiled
-    """The squared excess of :func:`_corner_excess`."""
-    _, _, _, _, _, _, ox, oz = _corner_excess(X, x, y, c, s1, s2)
-    return ox * ox + oz * oz
+def _corner_excess(P, Q, s1, s2):  # pragma: no cover - compiled
+    """Corner ``(s1, s2)`` of rectangle ``P`` (a :func:`_rect` tuple) relative to rectangle
+    ``Q``'s centre ``(p0, p1)``, in ``Q``'s frame ``(lx, lz)``, its excess beyond ``Q`` along both
+    axes ``(ex, ez)`` and that excess clamped at 0 (+1e-12, as the features were trained with)
+    ``(ox, oz)``; also the corner's offsets ``a, b`` along P's axes."""
+    a, b = s1 * P[4], s2 * P[5]
+    p0 = P[0] - Q[0] + a * P[2] - b * P[3]
+    p1 = P[1] - Q[1] + a * P[3] + b * P[2]
+    lx = p0 * Q[2] + p1 * Q[3]
+    lz = p1 * Q[2] - p0 * Q[3]
+    ex, ez = abs(lx) - Q[4], abs(lz) - Q[5]
+    return a, b, p0, p1, lx, lz, ex, ez, max(ex, 0.0) + 1e-12, max(ez, 0.0) + 1e-12
+
+
+@njit(cache=True, error_model="numpy")
+def _nearer(best, k, P, Q, s1, s2, corner):  # pragma: no cover - compiled
+    """The running nearest corner ``(best, k)`` (squared excess, case) updated with corner
+    ``(s1, s2)`` of ``P`` against ``Q``, case ``corner`` (the first stays on ties)."""
+    ox, oz = _corner_excess(P, Q, s1, s2)[8:]
+    d = ox * ox + oz * oz
+    return min(d, best), (corner if d < best else k)
 
 
 @njit(cache=True, error_model="numpy")
@@ -125,28 +135,16 @@ def _pair_chunk(X, value, case, n):  # pragma: no cover - compiled
         g = abs(qb) - hbv - hau * as_ - hav * ac
         axis = 3 if g > gap else axis
         gap = max(g, gap)
-        best, k = _corner_sq(X, 0, 6, c, 1.0, 1.0), 4  # the nearest corner, the first on ties
-        d = _corner_sq(X, 0, 6, c, 1.0, -1.0)
-        k = 5 if d < best else k
-        best = min(d, best)
-        d = _corner_sq(X, 0, 6, c, -1.0, 1.0)
-        k = 6 if d < best else k
-        best = min(d, best)
-        d = _corner_sq(X, 0, 6, c, -1.0, -1.0)
-        k = 7 if d < best else k
-        best = min(d, best)
-        d = _corner_sq(X, 6, 0, c, 1.0, 1.0)
-        k = 8 if d < best else k
-        best = min(d, best)
-        d = _corner_sq(X, 6, 0, c, 1.0, -1.0)
-        k = 9 if d < best else k
-        best = min(d, best)
-        d = _corner_sq(X, 6, 0, c, -1.0, 1.0)
-        k = 10 if d < best else k
-        best = min(d, best)
-        d = _corner_sq(X, 6, 0, c, -1.0, -1.0)
-        k = 11 if d < best else k
-        best = min(d, best)
+        A, B = _rect(X, 0, c), _rect(X, 6, c)
+        best, k = np.inf, 4  # the nearest corner, the first on ties: A's against B, then B's against A
+        best, k = _nearer(best, k, A, B, 1.0, 1.0, 4)
+        best, k = _nearer(best, k, A, B, 1.0, -1.0, 5)
+        best, k = _nearer(best, k, A, B, -1.0, 1.0, 6)
+        best, k = _nearer(best, k, A, B, -1.0, -1.0, 7)
+        best, k = _nearer(best, k, B, A, 1.0, 1.0, 8)
+        best, k = _nearer(best, k, B, A, 1.0, -1.0, 9)
+        best, k = _nearer(best, k, B, A, -1.0, 1.0, 10)
+        best, k = _nearer(best, k, B, A, -1.0, -1.0, 11)
         apart = gap >= 0.0
         value[c] = math.sqrt(best) if apart else gap
         case[c] = k if apart else axis
@@ -212,26 +210,15 @@ def _pair_grad_chunk(X, Y, n):  # pragma: no cover - compiled
     read is at a fixed row: no row chosen at run time)."""
     for c in range(n):
         k, g = X[12 * _CH + c], X[13 * _CH + c]
-        A0, A1, A2, A3, A4, A5 = (X[0 * _CH + c], X[1 * _CH + c], X[2 * _CH + c], X[3 * _CH + c],
-                                  X[4 * _CH + c], X[5 * _CH + c])
-        B0, B1, B2, B3, B4, B5 = (X[6 * _CH + c], X[7 * _CH + c], X[8 * _CH + c], X[9 * _CH + c],
-                                  X[10 * _CH + c], X[11 * _CH + c])
+        A, B = _rect(X, 0, c), _rect(X, 6, c)
         # apart: corner (s1, s2) of P (A for cases 4-7) against Q
         pa_ = k < 8.0
-        P0, P1, P2, P3 = (A0, A1, A2, A3) if pa_ else (B0, B1, B2, B3)
-        P4, P5 = (A4, A5) if pa_ else (B4, B5)
-        Q0, Q1, Q2, Q3 = (B0, B1, B2, B3) if pa_ else (A0, A1, A2, A3)
-        Q4, Q5 = (B4, B5) if pa_ else (A4, A5)
+        P, Q = (A, B) if pa_ else (B, A)
         corner = k - 4.0 if pa_ else k - 8.0  # 0-3 (meaningless when overlapping)
         s1 = 1.0 if corner < 2.0 else -1.0
         s2 = 1.0 if corner == 0.0 or corner == 2.0 else -1.0
-        a, b = s1 * P4, s2 * P5
-        p0 = P0 - Q0 + a * P2 - b * P3
-        p1 = P1 - Q1 + a * P3 + b * P2
-        lx = p0 * Q2 + p1 * Q3
-        lz = p1 * Q2 - p0 * Q3
-        ex, ez = abs(lx) - Q4, abs(lz) - Q5
-        ox, oz = max(ex, 0.0) + 1e-12, max(ez, 0.0) + 1e-12
+        a, b, p0, p1, lx, lz, ex, ez, ox, oz = _corner_excess(P, Q, s1, s2)
+        P2, P3, Q2, Q3 = P[2], P[3], Q[2], Q[3]
         scale = g / math.sqrt(ox * ox + oz * oz)
         gox = ox * scale if ex >= 0.0 else 0.0
         goz = oz * scale if ez >= 0.0 else 0.0
@@ -245,9 +232,9 @@ def _pair_grad_chunk(X, Y, n):  # pragma: no cover - compiled
         cq4, cq5 = -gox, -goz
         # overlapping: the gap along axis e (u or v) of P (A for cases 0-1) against Q
         pa2 = k < 2.0
-        P0, P1, P2, P3 = (A0, A1, A2, A3) if pa2 else (B0, B1, B2, B3)
-        Q0, Q1, Q2, Q3 = (B0, B1, B2, B3) if pa2 else (A0, A1, A2, A3)
-        Q4, Q5 = (B4, B5) if pa2 else (A4, A5)
+        P, Q = (A, B) if pa2 else (B, A)
+        P0, P1, P2, P3 = P[0], P[1], P[2], P[3]
+        Q0, Q1, Q2, Q3, Q4, Q5 = Q
         first = k == 0.0 or k == 2.0
         e0, e1 = (P2, P3) if first else (-P3, P2)
         w0, w1 = Q0 - P0, Q1 - P1

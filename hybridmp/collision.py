@@ -9,23 +9,31 @@ joint-space segment only if every configuration on it (not just samples) keeps a
 clearance ``d`` to some pair, no point of the robot can move by more than ``d`` before the
 segment parameter advances by ``d / M``, where ``M`` bounds how far any point of the pair moves
 per unit of the segment (sum over joints of the joint's travel times the largest distance from
-the joint axis to the primitive). Each step is therefore provably free (the algorithm lives in
-:mod:`hybridmp.motion_check`; distances come from :mod:`hybridmp.collision_geometry`).
+the joint axis to the primitive). Each step is therefore provably free.
+
+Two backends give the same answers: worlds whose obstacles are all boxes use the compiled core
+(:mod:`hybridmp.collision_kernels`: separating axes and GJK in numba, a few microseconds a
+check); a world with a mesh obstacle uses FCL (:mod:`hybridmp.collision_geometry`) and the numpy
+certifier of :mod:`hybridmp.motion_check`. ``backend="fcl"`` forces the FCL path (the reference
+the tests compare against).
 """
 
 from __future__ import annotations
 
 import logging
+import os
 from collections.abc import Sequence
 
 import fcl
 import numpy as np
 
+from . import collision_kernels as ck
 from .collision_geometry import build_obstacle, build_robot_primitives
+from .collision_tables import PairTable, build_pair_table, obstacle_rows, stack_obstacle_rows
 from .contacts import CheckCounter, Contact, describe_obstacle
-from .errors import InvalidConfigurationError, InvalidOptionError
+from .errors import InvalidConfigurationError, InvalidObstacleError, InvalidOptionError
 from .geometry import Box, Obstacle, as_obstacles
-from .motion_check import ObstacleGroup, WorldGroup, certify_segments  # noqa: F401 - WorldGroup re-exported
+from .motion_check import ObstacleGroup, certify_segments, self_lower_bounds
 from .robot import RobotModel
 
 log = logging.getLogger(__name__)
@@ -35,6 +43,39 @@ DEFAULT_TOLERANCE = 1e-5
 
 MAX_MOTION_ITERATIONS = 20_000
 """Advancement steps after which a motion check gives up and rejects the segment."""
+
+BACKENDS = ("auto", "compiled", "fcl")
+"""``auto``: the compiled core when every obstacle is a box, else FCL."""
+
+BACKEND_ENV = "HYBRIDMP_COLLISION_BACKEND"
+"""Environment variable read when ``backend`` is left out (e.g. ``fcl`` to time a whole trainer
+or planner run on the FCL path for a before/after comparison); unset means ``auto``."""
+
+_warm = [False]
+
+
+def _warm_up(world: CollisionWorld) -> None:
+    """Load (or, the first time after an install, compile) the compiled core's entry points
+    once per process, saying so when it takes a while."""
+    if _warm[0]:
+        return
+    import time
+
+    t0 = time.perf_counter()
+    q = np.ascontiguousarray(0.5 * (world.robot.lower + world.robot.upper))
+    counts = np.zeros(4, np.int64)
+    ft, it = world.pair_table.ft, world.pair_table.it
+    ck.state_code(q, ft, it, world._ob, world._n_ob, world.tolerance, True, counts)
+    ck.state_codes(q[None], ft, it, world._ob_sets, world._ob_counts, np.zeros(1, np.int64), world.tolerance,
+                   True, counts)
+    ck.certify_one(q, q, ft, it, world._ob, world._n_ob, world.tolerance, 10, counts)
+    ck.certify_batch(q[None], q[None], ft, it, world._ob_sets, world._ob_counts, np.zeros(1, np.int64),
+                     world.tolerance, 10, counts)
+    ck.all_finite(q)
+    _warm[0] = True
+    took = time.perf_counter() - t0
+    if took > 2.0:
+        log.info("compiled the collision core in %.0f s (numba; cached for later runs)", took)
 
 
 class CollisionWorld:
@@ -48,9 +89,14 @@ class CollisionWorld:
             adjacent (one joint apart).
         tolerance: clearance in metres below which a motion is rejected.
         disabled_pairs: extra link-name pairs excluded from self-collision.
+        backend: ``"auto"`` (the compiled core when every obstacle is a box, else FCL),
+            ``"compiled"`` (refuses mesh obstacles) or ``"fcl"`` (python-fcl for every check).
+            Left out: the :data:`BACKEND_ENV` environment variable, else ``"auto"``.
 
     Raises:
-        InvalidObstacleError: an obstacle is degenerate or of an unknown type.
+        InvalidObstacleError: an obstacle is degenerate or of an unknown type, or
+            ``backend="compiled"`` with a mesh obstacle.
+        InvalidOptionError: a bad ``tolerance`` or ``backend``.
     """
 
     def __init__(
@@ -61,7 +107,12 @@ class CollisionWorld:
         self_collision: bool = True,
         tolerance: float = DEFAULT_TOLERANCE,
         disabled_pairs: Sequence[tuple[str, str]] = (),
+        backend: str | None = None,
     ) -> None:
+        if backend is None:
+            backend = os.environ.get(BACKEND_ENV, "auto")
+        if backend not in BACKENDS:
+            raise InvalidOptionError(f"backend must be one of {BACKENDS}, got {backend!r}")
         ok = isinstance(tolerance, (int, float, np.integer, np.floating)) and not isinstance(tolerance, bool)
         if not (ok and np.isfinite(tolerance) and tolerance > 0):
             raise InvalidOptionError(f"tolerance (the clearance the motion check demands, m) must be a positive "
@@ -72,11 +123,12 @@ class CollisionWorld:
         self.counter = CheckCounter()
         self._creq = fcl.CollisionRequest()
         self._dreq = fcl.DistanceRequest()
-        self._primitives = build_robot_primitives(robot)
-        self.obstacles: tuple[Obstacle, ...] = as_obstacles(obstacles)
-        self._obstacles = [build_obstacle(o) for o in self.obstacles]
+        self._backend_choice = backend
+        self._prim_source = build_robot_primitives(robot)
+        self._prim_own = self._prim_source
         self._self_pairs = self._build_self_pairs(self_collision, disabled_pairs)
         self._prepare_arrays()
+        self._set_obstacles(obstacles)
 
     # ------------------------------------------------------------------ construction
     def _build_self_pairs(self, enabled: bool, disabled: Sequence[tuple[str, str]]) -> list[tuple[int, int]]:
@@ -118,42 +170,59 @@ class CollisionWorld:
         self._prim_local[:, 3, 3] = 1.0
         self._prim_radius = np.array([p.radius for p in self._primitives])
         self._prim_half = np.array([p.half_extents for p in self._primitives])
-        # Motion bound: rate[p, j] >= distance from joint j's axis to any point of primitive p.
-        dof = robot.dof
-        rate = np.zeros((P, dof))
-        moves = np.zeros((P, dof), bool)
-        origins = robot.joint_origins()
-        child_of = {child: k for k, (_p, child, _a, _t) in enumerate(origins)}
-        travel = np.maximum(np.abs(robot.lower), np.abs(robot.upper))
-        for pi, prim in enumerate(self._primitives):
-            # Walk from the primitive's link to the root, accumulating the lever arm.
-            arm = float(np.linalg.norm(prim.local_t)) + prim.radius
-            link = prim.link
-            while link in child_of:
-                parent, _child, active, t = origins[child_of[link]]
-                joint = robot._joints[child_of[link]]
-                if active >= 0:
-                    if joint.kind == "revolute":
-                        rate[pi, active] = arm
-                    else:  # prismatic: every point moves at unit speed; the arm grows by the travel
-                        rate[pi, active] = 1.0
-                        arm += travel[active]
-                    moves[pi, active] = True
-                elif joint.kind == "prismatic":  # a held prismatic joint still offsets the child
-                    arm += abs(joint.value)
-                arm += float(np.linalg.norm(t))
-                link = parent
-        self._rate = rate
-        # Robot-obstacle pairs are flattened primitive-major: pair k = (k // O, k % O).
-        self._group = ObstacleGroup([self._obstacles])
-        # Self pairs and their relative-motion rate: joints shared by both links move them rigidly.
-        sp = np.array(self._self_pairs, int).reshape(-1, 2)
-        self._sp_a, self._sp_b = sp[:, 0], sp[:, 1]
-        ma, mb = moves[self._sp_a], moves[self._sp_b]
-        self._sp_rate = rate[self._sp_a] * (ma & ~mb) + rate[self._sp_b] * (mb & ~ma)
-        self._sp_radius = self._prim_radius[self._sp_a] + self._prim_radius[self._sp_b]
+        # Motion rates, self pairs and the compiled core's tables (shared by with_obstacles).
+        self._table = build_pair_table(robot, self._primitives, self._self_pairs)
+
+    def _set_obstacles(self, obstacles: Sequence[Obstacle] | None) -> None:
+        self.obstacles: tuple[Obstacle, ...] = as_obstacles(obstacles)
+        # FCL objects are built on first use: a compiled world needs them only for contacts,
+        # clearance and the rare pair the compiled core leaves undecided.
+        self._fcl_obstacles = None
+        self._fcl_group = None
+        rows = obstacle_rows(self.obstacles) if self._backend_choice != "fcl" else None
+        if self._backend_choice == "compiled" and rows is None:
+            raise InvalidObstacleError("backend='compiled' handles box obstacles only; this world has a mesh "
+                                       "obstacle (use backend='auto' or 'fcl')")
+        self._compiled = rows is not None
+        if self._compiled:
+            self._ob_sets, self._ob_counts = stack_obstacle_rows([rows])
+            self._ob = self._ob_sets[0]
+            self._n_ob = int(self._ob_counts[0])
+            _warm_up(self)
+        else:
+            self._obstacles  # noqa: B018 - build (and so check) the FCL objects now
+
+    @property
+    def _obstacles(self) -> list:
+        """FCL objects of the obstacles (built on first use)."""
+        if self._fcl_obstacles is None:
+            self._fcl_obstacles = [build_obstacle(o) for o in self.obstacles]
+        return self._fcl_obstacles
+
+    @property
+    def _group(self) -> ObstacleGroup:
+        if self._fcl_group is None:
+            self._fcl_group = ObstacleGroup([self._obstacles])
+        return self._fcl_group
+
+    @property
+    def _primitives(self) -> list:
+        """The robot primitives with this world's own FCL objects (copied on first use)."""
+        if self._prim_own is None:
+            self._prim_own = [p.copy() for p in self._prim_source]
+        return self._prim_own
 
     # ------------------------------------------------------------------ geometry helpers
+    @property
+    def backend(self) -> str:
+        """``"compiled"`` or ``"fcl"``: which path this world's checks take."""
+        return "compiled" if self._compiled else "fcl"
+
+    @property
+    def pair_table(self) -> PairTable:
+        """The robot's pairs and motion rates (shared by worlds made with :meth:`with_obstacles`)."""
+        return self._table
+
     @property
     def n_primitives(self) -> int:
         """Number of collision primitives on the robot."""
@@ -189,21 +258,14 @@ class CollisionWorld:
 
     def _self_sphere_bounds(self, centers: np.ndarray) -> np.ndarray:
         """Cheapest lower bounds ``(N, S)`` for self pairs: centre distance minus both radii."""
-        diff = centers[..., self._sp_a, :] - centers[..., self._sp_b, :]
-        return np.sqrt(np.einsum("...k,...k->...", diff, diff)) - self._sp_radius
+        t = self._table
+        diff = centers[..., t.self_a, :] - centers[..., t.self_b, :]
+        radii = t.prim_radius[t.self_a] + t.prim_radius[t.self_b]
+        return np.sqrt(np.einsum("...k,...k->...", diff, diff)) - radii
 
     def _self_lower_bounds(self, rots: np.ndarray, centers: np.ndarray) -> np.ndarray:
-        """Lower bounds ``(N, S)`` on the distance between the primitives of each self pair:
-        the larger of (each centre's distance to the other's bounding box) minus its radius."""
-        a, b = self._sp_a, self._sp_b
-        diff = centers[..., b, :] - centers[..., a, :]  # (N, S, 3)
-        in_a = np.matmul(diff[..., None, :], rots[..., a, :, :])[..., 0, :]
-        in_b = np.matmul(-diff[..., None, :], rots[..., b, :, :])[..., 0, :]
-        ea = np.maximum(np.abs(in_a) - self._prim_half[a], 0.0)
-        eb = np.maximum(np.abs(in_b) - self._prim_half[b], 0.0)
-        lb_a = np.sqrt(np.einsum("...k,...k->...", ea, ea)) - self._prim_radius[b]
-        lb_b = np.sqrt(np.einsum("...k,...k->...", eb, eb)) - self._prim_radius[a]
-        return np.maximum(lb_a, lb_b)
+        """Lower bounds ``(N, S)`` on the distance between the primitives of each self pair."""
+        return self_lower_bounds(self._table, rots, centers)
 
     def _collide_geom(self, pi: int, R: np.ndarray, t: np.ndarray, o) -> bool:
         """Exact collision test of robot primitive ``pi`` at ``(R, t)`` against obstacle ``o``."""
@@ -265,10 +327,62 @@ class CollisionWorld:
         return float(d)
 
     # ------------------------------------------------------------------ state checks
+    def _as_config(self, q, what: str = "configuration") -> np.ndarray:
+        """``q`` as a ``(dof,)`` float array; plain float arrays of the right shape pass without
+        a copy (the compiled core itself rejects NaN and inf)."""
+        if type(q) is np.ndarray and q.dtype == np.float64 and q.shape == (self.robot.dof,):
+            return q
+        return self.robot.check_configuration(q, what)
+
+    def _checked_finite(self, q, what: str) -> np.ndarray:
+        q = self._as_config(q, what)
+        if not ck.all_finite(q):
+            self.robot.check_configuration(q, what)  # raises with the standard message
+        return q
+
     def is_valid(self, q: np.ndarray) -> bool:
-        """True if configuration ``q`` ``(dof,)`` is within the joint limits and collision-free."""
-        q = self.robot.check_configuration(q)
-        return self._valid_one(q)
+        """True if configuration ``q`` ``(dof,)`` is within the joint limits and collision-free.
+
+        Raises:
+            InvalidConfigurationError: ``q`` has the wrong shape or holds NaN or inf.
+        """
+        if not self._compiled:
+            return self._valid_one(self.robot.check_configuration(q))
+        q = self._as_config(q)
+        code = ck.state_code(q, self._table.ft, self._table.it, self._ob, self._n_ob, self.tolerance, True,
+                             self.counter.counts)
+        if code == ck.NOT_FINITE:
+            self.robot.check_configuration(q)  # raises with the standard message
+        return code == ck.FREE or (code == ck.UNDECIDED and bool(self._fcl_free(q[None])[0]))
+
+    def state_validator(self):
+        """A function ``q (dof,) float64 array -> bool`` for a search's inner loop: the same
+        answer as :meth:`is_valid` without its input checks (``q`` must be a finite float array
+        of shape ``(dof,)``; the caller owns that)."""
+        if not self._compiled:
+            return self._valid_one
+        ft, it, ob, n_ob, tol, counts = (self._table.ft, self._table.it, self._ob, self._n_ob, self.tolerance,
+                                         self.counter.counts)
+        fcl_free, code_of, free, undecided = self._fcl_free, ck.state_code, ck.FREE, ck.UNDECIDED
+
+        def valid(q: np.ndarray) -> bool:
+            code = code_of(q, ft, it, ob, n_ob, tol, True, counts)
+            return code == free or (code == undecided and bool(fcl_free(q[None])[0]))
+
+        return valid
+
+    def motion_validator(self):
+        """A function ``(q0, q1) -> bool`` (``(dof,)`` float arrays) for a search's inner loop:
+        :meth:`is_motion_valid` without its input checks."""
+        if not self._compiled:
+            return self._motion_valid
+        ft, it, ob, n_ob, tol = self._table.ft, self._table.it, self._ob, self._n_ob, self.tolerance
+        counts, certify, cap = self.counter.counts, ck.certify_one, self.max_motion_iterations
+
+        def valid(q0: np.ndarray, q1: np.ndarray) -> bool:
+            return certify(q0, q1, ft, it, ob, n_ob, tol, cap, counts)
+
+        return valid
 
     def _valid_one(self, q: np.ndarray) -> bool:
         if (q < self.robot.lower).any() or (q > self.robot.upper).any():
@@ -286,14 +400,31 @@ class CollisionWorld:
         return ~self._collision_free(q)
 
     def _valid_batch(self, q: np.ndarray) -> np.ndarray:
+        if self._compiled:
+            return self._compiled_free(q, check_limits=True)
         ok = np.all((q >= self.robot.lower) & (q <= self.robot.upper), axis=1)
         if ok.any():
             ok[ok] = self._collision_free(q[ok])
         return ok
 
+    def _compiled_free(self, q: np.ndarray, *, check_limits: bool) -> np.ndarray:
+        codes = ck.state_codes(q, self._table.ft, self._table.it, self._ob_sets, self._ob_counts,
+                               np.zeros(len(q), np.int64), self.tolerance, check_limits, self.counter.counts)
+        free = codes == ck.FREE
+        undecided = np.flatnonzero(codes == ck.UNDECIDED)
+        if len(undecided):
+            free[undecided] = self._fcl_free(q[undecided])
+        return free
+
     def _collision_free(self, q: np.ndarray) -> np.ndarray:
+        if self._compiled:
+            return self._compiled_free(q, check_limits=False)
+        self.counter.state_checks += q.shape[0]
+        return self._fcl_free(q)
+
+    def _fcl_free(self, q: np.ndarray) -> np.ndarray:
+        """FCL's answer (limits not checked) for configurations ``(N, dof)``."""
         n = q.shape[0]
-        self.counter.state_checks += n
         rots, centers = self.primitive_poses(q)
         free = np.ones(n, bool)
         cand_o = zip(*np.nonzero(self._obstacle_lower_bounds(centers) <= 0.0)) if self._obstacles else ()
@@ -369,9 +500,7 @@ class CollisionWorld:
         True only if both ends are within the joint limits and every configuration on the
         segment keeps at least :attr:`tolerance` metres of clearance.
         """
-        q0 = self.robot.check_configuration(q0, "q0")
-        q1 = self.robot.check_configuration(q1, "q1")
-        return self._motion_valid(q0, q1)
+        return self._motion_valid(self._checked_finite(q0, "q0"), self._checked_finite(q1, "q1"))
 
     def is_motion_valid_batch(self, q0: np.ndarray, q1: np.ndarray) -> np.ndarray:
         """Certified check of ``N`` segments at once: ``q0``, ``q1`` ``(N, dof)`` -> ``(N,)`` bool."""
@@ -382,15 +511,35 @@ class CollisionWorld:
         return self._motions_valid(q0, q1)
 
     def _motion_valid(self, q0: np.ndarray, q1: np.ndarray) -> bool:
+        if self._compiled:
+            return ck.certify_one(q0, q1, self._table.ft, self._table.it, self._ob, self._n_ob, self.tolerance,
+                                  self.max_motion_iterations, self.counter.counts)
         return bool(self._motions_valid(q0[None], q1[None])[0])
 
-    def _motions_valid(self, q0: np.ndarray, q1: np.ndarray, group=None, row_group=None) -> np.ndarray:
-        return certify_segments(self, q0, q1, group, row_group)
+    def _motions_valid(self, q0: np.ndarray, q1: np.ndarray) -> np.ndarray:
+        if self._compiled:
+            return ck.certify_batch(q0, q1, self._table.ft, self._table.it, self._ob_sets, self._ob_counts,
+                                    np.zeros(len(q0), np.int64), self.tolerance, self.max_motion_iterations,
+                                    self.counter.counts)
+        return self._fcl_certify(q0, q1, self._group, np.zeros(len(q0), int))
+
+    def _fcl_certify(self, q0: np.ndarray, q1: np.ndarray, group: ObstacleGroup, row_group: np.ndarray) -> np.ndarray:
+        n_ro = group.n_obstacles * self.n_primitives
+
+        def distance(g, k, rots, centers, lb):
+            return self._group_distance(group, g, n_ro, k, rots, centers, lb)
+
+        return certify_segments(self._table, q0, q1, lower=self.robot.lower, upper=self.robot.upper,
+                                poses=self.primitive_poses, group=group, row_group=row_group, distance=distance,
+                                tolerance=self.tolerance, max_probes=self.max_motion_iterations,
+                                counter=self.counter)
 
     def clearance_lower_bound_batch(self, q: np.ndarray) -> np.ndarray:
         """Cheap lower bounds ``(N,)`` on :meth:`clearance` for ``(N, dof)`` configurations (m),
         from bounding spheres and boxes only (no FCL); <= 0 where contact is possible."""
         q = self.robot.check_configuration(q, batch=True)
+        if self._compiled:
+            return ck.clearance_lower_bounds(q, self._table.ft, self._table.it, self._ob, self._n_ob)
         rots, centers = self.primitive_poses(q)
         lb = np.full(len(q), np.inf)
         if self._obstacles:
@@ -448,11 +597,67 @@ class CollisionWorld:
         world = CollisionWorld.__new__(CollisionWorld)
         world.__dict__.update(self.__dict__)
         world.counter = CheckCounter()
-        world.obstacles = as_obstacles(obstacles)
-        world._obstacles = [build_obstacle(o) for o in world.obstacles]
-        world._primitives = [p.copy() for p in self._primitives]
-        world._prepare_arrays()
+        world._prim_own = None
+        world._set_obstacles(obstacles)
         return world
+
+
+    def with_backend(self, backend: str) -> CollisionWorld:
+        """A new world with the same robot, obstacles and settings on another backend
+        (``"auto"``, ``"compiled"`` or ``"fcl"``)."""
+        if backend not in BACKENDS:
+            raise InvalidOptionError(f"backend must be one of {BACKENDS}, got {backend!r}")
+        world = CollisionWorld.__new__(CollisionWorld)
+        world.__dict__.update(self.__dict__)
+        world.counter = CheckCounter()
+        world._backend_choice = backend
+        world._prim_own = None
+        world._set_obstacles(self.obstacles)
+        return world
+
+
+class WorldGroup:
+    """Several collision worlds of one robot (e.g. vision workspaces) checked in one batch.
+
+    Args:
+        worlds: worlds made from one another with :meth:`CollisionWorld.with_obstacles` (same
+            robot, self-collision pairs and tolerance).
+    """
+
+    def __init__(self, worlds: Sequence[CollisionWorld]) -> None:
+        worlds = list(worlds)
+        if not worlds:
+            raise InvalidObstacleError("WorldGroup needs at least one world")
+        base = worlds[0]
+        for w in worlds[1:]:
+            if w.robot is not base.robot or w.pair_table is not base.pair_table or w.tolerance != base.tolerance:
+                raise InvalidObstacleError("WorldGroup worlds must share one robot, self pairs and tolerance "
+                                           "(build them with CollisionWorld.with_obstacles)")
+        self.worlds = worlds
+        self._compiled = all(w.backend == "compiled" for w in worlds)
+        if self._compiled:
+            self._ob_sets, self._ob_counts = stack_obstacle_rows([obstacle_rows(w.obstacles) for w in worlds])
+        else:
+            self._group = ObstacleGroup([w._obstacles for w in worlds])
+
+    def __len__(self) -> int:
+        return len(self.worlds)
+
+    def is_motion_valid_batch(self, world_index: np.ndarray, q0: np.ndarray, q1: np.ndarray) -> np.ndarray:
+        """Certified checks of segments ``q0 -> q1`` ``(N, dof)``, row ``i`` in world
+        ``world_index[i]``; same result as each world's :meth:`CollisionWorld.is_motion_valid_batch`."""
+        base = self.worlds[0]
+        q0 = base.robot.check_configuration(q0, "q0", batch=True)
+        q1 = base.robot.check_configuration(q1, "q1", batch=True)
+        world_index = np.asarray(world_index, np.int64).reshape(-1)
+        if q0.shape != q1.shape or len(world_index) != len(q0):
+            raise InvalidConfigurationError("q0, q1 and world_index must describe the same number of segments")
+        if np.any(world_index < 0) or np.any(world_index >= len(self.worlds)):
+            raise InvalidConfigurationError(f"world_index must be in [0, {len(self.worlds)})")
+        if self._compiled:
+            return ck.certify_batch(q0, q1, base.pair_table.ft, base.pair_table.it, self._ob_sets, self._ob_counts,
+                                    world_index, base.tolerance, base.max_motion_iterations, base.counter.counts)
+        return base._fcl_certify(q0, q1, self._group, world_index)
 
 
 def interpolate(q0: np.ndarray, q1: np.ndarray, resolution: float) -> np.ndarray:

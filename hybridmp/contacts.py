@@ -5,6 +5,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
+
 from .geometry import Box, Obstacle
 
 
@@ -37,24 +39,38 @@ def describe_obstacle(obstacle: Obstacle) -> str:
     return f"mesh {getattr(obstacle, 'name', 'mesh')!r}"
 
 
-@dataclass
 class CheckCounter:
-    """Running counts of collision work done by a :class:`CollisionWorld`."""
+    """Running counts of collision work done by a :class:`CollisionWorld`.
 
-    state_checks: int = 0
-    """Configurations tested by the state check (single or batched)."""
-    motion_checks: int = 0
-    """Segments tested by the certified motion check."""
-    motion_iterations: int = 0
-    """Conservative-advancement steps taken by the motion check (all segments)."""
-    narrowphase: int = 0
-    """Pairs handed to FCL (collide or distance)."""
+    The counts live in one int64 array (:attr:`counts`) that the compiled core increments in
+    place; the attributes read and write it.
+    """
+
+    __slots__ = ("counts",)
+    _FIELDS = ("state_checks", "motion_checks", "motion_iterations", "narrowphase")
+
+    def __init__(self, state_checks: int = 0, motion_checks: int = 0, motion_iterations: int = 0,
+                 narrowphase: int = 0) -> None:
+        self.counts = np.array([state_checks, motion_checks, motion_iterations, narrowphase], np.int64)
+
+    state_checks = property(lambda self: int(self.counts[0]), lambda self, v: self.counts.__setitem__(0, v),
+                            doc="Configurations tested by the state check (single or batched).")
+    motion_checks = property(lambda self: int(self.counts[1]), lambda self, v: self.counts.__setitem__(1, v),
+                             doc="Segments tested by the certified motion check.")
+    motion_iterations = property(lambda self: int(self.counts[2]), lambda self, v: self.counts.__setitem__(2, v),
+                                 doc="Conservative-advancement probes taken by the motion check (all segments).")
+    narrowphase = property(lambda self: int(self.counts[3]), lambda self, v: self.counts.__setitem__(3, v),
+                           doc="Pairs handed to an exact test (the compiled core's separating-axis test or "
+                               "GJK, or FCL's collide or distance).")
 
     def snapshot(self) -> CheckCounter:
-        return CheckCounter(self.state_checks, self.motion_checks, self.motion_iterations, self.narrowphase)
+        return CheckCounter(*self.counts.tolist())
 
     def since(self, before: CheckCounter) -> CheckCounter:
-        return CheckCounter(self.state_checks - before.state_checks,
-                            self.motion_checks - before.motion_checks,
-                            self.motion_iterations - before.motion_iterations,
-                            self.narrowphase - before.narrowphase)
+        return CheckCounter(*(self.counts - before.counts).tolist())
+
+    def __eq__(self, other) -> bool:
+        return isinstance(other, CheckCounter) and bool(np.array_equal(self.counts, other.counts))
+
+    def __repr__(self) -> str:
+        return "CheckCounter(" + ", ".join(f"{k}={getattr(self, k)}" for k in self._FIELDS) + ")"

@@ -9,49 +9,71 @@ the largest distance from each joint axis to the primitive). Probes are placed l
 until ``[0, 1]`` is covered; every level is one batched numpy computation, and cheap lower
 bounds decide which pairs need an FCL distance at all (branch and bound).
 
-:class:`WorldGroup` checks rows that live in different worlds (vision workspaces) in one batch.
+This is the numpy path, used for worlds with mesh obstacles (FCL distances); box worlds go
+through the compiled core (:mod:`hybridmp.collision_kernels`), which runs the same algorithm.
+Both read the robot's pairs from an explicit :class:`~hybridmp.collision_tables.PairTable`.
 """
 
 from __future__ import annotations
 
 import logging
-from collections.abc import Sequence
+from collections.abc import Callable
 from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .errors import InvalidConfigurationError, InvalidObstacleError
-
 if TYPE_CHECKING:
-    from .collision import CollisionWorld
+    from .collision_tables import PairTable
+    from .contacts import CheckCounter
 
 log = logging.getLogger("hybridmp.collision")
 
 
-def certify_segments(world, q0: np.ndarray, q1: np.ndarray, group: ObstacleGroup | None = None,
-                 row_group: np.ndarray | None = None) -> np.ndarray:
-    """Certify segments by covering ``s in [0, 1]`` with provably free intervals.
+def self_lower_bounds(table: PairTable, rots: np.ndarray, centers: np.ndarray) -> np.ndarray:
+    """Lower bounds ``(N, S)`` on the distance between the primitives of each self pair: the
+    larger of (each centre's distance to the other's bounding box) minus its radius.
+    ``rots`` ``(N, P, 3, 3)`` and ``centers`` ``(N, P, 3)`` are the primitives' world poses."""
+    a, b = table.self_a, table.self_b
+    diff = centers[..., b, :] - centers[..., a, :]  # (N, S, 3)
+    in_a = np.matmul(diff[..., None, :], rots[..., a, :, :])[..., 0, :]
+    in_b = np.matmul(-diff[..., None, :], rots[..., b, :, :])[..., 0, :]
+    ea = np.maximum(np.abs(in_a) - table.prim_half[a], 0.0)
+    eb = np.maximum(np.abs(in_b) - table.prim_half[b], 0.0)
+    lb_a = np.sqrt(np.einsum("...k,...k->...", ea, ea)) - table.prim_radius[b]
+    lb_b = np.sqrt(np.einsum("...k,...k->...", eb, eb)) - table.prim_radius[a]
+    return np.maximum(lb_a, lb_b)
+
+
+def certify_segments(table: PairTable, q0: np.ndarray, q1: np.ndarray, *, lower: np.ndarray,
+                     upper: np.ndarray, poses: Callable, group: ObstacleGroup, row_group: np.ndarray,
+                     distance: Callable, tolerance: float, max_probes: int, counter: CheckCounter) -> np.ndarray:
+    """Certify segments ``q0 -> q1`` ``(n, dof)`` by covering ``s in [0, 1]`` with provably
+    free intervals (the numpy path, with FCL distances; the compiled core does the same in
+    :func:`hybridmp.collision_kernels.certify_batch`).
 
     Each probe at parameter ``s`` with pair clearances ``d_k`` frees ``[s - r, s + r]``,
-    ``r = min_k (d_k - tolerance) / rate_k``; uncovered remainders get a probe at their midpoint, level by
-    level, every level's probes batched through numpy. A probe with ``d_k < 2 tolerance``
-    rejects its segment. ``group``/``row_group`` give each row its own obstacle set (one
-    batched check across several workspaces, see :class:`WorldGroup`).
+    ``r = min_k (d_k - tolerance) / rate_k``; uncovered remainders get a probe at their midpoint,
+    level by level, every level's probes batched through numpy. A probe with
+    ``d_k < 2 tolerance`` rejects its segment.
+
+    Args:
+        table: the robot's pairs and motion rates.
+        lower, upper: joint limits ``(dof,)``; a segment with an end outside them is rejected.
+        poses: ``q (K, dof) -> (rots (K, P, 3, 3), centers (K, P, 3))``.
+        group: the obstacle sets; row ``i`` uses set ``row_group[i]``.
+        distance: ``(set, pair k, rots (P, 3, 3), centers (P, 3), cheap bound) -> float``, a
+            lower bound on pair ``k``'s distance (0.0 when touching).
+        max_probes: probes per segment after which the check gives up and rejects.
     """
     n = q0.shape[0]
-    if group is None:
-        group, row_group = world._group, np.zeros(n, int)
-    n_ro = group.n_obstacles * world.n_primitives
-    world.counter.motion_checks += n
-    lim = world.robot
-    valid = lim.within_limits(q0) & lim.within_limits(q1)
-    valid = np.atleast_1d(valid).copy()
+    counter.motion_checks += n
+    valid = np.all((q0 >= lower) & (q0 <= upper) & (q1 >= lower) & (q1 <= upper), axis=1)
     dq = q1 - q0
     adq = np.abs(dq)
     # Metres of motion per unit of segment parameter: robot-obstacle pairs, then self pairs.
-    rate = np.concatenate([adq @ group.rate(world._rate).T, adq @ world._sp_rate.T], axis=1)  # (n, pairs)
+    rate = np.concatenate([adq @ group.rate(table.prim_rate).T, adq @ table.self_rate.T], axis=1)  # (n, pairs)
     moving = rate > 0
-    tol = world.tolerance
+    tol = tolerance
     # First level: the midpoints of a few equal pieces, more for longer motions.
     pieces = np.clip(np.ceil(rate.max(axis=1, initial=0.0) / 0.05), 1, 32).astype(int)
     rows = np.flatnonzero(valid)
@@ -64,7 +86,7 @@ def certify_segments(world, q0: np.ndarray, q1: np.ndarray, group: ObstacleGroup
     static_checked = np.zeros(n, bool)
     probes = 0
     while len(seg):
-        if probes > world.max_motion_iterations * n:
+        if probes > max_probes * n:
             log.debug("motion check gave up after %d probes; rejecting", probes)
             valid[seg] = False
             break
@@ -74,11 +96,11 @@ def certify_segments(world, q0: np.ndarray, q1: np.ndarray, group: ObstacleGroup
             break
         mid = 0.5 * (lo + hi)
         probes += len(seg)
-        world.counter.motion_iterations += len(seg)
-        rots, centers = world.primitive_poses(q0[seg] + mid[:, None] * dq[seg])
+        counter.motion_iterations += len(seg)
+        rots, centers = poses(q0[seg] + mid[:, None] * dq[seg])
         g_seg = row_group[seg]
-        lb = np.concatenate([group.lower_bounds(centers, world._prim_radius, g_seg).reshape(len(seg), -1),
-                             world._self_lower_bounds(rots, centers)], axis=1)
+        lb = np.concatenate([group.lower_bounds(centers, table.prim_radius, g_seg).reshape(len(seg), -1),
+                             self_lower_bounds(table, rots, centers)], axis=1)
         r_seg, m_seg = rate[seg], moving[seg]
         with np.errstate(over="ignore"):  # a vanishing rate gives +inf: that pair never limits
             ratio_lb = np.maximum(lb - tol, 0.0) / np.where(m_seg, r_seg, 1.0)
@@ -93,7 +115,7 @@ def certify_segments(world, q0: np.ndarray, q1: np.ndarray, group: ObstacleGroup
                 # Pairs that never move relative to each other: test once per segment.
                 static_checked[i] = True
                 for k in np.flatnonzero(~m_seg[p] & (lb[p] < tol)):
-                    if world._group_distance(group, g_seg[p], n_ro, k, rots[p], centers[p], lb[p, k]) < tol:
+                    if distance(g_seg[p], k, rots[p], centers[p], lb[p, k]) < tol:
                         valid[i] = False
                         break
                 if not valid[i]:
@@ -103,7 +125,7 @@ def certify_segments(world, q0: np.ndarray, q1: np.ndarray, group: ObstacleGroup
             for k in order[p]:
                 if ratio_lb[p, k] >= best:
                     break
-                d = world._group_distance(group, g_seg[p], n_ro, k, rots[p], centers[p], lb[p, k])
+                d = distance(g_seg[p], k, rots[p], centers[p], lb[p, k])
                 if d < 2.0 * tol:  # too close to certify tol everywhere with progress
                     valid[i] = False
                     break
@@ -150,40 +172,3 @@ class ObstacleGroup:
         local = np.matmul(d[..., None, :], R)[..., 0, :]
         excess = np.maximum(np.abs(local) - h, 0.0)
         return np.sqrt(np.einsum("...k,...k->...", excess, excess)) - radius[:, None]
-
-
-class WorldGroup:
-    """Several collision worlds of one robot (e.g. vision workspaces) checked in one batch.
-
-    Args:
-        worlds: worlds made from one another with :meth:`CollisionWorld.with_obstacles` (same
-            robot, self-collision pairs and tolerance).
-    """
-
-    def __init__(self, worlds: Sequence[CollisionWorld]) -> None:
-        worlds = list(worlds)
-        if not worlds:
-            raise InvalidObstacleError("WorldGroup needs at least one world")
-        base = worlds[0]
-        for w in worlds[1:]:
-            if w.robot is not base.robot or w._self_pairs != base._self_pairs or w.tolerance != base.tolerance:
-                raise InvalidObstacleError("WorldGroup worlds must share one robot, self pairs and tolerance "
-                                           "(build them with CollisionWorld.with_obstacles)")
-        self.worlds = worlds
-        self._group = ObstacleGroup([w._obstacles for w in worlds])
-
-    def __len__(self) -> int:
-        return len(self.worlds)
-
-    def is_motion_valid_batch(self, world_index: np.ndarray, q0: np.ndarray, q1: np.ndarray) -> np.ndarray:
-        """Certified checks of segments ``q0 -> q1`` ``(N, dof)``, row ``i`` in world
-        ``world_index[i]``; same result as each world's :meth:`CollisionWorld.is_motion_valid_batch`."""
-        base = self.worlds[0]
-        q0 = base.robot.check_configuration(q0, "q0", batch=True)
-        q1 = base.robot.check_configuration(q1, "q1", batch=True)
-        world_index = np.asarray(world_index, int).reshape(-1)
-        if q0.shape != q1.shape or len(world_index) != len(q0):
-            raise InvalidConfigurationError("q0, q1 and world_index must describe the same number of segments")
-        if np.any(world_index < 0) or np.any(world_index >= len(self.worlds)):
-            raise InvalidConfigurationError(f"world_index must be in [0, {len(self.worlds)})")
-        return certify_segments(base, q0, q1, self._group, world_index)

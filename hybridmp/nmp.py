@@ -265,9 +265,10 @@ def shortcut(world, path: np.ndarray) -> np.ndarray:
         return path.copy()
     keep = [0]
     i, last = 0, len(path) - 1
+    motion_valid = world.motion_validator()
     while i < last:
         j = last
-        while j > i + 1 and not world._motion_valid(path[i], path[j]):
+        while j > i + 1 and not motion_valid(path[i], path[j]):
             j = i + (j - i) // 2
         keep.append(j)
         i = j

@@ -223,13 +223,16 @@ def _to_array(state, dof: int) -> np.ndarray:
 
 
 class _CertifiedMotionValidator(ob.MotionValidator):
+    """OMPL's motion validator on the world's certified check (no per-call input checks: OMPL's
+    states are finite and within the bounds it was given)."""
+
     def __init__(self, si, world: CollisionWorld) -> None:
         super().__init__(si)
-        self._world = world
+        self._valid = world.motion_validator()
         self._dof = world.robot.dof
 
     def checkMotion(self, s1, s2) -> bool:
-        return self._world._motion_valid(_to_array(s1, self._dof), _to_array(s2, self._dof))
+        return self._valid(_to_array(s1, self._dof), _to_array(s2, self._dof))
 
 
 SIMPLIFY_WORK = 2000
@@ -299,7 +302,8 @@ class OMPLPlanner:
             seed_ompl(seed)  # before any OMPL object of this query draws its generator's seed
         t0 = time.perf_counter()
         si = ob.SpaceInformation(self._space)
-        si.setStateValidityChecker(lambda s: world._valid_one(_to_array(s, dof)))
+        state_valid = world.state_validator()
+        si.setStateValidityChecker(lambda s: state_valid(_to_array(s, dof)))
         validator = _CertifiedMotionValidator(si, world)
         si.setMotionValidator(validator)
         si.setup()

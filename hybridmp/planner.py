@@ -70,6 +70,9 @@ class Planner:
         hybrid: how the policy is used and handed over to OMPL (:class:`HybridOptions`).
         self_collision: test non-adjacent robot links against each other.
         tolerance: clearance (m) the certified motion check demands (> 0).
+        collision_backend: ``"auto"`` (the compiled collision core for box obstacles, FCL for
+            meshes), ``"compiled"`` or ``"fcl"`` (see :class:`~hybridmp.collision.CollisionWorld`);
+            left out: the ``HYBRIDMP_COLLISION_BACKEND`` environment variable, else ``"auto"``.
         seed: a non-negative integer; every :meth:`plan` call seeds the IK generator and OMPL's
             process-wide generator from it, so the same seed, robot, options and inputs give
             the same path whatever was planned before (see :meth:`plan` for the exceptions).
@@ -94,6 +97,7 @@ class Planner:
         hybrid: HybridOptions | None = None,
         self_collision: bool = True,
         tolerance: float = DEFAULT_TOLERANCE,
+        collision_backend: str | None = None,
         seed: int = 0,
     ) -> None:
         self.robot = resolve_robot(robot, active_joints=active_joints, fixed_joints=fixed_joints,
@@ -104,7 +108,8 @@ class Planner:
         elif not isinstance(ik, IKOptions):
             raise InvalidOptionError(f"ik must be an IKOptions, got {type(ik).__name__} {ik!r}")
         self.ik_options = ik
-        self._base_world = CollisionWorld(self.robot, (), self_collision=self_collision, tolerance=tolerance)
+        self._base_world = CollisionWorld(self.robot, (), self_collision=self_collision, tolerance=tolerance,
+                                          backend=collision_backend)
         if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
             raise InvalidOptionError(f"seed must be a non-negative integer, got {seed!r}")
         self.seed = int(seed)
@@ -375,7 +380,7 @@ class Planner:
                     return run.result(robot, True, finish_path(world, attempt.path, opts), "nmp")
                 last = attempt.path[-1]
                 t = time.perf_counter()
-                straight = np.array_equal(last, query.goal_config) or world._motion_valid(last, query.goal_config)
+                straight = np.array_equal(last, query.goal_config) or world.motion_validator()(last, query.goal_config)
                 run.time_validation += time.perf_counter() - t
                 if straight:
                     path = attempt.path if np.array_equal(last, query.goal_config) else \

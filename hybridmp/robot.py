@@ -280,6 +280,19 @@ class RobotModel:
                 return jt.parent
         return -1
 
+    @property
+    def joints(self) -> tuple[_Joint, ...]:
+        """Every joint of the chain, parents before children (name, kind, parent and child link
+        indices, origin, unit axis, active index or -1, held value)."""
+        return tuple(self._joints)
+
+    def chain_tables(self) -> dict:
+        """The forward-kinematics tables per joint (read-only copies): ``A``, ``B``, ``C``, ``D``
+        ``(J, 4, 4)`` with ``joint = A + sin(angle) B + (1 - cos(angle)) C + travel D``, ``is_rev``,
+        ``is_pri`` ``(J,)`` and ``links`` (parent, child) link indices."""
+        c = self._chain
+        return {k: (v.copy() if isinstance(v, np.ndarray) else v) for k, v in c.items()}
+
     def joint_origins(self) -> list[tuple[int, int, int, np.ndarray]]:
         """For each joint: ``(parent link, child link, active index, origin translation)``."""
         return [(jt.parent, jt.child, jt.active, jt.origin_t) for jt in self._joints]

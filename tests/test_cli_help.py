@@ -79,5 +79,5 @@ def test_ompl_benchmark_reports_progress():
                            "--planners", "rrtconnect", "--scenarios", "hard"], cwd=ROOT, capture_output=True,
                           text=True, timeout=300, check=True)
     assert "hard: sampling 2 reachable queries" in proc.stderr
-    assert re.search(r"hard rrtconnect: +\d+%.*\d/2 ", proc.stderr)  # the progress bar
+    assert re.search(r"hard rrtconnect auto: +\d+%.*\d/2 ", proc.stderr)  # the progress bar
     assert proc.stdout.splitlines()[-1].startswith("hard     rrtconnect")

@@ -54,7 +54,10 @@ def test_advance_is_the_mdp_step_of_the_actor(widowx, rng):
     q = start[None]
     for t in range(30):  # the reference: observation rows (float32), the actor, the MDP step
         q, _ = next_joints(q, actor(observation(q, goal[None])), widowx.lower, widowx.upper, 0.025)
-        np.testing.assert_array_equal(path[t + 1], q[0])
+        # Not bit-equal: the reference's numpy step may round differently by an ulp on some
+        # CPUs (seen on an AMD EPYC); the compiled code agrees with itself exactly elsewhere.
+        np.testing.assert_allclose(path[t + 1], q[0], rtol=0, atol=1e-12)
+        q = path[t + 1][None]  # follow the compiled path so an ulp cannot compound
     with pytest.raises(ValueError, match="do not fit"):
         advance(actor.mlp, path, 25, 6, fixed, offset=off, scale=scale, lower=widowx.lower, upper=widowx.upper,
                 step_size=0.025)

@@ -225,3 +225,33 @@ def test_counter_counts_compiled_work(hard_world, rng):
     c = world.counter
     assert c.state_checks == 51 and c.motion_checks == 10
     assert c.motion_iterations >= 1 and c.narrowphase >= 1
+
+
+def test_the_backend_follows_the_environment_when_left_out(widowx, monkeypatch):
+    boxes = fixed_workspace("hard").obstacles
+    monkeypatch.setenv("HYBRIDMP_COLLISION_BACKEND", "fcl")
+    assert CollisionWorld(widowx, boxes).backend == "fcl"
+    assert CollisionWorld(widowx, boxes, backend="compiled").backend == "compiled"  # an argument wins
+    monkeypatch.setenv("HYBRIDMP_COLLISION_BACKEND", "cuda")
+    with pytest.raises(InvalidOptionError, match="backend"):
+        CollisionWorld(widowx, boxes)
+
+
+def test_planner_plans_on_either_backend(widowx):
+    import hybridmp as hm
+
+    ws = fixed_workspace("hard")
+    start = np.array([0.5693929210795694, -0.6540034252118089, -0.351141950182444, -0.08784361061409074])
+    goal = hm.EndEffectorGoal((-0.2093853771586882, 0.34598238160352196))  # hard test query 0
+    paths = {}
+    for backend in ("compiled", "fcl"):
+        planner = hm.Planner("widowx", policy=None, collision_backend=backend)
+        res = planner.plan(start, goal, ws.obstacles, timeout=10.0)
+        assert res.success, res.reason
+        assert planner.world(ws.obstacles).backend == backend
+        paths[backend] = res.path
+    # Each path passes the other backend's certified check too.
+    for backend, path in paths.items():
+        other = "fcl" if backend == "compiled" else "compiled"
+        world = CollisionWorld(widowx, ws.obstacles, backend=other)
+        assert world.path_is_valid(path)

@@ -259,8 +259,17 @@ def load_policy(path: str | os.PathLike, *, robot_record: dict[str, Any] | None 
         raise PolicyFileError(f"policy file {path} does not exist")
     try:
         blob = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:
-        raise PolicyFileError(f"{path} is not a readable policy file: {type(exc).__name__}: {exc}") from exc
+    except Exception as exc:  # torch's own text advises unsafe loading: say what is wrong instead
+        import pickle
+
+        if isinstance(exc, pickle.UnpicklingError) and "weights only" in str(exc).lower():
+            why = ("it holds Python objects that a policy file never contains (it was not written by "
+                   "hybridmp.networks.save_policy); policy files are read as plain tensors and never run code")
+        elif isinstance(exc, (pickle.UnpicklingError, EOFError, RuntimeError, OSError, ValueError)):
+            why = "it is not a torch file, or a truncated or corrupt one"
+        else:
+            why = f"reading it failed ({type(exc).__name__})"
+        raise PolicyFileError(f"{path} is not a readable policy file: {why}") from None
     if not isinstance(blob, dict) or blob.get("format") != POLICY_FORMAT:
         got = blob.get("format") if isinstance(blob, dict) else type(blob).__name__
         raise PolicyFileError(f"{path} is not a {POLICY_FORMAT} policy file (format: {got!r})")

@@ -79,6 +79,14 @@ def check_query(robot: RobotModel, world: CollisionWorld, start, goal) -> Query:
     """The checked :class:`Query` of ``start`` and ``goal`` (a configuration or an
     :class:`EndEffectorGoal`); raises as :func:`check_configuration` does."""
     q0 = check_configuration(robot, world, start, "start")
+    if not isinstance(goal, EndEffectorGoal) and robot.task_dim != robot.dof:
+        shape = np.shape(goal) if isinstance(goal, (list, tuple, np.ndarray)) else None
+        if shape == (robot.task_dim,):
+            axes = "".join("xyz"[a] for a in robot.task_axes)
+            raise InvalidConfigurationError(
+                f"goal has {robot.task_dim} numbers but a goal configuration of {robot.name} has {robot.dof} "
+                f"(joints {list(robot.joint_names)}); a point goal for the end effector is "
+                f"EndEffectorGoal(({', '.join(axes)}))")
     if isinstance(goal, EndEffectorGoal):
         target = _check_goal_position(robot, goal)
         at_goal = bool(goal.distance(robot.task_position(q0)) <= goal.tolerance)
@@ -139,10 +147,9 @@ def indexed(exc: HybridMPError, i: int) -> HybridMPError:
 
 def check_timeout(timeout) -> float:
     """``timeout`` as positive finite seconds, else :class:`InvalidOptionError`."""
-    try:
-        timeout = float(timeout)
-    except (TypeError, ValueError):
-        raise InvalidOptionError(f"timeout must be a number of seconds, got {timeout!r}") from None
+    if isinstance(timeout, bool) or not isinstance(timeout, (int, float, np.integer, np.floating)):
+        raise InvalidOptionError(f"timeout must be a number of seconds, got {type(timeout).__name__} {timeout!r}")
+    timeout = float(timeout)
     if not (math.isfinite(timeout) and timeout > 0):
         raise InvalidOptionError(f"timeout must be positive and finite, got {timeout}")
     return timeout

@@ -37,8 +37,8 @@ class PlanResult:
     reason: str = ""
     """Why planning failed, in plain words, e.g. ``"no collision-free path found within the
     time limit (4.9 s of search); the closest it got was the end effector 0.12 m from the goal
-    point (OMPL rrtconnect, timeout 5 s)"``. On success it is empty, or notes why the planner
-    could not work as configured (e.g. an image policy that cannot see the obstacles)."""
+    point (OMPL rrtconnect, timeout 5 s)"``. Empty on success: notes on how the planner
+    worked (e.g. an image policy that cannot see the obstacles) are in ``extra["policy_note"]``."""
     time_total: float = 0.0
     """Wall-clock seconds of the whole call."""
     time_nmp: float = 0.0
@@ -112,7 +112,13 @@ class Run:
         total = self.elapsed()
         if success and total > self.timeout:
             self.extra["over_time"] = True
-        reason = "; ".join([*self.notes, reason] if reason else self.notes)
+        if success:  # notes on how the planner worked go to extra; reason is for failures only
+            if self.notes:
+                self.extra["policy_note"] = "; ".join(
+                    [self.extra["policy_note"], *self.notes] if "policy_note" in self.extra else self.notes)
+            reason = ""
+        else:
+            reason = "; ".join([*self.notes, reason] if reason else self.notes)
         return PlanResult(
             success=success, path=path, source=source, reason=reason, time_total=total, time_nmp=self.time_nmp,
             time_ompl=self.time_ompl, time_validation=self.time_validation,

@@ -277,9 +277,11 @@ def test_obstacles_an_image_policy_cannot_see_fall_back_to_ompl(tmp_path):
     start, goal = np.zeros(4), np.array([0.4, 0.3, -0.2, 0.1])
     outside = [hm.Box((0.0, 0.3, 0.3), (0.05, 0.05, 0.05))]  # off the arm's plane
     res = planner.plan(start, goal, outside)
-    assert res.success and res.source == "ompl" and "cannot see" in res.reason and "plane" in res.reason
+    assert res.success and res.source == "ompl" and res.reason == ""  # reason is for failures
+    assert "cannot see" in res.extra["policy_note"] and "plane" in res.extra["policy_note"]
     seen = planner.plan(start, goal, [hm.Box((0.3, 0.0, 0.4), (0.05, 0.05, 0.05))])
-    assert seen.success and "cannot see" not in seen.reason and "nmp_steps" in seen.extra
+    assert seen.success and seen.reason == "" and "nmp_steps" in seen.extra
+    assert "cannot see" not in seen.extra.get("policy_note", "")
 
 
 def test_a_timeout_shorter_than_the_rollout_gives_an_honest_result(planner, simple_queries):

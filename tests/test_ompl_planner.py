@@ -165,13 +165,13 @@ def test_seeded_plans_do_not_depend_on_the_machine_speed(hard_world):
     assert fast.success and fast.simplify_time > 0
 
     slow_world = hard_world.with_obstacles(hard_world.obstacles)
-    check = slow_world._motion_valid
+    check = slow_world.motion_validator()  # what OMPL's motion validator calls
 
     def slowly(q0, q1):
         time.sleep(2e-4)
         return check(q0, q1)
 
-    slow_world._motion_valid = slowly
+    slow_world.motion_validator = lambda: slowly
     slow = OMPLPlanner(slow_world).plan(q.start, goal, timeout=60.0, goal_configs=configs, seed=11)
     assert slow.success and slow.solve_time > fast.solve_time
     np.testing.assert_array_equal(slow.path, fast.path)

@@ -79,7 +79,7 @@ def test_check_timeout_rejects(bad):
 
 
 def test_check_timeout_accepts():
-    assert check_timeout("2.5") == 2.5 and check_timeout(1) == 1.0
+    assert check_timeout(2.5) == 2.5 and check_timeout(1) == 1.0
 
 
 def test_indexed_keeps_type_and_payload():
@@ -87,3 +87,35 @@ def test_indexed_keeps_type_and_payload():
     out = indexed(exc, 3)
     assert type(out) is CollisionError and str(out).startswith("query 3: start configuration")
     assert out.args[1:] == exc.args[1:]
+
+
+def test_loose_inputs_are_refused_with_the_right_hint(widowx, hard_world):
+    for bad in ("5", b"5", True, None, [5]):
+        with pytest.raises(InvalidOptionError, match="timeout must be a number of seconds"):
+            check_timeout(bad)
+    assert check_timeout(np.float32(2.5)) == 2.5 and check_timeout(3) == 3.0
+    with pytest.raises(InvalidConfigurationError, match=r"EndEffectorGoal\(\(x, z\)\)"):
+        check_query(widowx, hard_world, np.zeros(4), (0.25, 0.25))
+    with pytest.raises(InvalidConfigurationError, match="shape"):
+        check_query(widowx, hard_world, np.zeros(4), (0.25, 0.25, 0.1))
+
+
+def test_a_corrupt_or_foreign_policy_file_is_named_without_torchs_advice(tmp_path):
+    import collections
+
+    import torch
+
+    import hybridmp as hm
+    from hybridmp.networks import load_policy
+
+    corrupt = tmp_path / "corrupt.pt"
+    torch.save({"format": "hybridmp.policy/1", "w": torch.zeros(1000)}, corrupt)
+    corrupt.write_bytes(corrupt.read_bytes()[:2000])  # truncated
+    foreign = tmp_path / "foreign.pt"
+    torch.save({"net": collections.OrderedDict(a=1), "obj": np.arange(3)}, foreign)  # numpy: not plain tensors
+    for path, what in ((corrupt, "truncated or corrupt"), (foreign, "Python objects")):
+        with pytest.raises(hm.PolicyFileError) as info:
+            load_policy(path)
+        text = str(info.value)
+        assert str(path) in text and what in text
+        assert "weights_only" not in text and "file an issue" not in text.lower()

@@ -65,12 +65,14 @@ from .agent import (
     replace_rows,
     soft_update,
 )
-from .ddpgmp_config import _RESUMABLE, PACKAGE_WEIGHTS, WEIGHTS_DIR, Config
+from .ddpgmp_config import Config
 from .env import BatchEnv
 from .evaluate import evaluate_actor, goal_rows
 from .expert_pool import expert_job, expert_pool, share_setup
 from .experts import Transitions, rescue_start
 from .replay import ReplayBuffer, her_future
+from . import checkpoints
+from .run_control import StopRequest, check_run_dir, json_safe, refuse_package_dir, resume_command, stop_pool
 from .run_log import MetricsLog, progress_bar
 from .scenario import QuerySplitData, Setup
 
@@ -101,12 +103,16 @@ class Trainer:
     def __init__(self, config: Config) -> None:
         self.config = config = config.resolved()
         self.run_dir = Path(config.run_dir)
-        _refuse_package_dir(self.run_dir)
+        refuse_package_dir(self.run_dir)
         torch.set_num_threads(config.threads)
         self.device = torch.device(config.device)
         if self.device.type == "cuda" and not torch.cuda.is_available():
             raise ValueError("--device cuda but no CUDA device is available")
+        check_run_dir(config)  # before a minute of preparation, not after it
         self.vision_size = SMOKE_VISION_SIZE if config.smoke else VISION_SIZE
+        t_prep = time.perf_counter()
+        log.info("preparing %s: %s", config.scenario, "workspaces, occupancy images, collision worlds and queries"
+                 if config.scenario == "vision" else "collision world and queries")
         self.setup = Setup.create(config.scenario, robot=config.robot, vision_size=self.vision_size)
         share_setup(self.setup, self.vision_size)  # demonstrations planned in this process reuse it
         self.robot = self.setup.robot
@@ -133,6 +139,7 @@ class Trainer:
         self.test_set = self.setup.queries("test", config.test_queries)
         self.metrics = MetricsLog(self.run_dir)
         self.learning_starts = 0
+        log.info("prepared in %.0f s", time.perf_counter() - t_prep)
 
     # ------------------------------------------------------------------ exploration
     def collect(self) -> tuple[list[Transitions], QuerySplitData, np.ndarray]:
@@ -252,109 +259,141 @@ class Trainer:
 
     # ------------------------------------------------------------------ the loop
     def run(self) -> dict:
+        """Train until the episode budget, the wall-time limit, the target or a stop signal
+        (SIGINT / SIGTERM: a checkpoint, then ``result["interrupted"]``)."""
         c = self.config
         if c.resume:
             self.load_checkpoint()
         else:
-            if (self.run_dir / "checkpoint.pt").exists():
-                raise FileExistsError(f"{self.run_dir} already holds a run: pass --resume to continue it, "
-                                      "or choose another --run-dir")
             self.run_dir.mkdir(parents=True, exist_ok=True)
             (self.run_dir / "config.json").write_text(json.dumps(
                 {"config": c.to_json(), "command": " ".join(sys.argv)}, indent=1))
         k = self.counters
-        k.test_set = _fingerprint(self.test_set)
+        k.test_set = checkpoints.fingerprint(self.test_set)
         bar = progress_bar(c, k.episodes)
         t_start = time.perf_counter() - k.wall
+        last_checkpoint = time.perf_counter()
         stop = ""
         pool = expert_pool(c.expert_workers) if c.experts and c.expert_workers > 0 else None
         pending: list = []
-        while not stop:
-            times = {}
-            t0 = time.perf_counter()
-            episodes, q, success = self.collect()
-            times["env"] = time.perf_counter() - t0
-            t0 = time.perf_counter()
-            jobs = self.expert_jobs(q, success, episodes) if c.experts else []
-            demos = self._finish([expert_job(j) for j in jobs]) if pool is None else []
-            times["experts"] = time.perf_counter() - t0
-            for e in episodes:
-                self.buffer.add(e)
-                if c.her:
-                    self.buffer.add(her_future(e, self.robot, self.mdp, c.her_k, self.rng_env))
-            for d in demos:
-                self.buffer.add(d)
-            if pool is not None:
-                pending.append(pool.map(expert_job, jobs) if jobs else iter(()))
-            k.cycle += 1
-            k.episodes += len(episodes)
-            k.transitions += sum(len(e) for e in episodes)
-            t0 = time.perf_counter()
-            losses = {}
-            if len(self.buffer) >= max(c.batch_size, self.learning_starts):
-                risk = self.scan_risk() if c.risk_focus > 0 else {}
-                for _ in range(c.updates_per_cycle):
-                    losses = self.update()
-                losses.update(risk)
-            times["updates"] = time.perf_counter() - t0
-            t0 = time.perf_counter()
-            flush = k.cycle % c.test_every == 0 or k.episodes >= c.episodes
-            while pending and (len(pending) > 1 or flush):  # the previous cycle's demonstrations
-                demos = self._finish(list(pending.pop(0)))
+        train_success: list[float] = []
+        postfix: dict[str, str] = {}
+        with StopRequest() as signals:
+            while not stop:
+                times = {}
+                t_cycle = t0 = time.perf_counter()
+                episodes, q, success = self.collect()
+                times["env"] = time.perf_counter() - t0
+                t0 = time.perf_counter()
+                jobs = self.expert_jobs(q, success, episodes) if c.experts else []
+                demos = []
+                if pool is None:
+                    demos = self._finish([expert_job(j) for j in jobs if not signals.requested])
+                times["experts"] = time.perf_counter() - t0
+                for e in episodes:
+                    self.buffer.add(e)
+                    if c.her:
+                        self.buffer.add(her_future(e, self.robot, self.mdp, c.her_k, self.rng_env))
                 for d in demos:
                     self.buffer.add(d)
-            times["expert_wait"] = time.perf_counter() - t0
-            k.wall = time.perf_counter() - t_start
-            scalars = {**losses, "charts/train_success": float(success.mean()), "charts/demos": len(demos),
-                       "charts/expert_jobs": len(jobs),
-                       "charts/buffer": len(self.buffer), "charts/updates": k.updates,
-                       **{f"time/{n}": v for n, v in times.items()}}
-            if k.cycle % c.test_every == 0 or k.episodes >= c.episodes:
-                ev = self.test(self.test_set)
-                scalars.update({"eval/test_success": ev.success, "eval/test_collided": ev.collided})
-                best, best_actor, which = ev.success, self.agent.actor, "actor"
-                entry = {"episodes": k.episodes, "wall": k.wall, "test_success": ev.success}
-                for name, rate, actor in (("average", c.policy_average, self.agent.average_actor),
-                                          ("slow_average", c.slow_average, self.agent.slow_actor)):
-                    if rate > 0:  # (not ``success``: that name holds the cycle's episodes)
-                        avg_success = self.test(self.test_set, actor).success
-                        scalars[f"eval/test_success_{name}"] = entry[f"test_success_{name}"] = avg_success
-                        if avg_success > best:
-                            best, best_actor, which = avg_success, actor, name.replace("_", " ")
-                k.history.append(entry)
-                if best > k.best_test:
-                    k.best_test, k.best_episode = best, k.episodes
-                    self.save_policy(self.run_dir / "best_policy.pt", best, best_actor, which)
-                if best >= c.target_success:
-                    stop = f"test success {best:.3f} ({which}) reached the target {c.target_success}"
-                self.save_checkpoint()
-                self.metrics.curve(k.history, c)
+                if pool is not None and not signals.requested:
+                    pending.append(pool.map(expert_job, jobs) if jobs else iter(()))
+                k.cycle += 1
+                k.episodes += len(episodes)
+                k.transitions += sum(len(e) for e in episodes)
+                t0 = time.perf_counter()
+                losses = {}
+                if len(self.buffer) >= max(c.batch_size, self.learning_starts):
+                    risk = self.scan_risk() if c.risk_focus > 0 else {}
+                    for _ in range(c.updates_per_cycle):
+                        if signals.requested:
+                            break
+                        losses = self.update()
+                    losses.update(risk)
+                times["updates"] = time.perf_counter() - t0
+                t0 = time.perf_counter()
+                flush = k.cycle % c.test_every == 0 or k.episodes >= c.episodes
+                while pending and (len(pending) > 1 or flush) and not signals.requested:
+                    demos = self._finish(list(pending.pop(0)))  # the previous cycle's demonstrations
+                    for d in demos:
+                        self.buffer.add(d)
+                times["expert_wait"] = time.perf_counter() - t0
+                k.wall = time.perf_counter() - t_start
+                if signals.requested:
+                    stop = f"interrupted by {signals.name}"
+                    break
+                train_success = (train_success + [float(success.mean())])[-10:]
+                scalars = {**losses, "charts/train_success": float(success.mean()), "charts/demos": len(demos),
+                           "charts/expert_jobs": len(jobs),
+                           "charts/buffer": len(self.buffer), "charts/updates": k.updates,
+                           **{f"time/{n}": v for n, v in times.items()}}
+                if k.cycle % c.test_every == 0 or k.episodes >= c.episodes:
+                    best = self._test_and_keep(scalars)
+                    if best >= c.target_success:
+                        stop = f"test success {best:.3f} reached the target {c.target_success}"
+                    self.save_checkpoint()
+                    last_checkpoint = time.perf_counter()
+                    self.metrics.curve(k.history, c)
+                    postfix.update(test=f"{k.history[-1]['test_success']:.3f}", best=f"{k.best_test:.3f}")
+                elif c.checkpoint_every > 0 and time.perf_counter() - last_checkpoint >= c.checkpoint_every:
+                    self.save_checkpoint()  # the wall-clock checkpoint: a kill loses at most this interval
+                    last_checkpoint = time.perf_counter()
+                self.metrics.scalars(k.episodes, k.wall, scalars)
                 if bar is not None:
-                    bar.set_postfix(test=f"{ev.success:.3f}", best=f"{k.best_test:.3f}", demos=k.demos)
-                log.info("cycle %d  episodes %d  test %.3f (average %s%s, best %.3f)  wall %.0f s", k.cycle,
-                         k.episodes, ev.success, f"{entry['test_success_average']:.3f}" if c.policy_average > 0 else "-",
-                         f", slow {entry['test_success_slow_average']:.3f}" if c.slow_average > 0 else "",
-                         k.best_test, k.wall)
-            self.metrics.scalars(k.episodes, k.wall, scalars)
+                    postfix.update(train=f"{np.mean(train_success):.2f}", demos=str(k.demos))
+                    if losses:
+                        postfix.update(critic=f"{losses['losses/critic']:.3g}", actor=f"{losses['losses/actor']:.3g}")
+                    bar.set_postfix(postfix, refresh=False)
+                    bar.update(len(episodes))
+                cycle_time = time.perf_counter() - t_cycle
+                if k.episodes >= c.episodes:
+                    stop = stop or f"{k.episodes} episodes"
+                elif c.max_wall_time and k.wall + cycle_time > c.max_wall_time:
+                    # stop before the limit rather than a cycle after it
+                    stop = stop or (f"wall time: {k.wall:.0f} s trained, another cycle (~{cycle_time:.0f} s) "
+                                    f"would pass --max-wall-time {c.max_wall_time:g} s")
             if bar is not None:
-                bar.update(len(episodes))
-            if k.episodes >= c.episodes:
-                stop = stop or f"{k.episodes} episodes"
-            elif c.max_wall_time and k.wall >= c.max_wall_time:
-                stop = f"wall time {k.wall:.0f} s"
-        if bar is not None:
-            bar.close()
-        if pool is not None:
-            pool.shutdown(cancel_futures=True)
-        self.save_checkpoint()
-        result = {"stopped": stop, "episodes": k.episodes, "updates": k.updates, "wall": k.wall,
-                  "best_test": k.best_test, "best_episode": k.best_episode, "demos": k.demos}
-        if k.episodes >= c.episodes or "target" in stop:
-            result["validation"] = self.validate()
-        (self.run_dir / "result.json").write_text(json.dumps(result, indent=1))
+                bar.close()
+            stop_pool(pool, now=signals.requested)
+            checkpoint = self.save_checkpoint()
+            result = {"stopped": stop, "episodes": k.episodes, "updates": k.updates, "wall": k.wall,
+                      "best_test": k.best_test if k.best_test >= 0 else None,
+                      "best_episode": k.best_episode if k.best_test >= 0 else None, "demos": k.demos}
+            if signals.requested:
+                result["interrupted"] = signals.name
+                log.warning("interrupted by %s: checkpoint written to %s; continue with:\n  %s", signals.name,
+                            checkpoint, resume_command())
+            elif k.episodes >= c.episodes or "target" in stop:
+                result["validation"] = self.validate()
+        (self.run_dir / "result.json").write_text(json.dumps(json_safe(result), indent=1, allow_nan=False))
         self.metrics.close()
         log.info("stopped: %s", stop)
         return result
+
+    def _test_and_keep(self, scalars: dict) -> float:
+        """Test the actor (and its averages), log it, keep the best as ``best_policy.pt``; the
+        best success of this test."""
+        c, k = self.config, self.counters
+        ev = self.test(self.test_set)
+        scalars.update({"eval/test_success": ev.success, "eval/test_collided": ev.collided})
+        best, best_actor, which = ev.success, self.agent.actor, "actor"
+        entry = {"episodes": k.episodes, "wall": k.wall, "test_success": ev.success}
+        for name, rate, actor in (("average", c.policy_average, self.agent.average_actor),
+                                  ("slow_average", c.slow_average, self.agent.slow_actor)):
+            if rate > 0:
+                avg_success = self.test(self.test_set, actor).success
+                scalars[f"eval/test_success_{name}"] = entry[f"test_success_{name}"] = avg_success
+                if avg_success > best:
+                    best, best_actor, which = avg_success, actor, name.replace("_", " ")
+        k.history.append(entry)
+        if best > k.best_test:
+            k.best_test, k.best_episode = best, k.episodes
+            self.save_policy(self.run_dir / "best_policy.pt", best, best_actor, which)
+        log.info("cycle %d  episodes %d  test %.3f (average %s%s, best %.3f)  wall %.0f s", k.cycle,
+                 k.episodes, ev.success, f"{entry['test_success_average']:.3f}" if c.policy_average > 0 else "-",
+                 f", slow {entry['test_success_slow_average']:.3f}" if c.slow_average > 0 else "",
+                 k.best_test, k.wall)
+        return best
 
     def validate(self) -> dict:
         """The best test policy on the validation queries."""
@@ -386,95 +425,39 @@ class Trainer:
                     scenario=c.scenario, workspace=ws, info=info)
 
     def save_checkpoint(self, *, replay: bool = True) -> Path:
-        """Everything to resume (atomic: a temporary file, then renamed)."""
-        k = self.counters
-        blob = {"config": self.config.to_json(), "agent": self.agent.state_dict(),
-                "counters": dataclasses.asdict(k),
-                "rng": {n: getattr(self, n).bit_generator.state for n in ("rng_env", "rng_batch", "rng_expert")},
-                "replay": self.buffer.state() if replay else None}
-        path = self.run_dir / ("checkpoint.pt" if replay else "compact.pt")
-        tmp = path.with_name(path.name + ".tmp")
-        torch.save(blob, tmp)
-        os.replace(tmp, path)
-        return path
+        """Everything to resume (atomic); ``replay=False``: without the replay buffer."""
+        return checkpoints.save(self, replay=replay)
 
     def load_checkpoint(self, path: Path | None = None) -> None:
-        path = path or self.run_dir / "checkpoint.pt"
-        if not path.exists():
-            compact = self.run_dir / "compact.pt"
-            if compact.exists():
-                path = compact
-            else:
-                raise FileNotFoundError(f"--resume: no checkpoint in {self.run_dir}")
-        blob = torch.load(path, map_location=self.device, weights_only=False)
-        now = self.config.to_json()
-        diff = [f"{n}: checkpoint {v!r} vs now {now[n]!r}" for n, v in blob["config"].items()
-                if n not in _RESUMABLE and now.get(n) != v]
-        if diff:
-            raise ValueError(f"checkpoint {path} was made with another config: " + "; ".join(diff))
-        changed = [f"{n} {v!r} -> {now[n]!r}" for n, v in blob["config"].items()
-                   if n in _RESUMABLE and n not in ("resume", "run_dir") and now.get(n) != v]
-        defaults = Config().to_json()
-        changed += [f"{n} (new setting) -> {v!r}" for n, v in now.items()
-                    if n not in blob["config"] and n in _RESUMABLE and v != defaults.get(n)]
-        if changed:
-            log.info("resuming with changed settings: %s", "; ".join(changed))
-        self.agent.load_state_dict(blob["agent"])
-        if self.config.slow_average > 0 and not blob["config"].get("slow_average", 0.0):
-            self.agent.slow_actor.load_state_dict(self.agent.average_actor.state_dict())  # it was not kept
-        for opt, lr in ((self.agent.actor_opt, self.config.actor_lr), (self.agent.critic_opt, self.config.critic_lr)):
-            for group in opt.param_groups:  # the optimiser state holds the old rate: today's applies
-                group["lr"] = lr
-        self.counters = Counters(**blob["counters"])
-        for n, st in blob["rng"].items():
-            getattr(self, n).bit_generator.state = st
-        if blob["replay"] is not None:
-            self.buffer = ReplayBuffer.from_state(blob["replay"], self.robot.dof, self.goal_dim)
-        else:
-            kept = blob.get("replay_sample")
-            if kept is not None:  # a compact checkpoint's uniform share of the buffer
-                self.buffer = ReplayBuffer.from_state({**kept, "capacity": self.config.replay_size},
-                                                      self.robot.dof, self.goal_dim)
-            self.learning_starts = min(len(self.buffer) + self.config.refill, self.config.replay_size)
-            log.warning("%s has no full replay buffer (%d of its transitions kept): %d transitions in all are "
-                        "collected before the updates resume", path, len(self.buffer), self.learning_starts)
-        if not (self.run_dir / "best_policy.pt").exists():  # e.g. a compact checkpoint copied to a new folder
-            self.counters.best_test = -1.0
-        if self.counters.test_set != _fingerprint(self.test_set):
-            log.warning("the test queries differ from the checkpoint's: the best test score starts anew")
-            self.counters.best_test, self.counters.test_set = -1.0, _fingerprint(self.test_set)
-        log.info("resumed %s at cycle %d, %d episodes, %d updates", path, self.counters.cycle,
-                 self.counters.episodes, self.counters.updates)
+        """Continue from ``path`` (default: the run's ``checkpoint.pt``, else ``compact.pt``)."""
+        checkpoints.load(self, path)
 
 
 # ================================================================================ helpers
-def _fingerprint(q: QuerySplitData) -> str:
-    import hashlib
-
-    return hashlib.sha256(np.ascontiguousarray(np.concatenate([q.starts, q.goals], 1)).tobytes()).hexdigest()[:16]
-
-
 def _cpu_copy(actor: Actor) -> Actor:
     import copy
 
     return copy.deepcopy(actor).cpu()
 
 
-def _refuse_package_dir(run_dir: Path) -> None:
-    r = run_dir.resolve()
-    for d in (WEIGHTS_DIR, PACKAGE_WEIGHTS):
-        if r == d.resolve() or d.resolve() in r.parents:
-            raise ValueError(f"run directory {run_dir} is inside the shipped weights {d}: training never writes "
-                             "there (copy a finished policy deliberately)")
+DESCRIPTION = " ".join("""Train a motion-planning policy for the WidowX arm with DDPG-MP (Jurgenson & Tamar), or
+one of its ablations, on the paper's simple or hard workspace or on the vision family of random workspaces. The
+run directory receives the metrics (metrics.csv, TensorBoard, curve.png), checkpoints (at each test and every
+--checkpoint-every seconds) and the best test policy (best_policy.pt, which hybridmp.Planner loads). Ctrl-C or
+SIGTERM writes a checkpoint and prints the command that resumes the run.""".split())
 
 
 def main(argv: list[str] | None = None) -> dict:
     import tyro
 
-    config = tyro.cli(Config, args=argv, description=__doc__.split("\n\n")[0])
+    config = tyro.cli(Config, args=argv, prog="python -m training.ddpgmp", description=DESCRIPTION)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s", datefmt="%H:%M:%S")
     result = Trainer(config).run()
-    print(json.dumps(result, indent=1))
+    print(json.dumps(json_safe(result), indent=1))
+    if result.get("interrupted"):
+        import signal
+
+        raise SystemExit(128 + signal.Signals[result["interrupted"]].value)
     return result
 
 

@@ -21,7 +21,7 @@ _VARIANT = {"ddpgmp": (True, True, False), "ddpgmp-noexpert": (True, False, Fals
 _RESUMABLE = {"refill", "episodes", "max_wall_time", "resume", "threads", "device", "progress", "target_success", "test_queries",
               "validation_queries", "expert_workers", "expert_timeout", "run_dir", "reward_model", "policy_average", "slow_average", "max_steps",
               "actor_lr", "critic_lr", "hindsight", "risk_focus", "risk_scan", "risk_keep",
-              "rescue", "rescue_back"}
+              "rescue", "rescue_back", "checkpoint_every"}
 
 
 @dataclass(frozen=True)
@@ -37,7 +37,7 @@ class Config:
     robot: str = "widowx"
     """Bundled robot name."""
     run_dir: Path | None = None
-    """Run directory (default ``runs/<scenario>-<variant>[-gj][-withher|-noher]-s<seed>``, ``-gj`` with ``goal_joints``, ``-withher`` / ``-noher`` with ``hindsight`` set); never the package's weights."""
+    """Run directory (default ``runs/<scenario>-<variant>[-gj][-withher|-noher]-s<seed>[-smoke]``: ``-gj`` with ``goal_joints``, ``-withher`` / ``-noher`` with ``hindsight`` set, ``-smoke`` for a smoke run); never the package's weights, and never shared by a smoke run and a real one."""
     episodes: int = 20_000
     """Stop after this many exploration episodes."""
     max_wall_time: float = 0.0
@@ -128,6 +128,9 @@ class Config:
     """Stop early once the test success reaches this."""
     resume: bool = False
     """Continue the run in ``run_dir`` from its checkpoint."""
+    checkpoint_every: float = 300.0
+    """Also write a checkpoint whenever this many seconds of wall time have passed since the last one (a
+    killed run loses at most that; 0: only at tests). May change on ``--resume``."""
     device: str = "cpu"
     """Torch device of the networks (``cpu`` or ``cuda``)."""
     threads: int = 1
@@ -152,6 +155,9 @@ class Config:
         if not 0 <= self.risk_focus < 1 or self.risk_scan < 1 or self.risk_keep < 1:
             raise ValueError(f"risk_focus must be in [0, 1), risk_scan and risk_keep >= 1, got {self.risk_focus}, "
                              f"{self.risk_scan} and {self.risk_keep}")
+        if not self.checkpoint_every >= 0 or not self.max_wall_time >= 0:
+            raise ValueError(f"checkpoint_every and max_wall_time must be >= 0 seconds, got {self.checkpoint_every} "
+                             f"and {self.max_wall_time}")
         if self.rescue_back < 0:
             raise ValueError(f"rescue_back must be >= 0, got {self.rescue_back}")
         if self.rescue and not self.experts:
@@ -193,7 +199,7 @@ class Config:
             her_k=self.her_k if self.her_k >= 0 else (1 if self.scenario == "vision" else 4),
             run_dir=self.run_dir or Path("runs") / f"{self.scenario}-{self.variant}{'-gj' if self.goal_joints else ''}"
                                                    f"{'' if self.hindsight is None else '-withher' if self.hindsight else '-noher'}"
-                                                   f"-s{self.seed}",
+                                                   f"-s{self.seed}{'-smoke' if self.smoke else ''}",
             reward_model=self.reward_model or WEIGHTS_DIR / f"reward_{self.scenario}.pt")
         if self.smoke:
             c = dataclasses.replace(c, episodes=min(c.episodes, 48), updates_per_cycle=4, batch_size=64,

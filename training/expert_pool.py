@@ -51,9 +51,12 @@ def expert_job(job: dict) -> Transitions | None:
 def _worker_init(parent: int) -> None:
     """Expert worker start-up: one torch thread, and exit as soon as the trainer is gone (a
     killed trainer must not leave planners running)."""
+    import signal
     import threading
 
     torch.set_num_threads(1)
+    # Ctrl-C reaches the whole process group: the trainer handles it and stops the workers.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
     def watch() -> None:
         while os.getppid() == parent:

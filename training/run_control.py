@@ -1,0 +1,132 @@
+"""Run directories and stopping a training run cleanly: the checks a run directory passes
+before any preparation; SIGINT / SIGTERM caught as a request to stop at the next
+safe point (then a checkpoint and a resume command), expert workers stopped at once, the
+resume command of a run, and JSON that is real JSON (no NaN)."""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import shlex
+import signal
+import sys
+import threading
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from .ddpgmp_config import PACKAGE_WEIGHTS, WEIGHTS_DIR
+
+if TYPE_CHECKING:
+    from .ddpgmp_config import Config
+
+log = logging.getLogger("training.run_control")
+
+
+class StopRequest:
+    """While entered, SIGINT and SIGTERM ask the run to stop (:attr:`requested`) instead of
+    raising inside whatever it is doing; a second signal of either kind stops at once
+    (``KeyboardInterrupt``). Outside the main thread it installs nothing."""
+
+    def __init__(self) -> None:
+        self.signum: int | None = None
+        self._previous: dict[int, object] = {}
+
+    def __enter__(self) -> StopRequest:
+        if threading.current_thread() is threading.main_thread():
+            for s in (signal.SIGINT, signal.SIGTERM):
+                self._previous[s] = signal.signal(s, self._handle)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        for s, h in self._previous.items():
+            signal.signal(s, h)
+        self._previous.clear()
+
+    def _handle(self, signum, _frame) -> None:
+        if self.signum is not None:
+            raise KeyboardInterrupt
+        self.signum = signum
+        log.warning("%s received: stopping at the next safe point to write a checkpoint (send it again to "
+                    "stop at once, without one)", self.name)
+
+    @property
+    def requested(self) -> bool:
+        return self.signum is not None
+
+    @property
+    def name(self) -> str:
+        return signal.Signals(self.signum).name if self.signum is not None else ""
+
+    @property
+    def exit_code(self) -> int:
+        """The shell's convention: 128 + the signal number (130 for SIGINT, 143 for SIGTERM)."""
+        return 128 + self.signum if self.signum is not None else 0
+
+
+def stop_pool(pool, *, now: bool) -> None:
+    """Shut an expert :class:`~concurrent.futures.ProcessPoolExecutor` down; with ``now``, also
+    end the workers' current searches (terminate them) instead of waiting for them."""
+    if pool is None:
+        return
+    processes = list(getattr(pool, "_processes", {}).values()) if now else []
+    pool.shutdown(wait=not now, cancel_futures=True)
+    for p in processes:
+        if p.is_alive():
+            p.terminate()
+    for p in processes:
+        p.join(timeout=5)
+    if now:
+        pool.shutdown(wait=True)
+
+
+def resume_command(argv: list[str] | None = None) -> str:
+    """The command that continues this run: its own arguments plus ``--resume``."""
+    args = list(sys.argv[1:] if argv is None else argv)
+    args = [a for a in args if a not in ("--resume", "--resume=True")]
+    return shlex.join(["python", "-m", "training.ddpgmp", *args, "--resume"])
+
+
+def json_safe(value):
+    """``value`` with every NaN or infinite float replaced by None (JSON has neither)."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [json_safe(v) for v in value]
+    return value
+
+
+def check_run_dir(config: Config) -> None:
+    """Refuse, before any preparation, a run directory the run cannot use: the package's
+    weights, a fresh run where a run already is, ``--resume`` without a checkpoint, and a smoke
+    run in a real run's directory (or the reverse)."""
+    run_dir = Path(config.run_dir)
+    refuse_package_dir(run_dir)
+    has_checkpoint = (run_dir / "checkpoint.pt").exists() or (run_dir / "compact.pt").exists()
+    if config.resume and not has_checkpoint:
+        raise FileNotFoundError(f"--resume: no checkpoint in {run_dir} (a run writes one at each test and every "
+                                f"--checkpoint-every seconds)")
+    if not config.resume and (run_dir / "checkpoint.pt").exists():
+        raise FileExistsError(f"{run_dir} already holds a run: pass --resume to continue it, or choose another "
+                              "--run-dir")
+    saved = run_dir / "config.json"
+    if saved.exists():
+        try:
+            was_smoke = bool(json.loads(saved.read_text())["config"].get("smoke", False))
+        except (ValueError, KeyError, TypeError):
+            was_smoke = None
+        if was_smoke is not None and was_smoke != config.smoke:
+            what = "a smoke run's" if was_smoke else "a real run's"
+            raise FileExistsError(f"{run_dir} is {what} directory: a smoke run never shares a directory with a real "
+                                  "run (choose another --run-dir)")
+
+
+def refuse_package_dir(run_dir: Path) -> None:
+    """Training never writes into the shipped weights."""
+    r = run_dir.resolve()
+    for d in (WEIGHTS_DIR, PACKAGE_WEIGHTS):
+        if r == d.resolve() or d.resolve() in r.parents:
+            raise ValueError(f"run directory {run_dir} is inside the shipped weights {d}: training never writes "
+                             "there (copy a finished policy deliberately)")

@@ -50,37 +50,67 @@ class PairTable:
         return len(self.self_a)
 
 
-def primitive_rates(robot, primitives) -> tuple[np.ndarray, np.ndarray]:
-    """Motion rates ``(P, dof)`` (m per unit joint motion) and which joints move each primitive
-    ``(P, dof)`` bool.
+def joint_contributions(robot, primitives) -> tuple[np.ndarray, np.ndarray]:
+    """How fast each active joint moves each primitive: ``contrib (P, J)`` (m per unit of the
+    configuration entry the joint follows) and that entry per joint ``(J,)`` (-1 for joints
+    that do not move: fixed or held).
 
-    ``rate[p, j]`` bounds the distance from joint ``j``'s axis to any point of primitive ``p``
-    over the whole joint range (the lever arm: the chain's link offsets plus the primitive's
-    centre distance and bounding radius; prismatic joints add their travel to the arm).
+    ``contrib[p, j]`` bounds the distance from joint ``j``'s axis to any point of primitive
+    ``p`` over the whole joint range (the lever arm: the chain's link offsets plus the
+    primitive's centre distance and bounding radius; prismatic joints below add their travel),
+    times the joint's mimic multiplier; 0 where joint ``j`` is not on ``p``'s chain.
     """
-    P, dof = len(primitives), robot.dof
-    rate = np.zeros((P, dof))
-    moves = np.zeros((P, dof), bool)
     joints = robot.joints
+    contrib = np.zeros((len(primitives), len(joints)))
+    entry = np.array([jt.active for jt in joints], np.int64)
     child_of = {jt.child: k for k, jt in enumerate(joints)}
     travel = np.maximum(np.abs(robot.lower), np.abs(robot.upper))
     for pi, prim in enumerate(primitives):
         arm = float(np.linalg.norm(prim.local_t)) + prim.radius
         link = prim.link
         while link in child_of:
-            joint = joints[child_of[link]]
+            k = child_of[link]
+            joint = joints[k]
             if joint.active >= 0:
+                m = abs(joint.multiplier)
                 if joint.kind == "revolute":
-                    rate[pi, joint.active] = arm
+                    contrib[pi, k] = m * arm
                 else:  # prismatic: every point moves at unit speed; the arm grows by the travel
-                    rate[pi, joint.active] = 1.0
-                    arm += travel[joint.active]
-                moves[pi, joint.active] = True
+                    contrib[pi, k] = m
+                    arm += m * travel[joint.active] + abs(joint.offset)
             elif joint.kind == "prismatic":  # a held prismatic joint still offsets the child
                 arm += abs(joint.value)
             arm += float(np.linalg.norm(joint.origin_t))
             link = joint.parent
-    return rate, moves
+    return contrib, entry
+
+
+def _per_entry(contrib: np.ndarray, entry: np.ndarray, dof: int) -> np.ndarray:
+    """Sum joint contributions ``(..., J)`` into configuration entries ``(..., dof)``."""
+    out = np.zeros((*contrib.shape[:-1], dof))
+    for k, d in enumerate(entry):
+        if d >= 0:
+            out[..., d] += contrib[..., k]
+    return out
+
+
+def primitive_rates(robot, primitives) -> np.ndarray:
+    """Motion rates ``(P, dof)``: how far (m) any point of each primitive can move per unit of
+    each configuration entry (the sum over the joints that follow it, mimic joints included)."""
+    contrib, entry = joint_contributions(robot, primitives)
+    return _per_entry(contrib, entry, robot.dof)
+
+
+def self_pair_rates(robot, primitives, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Relative motion rates ``(S, dof)`` of self pairs ``(a[s], b[s])``: only the joints on
+    exactly one of the two chains move one primitive relative to the other (a joint on both
+    moves them rigidly together); a mimic joint is its own joint, though it shares its leader's
+    configuration entry."""
+    contrib, entry = joint_contributions(robot, primitives)
+    on = contrib > 0
+    only_a = on[a] & ~on[b]
+    only_b = on[b] & ~on[a]
+    return _per_entry(contrib[a] * only_a + contrib[b] * only_b, entry, robot.dof)
 
 
 _KIND = {"box": ck.BOX, "cylinder": ck.CYLINDER, "sphere": ck.SPHERE, "mesh": ck.HULL}
@@ -90,12 +120,10 @@ def build_pair_table(robot, primitives, self_pairs: Sequence[tuple[int, int]]) -
     """The :class:`PairTable` of ``robot``'s ``primitives`` (from
     :func:`hybridmp.collision_geometry.build_robot_primitives`) and its tested self pairs."""
     P, dof = len(primitives), robot.dof
-    rate, moves = primitive_rates(robot, primitives)
+    rate = primitive_rates(robot, primitives)
     sp = np.array(list(self_pairs), np.int64).reshape(-1, 2)
     a, b = sp[:, 0].copy(), sp[:, 1].copy()
-    ma, mb = moves[a], moves[b]
-    # Joints shared by both primitives move them rigidly together: no relative motion.
-    self_rate = rate[a] * (ma & ~mb) + rate[b] * (mb & ~ma)
+    self_rate = self_pair_rates(robot, primitives, a, b)
     radius = np.array([p.radius for p in primitives], float)
     half = np.array([p.half_extents for p in primitives], float).reshape(P, 3)
 
@@ -108,7 +136,7 @@ def build_pair_table(robot, primitives, self_pairs: Sequence[tuple[int, int]]) -
     for k, jt in enumerate(robot.joints):
         kind[k] = {"fixed": 0, "revolute": 1, "prismatic": 2}[jt.kind]
         if jt.active >= 0:
-            idx[k], mult[k] = jt.active, 1.0
+            idx[k], mult[k], off[k] = jt.active, jt.multiplier, jt.offset
         else:
             off[k] = jt.value
     links = np.array(chain["links"], np.int64).reshape(-1, 2)

@@ -63,6 +63,54 @@ class _Joint:
     axis: np.ndarray
     active: int  # index into the configuration vector, or -1
     value: float  # constant value for inactive joints
+    multiplier: float = 1.0  # an active joint's value is multiplier * q[active] + offset
+    offset: float = 0.0
+    mimics: str | None = None  # the joint this one follows (URDF <mimic>), if any
+
+
+def _mimic_table(joints, path: Path) -> dict[str, tuple[str, float, float]]:
+    """``{mimic joint: (leader, multiplier, offset)}`` from the URDF's ``<mimic>`` tags."""
+    names = {j.name for j in joints}
+    table = {}
+    for j in joints:
+        if j.mimic is None:
+            continue
+        leader = j.mimic.joint
+        if leader not in names:
+            raise UnknownRobotError(f"joint {j.name!r} of {path.name} mimics {leader!r}, which is not a joint")
+        if j.type == "fixed":
+            raise UnknownRobotError(f"joint {j.name!r} of {path.name} is fixed but has a <mimic> tag")
+        mult = 1.0 if j.mimic.multiplier is None else float(j.mimic.multiplier)
+        off = 0.0 if j.mimic.offset is None else float(j.mimic.offset)
+        if not (math.isfinite(mult) and math.isfinite(off)):
+            raise UnknownRobotError(f"joint {j.name!r} of {path.name} has a non-finite <mimic> multiplier or offset")
+        table[j.name] = (leader, mult, off)
+    return table
+
+
+def _follow_mimic(name: str, mimic: dict, active: list[str], fixed: dict[str, float]):
+    """Resolve a mimic joint to the joint it finally follows: ``(leader, multiplier, offset,
+    active index, held value)``; a held leader makes the mimic joint a held joint
+    (``multiplier * value + offset``)."""
+    mult, off, seen, root = 1.0, 0.0, [name], name
+    while root in mimic:
+        leader, m, o = mimic[root][:3]
+        mult, off = mult * m, mult * o + off
+        root = leader
+        if root in seen:
+            raise UnknownRobotError(f"mimic joints {seen} follow each other in a circle")
+        seen.append(root)
+    held = mimic[name][3] if len(mimic[name]) > 3 else None
+    if root in active:
+        if held is not None:
+            raise UnknownRobotError(f"joint {name!r} mimics {root!r}, which is active: it follows it and "
+                                    "cannot be held (leave it out of fixed_joints)")
+        return root, mult, off, active.index(root), 0.0
+    value = mult * fixed.get(root, 0.0) + off
+    if held is not None and abs(held - value) > 1e-9:
+        raise UnknownRobotError(f"joint {name!r} mimics {root!r} (held at {fixed.get(root, 0.0):g}), so it is at "
+                                f"{value:g}, not {held:g}; hold {root!r} instead (or leave {name!r} out)")
+    return root, 1.0, 0.0, -1, value
 
 
 class RobotModel:
@@ -127,12 +175,16 @@ class RobotModel:
         roots = [name for name in links if name not in children]
         if len(roots) != 1:
             raise UnknownRobotError(f"URDF {path} must have exactly one root link, found {roots}")
-        actuated = [j.name for j in joints if j.type in (*_REVOLUTE, "prismatic")]
         for j in joints:
-            if j.mimic is not None:
-                raise UnknownRobotError(f"joint {j.name!r} is a mimic joint; mimic joints are not supported")
             if j.type not in (*_REVOLUTE, "prismatic", "fixed"):
                 raise UnknownRobotError(f"joint {j.name!r} has unsupported type {j.type!r}")
+        mimic = _mimic_table(joints, path)
+        # Mimic joints follow their leader (URDF <mimic>): never configuration entries themselves.
+        actuated = [j.name for j in joints if j.type in (*_REVOLUTE, "prismatic") and j.name not in mimic]
+        for n in list(fixed):
+            if n in mimic:
+                held_mimics = fixed.pop(n)
+                mimic[n] = (*mimic[n], held_mimics)  # checked against its leader below
         for n in fixed:
             if n not in actuated:
                 raise UnknownRobotError(f"fixed joint {n!r} is not an actuated joint of {path.name}; "
@@ -142,6 +194,9 @@ class RobotModel:
         else:
             active = [str(n) for n in active_joints]
             for n in active:
+                if n in mimic:
+                    raise UnknownRobotError(f"joint {n!r} mimics {mimic[n][0]!r} (URDF <mimic>): it follows that "
+                                            f"joint; make {mimic[n][0]!r} active instead")
                 if n not in actuated:
                     raise UnknownRobotError(f"active joint {n!r} is not an actuated joint of "
                                             f"{path.name}; actuated joints: {actuated}")
@@ -192,7 +247,11 @@ class RobotModel:
                 axis = axis / norm
             kind = "revolute" if j.type in _REVOLUTE else j.type
             idx = active.index(j.name) if j.name in active else -1
-            if idx >= 0:
+            value = fixed.get(j.name, 0.0) if kind != "fixed" else 0.0
+            mult, off, leader = 1.0, 0.0, None
+            if j.name in mimic:
+                leader, mult, off, idx, value = _follow_mimic(j.name, mimic, active, fixed)
+            if idx >= 0 and leader is None:
                 if j.type == "continuous":
                     lo, hi = -math.pi, math.pi
                 elif j.limit is None or j.limit.lower is None or j.limit.upper is None:
@@ -204,8 +263,7 @@ class RobotModel:
                 lower[idx], upper[idx] = lo, hi
             self._joints.append(
                 _Joint(j.name, kind, self._link_index[j.parent], self._link_index[j.child],
-                       origin[:3, :3].copy(), origin[:3, 3].copy(), axis, idx,
-                       fixed.get(j.name, 0.0) if kind != "fixed" else 0.0)
+                       origin[:3, :3].copy(), origin[:3, 3].copy(), axis, idx, value, mult, off, leader)
             )
         self.joint_names: tuple[str, ...] = tuple(active)
         self.fixed_joint_values: dict[str, float] = fixed
@@ -344,7 +402,7 @@ class RobotModel:
         n = q.shape[0]
         c = self._chain
         values = np.empty((n, c["n_joints"]))
-        values[:, c["active_cols"]] = q[:, c["active_idx"]]
+        values[:, c["active_cols"]] = q[:, c["active_idx"]] * c["active_mult"] + c["active_off"]
         values[:, c["const_cols"]] = c["const_values"]
         # origin @ [R(angle) | axis * travel] = A + sin B + (1 - cos) C + travel D, per joint.
         angle = values * c["is_rev"]
@@ -385,6 +443,8 @@ class RobotModel:
             "is_rev": np.array([jt.kind == "revolute" for jt in self._joints], float),
             "active_cols": np.array(active_cols, int),
             "active_idx": np.array([self._joints[k].active for k in active_cols], int),
+            "active_mult": np.array([self._joints[k].multiplier for k in active_cols], float),
+            "active_off": np.array([self._joints[k].offset for k in active_cols], float),
             "const_cols": np.array(const_cols, int),
             "const_values": np.array([self._joints[k].value for k in const_cols], float),
             "links": [(jt.parent, jt.child) for jt in self._joints],
@@ -419,7 +479,7 @@ class RobotModel:
             fast = self._ee_fast = self._build_ee_fast()
         cols, A, B, C, active, const, rev, offset, axes = fast
         values = np.empty(len(cols))
-        values[active[0]] = np.asarray(q, float)[active[1]]
+        values[active[0]] = np.asarray(q, float)[active[1]] * active[2] + active[3]
         values[const[0]] = const[1]
         angle = values * rev
         s, c = np.sin(angle), 1.0 - np.cos(angle)
@@ -442,9 +502,13 @@ class RobotModel:
         cols, A = fast[0], fast[1]
         lengths = np.linalg.norm(A[:, :3, 3], axis=1)
         tail = np.linalg.norm(self.ee_offset)
-        arms = [lengths[k + 1:].sum() + tail for k in range(len(cols))]
-        moving = np.isin(np.arange(len(cols)), fast[4][0])
-        self._ee_speed = float(np.linalg.norm(np.asarray(arms)[moving]))
+        arms = np.array([lengths[k + 1:].sum() + tail for k in range(len(cols))])
+        # Per configuration entry: the summed arms of the joints it drives (a mimic joint adds
+        # |multiplier| times its arm to its leader's), then Cauchy-Schwarz over the entries.
+        where, idx, mult = fast[4][0], fast[4][1], fast[4][2]
+        per_dof = np.zeros(self.dof)
+        np.add.at(per_dof, idx, arms[where] * np.abs(mult))
+        self._ee_speed = float(np.linalg.norm(per_dof))
         return self._ee_speed
 
     def _build_ee_fast(self):
@@ -459,9 +523,11 @@ class RobotModel:
             link = c["links"][j][0]
         cols = cols[::-1]
         where = {j: k for k, j in enumerate(cols)}
-        act = [(where[j], i) for j, i in zip(c["active_cols"], c["active_idx"]) if j in where]
+        act = [(where[j], i, m, o) for j, i, m, o in zip(c["active_cols"], c["active_idx"], c["active_mult"],
+                                                         c["active_off"]) if j in where]
         con = [(where[j], v) for j, v in zip(c["const_cols"], c["const_values"]) if j in where]
-        active = (np.array([a for a, _ in act], int), np.array([b for _, b in act], int))
+        active = (np.array([a[0] for a in act], int), np.array([a[1] for a in act], int),
+                  np.array([a[2] for a in act], float), np.array([a[3] for a in act], float))
         const = (np.array([a for a, _ in con], int), np.array([b for _, b in con], float))
         return (cols, c["A"][cols], c["B"][cols], c["C"][cols], active, const, c["is_rev"][cols],
                 np.asarray(self.ee_offset, float), list(self.task_axes))

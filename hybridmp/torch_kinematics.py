@@ -41,7 +41,7 @@ class TorchKinematics(nn.Module):
         # frame is folded into the joint's constants) or ("compose", parent, slot or -1, child)
         # when its parent moves; slot -1 composes with the constant joint transform ``fixed``.
         steps: list[tuple] = []
-        coef_mats, q_cols, fixed = [], [], []
+        coef_mats, q_cols, fixed, scales, shifts = [], [], [], [], []
         for j, jt in enumerate(joints):
             mats = np.stack([chain["A"][j], chain["B"][j], chain["C"][j], chain["D"][j]])  # (4, 4, 4)
             if jt.active < 0:
@@ -62,6 +62,8 @@ class TorchKinematics(nn.Module):
                 steps.append(("compose", jt.parent, slot, jt.child))
             coef_mats.append(mats.reshape(4, 16))
             q_cols.append(jt.active)
+            scales.append(jt.multiplier)
+            shifts.append(jt.offset)
         kinds = [jt.kind for jt in joints if jt.active >= 0]
         self.n_links = n_links
         self.dof = robot.dof
@@ -77,6 +79,10 @@ class TorchKinematics(nn.Module):
         n_coef = 4 if self.has_prismatic else 3
         buf("joint_coefficients", np.stack(coef_mats)[:, :n_coef] if coef_mats else np.zeros((0, n_coef, 16)))
         buf("joint_columns", q_cols, torch.long)
+        # value = scale * q[column] + shift (mimic joints; 1 and 0 otherwise)
+        self.has_mimic = any(m != 1.0 or o != 0.0 for m, o in zip(scales, shifts))
+        buf("joint_scales", scales)
+        buf("joint_shifts", shifts)
         buf("is_revolute", [k == "revolute" for k in kinds])
         buf("is_prismatic", [k == "prismatic" for k in kinds])
         buf("fixed_transforms", np.stack(fixed) if fixed else np.zeros((0, 4, 4)))
@@ -105,6 +111,8 @@ class TorchKinematics(nn.Module):
             frames[i] = const[k, :, :, None].expand(3, 4, n)
         if len(self.joint_columns):
             values = q_t.index_select(0, self.joint_columns.to(q_t.device))  # (J, N)
+            if self.has_mimic:
+                values = values * self._like(self.joint_scales, q_t)[:, None] + self._like(self.joint_shifts, q_t)[:, None]
             if self.has_prismatic:
                 angle = values * self._like(self.is_revolute, q_t)[:, None]
                 coef = [torch.ones_like(values), torch.sin(angle), 1.0 - torch.cos(angle),

@@ -172,3 +172,82 @@ def test_fixed_joint_values_are_checked():
     with pytest.raises(InvalidConfigurationError, match="joint_1"):
         RobotModel(urdf, fixed_joints={"joint_1": float("nan")})
     assert RobotModel(urdf, fixed_joints={"joint_1": 2.6}).fixed_joint_values["joint_1"] == 2.6
+
+
+def _panda_like(tmp_path, *, multiplier: float = 1.0, offset: float = 0.0):
+    """A Panda-like arm written here: 7 revolute joints, a hand and two prismatic fingers, the
+    second finger following the first (URDF <mimic>)."""
+    links, joints = ['<link name="link0"><collision><origin xyz="0 0 0.05"/><geometry><box size="0.1 0.1 0.1"/>'
+                     '</geometry></collision></link>'], []
+    axes = ["0 0 1", "0 1 0", "0 0 1", "0 -1 0", "0 0 1", "0 -1 0", "0 0 1"]
+    for i in range(1, 8):
+        links.append(f'<link name="link{i}"><collision><origin xyz="0 0 0.05"/><geometry>'
+                     f'<box size="0.05 0.05 0.1"/></geometry></collision></link>')
+        joints.append(f'<joint name="panda_joint{i}" type="revolute"><parent link="link{i - 1}"/>'
+                      f'<child link="link{i}"/><origin xyz="0 0 0.1"/><axis xyz="{axes[i - 1]}"/>'
+                      f'<limit lower="-2.8" upper="2.8" effort="1" velocity="1"/></joint>')
+    links.append('<link name="hand"><collision><origin xyz="0 0 0.01"/><geometry><box size="0.02 0.16 0.02"/>'
+                 '</geometry></collision></link>')
+    joints.append('<joint name="hand_joint" type="fixed"><parent link="link7"/><child link="hand"/>'
+                  '<origin xyz="0 0 0.1"/></joint>')
+    for k, sign in ((1, 1), (2, -1)):
+        links.append(f'<link name="finger{k}"><collision><origin xyz="0 0 0.02"/><geometry>'
+                     f'<box size="0.01 0.01 0.04"/></geometry></collision></link>')
+        mimic = (f'<mimic joint="panda_finger_joint1" multiplier="{multiplier}" offset="{offset}"/>'
+                 if k == 2 else "")
+        joints.append(f'<joint name="panda_finger_joint{k}" type="prismatic"><parent link="hand"/>'
+                      f'<child link="finger{k}"/><origin xyz="0 0 0.02"/><axis xyz="0 {sign} 0"/>'
+                      f'<limit lower="0" upper="0.04" effort="1" velocity="1"/>{mimic}</joint>')
+    path = tmp_path / "panda_like.urdf"
+    path.write_text('<?xml version="1.0"?>\n<robot name="panda_like">' + "".join(links + joints) + "</robot>")
+    return path
+
+
+ARM = [f"panda_joint{i}" for i in range(1, 8)]
+
+
+def test_mimic_joints_follow_their_held_leader(tmp_path):
+    import hybridmp as hm
+
+    path = _panda_like(tmp_path)
+    planner = hm.Planner(str(path), active_joints=ARM, policy=None,
+                         fixed_joints={"panda_finger_joint1": 0.02, "panda_finger_joint2": 0.02})
+    robot = planner.robot
+    assert robot.dof == 7
+    q = np.zeros(7)
+    f1, f2 = robot.link_pose(q, "finger1"), robot.link_pose(q, "finger2")
+    assert np.isclose(f1[1, 3], 0.02) and np.isclose(f2[1, 3], -0.02)  # both fingers open 2 cm
+    start, goal = np.full(7, 0.3), np.full(7, -0.3)
+    res = planner.plan(start, goal, [hm.Box((0.3, 0.0, 0.4), (0.05, 0.05, 0.05))], timeout=10.0)
+    assert res.success and np.array_equal(res.path[0], start)
+    with pytest.raises(UnknownRobotError, match="so it is at 0.02, not 0.03"):
+        RobotModel(path, active_joints=ARM, fixed_joints={"panda_finger_joint1": 0.02, "panda_finger_joint2": 0.03})
+
+
+def test_mimic_joints_follow_an_active_leader_in_every_kinematics(tmp_path, rng):
+    import torch
+
+    from hybridmp import collision_kernels as ck
+    from hybridmp.collision import CollisionWorld
+    from hybridmp.collision_audit import audit
+
+    path = _panda_like(tmp_path, multiplier=0.5, offset=0.01)
+    robot = RobotModel(path, active_joints=[*ARM, "panda_finger_joint1"])
+    assert robot.dof == 8 and "panda_finger_joint2" not in robot.joint_names
+    q = robot.random_configurations(50, rng)
+    T = robot.link_matrices(q)
+    f2 = robot.link_index("finger2")
+    # finger 2 slides along -y of the hand by 0.5 * q[finger 1] + 0.01
+    hand = T[:, robot.link_index("hand")]
+    local = np.linalg.solve(hand, T[:, f2])[:, :3, 3]
+    np.testing.assert_allclose(local[:, 1], -(0.5 * q[:, 7] + 0.01), atol=1e-12)
+    np.testing.assert_allclose(local[:, 2], 0.02, atol=1e-12)
+    torch_T = robot.link_frames_torch(torch.as_tensor(q))
+    np.testing.assert_allclose(torch_T[1].numpy(), T[..., :3, 3], atol=1e-12)
+    world = CollisionWorld(robot, [])
+    R, t = ck.primitive_poses_batch(q, world.pair_table.ft, world.pair_table.it)
+    np.testing.assert_allclose(t, world.primitive_poses(q)[1], atol=1e-12)
+    report = audit(world.with_obstacles([]), states=2000, segments=1000, rng=rng)
+    assert report.sound, report
+    with pytest.raises(UnknownRobotError, match="mimics 'panda_finger_joint1'"):
+        RobotModel(path, active_joints=[*ARM, "panda_finger_joint2"])

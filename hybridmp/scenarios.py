@@ -434,7 +434,14 @@ def occupancy_image(obstacles, *, supersample: int = 4, shape: tuple[int, int] =
     inside = np.zeros(X.shape, bool)
     for o in obstacles:
         if isinstance(o, Box):
-            inside |= o.contains(pts)
+            # Only the points within the box's x/z extent can be inside: test those (the same
+            # answer, a fraction of the work).
+            c = o.corners()
+            ci = np.flatnonzero((xs >= c[:, 0].min() - 1e-12) & (xs <= c[:, 0].max() + 1e-12))
+            ri = np.flatnonzero((zs >= c[:, 2].min() - 1e-12) & (zs <= c[:, 2].max() + 1e-12))
+            if len(ci) and len(ri):
+                r0, r1, c0, c1 = ri[0], ri[-1] + 1, ci[0], ci[-1] + 1
+                inside[r0:r1, c0:c1] |= o.contains(pts[r0:r1, c0:c1])
         elif isinstance(o, MeshObstacle):
             inside |= o.mesh.contains(pts.reshape(-1, 3)).reshape(X.shape)
     img = inside.reshape(rows, supersample, cols, supersample).mean(axis=(1, 3))

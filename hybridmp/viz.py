@@ -33,6 +33,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.colors import to_rgba
 from matplotlib.figure import Figure
 from matplotlib.legend_handler import HandlerTuple
 from matplotlib.patches import Circle, Patch, Polygon
@@ -119,7 +120,10 @@ def _ghost_styles(n: int) -> list[dict[str, Any]]:
     lo, hi = GHOST_ALPHA
     styles = [{"facecolor": GHOST_COLOR, "edgecolor": GHOST_COLOR, "linewidth": 0.6,
                "alpha": lo + (hi - lo) * (k / max(n - 2, 1))} for k in range(n - 1)]
-    styles.append({"facecolor": GHOST_COLOR, "edgecolor": "black", "linewidth": 1.4, "alpha": FINAL_ALPHA})
+    # The end pose: a translucent fill with an opaque black outline, drawn above the solid
+    # start arm so that neither hides the other where they overlap.
+    styles.append({"facecolor": to_rgba(GHOST_COLOR, FINAL_ALPHA), "edgecolor": "black", "linewidth": 1.6,
+                   "alpha": None})
     return styles
 
 
@@ -287,8 +291,10 @@ def draw_scene(
             at = _at_arc(path_arr, _arc_length(path_arr), arc[-1] * np.arange(1, ghosts + 1) / ghosts)
             styles = _ghost_styles(int(ghosts))
             for k, (g, style) in enumerate(zip(at, styles)):
-                # later ghosts on top, so the time order reads where they overlap
-                arm.draw(ax, g, zorder=_Z_GHOST + 0.5 * k / ghosts, moving_only=True, **style)
+                # later ghosts on top, so the time order reads where they overlap; the end
+                # pose above the solid start arm
+                z = _Z_ARM + 0.5 if k == len(styles) - 1 else _Z_GHOST + 0.5 * k / ghosts
+                arm.draw(ax, g, zorder=z, moving_only=True, **style)
             extra += _ghost_legend(styles)
     if q_arr is not None:
         arm.draw(ax, q_arr, label=True)
@@ -315,10 +321,10 @@ def save_png(world: CollisionWorld, file: str | Path, *, dpi: float = DPI, **kwa
 
 
 def _frame_caption(title: str | None, k: int, n: int, delay: float, travelled: float, total: float) -> str:
-    """Title of GIF frame ``k`` of ``n`` shown ``delay`` seconds each: the step, the time into
-    the animation and the joint-space distance travelled (``travelled`` of ``total`` rad)."""
-    return (f"{title + '  ' if title else ''}step {k + 1}/{n}, t = {k * delay:.2f} s, "
-            f"{travelled:.2f} of {total:.2f} rad")
+    """Title of GIF frame ``k`` of ``n``: the frame and the joint-space distance travelled
+    (``travelled`` of ``total`` rad). No time: a viewer would read it as planning time."""
+    return (f"{title + '  ' if title else ''}frame {k + 1}/{n}: {travelled:.2f} of {total:.2f} rad "
+            "along the path")
 
 
 def save_gif(
@@ -342,8 +348,9 @@ def save_gif(
     ``n`` frames: ``max_frames``, or fewer for a path shorter than ``(max_frames - 1) * 0.01``
     radians (one frame per 0.01 rad, at least 2; a path that does not move gives 1 frame).
     Each frame shows the obstacles, the start marker, the goal, the end-effector trace so far
-    and the arm, titled with the step, the animation time and the joint-space distance
-    travelled (``step 12/60, t = 0.73 s, 1.42 of 3.10 rad``). Every frame has the same layout
+    and the arm, titled with the frame and the joint-space distance travelled
+    (``frame 12/60: 1.42 of 3.10 rad along the path``; no time, which would read as planning
+    time). Every frame has the same layout
     (computed once). Frames are rendered with Agg and written with Pillow, looping forever.
 
     Args:

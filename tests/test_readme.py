@@ -20,3 +20,27 @@ def test_readme_snippet_runs(code, monkeypatch, capsys):
     monkeypatch.chdir(ROOT)
     exec(compile(code, "README.md", "exec"), {"__name__": "readme"})  # noqa: S102 - the README is ours
     assert capsys.readouterr().out.strip()  # each snippet prints what it shows
+
+
+def test_the_api_example_shows_the_neural_path(monkeypatch, capsys):
+    code = next(b for b in BLOCKS if "planner.plan(start, goal, obstacles" in b)
+    monkeypatch.chdir(ROOT)
+    exec(compile(code, "README.md", "exec"), {"__name__": "readme"})  # noqa: S102
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0] == "True" and lines[2] == "nmp"  # what the comments say it prints
+
+
+def test_a_training_script_runs_from_the_root_as_documented(tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    code = next(b for b in BLOCKS if "from training." in b)
+    script = tmp_path / "elsewhere" / "my_script.py"
+    script.parent.mkdir()
+    script.write_text(code)
+    env = {**os.environ, "PYTHONPATH": "."}
+    out = subprocess.run([sys.executable, str(script)], cwd=ROOT, env=env, capture_output=True, text=True,
+                         timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.strip()

@@ -270,7 +270,7 @@ def test_ghosts_fade_in_along_the_path_and_the_end_pose_stands_out(world: Collis
     assert all(a < b for a, b in itertools.pairwise(alphas[:-1]))  # start -> end: fainter -> darker
     assert alphas[0] == pytest.approx(viz.GHOST_ALPHA[0]) and alphas[-2] == pytest.approx(viz.GHOST_ALPHA[1])
     end = polys[-moving:]
-    assert alphas[-1] == pytest.approx(viz.FINAL_ALPHA)
+    assert alphas[-1] is None and end[0].get_facecolor()[3] == pytest.approx(viz.FINAL_ALPHA)  # fill alpha only
     assert all(p.get_linewidth() > polys[0].get_linewidth() for p in end)
     assert min(p.get_zorder() for p in end) > max(p.get_zorder() for p in polys[:-moving])
     # the last ghost is the arm at the end of the path
@@ -299,7 +299,7 @@ def test_legend_swatches_match_the_ghosts(world: CollisionWorld, path: np.ndarra
     assert seen <= drawn and len(seen) == 4
 
 
-def test_gif_frames_share_one_layout_and_name_step_and_time(world: CollisionWorld, path: np.ndarray,
+def test_gif_frames_share_one_layout_and_name_frame_and_distance(world: CollisionWorld, path: np.ndarray,
                                                             tmp_path: Path) -> None:
     out = viz.save_gif(world, path, tmp_path / "motion.gif", fps=10, max_frames=6, goal=path[-1])
 
@@ -314,5 +314,18 @@ def test_gif_frames_share_one_layout_and_name_step_and_time(world: CollisionWorl
             boxes.append(spines(np.asarray(img.convert("RGB")).astype(int)))
     assert boxes[0][0] and boxes[0][1]
     assert all(b == boxes[0] for b in boxes)  # the first frame used to sit 9 px higher
-    assert viz._frame_caption(None, 0, 6, 0.1, 0.0, 1.25) == "step 1/6, t = 0.00 s, 0.00 of 1.25 rad"
-    assert viz._frame_caption("hard", 5, 6, 0.1, 1.25, 1.25) == "hard  step 6/6, t = 0.50 s, 1.25 of 1.25 rad"
+    assert viz._frame_caption(None, 0, 6, 0.1, 0.0, 1.25) == "frame 1/6: 0.00 of 1.25 rad along the path"
+    assert viz._frame_caption("hard", 5, 6, 0.1, 1.25, 1.25) == "hard  frame 6/6: 1.25 of 1.25 rad along the path"
+
+
+def test_the_end_pose_is_drawn_above_the_start_arm_and_frames_show_no_time(world, path):
+    fig = viz.draw_scene(world, path=path, ghosts=4)
+    patches = fig.axes[0].patches
+    solid = [p for p in patches if p.get_alpha() == 1.0 and p.get_linewidth() == 0.8]  # the start arm
+    end = [p for p in patches if p.get_linewidth() == 1.6]
+    assert solid and end
+    assert min(p.get_zorder() for p in end) > max(p.get_zorder() for p in solid)
+    assert all(matplotlib.colors.to_rgba(p.get_edgecolor())[:3] == (0.0, 0.0, 0.0) for p in end)
+    assert all(p.get_facecolor()[3] < 1.0 for p in end)  # translucent: the start arm shows through
+    caption = viz._frame_caption("title", 83, 113, 0.07, 1.2, 2.8)
+    assert caption.startswith("title  frame 84/113") and " s" not in caption.replace(" rad", "")

@@ -71,55 +71,37 @@ class Config:
     her_k: int = -1
     """HER 'future' relabels per step (-1: 4, vision 1)."""
     hindsight: bool | None = None
-    """HER 'future' relabelling of every episode (None: the variant's choice). True with
-    ``ddpgmp``: experts and HER together, as the authors' code's configuration had it (the
-    paper's text treats HER as an alternative to the experts). May change on ``--resume``."""
+    """HER 'future' relabelling of every episode (None: the variant's choice). True with ``ddpgmp``: experts and HER together, as the authors' code's configuration had it (the paper's text treats HER as an alternative to the experts). May change on ``--resume``."""
     expert_limit: int = 8
     """At most this many expert demonstrations per cycle (for failed episodes)."""
     expert_timeout: float = 2.0
     """OMPL budget per demonstration (s). May change on ``--resume``."""
     expert_workers: int = 1
-    """Processes planning the demonstrations while the updates run (0: plan in this process,
-    between collection and updates). With workers, a cycle's demonstrations join the replay
-    buffer after the next cycle's updates (one cycle later); the results do not depend on it."""
+    """Processes planning the demonstrations while the updates run (0: plan in this process, between collection and updates). With workers, a cycle's demonstrations join the replay buffer after the next cycle's updates (one cycle later); the results do not depend on it."""
     refill: int = 100_000
-    """After resuming from a checkpoint without its replay buffer (``compact.pt``), collect this
-    many transitions before updating again (updates on a near-empty buffer undo training)."""
+    """After resuming from a checkpoint without its replay buffer (``compact.pt``), collect this many transitions before updating again (updates on a near-empty buffer undo training)."""
     max_steps: int = 200
-    """Step cap of a training episode (fresh queries have no expert path to scale from); may change
-    on ``--resume`` (a longer cap only lengthens later episodes; stored transitions stay valid)."""
+    """Step cap of a training episode (fresh queries have no expert path to scale from); may change on ``--resume`` (a longer cap only lengthens later episodes; stored transitions stay valid)."""
     reward_model: Path | None = None
     """Reward/transition model file (default ``training/weights/reward_<scenario>.pt``)."""
     test_every: int = 25
     """Test (and checkpoint) every this many cycles."""
     goal_joints: bool = False
-    """Also feed the goal's joints (the query's goal configuration; an expert's demonstration
-    plans to it) to actor and critic, as the authors' code did (the paper's text: the goal
-    point only). The reward model still reads the point."""
+    """Also feed the goal's joints (the query's goal configuration; an expert's demonstration plans to it) to actor and critic, as the authors' code did (the paper's text: the goal point only). The reward model still reads the point."""
     risk_focus: float = 0.0
-    """Share of the model-based actor's batch drawn from *risky* states (0: the paper's uniform
-    batch): before each cycle's updates ``risk_scan`` replay states are ranked by the collision
-    probability ``p~`` gives the actor's own step, and the ``risk_keep`` highest are the pool.
-    May change on ``--resume``."""
+    """Share of the model-based actor's batch drawn from *risky* states (0: the paper's uniform batch): before each cycle's updates ``risk_scan`` replay states are ranked by the collision probability ``p~`` gives the actor's own step, and the ``risk_keep`` highest are the pool. May change on ``--resume``."""
     risk_scan: int = 50_000
     """Replay states scanned per cycle for ``risk_focus``."""
     risk_keep: int = 512
     """Riskiest scanned states kept as the cycle's pool for ``risk_focus``."""
     rescue: bool = False
-    """Also plan a *rescue* demonstration for each failed episode, from where it went wrong to its
-    goal: its last state when it ran out of steps, ``rescue_back`` steps before the step that
-    collided otherwise (the states the policy itself reaches, with the expert's way on from
-    there; the paper plans from the start only). Within ``expert_limit``, after the
-    demonstrations from the start. May change on ``--resume``."""
+    """Also plan a *rescue* demonstration for each failed episode, from where it went wrong to its goal: its last state when it ran out of steps, ``rescue_back`` steps before the step that collided otherwise (the states the policy itself reaches, with the expert's way on from there; the paper plans from the start only). Within ``expert_limit``, after the demonstrations from the start. May change on ``--resume``."""
     rescue_back: int = 5
     """Steps before a collision that a rescue demonstration starts from."""
     policy_average: float = 0.005
-    """Rate per update of an exponential moving average of the actor's weights, tested beside
-    the actor (the better of the two can become the best policy; 0: the actor only)."""
+    """Rate per update of an exponential moving average of the actor's weights, tested beside the actor (the better of the two can become the best policy; 0: the actor only)."""
     slow_average: float = 0.0
-    """Rate per update of a second, slower moving average, tested beside actor and average (and
-    a candidate for the best policy; 0: none). May change on ``--resume``; started then from the
-    average's weights."""
+    """Rate per update of a second, slower moving average, tested beside actor and average (and a candidate for the best policy; 0: none). May change on ``--resume``; started then from the average's weights."""
     test_queries: int = 200
     """Test queries (the first ones of the test split)."""
     validation_queries: int = 1000
@@ -129,8 +111,7 @@ class Config:
     resume: bool = False
     """Continue the run in ``run_dir`` from its checkpoint."""
     checkpoint_every: float = 300.0
-    """Also write a checkpoint whenever this many seconds of wall time have passed since the last one (a
-    killed run loses at most that; 0: only at tests). May change on ``--resume``."""
+    """Also write a checkpoint whenever this many seconds of wall time have passed since the last one (a killed run loses at most that; 0: only at tests). May change on ``--resume``."""
     device: str = "cpu"
     """Torch device of the networks (``cpu`` or ``cuda``)."""
     threads: int = 1
@@ -138,8 +119,7 @@ class Config:
     progress: bool = True
     """Show a progress bar."""
     smoke: bool = False
-    """Tiny budget for CI: a few cycles, small batches, 8 test queries (vision: the first 20
-    workspaces of the family)."""
+    """Tiny budget for CI: a few cycles, small batches, 8 test queries (vision: the first 20 workspaces of the family)."""
 
     def __post_init__(self) -> None:
         if self.scenario not in SCENARIOS:

@@ -101,7 +101,11 @@ class Setup:
         """The fixed test or validation queries (the same for every run and seed)."""
         from . import queries as qmod
 
-        if self.scenario in ("simple", "hard"):
+        # The shipped, planned sets (simple, hard, and vision for the whole family: a smoke
+        # run's few workspaces do not hold the vision set's workspaces 800..999).
+        shipped = self.scenario in ("simple", "hard") or (
+            self.scenario == "vision" and len(self.worlds) == VISION_SIZE and qmod.shipped_path("vision").exists())
+        if shipped:
             sp = qmod.load_shipped(self.scenario, split, robot=self.robot)
             data = QuerySplitData(sp.starts, sp.goals, np.asarray(sp.workspace, int), np.asarray(sp.expert_steps, int),
                                   sp.goal_configs)

@@ -130,7 +130,9 @@ def test_resume_command_repeats_the_arguments_with_resume():
 
 def test_help_is_written_for_users():
     out = subprocess.run([sys.executable, "-m", "training.ddpgmp", "--help"], cwd=ROOT, capture_output=True,
-                         text=True, check=True, env={**os.environ, "COLUMNS": "120"}).stdout
+                         text=True, check=True, env={**os.environ, "COLUMNS": "200"}).stdout
     assert out.startswith("usage: python -m training.ddpgmp")
+    # option texts wrap at the terminal's width, not where the source's lines broke
+    assert "an expert's demonstration plans to it) to actor and critic" in out
     assert "Train a motion-planning policy" in out and "readable top to bottom" not in out
     assert "--checkpoint-every" in out

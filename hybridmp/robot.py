@@ -16,13 +16,18 @@ from pathlib import Path
 import numpy as np
 
 from .errors import InvalidConfigurationError, JointLimitError, UnknownRobotError
-from .robot_registry import (  # noqa: F401 - BundledRobot, resolve_robot, robot_record re-exported
-    BUNDLED_ROBOTS,
-    BundledRobot,
-    bundled_robot_path,
-    resolve_robot,
-    robot_record,
-)
+
+# The bundled-robot registry sits above this module (it builds RobotModels): its names are
+# re-exported here lazily, so importing this module never imports the registry (no circle).
+_REGISTRY_NAMES = ("BUNDLED_ROBOTS", "BundledRobot", "bundled_robot_path", "resolve_robot", "robot_record")
+
+
+def __getattr__(name: str):
+    if name in _REGISTRY_NAMES:
+        from . import robot_registry
+
+        return getattr(robot_registry, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 log = logging.getLogger(__name__)
 
@@ -291,6 +296,8 @@ class RobotModel:
     @classmethod
     def from_name(cls, name: str) -> RobotModel:
         """Load a bundled robot (``"widowx"`` or ``"planar2"``)."""
+        from .robot_registry import BUNDLED_ROBOTS, bundled_robot_path
+
         if name not in BUNDLED_ROBOTS:
             raise UnknownRobotError(f"unknown robot {name!r}; bundled robots: {sorted(BUNDLED_ROBOTS)} "
                                     "(or pass a URDF path)")

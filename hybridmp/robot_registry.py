@@ -8,12 +8,9 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 from .errors import UnknownRobotError
-
-if TYPE_CHECKING:
-    from .robot import RobotModel
+from .robot import RobotModel
 
 
 @dataclass(frozen=True)
@@ -82,8 +79,6 @@ def resolve_robot(
         UnknownRobotError: an unknown name, a missing or unreadable file, options given with a
             model, or an argument of another type.
     """
-    from .robot import RobotModel
-
     custom = (active_joints, fixed_joints, ee_link, ee_offset, task_axes)
     if isinstance(robot, RobotModel):
         if any(v is not None for v in custom):

@@ -32,8 +32,8 @@ class TorchKinematics(nn.Module):
 
     def __init__(self, robot: RobotModel, *, dtype: torch.dtype = torch.float64) -> None:
         super().__init__()
-        chain = robot._chain  # numpy constants of RobotModel.link_matrices (same package)
-        joints = robot._joints
+        chain = robot.chain_tables()  # numpy constants of RobotModel.link_matrices
+        joints = robot.joints
         n_links = len(robot.link_names)
         const: list[np.ndarray | None] = [None] * n_links  # (4, 4) world frames known at build time
         const[0] = np.eye(4)

@@ -54,6 +54,33 @@ def signed_distance_field(image: np.ndarray, *, threshold: float = 0.5) -> np.nd
     return np.where(occupied, -inside, outside).astype(np.float32)
 
 
+SDF_GRID = (11, 22)
+"""Cells (rows over z, columns over x) of :func:`sdf_grid_view`: about 4.5 cm square each."""
+
+SDF_GRID_CLIP = (-0.05, 0.25)
+"""Signed distances (m) below and above which :func:`sdf_grid_view` saturates."""
+
+
+def sdf_grid_view(image: np.ndarray, *, grid: tuple[int, int] = SDF_GRID) -> np.ndarray:
+    """A fixed geometric view of an occupancy image (no learning): its signed distance field
+    (:func:`signed_distance_field`), min-pooled over ``grid`` cells (each cell holds the
+    smallest distance to an obstacle over its pixels), clipped to :data:`SDF_GRID_CLIP` and
+    scaled to ``[-1, 1]``. ``image`` ``(H, W)`` -> float32 ``(grid[0] * grid[1],)``, row-major.
+
+    The planner computes it from the user's obstacles exactly as the trainer does from each
+    workspace (both render :func:`hybridmp.scenarios.occupancy_image` first).
+    """
+    sdf = signed_distance_field(image)
+    rows, cols = grid
+    if not (1 <= rows <= sdf.shape[0] and 1 <= cols <= sdf.shape[1]):
+        raise ValueError(f"grid {grid} does not fit an image of shape {sdf.shape}")
+    r = np.linspace(0, sdf.shape[0], rows + 1).round().astype(int)
+    c = np.linspace(0, sdf.shape[1], cols + 1).round().astype(int)
+    cells = np.array([[sdf[r[i]:r[i + 1], c[j]:c[j + 1]].min() for j in range(cols)] for i in range(rows)])
+    lo, hi = SDF_GRID_CLIP
+    return (2.0 * (np.clip(cells, lo, hi) - lo) / (hi - lo) - 1.0).astype(np.float32).reshape(-1)
+
+
 def primitive_sections(robot: RobotModel, *, moving_only: bool = True) -> list[dict]:
     """The rectangle in which each box, cylinder or sphere primitive meets the task plane.
 
@@ -148,4 +175,5 @@ def sample_field(fields, index, points):
     return top * (1 - fr) + bottom * fr
 
 
-__all__ = ["IMAGE_SHAPE", "arm_outline_points", "primitive_sections", "sample_field", "signed_distance_field"]
+__all__ = ["IMAGE_SHAPE", "SDF_GRID", "arm_outline_points", "primitive_sections", "sample_field", "sdf_grid_view",
+           "signed_distance_field"]

@@ -53,10 +53,27 @@ class NetworkConfig:
     image_shape: tuple[int, int] = (55, 111)
     """Rows and columns of the workspace image."""
     embed_dim: int = 512
-    """Width of the image embedding (the encoder's last FC layer)."""
+    """Width of the image embedding (the encoder's last FC layer; ``view="encoder"`` only)."""
+    view: str = "encoder"
+    """What the networks read of the image: ``"encoder"`` (the paper's conv encoder, trained end
+    to end) or ``"sdf-grid"`` (:func:`hybridmp.image_features.sdf_grid_view`, a fixed vector of
+    ``view_grid`` cells computed once per workspace; no learned encoder)."""
+    view_grid: tuple[int, int] = (11, 22)
+    """Cells of the ``"sdf-grid"`` view (rows over z, columns over x)."""
     goal_joints: bool = False
     """Observations carry the goal's joints after its end-effector point:
     ``[joints, goal point, goal joints]`` (the authors' code; the paper's text: the point only)."""
+
+    def __post_init__(self) -> None:
+        if self.view not in VIEWS:
+            raise PolicyFileError(f"unknown image view {self.view!r}; known: {', '.join(VIEWS)}")
+
+    @property
+    def embedding_width(self) -> int:
+        """Width of what the networks read besides the observation (0 without an image)."""
+        if not self.image:
+            return 0
+        return self.embed_dim if self.view == "encoder" else int(self.view_grid[0] * self.view_grid[1])
 
     def to_dict(self) -> dict[str, Any]:
         return {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(self).items()}
@@ -96,6 +113,37 @@ class ImageEncoder(nn.Module):
         return self.fc(self.conv(images[:, None]))
 
 
+VIEWS = ("encoder", "sdf-grid")
+"""The image views a network can read (:attr:`NetworkConfig.view`)."""
+
+
+class FixedView(nn.Module):
+    """A view computed outside the network (``"sdf-grid"``): :meth:`forward` passes the
+    precomputed ``(B, E)`` views through, checking their width (see :func:`view_inputs`)."""
+
+    def __init__(self, width: int) -> None:
+        super().__init__()
+        self.width = width
+
+    def forward(self, views: torch.Tensor) -> torch.Tensor:
+        if views.ndim != 2 or views.shape[1] != self.width:
+            raise ValueError(f"a fixed-view network takes precomputed views (B, {self.width}) (view_inputs), got "
+                             f"shape {tuple(views.shape)}")
+        return views
+
+
+def view_inputs(config: NetworkConfig, images: np.ndarray) -> np.ndarray:
+    """What :meth:`Actor.embed` takes for the workspaces of ``images`` ``(B, H, W)``: the images
+    themselves (``view="encoder"``), or their precomputed views ``(B, E)`` (``"sdf-grid"``)."""
+    images = np.asarray(images, np.float32)
+    if config.view == "encoder":
+        return images
+    from .image_features import sdf_grid_view
+
+    return np.stack([sdf_grid_view(img, grid=tuple(config.view_grid)) for img in images]) if len(images) else \
+        np.zeros((0, config.embedding_width), np.float32)
+
+
 class _Normalised(nn.Module):
     """Holds the observation offset and scale (buffers) and, for vision, an image encoder."""
 
@@ -105,10 +153,16 @@ class _Normalised(nn.Module):
         self.register_buffer("obs_scale", torch.as_tensor(np.asarray(obs_scale, np.float32)))
         self.obs_dim = len(obs_offset)
         self.config = config
-        self.encoder = ImageEncoder(config.image_shape, config.embed_dim) if config.image else None
+        if not config.image:
+            self.encoder = None
+        elif config.view == "encoder":
+            self.encoder = ImageEncoder(config.image_shape, config.embed_dim)
+        else:
+            self.encoder = FixedView(config.embedding_width)
 
     def embed(self, images: torch.Tensor) -> torch.Tensor:
-        """Vision: ``(B, H, W)`` images -> ``(B, embed_dim)`` embeddings."""
+        """Vision: ``(B, H, W)`` images (``view="encoder"``) or precomputed views ``(B, E)``
+        (``"sdf-grid"``; see :func:`view_inputs`) -> ``(B, embedding_width)`` embeddings."""
         if self.encoder is None:
             raise ValueError("this network takes no image")
         return self.encoder(images)
@@ -123,7 +177,7 @@ class _Normalised(nn.Module):
 
     @property
     def input_dim(self) -> int:
-        return self.obs_dim + (self.config.embed_dim if self.config.image else 0)
+        return self.obs_dim + self.config.embedding_width
 
 
 class Actor(_Normalised):
@@ -289,6 +343,9 @@ def load_policy(path: str | os.PathLike, *, robot_record: dict[str, Any] | None 
 
 __all__ = [
     "POLICY_FORMAT",
+    "VIEWS",
+    "FixedView",
+    "view_inputs",
     "Actor",
     "Critic",
     "ImageEncoder",

@@ -89,7 +89,8 @@ class Policy:
         return True
 
     def embedding(self, obstacles: Sequence[Obstacle]) -> np.ndarray | None:
-        """Image policies: the ``(1, E)`` embedding of the obstacles' occupancy image. Raises
+        """Image policies: the ``(1, E)`` embedding of the obstacles' occupancy image (through the
+        policy's view: its encoder, or the fixed ``sdf-grid`` view computed as in training). Raises
         :class:`UnrenderableObstacles` when the image cannot show them faithfully."""
         if not self.image:
             return None
@@ -100,9 +101,11 @@ class Policy:
         problem = unrenderable(obstacles)
         if problem:
             raise UnrenderableObstacles(problem)
-        img = torch.as_tensor(occupancy_image(tuple(obstacles)))[None]
+        from .networks import view_inputs
+
+        x = torch.as_tensor(view_inputs(self.network.config, occupancy_image(tuple(obstacles))[None]))
         with torch.no_grad():
-            return self.network.embed(img).double().numpy()
+            return self.network.embed(x).double().numpy()
 
     def __repr__(self) -> str:
         return f"Policy({self.name!r}, scenario={self.scenario!r}, file={str(self.path)!r})"

@@ -154,7 +154,7 @@ class Agent:
     @classmethod
     def create(cls, robot: RobotModel, config: Config, device: torch.device) -> Agent:
         offset, scale = observation_scaling(robot, goal_joints=config.goal_joints)
-        net = NetworkConfig(image=config.scenario == "vision", goal_joints=config.goal_joints)
+        net = NetworkConfig(image=config.scenario == "vision", goal_joints=config.goal_joints, view=config.view)
         with torch.random.fork_rng(devices=[]):  # seeded initialisation, global generator untouched
             torch.manual_seed(config.seed)
             actor, critic = Actor(offset, scale, robot.dof, net), Critic(offset, scale, robot.dof, net)

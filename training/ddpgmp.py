@@ -49,7 +49,7 @@ import torch
 from torch import nn
 
 from hybridmp.mdp import GOAL, MDPConfig, observation
-from hybridmp.networks import Actor, load_policy, save_policy
+from hybridmp.networks import Actor, load_policy, save_policy, view_inputs
 from hybridmp.robot import robot_record
 from hybridmp.scenarios import VISION_SIZE, fixed_workspace
 
@@ -125,7 +125,10 @@ class Trainer:
         seeds = np.random.SeedSequence(config.seed).spawn(3)
         self.rng_env, self.rng_batch, self.rng_expert = (np.random.default_rng(s) for s in seeds)
         self.counters = Counters()
-        self.images_t = torch.as_tensor(self.setup.images, device=self.device) if config.scenario == "vision" else None
+        # What the networks' embed() takes per workspace: the images, or their fixed views
+        # (computed once here; the replay buffer stores workspace indices, never images).
+        self.net_images = view_inputs(self.agent.actor.config, self.setup.images) if config.scenario == "vision" else None
+        self.images_t = torch.as_tensor(self.net_images, device=self.device) if self.net_images is not None else None
         self.model = self.fields = None
         self.risk_pool: np.ndarray | None = None
         """Replay rows of this cycle's riskiest states (``--risk-focus``), else None."""
@@ -253,7 +256,7 @@ class Trainer:
         actor.eval()
         ev = evaluate_actor(actor.to("cpu") if self.device.type != "cpu" else actor, self.setup.worlds, split.starts,
                             split.goals, workspace=split.workspace, expert_steps=split.expert_steps, mdp=self.mdp,
-                            images=self.setup.images, goal_configs=split.goal_configs)
+                            images=self.net_images, goal_configs=split.goal_configs)
         actor.to(self.device).train()
         return ev
 

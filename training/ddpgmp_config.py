@@ -108,6 +108,8 @@ class Config:
     """Validation queries for the best test policy at the end."""
     target_success: float = 1.0
     """Stop early once the test success reaches this."""
+    view: Literal["encoder", "sdf-grid"] = "encoder"
+    """Vision: what actor and critic read of the workspace's occupancy image: the paper's conv encoder trained end to end (``encoder``), or a fixed vector computed once per workspace, the signed distance field min-pooled over an 11 x 22 grid (``sdf-grid``: no learned encoder, about 5x cheaper updates; the planner computes the same vector from a user's boxes)."""
     resume: bool = False
     """Continue the run in ``run_dir`` from its checkpoint."""
     checkpoint_every: float = 300.0

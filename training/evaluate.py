@@ -63,8 +63,9 @@ def evaluate_actor(actor, worlds, starts: np.ndarray, goals: np.ndarray, *, work
                    images: np.ndarray | None = None, goal_configs: np.ndarray | None = None) -> Evaluation:
     """Roll ``actor`` (a :class:`hybridmp.networks.Actor`) out on the queries and certify.
 
-    ``worlds``: the collision worlds indexed by ``workspace`` ``(n,)``; ``images`` ``(W, H, W')``:
-    the workspaces' occupancy images for an image policy; ``goal_configs`` ``(n, dof)``: the
+    ``worlds``: the collision worlds indexed by ``workspace`` ``(n,)``; ``images``: for an image
+    policy, what its ``embed`` takes per workspace (:func:`hybridmp.networks.view_inputs`: the
+    occupancy images ``(W, H, W')``, or their fixed views ``(W, E)``); ``goal_configs`` ``(n, dof)``: the
     queries' goal configurations, needed by a goal-joints actor (``config.goal_joints``)."""
     goals = goal_rows(actor, goals, goal_configs)
     t0 = time.perf_counter()
@@ -106,12 +107,15 @@ def goal_rows(actor, goals: np.ndarray, goal_configs: np.ndarray | None) -> np.n
 def evaluate_policy(pol, split: str, *, scenario: str | None = None) -> Evaluation:
     """A loaded policy file (:class:`hybridmp.networks.PolicyFile`) on the fixed ``test`` or
     ``validation`` queries of ``scenario`` (default: the policy's own)."""
+    from hybridmp.networks import view_inputs
+
     from .scenario import Setup
 
     setup = Setup.create(scenario or pol.scenario, robot=pol.robot.get("name", "widowx"))
     q = setup.queries(split)
     return evaluate_actor(pol.actor, setup.worlds, q.starts, q.goals, workspace=q.workspace,
-                          expert_steps=q.expert_steps, mdp=MDPConfig(**pol.mdp), images=setup.images,
+                          expert_steps=q.expert_steps, mdp=MDPConfig(**pol.mdp),
+                          images=view_inputs(pol.actor.config, setup.images) if pol.actor.config.image else None,
                           goal_configs=q.goal_configs)
 
 

@@ -1,0 +1,62 @@
+"""The vision view (``--view sdf-grid``): the vector the planner computes from a user's boxes is
+the one the trainer computed for the same workspace, and a trained view policy plans from
+hybridmp alone."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+import hybridmp as hm
+from hybridmp.image_features import sdf_grid_view
+from hybridmp.networks import Actor, NetworkConfig, PolicyFileError, load_policy, view_inputs
+from hybridmp.policy import load as load_policy_for_planning
+from hybridmp.robot import resolve_robot
+from hybridmp.scenarios import occupancy_image
+from training.ddpgmp import Config, Trainer
+
+
+@pytest.fixture(scope="module")
+def view_run(tmp_path_factory):
+    d = tmp_path_factory.mktemp("view") / "run"
+    trainer = Trainer(Config(scenario="vision", smoke=True, view="sdf-grid", run_dir=d, progress=False,
+                             expert_workers=0))
+    trainer.run()
+    return trainer, d
+
+
+def test_the_planner_computes_the_trainers_view_from_the_boxes(view_run):
+    trainer, d = view_run
+    assert trainer.agent.actor.config.view == "sdf-grid" and trainer.images_t.shape == (20, 11 * 22)
+    ws = trainer.setup.worlds
+    policy = load_policy_for_planning(d / "best_policy.pt", resolve_robot("widowx"))
+    for w in (0, 7, 19):
+        from_boxes = policy.embedding(ws[w].obstacles)[0]  # what Planner does with a user's boxes
+        np.testing.assert_array_equal(from_boxes, trainer.net_images[w].astype(float))
+        np.testing.assert_array_equal(trainer.net_images[w], sdf_grid_view(occupancy_image(ws[w].obstacles)))
+
+
+def test_a_view_policy_plans_from_hybridmp_alone(view_run):
+    _, d = view_run
+    pol = load_policy(d / "best_policy.pt")
+    assert pol.network.view == "sdf-grid" and not any(True for _ in pol.actor.encoder.parameters())
+    planner = hm.Planner("widowx", policy=d / "best_policy.pt")
+    boxes = [hm.Box((0.3, 0.0, 0.12), (0.05, 0.02, 0.08)), hm.Box((-0.25, 0.0, 0.2), (0.06, 0.02, 0.06))]
+    res = planner.plan(np.zeros(4), hm.EndEffectorGoal((0.2, 0.3)), boxes, timeout=5.0)
+    assert res.success and "nmp_steps" in res.extra  # the policy ran (OMPL may finish the path)
+
+
+def test_the_view_has_the_documented_range_and_rejects_bad_input():
+    img = occupancy_image([hm.Box((0.0, 0.0, 0.25), (0.1, 0.02, 0.1))])
+    v = sdf_grid_view(img)
+    assert v.shape == (242,) and v.dtype == np.float32 and -1.0 <= v.min() < -0.9 and v.max() == 1.0
+    with pytest.raises(ValueError, match="does not fit"):
+        sdf_grid_view(img, grid=(100, 22))
+    config = NetworkConfig(image=True, view="sdf-grid")
+    actor = Actor(np.zeros(6, np.float32), np.ones(6, np.float32), 4, config)
+    with pytest.raises(ValueError, match="precomputed views"):
+        actor.embed(torch.as_tensor(img[None]))  # an image, not its view
+    assert view_inputs(config, img[None]).shape == (1, 242)
+    with pytest.raises(PolicyFileError, match="unknown image view"):
+        NetworkConfig(image=True, view="pixels")

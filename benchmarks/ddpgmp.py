@@ -51,11 +51,16 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=1, help="torch threads")
     ap.add_argument("--repeats", type=int, default=20, help="timed repetitions per item")
     ap.add_argument("--cycles", type=int, default=3, help="real training cycles to time (0: skip)")
+    ap.add_argument("--view", default="encoder", choices=("encoder", "sdf-grid"),
+                    help="vision: what actor and critic read of the image (see python -m training.ddpgmp --help)")
+    ap.add_argument("--workspaces", type=int, default=0,
+                    help="vision: spread the timed batch over this many distinct training workspaces (a long "
+                         "run's replay mix; 0: the few the filled buffer holds)")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     with tempfile.TemporaryDirectory() as tmp:
         tr = Trainer(Config(scenario=args.scenario, run_dir=Path(tmp) / "run", progress=False, threads=args.threads,
-                            batch_size=args.batch, test_every=10_000))
+                            batch_size=args.batch, test_every=10_000, view=args.view))
         ag, c = tr.agent, tr.config
         # fill the buffer with real exploration episodes
         while len(tr.buffer) < 4 * args.batch:
@@ -63,6 +68,9 @@ def main() -> None:
             for e in eps:
                 tr.buffer.add(e)
         rng = np.random.default_rng(0)
+        if args.workspaces:  # relabel the buffer's rows over that many workspaces: the cost, not the data, counts
+            pool = rng.choice(tr.setup.train_pool, min(args.workspaces, len(tr.setup.train_pool)), replace=False)
+            tr.buffer.data["workspace"][: len(tr.buffer)] = rng.choice(pool, size=len(tr.buffer))
         b = batch_tensors(tr.buffer.sample(args.batch, rng), tr.device)
 
         def critic_step():
@@ -93,8 +101,9 @@ def main() -> None:
         names = ["critic update (fwd+bwd, targets)", "plain DDPG actor (fwd+bwd)", "model-based actor (fwd+bwd)",
                  "reward-model features alone (fwd+bwd)", "one full DDPG-MP update (critic+actor+targets+opt)"]
         ms, ratios = _interleaved_ms([critic_step, plain_actor, mb_actor, features, full_update], args.repeats)
+        distinct = len(torch.unique(b["workspace"])) if "workspace" in b else 1
         print(f"# {args.scenario}, batch {args.batch}, {args.threads} thread(s), torch {torch.__version__}, "
-              f"timed in turn, medians of {args.repeats}")
+              f"timed in turn, medians of {args.repeats}; view {args.view}, {distinct} distinct workspaces in the batch")
         for name, t, r in zip(names, ms, ratios):
             print(f"{name:55s} {t:8.1f} ms  {r:5.2f} x plain actor")
         print(f"{'model-based / plain actor update (median ratio)':55s} {ratios[2]:8.2f} x")

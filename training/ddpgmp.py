@@ -71,7 +71,7 @@ from .evaluate import evaluate_actor, goal_rows
 from .expert_pool import expert_job, expert_pool, share_setup
 from .experts import Transitions, rescue_start
 from .replay import ReplayBuffer, her_future
-from . import checkpoints
+from . import checkpoint_io as checkpoints
 from .run_control import StopRequest, check_run_dir, json_safe, refuse_package_dir, resume_command, stop_pool
 from .run_log import MetricsLog, progress_bar
 from .scenario import QuerySplitData, Setup

@@ -272,13 +272,13 @@ def shipped_info(scenario: str, *, directory: str | os.PathLike | None = None) -
 
 def load_shipped(scenario: str, split: str, *, robot: str | RobotModel = "widowx",
                  directory: str | os.PathLike | None = None) -> QuerySplit:
-    """The shipped ``test`` or ``validation`` queries of ``scenario`` (simple, hard), without
+    """The shipped ``test`` or ``validation`` queries of ``scenario`` (simple, hard, vision), without
     planning: starts, goals, goal configurations, workspaces and expert step counts (no expert
     paths: :attr:`QuerySplit.has_paths` is False).
 
     Raises:
         ShippedSetMissingError (a ``QueryCacheError`` and a ``FileNotFoundError``): no shipped
-            set for ``scenario`` (vision has none).
+            set for ``scenario``.
         QueryCacheError (a ``ValueError``): a corrupt file, or one made for another robot (name,
             settings or URDF content: rebuild it, see ``training/data/README.md``).
     """

@@ -20,7 +20,7 @@ import pytest
 
 from hybridmp.collision import CollisionWorld
 from hybridmp.robot import RobotModel
-from hybridmp.scenarios import Workspace, fixed_workspace, is_challenging
+from hybridmp.scenarios import Workspace, fixed_workspace, is_challenging, vision_workspaces
 from training import queries as Q
 from training import query_cache
 from training.env import GOAL
@@ -243,7 +243,7 @@ def test_tree_method_is_still_available(robot):
 
 
 # ------------------------------------------------------------------ shipped sets
-@pytest.mark.parametrize("scenario", ["simple", "hard"])
+@pytest.mark.parametrize("scenario", ["simple", "hard", "vision"])
 def test_shipped_sets(scenario, robot):
     info = shipped_info(scenario)
     assert shipped_path(scenario).stat().st_size < 200_000
@@ -251,18 +251,27 @@ def test_shipped_sets(scenario, robot):
     assert cfg.seed == 0 and cfg.method == "uniform" and cfg.scenario == scenario
     assert f"--scenario {scenario}" in info["command"] and "--seed 0" in info["command"]
     assert info["robot"] == Q.robot_record(robot) and info["stats"]["expert_timeout"] == cfg.expert_timeout
-    world = CollisionWorld(robot, fixed_workspace(scenario).obstacles)
-    centers = Workspace("w", world.obstacles).obstacle_centers
+    if scenario == "vision":  # the 200 held-out workspaces of the family, never trained on
+        spaces = vision_workspaces(robot=robot)
+        base = CollisionWorld(robot)
+        worlds = {w: base.with_obstacles(spaces[w].obstacles) for w in range(800, 1000)}
+    else:
+        spaces, worlds = [fixed_workspace(scenario)], {0: CollisionWorld(robot, fixed_workspace(scenario).obstacles)}
     for split, n in (("test", 200), ("validation", 1000)):
         sp = load_shipped(scenario, split)
         c = info["stats"][split]
         assert len(sp) == n == cfg.count(split) and c["drawn"] == n + c["infeasible"]
-        assert np.all(world.is_valid_batch(sp.starts)) and np.all(world.is_valid_batch(sp.goal_configs))
+        assert set(np.unique(sp.workspace)) <= set(worlds)
+        for w in np.unique(sp.workspace):
+            rows = sp.workspace == w
+            world = worlds[w]
+            assert np.all(world.is_valid_batch(sp.starts[rows])) and np.all(world.is_valid_batch(sp.goal_configs[rows]))
+            centers = Workspace("w", world.obstacles).obstacle_centers
+            st = robot.task_position(sp.starts[rows])
+            assert all(is_challenging(a, b, centers) for a, b in zip(st, sp.goals[rows]))
         np.testing.assert_allclose(robot.task_position(sp.goal_configs), sp.goals, atol=1e-12)
         assert np.all(robot.ee_position(sp.starts)[:, 2] > 0) and np.all(robot.ee_position(sp.goal_configs)[:, 2] > 0)
-        st = robot.task_position(sp.starts)
-        assert all(is_challenging(a, b, centers) for a, b in zip(st, sp.goals))
-        assert np.all(sp.workspace == 0) and np.all(sp.expert_steps >= 1)
+        assert np.all(sp.expert_steps >= 1)  # every query was planned and its stepped walk reached the goal
         assert c["median_ee_distance"] == pytest.approx(np.median(sp.ee_distances(robot)))
         assert not sp.has_paths and len(sp.queries()) == n
         with pytest.raises(ValueError, match="no expert paths"):
@@ -281,9 +290,7 @@ def test_shipped_set_of_another_robot_is_rejected(tmp_path):
         load_shipped("hard", "test", robot="planar2")
     with pytest.raises(ValueError, match="test, validation"):
         load_shipped("hard", "train")
-    with pytest.raises(FileNotFoundError, match="no shipped query set"):  # callers fall back to drawing
-        load_shipped("vision", "test")
-    with pytest.raises(QueryCacheError, match="no shipped query set"):
+    with pytest.raises(QueryCacheError, match="no shipped query set"):  # callers fall back to drawing
         load_shipped("hard", "test", directory=tmp_path)
 
 

@@ -168,8 +168,6 @@ class CollisionWorld:
         self._prim_local[:, :3, :3] = self._prim_local_R
         self._prim_local[:, :3, 3] = self._prim_local_t
         self._prim_local[:, 3, 3] = 1.0
-        self._prim_radius = np.array([p.radius for p in self._primitives])
-        self._prim_half = np.array([p.half_extents for p in self._primitives])
         # Motion rates, self pairs and the compiled core's tables (shared by with_obstacles).
         self._table = build_pair_table(robot, self._primitives, self._self_pairs)
 
@@ -254,7 +252,7 @@ class CollisionWorld:
 
     def _obstacle_lower_bounds(self, centers: np.ndarray) -> np.ndarray:
         """Lower bounds ``(N, P, O)`` on the distance between each primitive and each obstacle."""
-        return self._group.lower_bounds(centers, self._prim_radius)
+        return self._group.lower_bounds(centers, self._table.prim_radius)
 
     def _self_sphere_bounds(self, centers: np.ndarray) -> np.ndarray:
         """Cheapest lower bounds ``(N, S)`` for self pairs: centre distance minus both radii."""
@@ -594,25 +592,23 @@ class CollisionWorld:
 
     def with_obstacles(self, obstacles: Sequence[Obstacle] | None) -> CollisionWorld:
         """A new world with the same robot and settings but other obstacles."""
-        world = CollisionWorld.__new__(CollisionWorld)
-        world.__dict__.update(self.__dict__)
-        world.counter = CheckCounter()
-        world._prim_own = None
-        world._set_obstacles(obstacles)
-        return world
-
+        return self._derived(obstacles, self._backend_choice)
 
     def with_backend(self, backend: str) -> CollisionWorld:
         """A new world with the same robot, obstacles and settings on another backend
         (``"auto"``, ``"compiled"`` or ``"fcl"``)."""
         if backend not in BACKENDS:
             raise InvalidOptionError(f"backend must be one of {BACKENDS}, got {backend!r}")
+        return self._derived(self.obstacles, backend)
+
+    def _derived(self, obstacles: Sequence[Obstacle] | None, backend: str) -> CollisionWorld:
+        """A world sharing this one's robot tables, with its own counter, FCL objects and obstacles."""
         world = CollisionWorld.__new__(CollisionWorld)
         world.__dict__.update(self.__dict__)
         world.counter = CheckCounter()
         world._backend_choice = backend
         world._prim_own = None
-        world._set_obstacles(self.obstacles)
+        world._set_obstacles(obstacles)
         return world
 
 

@@ -94,23 +94,15 @@ def _per_entry(contrib: np.ndarray, entry: np.ndarray, dof: int) -> np.ndarray:
     return out
 
 
-def primitive_rates(robot, primitives) -> np.ndarray:
-    """Motion rates ``(P, dof)``: how far (m) any point of each primitive can move per unit of
-    each configuration entry (the sum over the joints that follow it, mimic joints included)."""
-    contrib, entry = joint_contributions(robot, primitives)
-    return _per_entry(contrib, entry, robot.dof)
-
-
-def self_pair_rates(robot, primitives, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Relative motion rates ``(S, dof)`` of self pairs ``(a[s], b[s])``: only the joints on
-    exactly one of the two chains move one primitive relative to the other (a joint on both
-    moves them rigidly together); a mimic joint is its own joint, though it shares its leader's
-    configuration entry."""
-    contrib, entry = joint_contributions(robot, primitives)
+def _self_pair_rates(contrib: np.ndarray, entry: np.ndarray, dof: int, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Relative motion rates ``(S, dof)`` of self pairs ``(a[s], b[s])`` from the joint
+    contributions: only the joints on exactly one of the two chains move one primitive relative
+    to the other (a joint on both moves them rigidly together); a mimic joint is its own joint,
+    though it shares its leader's configuration entry."""
     on = contrib > 0
     only_a = on[a] & ~on[b]
     only_b = on[b] & ~on[a]
-    return _per_entry(contrib[a] * only_a + contrib[b] * only_b, entry, robot.dof)
+    return _per_entry(contrib[a] * only_a + contrib[b] * only_b, entry, dof)
 
 
 _KIND = {"box": ck.BOX, "cylinder": ck.CYLINDER, "sphere": ck.SPHERE, "mesh": ck.HULL}
@@ -120,10 +112,12 @@ def build_pair_table(robot, primitives, self_pairs: Sequence[tuple[int, int]]) -
     """The :class:`PairTable` of ``robot``'s ``primitives`` (from
     :func:`hybridmp.collision_geometry.build_robot_primitives`) and its tested self pairs."""
     P, dof = len(primitives), robot.dof
-    rate = primitive_rates(robot, primitives)
+    contrib, entry = joint_contributions(robot, primitives)
+    # Per configuration entry: the sum over the joints that follow it, mimic joints included.
+    rate = _per_entry(contrib, entry, dof)
     sp = np.array(list(self_pairs), np.int64).reshape(-1, 2)
     a, b = sp[:, 0].copy(), sp[:, 1].copy()
-    self_rate = self_pair_rates(robot, primitives, a, b)
+    self_rate = _self_pair_rates(contrib, entry, dof, a, b)
     radius = np.array([p.radius for p in primitives], float)
     half = np.array([p.half_extents for p in primitives], float).reshape(P, 3)
 

@@ -51,7 +51,7 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=1, help="torch threads")
     ap.add_argument("--repeats", type=int, default=20, help="timed repetitions per item")
     ap.add_argument("--cycles", type=int, default=3, help="real training cycles to time (0: skip)")
-    ap.add_argument("--view", default="encoder", choices=("encoder", "sdf-grid"),
+    ap.add_argument("--view", default="encoder", choices=("encoder", "sdf-grid", "sdf-local"),
                     help="vision: what actor and critic read of the image (see python -m training.ddpgmp --help)")
     ap.add_argument("--workspaces", type=int, default=0,
                     help="vision: spread the timed batch over this many distinct training workspaces (a long "

@@ -56,10 +56,16 @@ class NetworkConfig:
     """Width of the image embedding (the encoder's last FC layer; ``view="encoder"`` only)."""
     view: str = "encoder"
     """What the networks read of the image: ``"encoder"`` (the paper's conv encoder, trained end
-    to end) or ``"sdf-grid"`` (:func:`hybridmp.image_features.sdf_grid_view`, a fixed vector of
-    ``view_grid`` cells computed once per workspace; no learned encoder)."""
+    to end), ``"sdf-grid"`` (:func:`hybridmp.image_features.sdf_grid_view`, a fixed vector of
+    ``view_grid`` cells computed once per workspace; no learned encoder) or ``"sdf-local"`` (the
+    grid view plus the field's minimum over each moving link at the current joints,
+    :mod:`hybridmp.arm_features`)."""
     view_grid: tuple[int, int] = (11, 22)
-    """Cells of the ``"sdf-grid"`` view (rows over z, columns over x)."""
+    """Cells of the ``"sdf-grid"`` / ``"sdf-local"`` grid view (rows over z, columns over x)."""
+    local_robot: str = ""
+    """``"sdf-local"``: the bundled robot whose links the local minima cover (its name)."""
+    local_primitives: int = 0
+    """``"sdf-local"``: how many moving primitives (local minima) the networks read."""
     goal_joints: bool = False
     """Observations carry the goal's joints after its end-effector point:
     ``[joints, goal point, goal joints]`` (the authors' code; the paper's text: the point only)."""
@@ -69,11 +75,28 @@ class NetworkConfig:
             raise PolicyFileError(f"unknown image view {self.view!r}; known: {', '.join(VIEWS)}")
 
     @property
+    def grid_width(self) -> int:
+        """Cells of the grid view."""
+        return int(self.view_grid[0] * self.view_grid[1])
+
+    @property
     def embedding_width(self) -> int:
-        """Width of what the networks read besides the observation (0 without an image)."""
+        """Width of an embedding row, what :meth:`Actor.embed` returns per workspace (0 without
+        an image); ``"sdf-local"``: the grid view, then the flattened ``image_shape`` field."""
         if not self.image:
             return 0
-        return self.embed_dim if self.view == "encoder" else int(self.view_grid[0] * self.view_grid[1])
+        if self.view == "encoder":
+            return self.embed_dim
+        if self.view == "sdf-local":
+            return self.grid_width + int(self.image_shape[0] * self.image_shape[1])
+        return self.grid_width
+
+    @property
+    def feature_width(self) -> int:
+        """Width of what the networks' first layer reads besides the observation."""
+        if self.view == "sdf-local" and self.image:
+            return self.grid_width + self.local_primitives
+        return self.embedding_width
 
     def to_dict(self) -> dict[str, Any]:
         return {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(self).items()}
@@ -113,7 +136,7 @@ class ImageEncoder(nn.Module):
         return self.fc(self.conv(images[:, None]))
 
 
-VIEWS = ("encoder", "sdf-grid")
+VIEWS = ("encoder", "sdf-grid", "sdf-local")
 """The image views a network can read (:attr:`NetworkConfig.view`)."""
 
 
@@ -134,20 +157,32 @@ class FixedView(nn.Module):
 
 def view_inputs(config: NetworkConfig, images: np.ndarray) -> np.ndarray:
     """What :meth:`Actor.embed` takes for the workspaces of ``images`` ``(B, H, W)``: the images
-    themselves (``view="encoder"``), or their precomputed views ``(B, E)`` (``"sdf-grid"``)."""
+    themselves (``view="encoder"``), or their precomputed views ``(B, E)`` (``"sdf-grid"``;
+    ``"sdf-local"``: the grid view, then the flattened signed distance field, from which the
+    networks read the arm's local minima at each row's joints)."""
     images = np.asarray(images, np.float32)
     if config.view == "encoder":
         return images
-    from .image_features import sdf_grid_view
+    if images.ndim != 3 or tuple(images.shape[1:]) != tuple(config.image_shape):
+        raise ValueError(f"expected occupancy images (B, {config.image_shape[0]}, {config.image_shape[1]}), got "
+                         f"shape {images.shape}")
+    from .image_features import sdf_grid_view, signed_distance_field
 
-    return np.stack([sdf_grid_view(img, grid=tuple(config.view_grid)) for img in images]) if len(images) else \
+    def row(img: np.ndarray) -> np.ndarray:
+        grid = sdf_grid_view(img, grid=tuple(config.view_grid))
+        if config.view == "sdf-local":
+            return np.concatenate([grid, signed_distance_field(img).ravel()]).astype(np.float32)
+        return grid
+
+    return np.stack([row(img) for img in images]) if len(images) else \
         np.zeros((0, config.embedding_width), np.float32)
 
 
 class _Normalised(nn.Module):
     """Holds the observation offset and scale (buffers) and, for vision, an image encoder."""
 
-    def __init__(self, obs_offset: np.ndarray, obs_scale: np.ndarray, config: NetworkConfig) -> None:
+    def __init__(self, obs_offset: np.ndarray, obs_scale: np.ndarray, config: NetworkConfig, dof: int,
+                 robot=None) -> None:
         super().__init__()
         self.register_buffer("obs_offset", torch.as_tensor(np.asarray(obs_offset, np.float32)))
         self.register_buffer("obs_scale", torch.as_tensor(np.asarray(obs_scale, np.float32)))
@@ -159,6 +194,20 @@ class _Normalised(nn.Module):
             self.encoder = ImageEncoder(config.image_shape, config.embed_dim)
         else:
             self.encoder = FixedView(config.embedding_width)
+        self.dof = dof
+        self.local = None
+        if config.image and config.view == "sdf-local":
+            from .arm_features import ArmFieldMinima
+            from .robot import resolve_robot
+
+            if robot is None:
+                if not config.local_robot:
+                    raise PolicyFileError("an sdf-local network needs its robot (NetworkConfig.local_robot)")
+                robot = resolve_robot(config.local_robot)
+            self.local = ArmFieldMinima(robot)
+            if self.local.n_primitives != config.local_primitives:
+                raise PolicyFileError(f"the sdf-local network reads {config.local_primitives} link minima, but robot "
+                                      f"{robot.name!r} has {self.local.n_primitives} moving primitives")
 
     def embed(self, images: torch.Tensor) -> torch.Tensor:
         """Vision: ``(B, H, W)`` images (``view="encoder"``) or precomputed views ``(B, E)``
@@ -172,12 +221,20 @@ class _Normalised(nn.Module):
         if self.encoder is not None:
             if embedding is None:
                 raise ValueError("an image network needs the workspace embedding (see embed())")
+            if self.local is not None:
+                g = self.config.grid_width
+                if embedding.ndim != 2 or embedding.shape[1] != self.config.embedding_width:
+                    raise ValueError(f"an sdf-local network takes embeddings (B, {self.config.embedding_width}), got "
+                                     f"shape {tuple(embedding.shape)}")
+                minima = self.local(obs[:, : self.dof], embedding, shape=tuple(self.config.image_shape),
+                                    column=g).to(x.dtype)
+                embedding = torch.cat([embedding[:, :g], minima], dim=-1)
             x = torch.cat([x, embedding], dim=-1)
         return x
 
     @property
     def input_dim(self) -> int:
-        return self.obs_dim + self.config.embedding_width
+        return self.obs_dim + self.config.feature_width
 
 
 class Actor(_Normalised):
@@ -187,10 +244,9 @@ class Actor(_Normalised):
     pre-activation (the paper regularises it with L2 1.0)."""
 
     def __init__(self, obs_offset: np.ndarray, obs_scale: np.ndarray, dof: int,
-                 config: NetworkConfig | None = None) -> None:
+                 config: NetworkConfig | None = None, *, robot=None) -> None:
         config = config or NetworkConfig()
-        super().__init__(obs_offset, obs_scale, config)
-        self.dof = dof
+        super().__init__(obs_offset, obs_scale, config, dof, robot)
         self.body = mlp([self.input_dim, *config.actor_hidden, dof])
 
     def forward(self, obs: torch.Tensor, embedding: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
@@ -204,10 +260,9 @@ class Critic(_Normalised):
     """``Q(s, a)``: 3x400 ELU over the observation, the action concatenated, 4x400 ELU, linear."""
 
     def __init__(self, obs_offset: np.ndarray, obs_scale: np.ndarray, dof: int,
-                 config: NetworkConfig | None = None) -> None:
+                 config: NetworkConfig | None = None, *, robot=None) -> None:
         config = config or NetworkConfig()
-        super().__init__(obs_offset, obs_scale, config)
-        self.dof = dof
+        super().__init__(obs_offset, obs_scale, config, dof, robot)
         self.obs_body = mlp([self.input_dim, *config.critic_obs_hidden], out_activation=True)
         self.head = mlp([config.critic_obs_hidden[-1] + dof, *config.critic_hidden, 1])
 
@@ -301,11 +356,12 @@ def check_robot_record(trained: dict[str, Any], robot: dict[str, Any], what: str
                               f"robot {robot.get('name')!r}: " + "; ".join(mismatch))
 
 
-def load_policy(path: str | os.PathLike, *, robot_record: dict[str, Any] | None = None) -> PolicyFile:
+def load_policy(path: str | os.PathLike, *, robot_record: dict[str, Any] | None = None, robot=None) -> PolicyFile:
     """Load a policy file written by :func:`save_policy`.
 
     With ``robot_record`` (see :func:`hybridmp.robot.robot_record`), the file's robot must match
-    it (name, URDF hash, joints, end effector). Raises :class:`PolicyFileError` naming what is
+    it (name, URDF hash, joints, end effector). ``robot``: the :class:`hybridmp.robot.RobotModel`
+    an ``"sdf-local"`` network reads its links from (default: the bundled robot it names). Raises :class:`PolicyFileError` naming what is
     wrong: a missing or corrupt file, another format, or another robot.
     """
     path = Path(path)
@@ -331,7 +387,8 @@ def load_policy(path: str | os.PathLike, *, robot_record: dict[str, Any] | None 
         check_robot_record(blob["robot"], robot_record, str(path))
     network = NetworkConfig.from_dict(blob["network"])
     sd = blob["state_dict"]
-    actor = Actor(np.zeros(blob["obs_dim"], np.float32), np.ones(blob["obs_dim"], np.float32), blob["dof"], network)
+    actor = Actor(np.zeros(blob["obs_dim"], np.float32), np.ones(blob["obs_dim"], np.float32), blob["dof"], network,
+                  robot=robot)
     try:
         actor.load_state_dict(sd)
     except RuntimeError as exc:

@@ -44,6 +44,15 @@ class NumpyActor:
         self.scale = actor.obs_scale.detach().cpu().double().numpy()
         self.image = actor.encoder is not None
         self.dof = actor.dof
+        self.local = None
+        """``"sdf-local"`` policies: the arm's field minima (numpy), computed at each row's joints
+        from the field in its embedding (such a policy steps in Python, not compiled)."""
+        if getattr(actor, "local", None) is not None:
+            from .arm_features import ArmFieldMinimaNumpy
+
+            self.local = ArmFieldMinimaNumpy(actor.local.robot)
+            self.grid_width = actor.config.grid_width
+            self.field_shape = tuple(actor.config.image_shape)
         self.unit = True  # its directions have unit norm: the rollout need not normalise them again
         if self.image:  # the embedding is not scaled: scale the observation part of each row
             self.mlp = PackedMLP.pack(self.weights, self.biases)
@@ -60,7 +69,11 @@ class NumpyActor:
             return x
         if embedding is None:
             raise ValueError("an image policy needs the workspace embedding")
-        return np.concatenate([(x - self.offset) / self.scale, np.array(embedding, float, ndmin=2)], axis=-1)
+        emb = np.array(embedding, float, ndmin=2)
+        if self.local is not None:
+            g = self.grid_width
+            emb = np.concatenate([emb[:, :g], self.local(x[:, : self.dof], emb[:, g:], self.field_shape)], axis=-1)
+        return np.concatenate([(x - self.offset) / self.scale, emb], axis=-1)
 
     def __call__(self, obs: np.ndarray, embedding: np.ndarray | None = None) -> np.ndarray:
         from .numba_mlp import forward_rows
@@ -189,7 +202,8 @@ def rollout_one(actor, world, start: np.ndarray, goal: np.ndarray, *, tolerance:
     dist = float(np.linalg.norm(robot.task_point(path[0]) - point))
     reached = dist <= tolerance
     skip = _steps_out_of_reach(dist, tolerance, speed)
-    steps = _compiled_steps(actor, goal, embedding, robot, step_size) if isinstance(actor, NumpyActor) else \
+    compiled = isinstance(actor, NumpyActor) and actor.local is None
+    steps = _compiled_steps(actor, goal, embedding, robot, step_size) if compiled else \
         _python_steps(actor, goal, embedding, robot, step_size)
     t = checked = 0
     while not reached and t < max_steps:

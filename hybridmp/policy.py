@@ -153,7 +153,7 @@ def load(spec: str | os.PathLike, robot: RobotModel) -> Policy:
     text = os.fspath(spec)
     is_path = isinstance(spec, os.PathLike) or text.endswith(".pt") or os.sep in text
     path = Path(text) if is_path else shipped_policy_path(text)
-    pf = load_policy(path, robot_record=robot_record(robot))
+    pf = load_policy(path, robot_record=robot_record(robot), robot=robot)
     workspace = None if pf.workspace is None else tuple(
         Box(tuple(b["center"]), tuple(b["size"]), tuple(b.get("rpy", (0.0, 0.0, 0.0)))) for b in pf.workspace)
     name = text if not is_path else path.stem

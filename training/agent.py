@@ -24,7 +24,7 @@ import torch
 from torch import nn
 
 from hybridmp.mdp import COLLISION, FREE, next_joints_torch, normalize, observation
-from hybridmp.networks import Actor, Critic, NetworkConfig, observation_scaling
+from hybridmp.networks import Actor, Critic, FixedView, NetworkConfig, observation_scaling
 from hybridmp.robot import RobotModel
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -32,11 +32,28 @@ if TYPE_CHECKING:  # pragma: no cover
 
 
 def embed_rows(net: nn.Module, images: torch.Tensor | None, workspace: torch.Tensor) -> torch.Tensor | None:
-    """Image embeddings of each row's workspace (each distinct workspace encoded once)."""
+    """Image embeddings of each row's workspace (each distinct workspace encoded once; a fixed
+    view's rows are just gathered)."""
     if net.encoder is None:
         return None
+    if isinstance(net.encoder, FixedView):
+        return images[workspace]
     uniq, inv = torch.unique(workspace, return_inverse=True)
     return net.embed(images[uniq])[inv]
+
+
+def _rows(images: torch.Tensor | None, workspace: torch.Tensor):
+    """``net -> embed_rows(net, images, workspace)``, gathering a fixed view's rows only once
+    for all the networks of a loss (they are the same rows for every network)."""
+    fixed: list[torch.Tensor] = []
+
+    def rows(net: nn.Module) -> torch.Tensor | None:
+        if isinstance(net.encoder, FixedView):
+            if not fixed:
+                fixed.append(embed_rows(net, images, workspace))
+            return fixed[0]
+        return embed_rows(net, images, workspace)
+    return rows
 
 
 def goal_points(actor: Actor, goals: torch.Tensor) -> torch.Tensor:
@@ -51,11 +68,12 @@ def critic_loss(critic: Critic, target_actor: Actor, target_critic: Critic, batc
 
     ``batch``: tensors ``obs``, ``next_obs``, ``actions``, ``rewards``, ``free`` (1.0 where the
     transition did not end the episode), ``workspace``."""
+    rows = _rows(images, batch["workspace"])
     with torch.no_grad():
-        a_next, _ = target_actor(batch["next_obs"], embed_rows(target_actor, images, batch["workspace"]))
-        q_next = target_critic(batch["next_obs"], a_next, embed_rows(target_critic, images, batch["workspace"]))
+        a_next, _ = target_actor(batch["next_obs"], rows(target_actor))
+        q_next = target_critic(batch["next_obs"], a_next, rows(target_critic))
         y = batch["rewards"] + gamma * batch["free"] * q_next
-    q = critic(batch["obs"], batch["actions"], embed_rows(critic, images, batch["workspace"]))
+    q = critic(batch["obs"], batch["actions"], rows(critic))
     reg = sum((m.weight ** 2).sum() for m in critic.modules() if isinstance(m, nn.Linear))
     return ((q - y) ** 2).mean() + l2 * reg
 
@@ -63,8 +81,9 @@ def critic_loss(critic: Critic, target_actor: Actor, target_critic: Critic, batc
 def ddpg_actor_loss(actor: Actor, critic: Critic, batch: dict, preact_l2: float,
                     images: torch.Tensor | None = None) -> torch.Tensor:
     """Plain DDPG: ``-mean(Q(s, pi(s))) + preact_l2 * mean(pre^2)``."""
-    a, pre = actor(batch["obs"], embed_rows(actor, images, batch["workspace"]))
-    q = critic(batch["obs"], a, embed_rows(critic, images, batch["workspace"]))
+    rows = _rows(images, batch["workspace"])
+    a, pre = actor(batch["obs"], rows(actor))
+    q = critic(batch["obs"], a, rows(critic))
     return -q.mean() + preact_l2 * (pre ** 2).mean()
 
 
@@ -76,14 +95,15 @@ def model_based_actor_loss(actor: Actor, critic: Critic, model: nn.Module, batch
     known step ``f``; gradients flow through ``f``, ``r~``, ``p~``, ``Q`` and ``pi`` at ``f(s, a)``.
     ``batch`` needs ``obs``, ``joints``, ``goals`` (points, or goal-joints rows), ``workspace``; ``model`` is the frozen
     :class:`training.reward_model.TransitionModel`."""
-    a, pre = actor(batch["obs"], embed_rows(actor, images, batch["workspace"]))
+    rows = _rows(images, batch["workspace"])
+    a, pre = actor(batch["obs"], rows(actor))
     logits, r_tilde = model(goal_points(actor, batch["goals"]), batch["joints"], a, fields=fields,
                             index=batch["workspace"])
     p_free = torch.softmax(logits, dim=1)[:, FREE]
     q_next, _ = next_joints_torch(batch["joints"], a, lower, upper, step_size)
     obs_next = torch.cat([q_next, batch["goals"]], dim=1)
-    a_next, _ = actor(obs_next, embed_rows(actor, images, batch["workspace"]))
-    q = critic(obs_next, a_next, embed_rows(critic, images, batch["workspace"]))
+    a_next, _ = actor(obs_next, rows(actor))
+    q = critic(obs_next, a_next, rows(critic))
     return -(r_tilde + gamma * p_free * q).mean() + preact_l2 * (pre ** 2).mean()
 
 
@@ -154,15 +174,22 @@ class Agent:
     @classmethod
     def create(cls, robot: RobotModel, config: Config, device: torch.device) -> Agent:
         offset, scale = observation_scaling(robot, goal_joints=config.goal_joints)
-        net = NetworkConfig(image=config.scenario == "vision", goal_joints=config.goal_joints, view=config.view)
+        local = {}
+        if config.scenario == "vision" and config.view == "sdf-local":
+            from hybridmp.arm_features import ArmFieldMinimaNumpy
+
+            local = {"local_robot": robot.name, "local_primitives": ArmFieldMinimaNumpy(robot).n_primitives}
+        net = NetworkConfig(image=config.scenario == "vision", goal_joints=config.goal_joints, view=config.view, **local)
+        make_actor = lambda: Actor(offset, scale, robot.dof, net, robot=robot)
+        make_critic = lambda: Critic(offset, scale, robot.dof, net, robot=robot)
         with torch.random.fork_rng(devices=[]):  # seeded initialisation, global generator untouched
             torch.manual_seed(config.seed)
-            actor, critic = Actor(offset, scale, robot.dof, net), Critic(offset, scale, robot.dof, net)
+            actor, critic = make_actor(), make_critic()
         actor, critic = actor.to(device), critic.to(device)
-        t_actor, t_critic = Actor(offset, scale, robot.dof, net).to(device), Critic(offset, scale, robot.dof, net).to(device)
+        t_actor, t_critic = make_actor().to(device), make_critic().to(device)
         t_actor.load_state_dict(actor.state_dict())
         t_critic.load_state_dict(critic.state_dict())
-        avg, slow = Actor(offset, scale, robot.dof, net).to(device), Actor(offset, scale, robot.dof, net).to(device)
+        avg, slow = make_actor().to(device), make_actor().to(device)
         avg.load_state_dict(actor.state_dict())
         slow.load_state_dict(actor.state_dict())
         for m in (t_actor, t_critic, avg, slow):

@@ -68,7 +68,7 @@ from .agent import (
 from .ddpgmp_config import Config
 from .env import BatchEnv
 from .evaluate import evaluate_actor, goal_rows
-from .expert_pool import expert_job, expert_pool, share_setup
+from .expert_pool import expert_job, expert_pool, planned_queries_job, share_setup
 from .experts import Transitions, rescue_start
 from .replay import ReplayBuffer, her_future
 from . import checkpoint_io as checkpoints
@@ -89,6 +89,10 @@ class Counters:
     transitions: int = 0
     demos: int = 0
     demo_failures: int = 0
+    planned_drawn: int = 0
+    """``--planned-queries``: training queries drawn and planned in all ..."""
+    planned_kept: int = 0
+    """... and those the expert solved (the episodes' queries)."""
     wall: float = 0.0
     best_test: float = -1.0
     best_episode: int = 0
@@ -145,10 +149,11 @@ class Trainer:
         log.info("prepared in %.0f s", time.perf_counter() - t_prep)
 
     # ------------------------------------------------------------------ exploration
-    def collect(self) -> tuple[list[Transitions], QuerySplitData, np.ndarray]:
-        """Run one cycle of exploration episodes; their transitions, queries and successes."""
+    def collect(self, q: QuerySplitData | None = None) -> tuple[list[Transitions], QuerySplitData, np.ndarray]:
+        """Run one cycle of exploration episodes (on ``q``, default fresh draws); their
+        transitions, queries and successes."""
         c = self.config
-        q = self.setup.draw(c.episodes_per_cycle, self.rng_env)
+        q = q if q is not None else self.setup.draw(c.episodes_per_cycle, self.rng_env)
         env = self.env
         obs = env.reset(q.starts, q.goals, workspace=q.workspace)
         goals = goal_rows(self.agent.actor, q.goals, q.goal_configs)
@@ -177,13 +182,14 @@ class Trainer:
         return Transitions(j, a, r, nj, cl, np.repeat(goal[None], len(rows), 0), np.full(len(rows), w))
 
     def expert_jobs(self, q: QuerySplitData, success: np.ndarray,
-                    episodes: list[Transitions] | None = None) -> list[dict]:
+                    episodes: list[Transitions] | None = None, *, planned: int = 0) -> list[dict]:
         """Planning jobs for (at most ``expert_limit``) failed episodes, each with its own seeds
         (so a demonstration does not depend on which process plans it, or when): from the
-        query's start, then (``rescue``, given the cycle's ``episodes``) from where each went wrong."""
+        query's start (not for the first ``planned`` queries, whose demonstrations exist), then
+        (``rescue``, given the cycle's ``episodes``) from where each went wrong."""
         c = self.config
         failed = np.flatnonzero(~success)
-        starts = [(i, q.starts[i]) for i in failed]
+        starts = [(i, q.starts[i]) for i in failed if i >= planned]
         if c.rescue and episodes is not None:
             starts += [(i, s) for i in failed if (s := rescue_start(episodes[i], c.rescue_back)) is not None]
         jobs = []
@@ -195,6 +201,29 @@ class Trainer:
                          "goal_config": q.goal_configs[i] if c.goal_joints else None,
                          "seed": seed, "mdp": dataclasses.asdict(self.mdp)})
         return jobs
+
+    def planned_job(self, cycle: int) -> dict:
+        """The ``--planned-queries`` job of cycle ``cycle`` (its seed from the run's seed and the
+        cycle alone, whichever process plans it and when)."""
+        c = self.config
+        seed = int(np.random.SeedSequence([c.seed, 0x9E3779B9, cycle]).generate_state(1)[0])
+        return {"scenario": c.scenario, "robot": c.robot, "vision_size": self.vision_size, "n": c.episodes_per_cycle,
+                "max_draws": c.planned_max_draws, "timeout": c.planned_timeout, "goal_joints": c.goal_joints,
+                "seed": seed, "mdp": dataclasses.asdict(self.mdp)}
+
+    def planned_queries(self, planned: dict) -> QuerySplitData:
+        """A cycle's queries: the planned ones first, topped up with fresh draws if too few were."""
+        c = self.config
+        m = len(planned["starts"])
+        q = QuerySplitData(planned["starts"], planned["goals"], planned["workspace"], np.zeros(m, int),
+                           planned["goal_configs"])
+        if m >= c.episodes_per_cycle:
+            return q
+        log.debug("only %d of %d queries planned in %d draws: topped up with unplanned draws", m,
+                  c.episodes_per_cycle, planned["drawn"])
+        extra = self.setup.draw(c.episodes_per_cycle - m, self.rng_env)
+        return QuerySplitData(*(np.concatenate([getattr(q, f.name), getattr(extra, f.name)])
+                                for f in dataclasses.fields(QuerySplitData)))
 
     def demonstrations(self, q: QuerySplitData, success: np.ndarray) -> list[Transitions]:
         """Expert demonstrations for the failed episodes, planned here (blocking)."""
@@ -281,17 +310,34 @@ class Trainer:
         pending: list = []
         train_success: list[float] = []
         postfix: dict[str, str] = {}
+        planned_next = None  # --planned-queries: the next cycle's job, planning in a worker
         with StopRequest() as signals:
             while not stop:
                 times = {}
                 t_cycle = t0 = time.perf_counter()
-                episodes, q, success = self.collect()
+                planned, q = None, None
+                if c.planned_queries:
+                    planned = planned_next.result() if planned_next is not None else \
+                        planned_queries_job(self.planned_job(k.cycle))
+                    planned_next = pool.submit(planned_queries_job, self.planned_job(k.cycle + 1)) \
+                        if pool is not None else None
+                    q = self.planned_queries(planned)
+                    k.planned_drawn += planned["drawn"]
+                    k.planned_kept += len(planned["starts"])
+                times["planned_queries"] = time.perf_counter() - t0
+                t0 = time.perf_counter()
+                episodes, q, success = self.collect(q)
                 times["env"] = time.perf_counter() - t0
                 t0 = time.perf_counter()
-                jobs = self.expert_jobs(q, success, episodes) if c.experts else []
+                n_planned = 0 if planned is None else len(planned["starts"])
+                jobs = self.expert_jobs(q, success, episodes, planned=n_planned) if c.experts else []
                 demos = []
+                if planned is not None:  # the failed planned queries' demonstrations: planned already
+                    failed = [i for i in np.flatnonzero(~success) if i < n_planned][: c.expert_limit]
+                    demos = self._finish([planned["demos"][i] for i in failed])
+                    jobs = jobs[: max(c.expert_limit - len(demos), 0)]
                 if pool is None:
-                    demos = self._finish([expert_job(j) for j in jobs if not signals.requested])
+                    demos += self._finish([expert_job(j) for j in jobs if not signals.requested])
                 times["experts"] = time.perf_counter() - t0
                 for e in episodes:
                     self.buffer.add(e)
@@ -328,6 +374,7 @@ class Trainer:
                 train_success = (train_success + [float(success.mean())])[-10:]
                 scalars = {**losses, "charts/train_success": float(success.mean()), "charts/demos": len(demos),
                            "charts/expert_jobs": len(jobs),
+                           **({"charts/planned_share": n_planned / max(planned["drawn"], 1)} if planned else {}),
                            "charts/buffer": len(self.buffer), "charts/updates": k.updates,
                            **{f"time/{n}": v for n, v in times.items()}}
                 if k.cycle % c.test_every == 0 or k.episodes >= c.episodes:

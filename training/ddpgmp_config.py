@@ -21,7 +21,7 @@ _VARIANT = {"ddpgmp": (True, True, False), "ddpgmp-noexpert": (True, False, Fals
 _RESUMABLE = {"refill", "episodes", "max_wall_time", "resume", "threads", "device", "progress", "target_success", "test_queries",
               "validation_queries", "expert_workers", "expert_timeout", "run_dir", "reward_model", "policy_average", "slow_average", "max_steps",
               "actor_lr", "critic_lr", "hindsight", "risk_focus", "risk_scan", "risk_keep",
-              "rescue", "rescue_back", "checkpoint_every"}
+              "rescue", "rescue_back", "checkpoint_every", "planned_queries", "planned_timeout", "planned_max_draws"}
 
 
 @dataclass(frozen=True)
@@ -94,6 +94,12 @@ class Config:
     """Replay states scanned per cycle for ``risk_focus``."""
     risk_keep: int = 512
     """Riskiest scanned states kept as the cycle's pool for ``risk_focus``."""
+    planned_queries: bool = False
+    """Train only on queries the expert planned: a background job draws fresh training queries and keeps those OMPL solves within ``planned_timeout`` (most uniform vision draws have no path at all), one cycle ahead; a failed episode's demonstration is the path already planned. May change on ``--resume``."""
+    planned_timeout: float = 0.5
+    """OMPL budget (s) per drawn query for ``planned_queries`` (on vision, 0.5 s finds ~96 % of the paths 2 s finds)."""
+    planned_max_draws: int = 96
+    """At most this many draws per cycle for ``planned_queries`` (a short cycle is topped up with unplanned draws)."""
     rescue: bool = False
     """Also plan a *rescue* demonstration for each failed episode, from where it went wrong to its goal: its last state when it ran out of steps, ``rescue_back`` steps before the step that collided otherwise (the states the policy itself reaches, with the expert's way on from there; the paper plans from the start only). Within ``expert_limit``, after the demonstrations from the start. May change on ``--resume``."""
     rescue_back: int = 5
@@ -108,8 +114,8 @@ class Config:
     """Validation queries for the best test policy at the end."""
     target_success: float = 1.0
     """Stop early once the test success reaches this."""
-    view: Literal["encoder", "sdf-grid"] = "encoder"
-    """Vision: what actor and critic read of the workspace's occupancy image: the paper's conv encoder trained end to end (``encoder``), or a fixed vector computed once per workspace, the signed distance field min-pooled over an 11 x 22 grid (``sdf-grid``: no learned encoder, about 5x cheaper updates; the planner computes the same vector from a user's boxes)."""
+    view: Literal["encoder", "sdf-grid", "sdf-local"] = "encoder"
+    """Vision: what actor and critic read of the workspace's occupancy image: the paper's conv encoder trained end to end (``encoder``), or a fixed vector computed once per workspace, the signed distance field min-pooled over an 11 x 22 grid (``sdf-grid``: no learned encoder, about 5x cheaper updates; the planner computes the same vector from a user's boxes), or that grid plus the field's minimum over each moving link at the current joints (``sdf-local``, differentiable in the joints)."""
     resume: bool = False
     """Continue the run in ``run_dir`` from its checkpoint."""
     checkpoint_every: float = 300.0
@@ -142,6 +148,11 @@ class Config:
                              f"and {self.max_wall_time}")
         if self.rescue_back < 0:
             raise ValueError(f"rescue_back must be >= 0, got {self.rescue_back}")
+        if self.planned_queries and not self.experts:
+            raise ValueError(f"planned_queries needs the expert; {self.variant!r} has none")
+        if not self.planned_timeout > 0 or self.planned_max_draws < 1:
+            raise ValueError(f"planned_timeout must be > 0 and planned_max_draws >= 1, got {self.planned_timeout} "
+                             f"and {self.planned_max_draws}")
         if self.rescue and not self.experts:
             raise ValueError(f"rescue needs expert demonstrations; {self.variant!r} has none")
         if not 0 <= self.policy_average <= 1 or not 0 <= self.slow_average <= 1:
@@ -186,7 +197,8 @@ class Config:
         if self.smoke:
             c = dataclasses.replace(c, episodes=min(c.episodes, 48), updates_per_cycle=4, batch_size=64,
                                     replay_size=20_000, test_every=1, test_queries=8, validation_queries=8,
-                                    expert_limit=2, expert_timeout=1.0, max_steps=min(c.max_steps, 40))
+                                    expert_limit=2, expert_timeout=1.0, max_steps=min(c.max_steps, 40),
+                                    planned_max_draws=min(c.planned_max_draws, 32))
         return c
 
     def to_json(self) -> dict:

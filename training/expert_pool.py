@@ -2,6 +2,9 @@
 
 :func:`expert_job` plans one demonstration from a plain dict (picklable: scenario, robot,
 query, MDP settings, budget and seeds), in a worker or in the trainer's process;
+:func:`planned_queries_job` draws fresh training queries and keeps those the expert plans
+(``--planned-queries``: training episodes only on queries known to have a path, each with its
+demonstration ready);
 :func:`expert_pool` starts the workers (spawned, one torch thread each, gone as soon as the
 trainer is).
 """
@@ -30,13 +33,45 @@ def share_setup(setup: Setup, vision_size: int) -> None:
     _WORKER_SETUP[(setup.scenario, setup.robot.name, vision_size)] = setup
 
 
-def expert_job(job: dict) -> Transitions | None:
-    """Plan one demonstration (in a worker process or here): OMPL and numpy seeded by the job."""
+def _setup(job: dict) -> Setup:
     key = (job["scenario"], job["robot"], job.get("vision_size", VISION_SIZE))
     if key not in _WORKER_SETUP:  # (a worker builds the scenario once)
         _WORKER_SETUP.clear()
         _WORKER_SETUP[key] = Setup.create(key[0], robot=key[1], vision_size=key[2])
-    setup = _WORKER_SETUP[key]
+    return _WORKER_SETUP[key]
+
+
+def planned_queries_job(job: dict) -> dict:
+    """Draw training queries the authors' way and plan each with the expert (budget
+    ``job["timeout"]`` s) until ``job["n"]`` have a demonstration or ``job["max_draws"]`` were
+    drawn. Returns plain arrays: ``starts``, ``goals``, ``goal_configs``, ``workspace`` of the
+    planned queries, their ``demos`` (:class:`Transitions`, one per query) and ``drawn`` (how
+    many were drawn in all: the rest had no path within the budget or a failed walk)."""
+    setup = _setup(job)
+    rng = np.random.default_rng(job["seed"])
+    keep: list[tuple] = []
+    drawn = 0
+    while len(keep) < job["n"] and drawn < job["max_draws"]:
+        k = min(job["n"] - len(keep), job["max_draws"] - drawn)
+        q = setup.draw(k, rng)
+        for i in range(k):
+            drawn += 1
+            sub = {**job, "workspace": int(q.workspace[i]), "start": q.starts[i], "goal": q.goals[i],
+                   "goal_config": q.goal_configs[i] if job.get("goal_joints") else None,
+                   "seed": int(rng.integers(1, 2**31))}
+            tr = expert_job(sub)
+            if tr is not None:
+                keep.append((q.starts[i], q.goals[i], q.goal_configs[i], int(q.workspace[i]), tr))
+    dof, task = setup.robot.dof, setup.robot.task_dim
+    cols = list(zip(*keep)) if keep else [np.zeros((0, dof)), np.zeros((0, task)), np.zeros((0, dof)), [], []]
+    return {"starts": np.array(cols[0], float).reshape(-1, dof), "goals": np.array(cols[1], float).reshape(-1, task),
+            "goal_configs": np.array(cols[2], float).reshape(-1, dof), "workspace": np.array(cols[3], int),
+            "demos": list(cols[4]), "drawn": drawn}
+
+
+def expert_job(job: dict) -> Transitions | None:
+    """Plan one demonstration (in a worker process or here): OMPL and numpy seeded by the job."""
+    setup = _setup(job)
     seed_ompl(job["seed"])
     w = job["workspace"]
     gc = job.get("goal_config")
@@ -74,4 +109,4 @@ def expert_pool(workers: int):
                                initializer=_worker_init, initargs=(os.getpid(),))
 
 
-__all__ = ["expert_job", "expert_pool", "share_setup"]
+__all__ = ["expert_job", "expert_pool", "planned_queries_job", "share_setup"]

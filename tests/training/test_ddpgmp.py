@@ -346,6 +346,38 @@ def test_rescue_jobs_plan_from_the_failure_states_after_the_starts(tmp_path, har
         Config(rescue_back=-1)
 
 
+def test_planned_queries_come_with_their_demonstrations_and_are_reproducible(tmp_path):
+    """``--planned-queries``: every kept query has an expert demonstration from its start to
+    GOAL in its own workspace; the job depends on its seed alone; the trainer's episodes run on
+    those queries and a failed one's demonstration is the planned path."""
+    from training.expert_pool import planned_queries_job
+
+    trainer = Trainer(Config(scenario="vision", smoke=True, planned_queries=True, run_dir=tmp_path / "run",
+                             progress=False, expert_workers=0))
+    job = trainer.planned_job(0)
+    assert job["seed"] == trainer.planned_job(0)["seed"] != trainer.planned_job(1)["seed"]
+    out = planned_queries_job(job)
+    m = len(out["starts"])
+    assert 0 < m <= 16 and out["drawn"] >= m and len(out["demos"]) == m
+    for i, tr in enumerate(out["demos"]):
+        np.testing.assert_array_equal(tr.joints[0], out["starts"][i])
+        assert tr.classes[-1] == GOAL and (tr.classes[:-1] == FREE).all()
+        assert (tr.workspace == out["workspace"][i]).all() and np.allclose(tr.goals, out["goals"][i])
+        assert out["workspace"][i] in trainer.setup.train_pool
+    again = planned_queries_job(job)
+    np.testing.assert_array_equal(again["starts"], out["starts"])
+    q = trainer.planned_queries(out)
+    assert len(q.starts) == 16
+    np.testing.assert_array_equal(q.starts[:m], out["starts"])  # the planned ones first, then top-up draws
+    trainer.config = dataclasses.replace(trainer.config, episodes=32)
+    result = trainer.run()
+    k = trainer.counters
+    assert result["episodes"] == 32 and k.planned_drawn >= k.planned_kept > 0 and k.demos > 0
+    assert "charts/planned_share" in (tmp_path / "run" / "metrics.csv").read_text()
+    with pytest.raises(ValueError, match="planned_queries needs the expert"):
+        Config(variant="ddpg", planned_queries=True)
+
+
 @pytest.mark.parametrize("scenario", ["simple", "hard", "vision"])
 def test_smoke_run_end_to_end(tmp_path, scenario):
     from hybridmp.networks import load_policy

@@ -1,6 +1,6 @@
-"""The vision view (``--view sdf-grid``): the vector the planner computes from a user's boxes is
-the one the trainer computed for the same workspace, and a trained view policy plans from
-hybridmp alone."""
+"""The vision views (``--view sdf-grid``, ``sdf-local``): the rows the planner computes from a
+user's boxes are the ones the trainer computed for the same workspace, and a trained view policy
+plans from hybridmp alone."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import pytest
 import torch
 
 import hybridmp as hm
-from hybridmp.image_features import sdf_grid_view
+from hybridmp.image_features import sdf_grid_view, signed_distance_field
 from hybridmp.networks import Actor, NetworkConfig, PolicyFileError, load_policy, view_inputs
 from hybridmp.policy import load as load_policy_for_planning
 from hybridmp.robot import resolve_robot
@@ -17,10 +17,10 @@ from hybridmp.scenarios import occupancy_image
 from training.ddpgmp import Config, Trainer
 
 
-@pytest.fixture(scope="module")
-def view_run(tmp_path_factory):
+@pytest.fixture(scope="module", params=["sdf-grid", "sdf-local"])
+def view_run(request, tmp_path_factory):
     d = tmp_path_factory.mktemp("view") / "run"
-    trainer = Trainer(Config(scenario="vision", smoke=True, view="sdf-grid", run_dir=d, progress=False,
+    trainer = Trainer(Config(scenario="vision", smoke=True, view=request.param, run_dir=d, progress=False,
                              expert_workers=0))
     trainer.run()
     return trainer, d
@@ -28,19 +28,24 @@ def view_run(tmp_path_factory):
 
 def test_the_planner_computes_the_trainers_view_from_the_boxes(view_run):
     trainer, d = view_run
-    assert trainer.agent.actor.config.view == "sdf-grid" and trainer.images_t.shape == (20, 11 * 22)
+    view = trainer.agent.actor.config.view
+    width = 11 * 22 + (55 * 111 if view == "sdf-local" else 0)
+    assert trainer.images_t.shape == (20, width)
     ws = trainer.setup.worlds
     policy = load_policy_for_planning(d / "best_policy.pt", resolve_robot("widowx"))
     for w in (0, 7, 19):
         from_boxes = policy.embedding(ws[w].obstacles)[0]  # what Planner does with a user's boxes
         np.testing.assert_array_equal(from_boxes, trainer.net_images[w].astype(float))
-        np.testing.assert_array_equal(trainer.net_images[w], sdf_grid_view(occupancy_image(ws[w].obstacles)))
+        np.testing.assert_array_equal(trainer.net_images[w][:242], sdf_grid_view(occupancy_image(ws[w].obstacles)))
+        if view == "sdf-local":
+            np.testing.assert_array_equal(trainer.net_images[w][242:],
+                                          signed_distance_field(occupancy_image(ws[w].obstacles)).ravel())
 
 
 def test_a_view_policy_plans_from_hybridmp_alone(view_run):
-    _, d = view_run
+    trainer, d = view_run
     pol = load_policy(d / "best_policy.pt")
-    assert pol.network.view == "sdf-grid" and not any(True for _ in pol.actor.encoder.parameters())
+    assert pol.network.view == trainer.config.view and not any(True for _ in pol.actor.encoder.parameters())
     planner = hm.Planner("widowx", policy=d / "best_policy.pt")
     boxes = [hm.Box((0.3, 0.0, 0.12), (0.05, 0.02, 0.08)), hm.Box((-0.25, 0.0, 0.2), (0.06, 0.02, 0.06))]
     res = planner.plan(np.zeros(4), hm.EndEffectorGoal((0.2, 0.3)), boxes, timeout=5.0)

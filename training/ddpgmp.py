@@ -51,7 +51,7 @@ from torch import nn
 from hybridmp.mdp import GOAL, MDPConfig, observation
 from hybridmp.networks import Actor, load_policy, save_policy, view_inputs
 from hybridmp.robot import robot_record
-from hybridmp.scenarios import VISION_SIZE, fixed_workspace
+from hybridmp.scenarios import VISION_SIZE
 
 from .agent import (
     Agent,
@@ -74,7 +74,7 @@ from .replay import ReplayBuffer, her_future
 from . import checkpoint_io as checkpoints
 from .run_control import StopRequest, check_run_dir, json_safe, refuse_package_dir, resume_command, stop_pool
 from .run_log import MetricsLog, progress_bar
-from .scenario import QuerySplitData, Setup
+from .scenario import QuerySplitData, Setup, workspace_records
 
 log = logging.getLogger("training.ddpgmp")
 SMOKE_VISION_SIZE = 20
@@ -462,9 +462,7 @@ class Trainer:
     def save_policy(self, path: Path, test_success: float, actor: Actor | None = None, which: str = "actor") -> None:
         c, k = self.config, self.counters
         actor = actor or self.agent.actor
-        ws = None if c.scenario == "vision" else [
-            {"center": list(map(float, o.center)), "size": list(map(float, o.size)), "rpy": list(map(float, o.rpy))}
-            for o in fixed_workspace(c.scenario).obstacles]
+        ws = workspace_records(c.scenario)
         info = {"command": f"python -m training.ddpgmp --scenario {c.scenario} --variant {c.variant} --seed {c.seed}"
                            + (" --goal-joints" if c.goal_joints else "")
                            + ("" if c.hindsight is None else f" --hindsight {c.hindsight}"),

@@ -80,11 +80,11 @@ def stop_pool(pool, *, now: bool) -> None:
         pool.shutdown(wait=True)
 
 
-def resume_command(argv: list[str] | None = None) -> str:
-    """The command that continues this run: its own arguments plus ``--resume``."""
+def resume_command(argv: list[str] | None = None, *, module: str = "training.ddpgmp") -> str:
+    """The command that continues this run (of ``python -m module``): its own arguments plus ``--resume``."""
     args = list(sys.argv[1:] if argv is None else argv)
     args = [a for a in args if a not in ("--resume", "--resume=True")]
-    return shlex.join(["python", "-m", "training.ddpgmp", *args, "--resume"])
+    return shlex.join(["python", "-m", module, *args, "--resume"])
 
 
 def json_safe(value):

@@ -30,8 +30,10 @@ def progress_bar(config: Config, start: int):
 class MetricsLog:
     """Scalars to ``metrics.csv`` (episodes, wall, name, value) and TensorBoard; ``curve.png``."""
 
-    def __init__(self, run_dir: Path) -> None:
+    def __init__(self, run_dir: Path, *, x: str = "episodes") -> None:
         self.run_dir = run_dir
+        self.x = x
+        """Name of the first column (what the run counts: ``episodes``, or ``epoch``)."""
         self.writer = None
         self._csv = None
 
@@ -42,7 +44,7 @@ class MetricsLog:
         self._csv = path.open("a", newline="")
         self._rows = csv.writer(self._csv)
         if new:
-            self._rows.writerow(["episodes", "wall_s", "name", "value"])
+            self._rows.writerow([self.x, "wall_s", "name", "value"])
         try:
             from torch.utils.tensorboard import SummaryWriter
 
@@ -59,8 +61,10 @@ class MetricsLog:
                 self.writer.add_scalar(name, float(v), episodes)
         self._csv.flush()
 
-    def curve(self, history: list[dict], config: Config) -> None:
-        """``curve.png``: test success against episodes and against wall time."""
+    def curve(self, history: list[dict], config: Config | None = None, *, title: str | None = None,
+              test_queries: int | None = None, x: str = "episodes") -> None:
+        """``curve.png``: test success against ``x`` (history key: episodes, or epoch) and against
+        wall time; the title and test-set size from ``config`` (a DDPG-MP run) or given."""
         import matplotlib
 
         matplotlib.use("Agg")
@@ -68,23 +72,24 @@ class MetricsLog:
 
         if not history:
             return
-        ep = [h["episodes"] for h in history]
+        ep = [h[x] for h in history]
         wall = [h["wall"] / 60 for h in history]
         s = [h["test_success"] for h in history]
         fig, axes = plt.subplots(1, 2, figsize=(10, 3.6), sharey=True)
         extra = [("test_success_average", "weight average", "-s"), ("test_success_slow_average", "slow average", "-^")]
-        for ax, x, label in ((axes[0], ep, "episodes"), (axes[1], wall, "wall time (min)")):
-            ax.plot(x, s, "-o", ms=3, label="actor")
+        for ax, xs, label in ((axes[0], ep, "episodes" if x == "episodes" else x), (axes[1], wall, "wall time (min)")):
+            ax.plot(xs, s, "-o", ms=3, label="actor")
             for key, name, style in extra:
-                pts = [(xi, h[key]) for xi, h in zip(x, history) if h.get(key) is not None]
+                pts = [(xi, h[key]) for xi, h in zip(xs, history) if h.get(key) is not None]
                 if pts:
                     ax.plot(*zip(*pts), style, ms=3, alpha=0.8, label=name)
                     ax.legend(loc="lower right", fontsize=8)
             ax.set_xlabel(label)
             ax.grid(alpha=0.3)
             ax.set_ylim(0, 1.02)
-        axes[0].set_ylabel(f"test success ({config.test_queries} queries)")
-        fig.suptitle(f"{config.scenario} / {config.variant} / seed {config.seed}")
+        n = test_queries if test_queries is not None else config.test_queries
+        axes[0].set_ylabel(f"test success ({n} queries)")
+        fig.suptitle(title or f"{config.scenario} / {config.variant} / seed {config.seed}")
         fig.tight_layout()
         tmp = self.run_dir / "curve.png.tmp.png"
         fig.savefig(tmp, dpi=90)

@@ -117,4 +117,13 @@ class Setup:
         return self.draw(count, rng, pool=self.held_out_pool)
 
 
-__all__ = ["QuerySplitData", "Setup"]
+def workspace_records(scenario: str) -> list[dict] | None:
+    """The obstacles of a fixed-workspace scenario as the policy file records them (box records:
+    ``center``, ``size``, ``rpy``); None for vision (an image policy has no fixed workspace)."""
+    if scenario == "vision":
+        return None
+    return [{"center": list(map(float, o.center)), "size": list(map(float, o.size)), "rpy": list(map(float, o.rpy))}
+            for o in fixed_workspace(scenario).obstacles]
+
+
+__all__ = ["QuerySplitData", "Setup", "workspace_records"]

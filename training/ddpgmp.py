@@ -136,7 +136,11 @@ class Trainer:
         self.model = self.fields = None
         self.risk_pool: np.ndarray | None = None
         """Replay rows of this cycle's riskiest states (``--risk-focus``), else None."""
-        if config.model_based:  # (imported here: the plain variants and --help need no reward model)
+        if config.model_based and config.transition_model == "exact":
+            from .box_model import for_setup
+
+            self.model = for_setup(self.setup, self.mdp).to(self.device)
+        elif config.model_based:  # (imported here: the plain variants and --help need no reward model)
             from .reward_model import load_for_training
 
             self.model, self.fields = load_for_training(Path(config.reward_model), scenario=config.scenario,

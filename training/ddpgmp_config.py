@@ -21,7 +21,7 @@ _VARIANT = {"ddpgmp": (True, True, False), "ddpgmp-noexpert": (True, False, Fals
 _RESUMABLE = {"refill", "episodes", "max_wall_time", "resume", "threads", "device", "progress", "target_success", "test_queries",
               "validation_queries", "expert_workers", "expert_timeout", "run_dir", "reward_model", "policy_average", "slow_average", "max_steps",
               "actor_lr", "critic_lr", "hindsight", "risk_focus", "risk_scan", "risk_keep",
-              "rescue", "rescue_back", "checkpoint_every", "planned_queries", "planned_timeout", "planned_max_draws"}
+              "rescue", "rescue_back", "checkpoint_every", "transition_model", "planned_queries", "planned_timeout", "planned_max_draws"}
 
 
 @dataclass(frozen=True)
@@ -84,6 +84,8 @@ class Config:
     """Step cap of a training episode (fresh queries have no expert path to scale from); may change on ``--resume`` (a longer cap only lengthens later episodes; stored transitions stay valid)."""
     reward_model: Path | None = None
     """Reward/transition model file (default ``training/weights/reward_<scenario>.pt``)."""
+    transition_model: Literal["learned", "exact"] = "learned"
+    """The model-based actor's p~ and r~: the pretrained network (``reward_model``) or the exact box geometry (``exact``: signed distances of the arm's rectangles to the boxes and to itself at the mid-step and next joints, training.box_model; used only in the actor update). May change on ``--resume``."""
     test_every: int = 25
     """Test (and checkpoint) every this many cycles."""
     goal_joints: bool = False

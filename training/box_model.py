@@ -1,0 +1,228 @@
+"""p~ and r~ from the exact box geometry (``--reward-model exact``), for the DDPG-MP actor update.
+
+Where training knows the obstacles (every scenario here is boxes), the transition model need
+not be learned from the image: a step is a collision when the arm, at some point of the step,
+overlaps an obstacle box or itself. :class:`BoxGeometryModel` computes, differentiably in the
+action, the smallest signed distance (m) between
+
+- every moving collision primitive of the arm and every obstacle box of the row's workspace, and
+- every self-collision pair the collision world tests,
+
+at the mid-step and next joints, with all shapes as rectangles in the arm's plane
+(:func:`plane_rectangles`: the bounding rectangle of the box's projection, aligned with its
+in-plane axis; exact for the links that only joints about the plane's normal move, and for the
+wrist link whose joint turns it about an axis in the plane, as long as the obstacle spans the
+arm's thickness). :func:`rectangle_distance` is the exact signed distance of two rectangles
+(separated: the smallest vertex-to-rectangle distance; overlapping: minus the penetration
+depth along the best separating axis). Then
+
+``p~_col = sigmoid(-d / sharpness)``, ``p~_goal = (1 - p~_col) sigmoid((tol - |ee - g|) / sharpness_goal)``,
+``r~ = p~ . (free, goal, collision rewards) - limit penalty``,
+
+returned as ``(logits, r~)`` like :class:`training.transition_model.TransitionModel` (the logits
+are the log-probabilities), so :func:`training.agent.model_based_actor_loss` takes either. Only
+the actor update uses it; the planner never does (a policy reads its image view only).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from torch import nn
+
+from hybridmp.collision import CollisionWorld
+from hybridmp.geometry import Box
+from hybridmp.image_features import primitive_sections
+from hybridmp.mdp import MDPConfig, next_joints_torch
+from hybridmp.robot import RobotModel
+from hybridmp.torch_kinematics import TorchKinematics
+
+from .env import COLLISION, FREE, GOAL
+
+_PLANE_EPS = 1e-12
+
+
+def plane_rectangles(R: torch.Tensor, center: torch.Tensor, half: torch.Tensor, axis: torch.Tensor,
+                     task_axes: list[int]) -> tuple[torch.Tensor, ...]:
+    """Rectangles in the task plane of boxes with world rotations ``R`` ``(..., 3, 3)``, centres
+    ``(..., 3)`` and half sizes ``(..., 3)``: centre ``(cx, cz)``, unit axis ``(ux, uz)`` (the
+    projection of local axis ``axis`` ``(...)`` long) and half extents ``hu``, ``hw`` along it
+    and its perpendicular ``w = (-uz, ux)``, each ``(...)``: the bounding rectangle of the box's
+    projection."""
+    i, j = task_axes
+    ex, ez = R[..., i, :], R[..., j, :]  # (..., 3): the plane components of the three local axes
+    ux = torch.gather(ex, -1, axis[..., None]).squeeze(-1)
+    uz = torch.gather(ez, -1, axis[..., None]).squeeze(-1)
+    norm = torch.sqrt(ux * ux + uz * uz + _PLANE_EPS)
+    ux, uz = ux / norm, uz / norm
+    hu = (half * (ex * ux[..., None] + ez * uz[..., None]).abs()).sum(-1)
+    hw = (half * (ez * ux[..., None] - ex * uz[..., None]).abs()).sum(-1)
+    return center[..., i], center[..., j], ux, uz, hu, hw
+
+
+def rectangle_distance(a: tuple[torch.Tensor, ...], b: tuple[torch.Tensor, ...]) -> torch.Tensor:
+    """Signed distance (m) of rectangles ``a`` and ``b``, each ``(cx, cz, ux, uz, hu, hw)``
+    (broadcast shapes; see :func:`plane_rectangles`): the exact distance when they are apart,
+    minus the smallest translation that separates them when they overlap (the best of the four
+    separating axes)."""
+    cax, caz, uax, uaz, hua, hwa = a
+    cbx, cbz, ubx, ubz, hub, hwb = b
+    dx, dz = cbx - cax, cbz - caz
+    C = uax * ubx + uaz * ubz  # ua.ub = wa.wb
+    S = uax * ubz - uaz * ubx  # wa.ub = -(ua.wb)
+    aC, aS = C.abs(), S.abs()
+    d_ua, d_wa = dx * uax + dz * uaz, dz * uax - dx * uaz  # d in A's frame
+    d_ub, d_wb = dx * ubx + dz * ubz, dz * ubx - dx * ubz  # d in B's frame
+    gap = torch.stack([d_ua.abs() - hua - hub * aC - hwb * aS, d_wa.abs() - hwa - hub * aS - hwb * aC,
+                       d_ub.abs() - hub - hua * aC - hwa * aS, d_wb.abs() - hwb - hua * aS - hwa * aC]).amax(0)
+
+    def corners_to(px, pz, hu, hw, cu, sw_, _unused, hu2, hw2):
+        # corners p +- hu (cu) +- hw (sw_) of one rectangle in the other's frame, to that one
+        best = None
+        for su in (-1.0, 1.0):
+            for sw in (-1.0, 1.0):
+                x = (px + su * hu * cu[0] + sw * hw * sw_[0]).abs() - hu2
+                z = (pz + su * hu * cu[1] + sw * hw * sw_[1]).abs() - hw2
+                dist = torch.sqrt(x.clamp_min(0.0) ** 2 + z.clamp_min(0.0) ** 2 + 1e-18)
+                best = dist if best is None else torch.minimum(best, dist)
+        return best
+
+    # A's corners in B's frame: centre -d, ua = (C, -S), wa = (S, C); B's in A's: d, ub = (C, S), wb = (-S, C)
+    apart = torch.minimum(corners_to(-d_ub, -d_wb, hua, hwa, (C, -S), (S, C), None, hub, hwb),
+                          corners_to(d_ua, d_wa, hub, hwb, (C, S), (-S, C), None, hua, hwa))
+    return torch.where(gap > 0, apart, gap)
+
+
+def _in_plane_axis(robot: RobotModel, sections: list[dict]) -> np.ndarray:
+    """Per section, the local axis that stays in the task plane in every configuration."""
+    probe = robot.random_configurations(256, np.random.default_rng(0))
+    R = robot.link_matrices(probe)[..., :3, :3]
+    axes = []
+    for s in sections:
+        world = R[:, s["link"]] @ s["axes3"].T  # (256, 3, 3): local axes as columns
+        norms = np.linalg.norm(world[:, list(robot.task_axes), :], axis=1)  # (256, 3)
+        score = norms.min(axis=0) * (s["half3"] > 0)
+        axes.append(int(np.argmax(score)))
+    return np.array(axes)
+
+
+def obstacle_tensor(workspaces: list[list[Box]], task_axes: list[int]) -> tuple[torch.Tensor, torch.Tensor]:
+    """Obstacle rectangles of each workspace, padded: ``(K, M, 6)`` rows ``[cx, cz, ux, uz, hu,
+    hw]`` and a mask ``(K, M)`` of real obstacles."""
+    from hybridmp.geometry import rpy_to_matrix
+
+    K, M = len(workspaces), max((len(w) for w in workspaces), default=0)
+    rect = torch.zeros(K, max(M, 1), 6, dtype=torch.float64)
+    mask = torch.zeros(K, max(M, 1), dtype=torch.bool)
+    for k, boxes in enumerate(workspaces):
+        for m, b in enumerate(boxes):
+            R = torch.as_tensor(rpy_to_matrix(b.rpy), dtype=torch.float64)
+            half = torch.as_tensor(np.asarray(b.size, float) / 2)
+            rect[k, m] = torch.stack(plane_rectangles(R, torch.as_tensor(np.asarray(b.center, float)), half,
+                                                      torch.tensor(0), task_axes))
+            mask[k, m] = True
+    return rect, mask
+
+
+class BoxGeometryModel(nn.Module):
+    """Exact-geometry ``p~`` / ``r~`` of one scenario's box workspaces (see the module).
+
+    Args:
+        robot: the arm.
+        workspaces: the obstacles (boxes) of every workspace, indexed like the trainer's worlds.
+        mdp: the MDP (step size, goal tolerance, rewards, limit penalty).
+        sharpness: metres over which ``p~_col`` goes from 0.73 to 0.27 across contact.
+        goal_sharpness: the same across the goal radius.
+    """
+
+    def __init__(self, robot: RobotModel, workspaces: list[list[Box]], mdp: MDPConfig | None = None, *,
+                 sharpness: float = 0.005, goal_sharpness: float = 0.002) -> None:
+        super().__init__()
+        self.robot, self.mdp = robot, mdp or MDPConfig()
+        self.sharpness, self.goal_sharpness = sharpness, goal_sharpness
+        self.task_axes = list(robot.task_axes)
+        sections = primitive_sections(robot, moving_only=False)
+        self.kinematics = TorchKinematics(robot, dtype=torch.float32)
+        moving = [j for j, s in enumerate(sections) if robot.link_ancestor_joints(s["link"])]
+        by_index = {s["index"]: j for j, s in enumerate(sections)}
+        pairs = [(by_index[a], by_index[b]) for a, b in CollisionWorld(robot).self_pairs
+                 if a in by_index and b in by_index]
+        f = lambda x, dt=torch.float32: torch.as_tensor(np.array(x), dtype=dt)
+        self.register_buffer("sec_link", f([s["link"] for s in sections], torch.long), persistent=False)
+        self.register_buffer("sec_t", f(np.stack([s["t"] for s in sections])), persistent=False)
+        self.register_buffer("sec_axes", f(np.stack([s["axes3"] for s in sections])), persistent=False)  # rows
+        self.register_buffer("sec_half", f(np.stack([s["half3"] for s in sections])), persistent=False)
+        self.register_buffer("sec_axis", f(_in_plane_axis(robot, sections), torch.long), persistent=False)
+        self.register_buffer("moving", f(moving, torch.long), persistent=False)
+        self.register_buffer("pair_a", f([a for a, _ in pairs], torch.long), persistent=False)
+        self.register_buffer("pair_b", f([b for _, b in pairs], torch.long), persistent=False)
+        rect, mask = obstacle_tensor(workspaces, self.task_axes)
+        self.register_buffer("obstacles", rect.float(), persistent=False)
+        self.register_buffer("obstacle_mask", mask, persistent=False)
+        self.register_buffer("lower", f(robot.lower), persistent=False)
+        self.register_buffer("upper", f(robot.upper), persistent=False)
+        self.register_buffer("rewards", f(self.mdp.class_rewards), persistent=False)
+
+    # ------------------------------------------------------------------ geometry
+    def arm_rectangles(self, q: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        """Every section's rectangle at joints ``q`` ``(N, dof)``: ``(cx, cz, ux, uz, hu, hw)``,
+        each ``(N, S)`` (see :func:`plane_rectangles`)."""
+        T = self.kinematics.transforms(q)  # (N, L, 3, 4)
+        Tl = T[:, self.sec_link]  # (N, S, 3, 4)
+        R = Tl[..., :3] @ self.sec_axes.transpose(-1, -2).to(q.dtype)  # world rotation of each box
+        center = (Tl[..., :3] @ self.sec_t.to(q.dtype)[..., None])[..., 0] + Tl[..., 3]
+        half = self.sec_half.to(q.dtype).expand(len(q), -1, -1)
+        return plane_rectangles(R, center, half, self.sec_axis.expand(len(q), -1), self.task_axes)
+
+    def distances(self, q: torch.Tensor, workspace: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Signed distances at joints ``q`` ``(N, dof)``: moving primitive to obstacle
+        ``(N, P, M)`` (+inf for padding) and self pairs ``(N, pairs)`` (m)."""
+        arm = self.arm_rectangles(q)
+        ob = self.obstacles.to(q.dtype)[workspace]  # (N, M, 6)
+        A = tuple(x[:, self.moving][:, :, None] for x in arm)  # (N, P, 1)
+        B = tuple(ob[:, None, :, k] for k in range(6))  # (N, 1, M)
+        d_ob = rectangle_distance(A, B)
+        d_ob = torch.where(self.obstacle_mask[workspace][:, None, :], d_ob, torch.full_like(d_ob, float("inf")))
+        d_self = rectangle_distance(tuple(x[:, self.pair_a] for x in arm), tuple(x[:, self.pair_b] for x in arm))
+        return d_ob, d_self
+
+    def clearance(self, q: torch.Tensor, workspace: torch.Tensor) -> torch.Tensor:
+        """``(N,)`` the smallest signed distance over obstacles and self pairs (m)."""
+        d_ob, d_self = self.distances(q, workspace)
+        parts = [d_ob.flatten(1)] + ([d_self] if d_self.shape[1] else [])
+        return torch.cat(parts, 1).amin(1)
+
+    # ------------------------------------------------------------------ the model
+    def forward(self, goal, joints, action, embedding=None, fields=None, index=None) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(logits (N, 3), r~ (N,))`` of the steps ``action`` (unit directions) from ``joints``
+        toward ``goal`` points, in workspaces ``index`` ``(N,)`` (0 when None)."""
+        n = len(joints)
+        ws = index if index is not None else torch.zeros(n, dtype=torch.long, device=joints.device)
+        q_next, truncated = next_joints_torch(joints, action, self.lower, self.upper, self.mdp.step_size)
+        q_mid = 0.5 * (joints + q_next)
+        d = self.clearance(torch.cat([q_mid, q_next]), torch.cat([ws, ws]))
+        d = torch.minimum(d[:n], d[n:])
+        p_col = torch.sigmoid(-d / self.sharpness)
+        ee = self.kinematics.task_position(q_next)
+        dist = torch.linalg.vector_norm(ee - goal, dim=-1)
+        p_goal = (1 - p_col) * torch.sigmoid((self.mdp.goal_tolerance - dist) / self.goal_sharpness)
+        p_free = (1 - p_col - p_goal).clamp_min(0.0)
+        probs = torch.zeros(n, 3, dtype=joints.dtype, device=joints.device)
+        probs = probs.index_copy(1, torch.tensor([FREE, GOAL, COLLISION], device=joints.device),
+                                 torch.stack([p_free, p_goal, p_col], 1))
+        r = probs @ self.rewards.to(joints.dtype) - self.mdp.penalty_per_rad * truncated
+        return torch.log(probs.clamp_min(1e-12)), r
+
+
+def for_setup(setup, mdp: MDPConfig | None = None, **kwargs) -> BoxGeometryModel:
+    """The exact-geometry model of a :class:`training.scenario.Setup` (its worlds' boxes)."""
+    boxes = []
+    for w in setup.worlds:
+        obs = list(w.obstacles)
+        if not all(isinstance(o, Box) for o in obs):
+            raise ValueError("the exact-geometry reward model needs box obstacles only")
+        boxes.append(obs)
+    return BoxGeometryModel(setup.robot, boxes, mdp, **kwargs)
+
+
+__all__ = ["BoxGeometryModel", "for_setup", "obstacle_tensor", "plane_rectangles", "rectangle_distance"]

@@ -22,9 +22,12 @@ from __future__ import annotations
 
 import numpy as np
 import torch
+from numba import njit
 from torch import nn
 
+from .collision_kernels import H_LINKS, H_PRIMS, primitive_poses_into
 from .image_features import _pixel_size, arm_outline_points
+from .numba_mlp import _forward_row
 from .robot import RobotModel
 from .scenarios import IMAGE_X, IMAGE_Z
 
@@ -112,36 +115,111 @@ def _bilinear_torch(flat: torch.Tensor, pts: torch.Tensor, H: int, W: int, colum
     return top * (1 - fr) + bottom * fr
 
 
+@njit(cache=True)
+def _minima_into(q, ft, it, T, M, R, t, links, local, starts, field, H, W, ti, tj, out):  # pragma: no cover
+    """The scaled field minima ``out`` ``(P,)`` at joints ``q``: forward kinematics of the
+    collision core (:func:`hybridmp.collision_kernels.primitive_poses_into`, its link frames in
+    ``T``), then the bilinear field at each outline point, the minimum per primitive, clipped
+    and scaled. ``starts`` ``(P + 1,)``: each primitive's first point (points in primitive order)."""
+    primitive_poses_into(q, ft, it, T, M, R, t)
+    dz = (IMAGE_Z[1] - IMAGE_Z[0]) / H
+    dx = (IMAGE_X[1] - IMAGE_X[0]) / W
+    lo, hi = LOCAL_CLIP
+    for p in range(starts.shape[0] - 1):
+        best = np.inf
+        for k in range(starts[p], starts[p + 1]):
+            Tl = T[links[k]]
+            px = Tl[ti, 0] * local[k, 0] + Tl[ti, 1] * local[k, 1] + Tl[ti, 2] * local[k, 2] + Tl[ti, 3]
+            pz = Tl[tj, 0] * local[k, 0] + Tl[tj, 1] * local[k, 1] + Tl[tj, 2] * local[k, 2] + Tl[tj, 3]
+            col = min(max((px - IMAGE_X[0]) / dx - 0.5, 0.0), W - 1.0)
+            row = min(max((IMAGE_Z[1] - pz) / dz - 0.5, 0.0), H - 1.0)
+            c0 = min(int(np.floor(col)), W - 2)
+            r0 = min(int(np.floor(row)), H - 2)
+            fc, fr = col - c0, row - r0
+            b = r0 * W + c0
+            v = (field[b] * (1 - fc) + field[b + 1] * fc) * (1 - fr) + (field[b + W] * (1 - fc) + field[b + W + 1] * fc) * fr
+            if v < best:
+                best = v
+        out[p] = 2.0 * (min(max(best, lo), hi) - lo) / (hi - lo) - 1.0
+
+
+@njit(cache=True)
+def _minima_rows(Q, ft, it, links, local, starts, fields, H, W, ti, tj):  # pragma: no cover
+    L, P = it[H_LINKS], it[H_PRIMS]
+    T, M = np.empty((L, 4, 4)), np.empty((4, 4))
+    R, t = np.empty((P, 3, 3)), np.empty((P, 3))
+    out = np.empty((Q.shape[0], starts.shape[0] - 1))
+    for r in range(Q.shape[0]):
+        _minima_into(Q[r], ft, it, T, M, R, t, links, local, starts, fields[r], H, W, ti, tj, out[r])
+    return out
+
+
+@njit(cache=True)
+def _advance_local(path, t0, n, fixed, offset, scale, weights, biases, shapes, width, lower, upper, step_size,
+                   ft, it, links, local, starts, field, H, W, ti, tj):  # pragma: no cover - compiled
+    """:func:`hybridmp.numba_mlp.advance` for an ``"sdf-local"`` actor: the input row of each
+    step is ``[scaled joints (float32-rounded), fixed (scaled goal, grid view), field minima]``."""
+    dof = path.shape[1]
+    nf = fixed.shape[0]
+    P = starts.shape[0] - 1
+    x = np.empty(dof + nf + P)
+    for j in range(nf):
+        x[dof + j] = fixed[j]
+    L, NP = it[H_LINKS], it[H_PRIMS]
+    T, M = np.empty((L, 4, 4)), np.empty((4, 4))
+    R, tt = np.empty((NP, 3, 3)), np.empty((NP, 3))
+    q32 = np.empty(dof)
+    d = np.empty(dof)
+    h0 = np.empty(width)
+    h1 = np.empty(width)
+    for s in range(t0, t0 + n):
+        for j in range(dof):
+            q32[j] = np.float64(np.float32(path[s, j]))
+            x[j] = (q32[j] - offset[j]) / scale[j]
+        _minima_into(q32, ft, it, T, M, R, tt, links, local, starts, field, H, W, ti, tj, x[dof + nf:])
+        _forward_row(x, weights, biases, shapes, h0, h1, d)
+        for j in range(dof):
+            v = path[s, j] + step_size * d[j]
+            path[s + 1, j] = min(max(v, lower[j]), upper[j])
+    return t0 + n
+
+
 class ArmFieldMinimaNumpy:
-    """:class:`ArmFieldMinima` in numpy (float64), for the planner's rollout: call with joints
-    ``(N, dof)`` and flattened fields ``(N, H * W)`` of shape ``field_shape``."""
+    """:class:`ArmFieldMinima` for the planner (float64, compiled with numba): call with joints
+    ``(N, dof)`` and flattened fields ``(N, H * W)`` of shape ``field_shape``. Rows are computed
+    one at a time, so a row's minima do not depend on its batch (the planner's single and
+    batched rollouts give the same paths)."""
 
     def __init__(self, robot: RobotModel, *, spacing: float = LOCAL_SPACING) -> None:
+        from .collision import CollisionWorld
+
         self.robot = robot
-        self.links, self.local, self.prims = arm_outline_points(robot, spacing=spacing)
+        links, local, prims = arm_outline_points(robot, spacing=spacing)
+        order = np.argsort(prims, kind="stable")
+        self.links, self.local, self.prims = links[order].astype(np.int64), local[order].astype(np.float64), prims[order]
         self.n_primitives = int(self.prims.max()) + 1
-        self.task_axes = list(robot.task_axes)
-        order = np.argsort(self.prims, kind="stable")
-        self._order = order
-        self._starts = np.searchsorted(self.prims[order], np.arange(self.n_primitives))
+        self.starts = np.searchsorted(self.prims, np.arange(self.n_primitives + 1)).astype(np.int64)
+        self.task_axes = [int(a) for a in robot.task_axes]
+        table = CollisionWorld(robot, backend="compiled").pair_table
+        self.ft, self.it = table.ft, table.it
 
     def __call__(self, joints: np.ndarray, fields: np.ndarray, field_shape: tuple[int, int]) -> np.ndarray:
-        q = np.asarray(joints, float).reshape(-1, self.robot.dof)
-        T = self.robot.link_matrices(q)[:, self.links][:, :, self.task_axes]  # (N, Q, 2, 4)
-        pts = np.einsum("nqij,qj->nqi", T[..., :3], self.local) + T[..., 3]
+        q = np.ascontiguousarray(np.asarray(joints, float).reshape(-1, self.robot.dof))
         H, W = field_shape
-        dz, dx = _pixel_size((H, W))
-        col = np.clip((pts[..., 0] - IMAGE_X[0]) / dx - 0.5, 0.0, W - 1.0)
-        row = np.clip((IMAGE_Z[1] - pts[..., 1]) / dz - 0.5, 0.0, H - 1.0)
-        c0 = np.minimum(np.floor(col), W - 2).astype(int)
-        r0 = np.minimum(np.floor(row), H - 2).astype(int)
-        fc, fr = col - c0, row - r0
-        flat = np.asarray(fields, float).reshape(len(q), H * W)
-        base = r0 * W + c0
-        at = lambda off: np.take_along_axis(flat, base + off, axis=1)
-        v = (at(0) * (1 - fc) + at(1) * fc) * (1 - fr) + (at(W) * (1 - fc) + at(W + 1) * fc) * fr
-        minima = np.minimum.reduceat(v[:, self._order], self._starts, axis=1)
-        return _scale(minima, *LOCAL_CLIP)
+        flat = np.ascontiguousarray(np.asarray(fields, float).reshape(len(q), H * W))
+        return _minima_rows(q, self.ft, self.it, self.links, self.local, self.starts, flat, H, W, *self.task_axes)
+
+    def advance(self, mlp, path: np.ndarray, t: int, n: int, fixed: np.ndarray, field: np.ndarray,
+                field_shape: tuple[int, int], *, offset: np.ndarray, scale: np.ndarray, lower: np.ndarray,
+                upper: np.ndarray, step_size: float) -> int:
+        """Roll ``n`` steps of an ``"sdf-local"`` actor (``mlp``: its
+        :class:`hybridmp.numba_mlp.PackedMLP`) on from ``path[t]`` in place; returns ``t + n``."""
+        if not (0 <= t and t + n < len(path)):
+            raise ValueError(f"steps {t + 1}..{t + n} do not fit a path of {len(path)} points")
+        H, W = field_shape
+        return _advance_local(path, t, n, fixed, offset, scale, mlp.weights, mlp.biases, mlp.shapes, mlp.width,
+                              lower, upper, float(step_size), self.ft, self.it, self.links, self.local, self.starts,
+                              np.ascontiguousarray(field, np.float64).ravel(), H, W, *self.task_axes)
 
 
 def arm_field_minima(robot: RobotModel, joints: np.ndarray, field: np.ndarray) -> np.ndarray:

@@ -45,8 +45,8 @@ class NumpyActor:
         self.image = actor.encoder is not None
         self.dof = actor.dof
         self.local = None
-        """``"sdf-local"`` policies: the arm's field minima (numpy), computed at each row's joints
-        from the field in its embedding (such a policy steps in Python, not compiled)."""
+        """``"sdf-local"`` policies: the arm's field minima (compiled), computed at each row's
+        joints from the field in its embedding."""
         if getattr(actor, "local", None) is not None:
             from .arm_features import ArmFieldMinimaNumpy
 
@@ -90,7 +90,10 @@ class NumpyActor:
         if embedding is None:
             raise ValueError("an image policy needs the workspace embedding")
         d = self.dof
-        fixed = np.concatenate([(g - self.offset[d:]) / self.scale[d:], np.asarray(embedding, float).ravel()])
+        emb = np.asarray(embedding, float).ravel()
+        if self.local is not None:
+            emb = emb[: self.grid_width]  # the field's minima are computed at each step
+        fixed = np.concatenate([(g - self.offset[d:]) / self.scale[d:], emb])
         return fixed, self.offset[:d].copy(), self.scale[:d].copy()
 
 
@@ -202,7 +205,7 @@ def rollout_one(actor, world, start: np.ndarray, goal: np.ndarray, *, tolerance:
     dist = float(np.linalg.norm(robot.task_point(path[0]) - point))
     reached = dist <= tolerance
     skip = _steps_out_of_reach(dist, tolerance, speed)
-    compiled = isinstance(actor, NumpyActor) and actor.local is None
+    compiled = isinstance(actor, NumpyActor)
     steps = _compiled_steps(actor, goal, embedding, robot, step_size) if compiled else \
         _python_steps(actor, goal, embedding, robot, step_size)
     t = checked = 0
@@ -228,6 +231,13 @@ def _compiled_steps(actor: NumpyActor, goal: np.ndarray, embedding, robot, step_
 
     fixed, offset, scale = actor.step_inputs(goal, embedding)
     lower, upper = np.asarray(robot.lower, float), np.asarray(robot.upper, float)
+    if actor.local is not None:  # "sdf-local": the field's minima at each step, compiled too
+        field = np.ascontiguousarray(np.asarray(embedding, float).ravel()[actor.grid_width:])
+
+        def local_steps(path: np.ndarray, t: int, n: int) -> int:
+            return actor.local.advance(actor.mlp, path, t, n, fixed, field, actor.field_shape, offset=offset,
+                                       scale=scale, lower=lower, upper=upper, step_size=step_size)
+        return local_steps
 
     def steps(path: np.ndarray, t: int, n: int) -> int:
         return advance(actor.mlp, path, t, n, fixed, offset=offset, scale=scale, lower=lower, upper=upper,

@@ -66,6 +66,9 @@ class NetworkConfig:
     """``"sdf-local"``: the bundled robot whose links the local minima cover (its name)."""
     local_primitives: int = 0
     """``"sdf-local"``: how many moving primitives (local minima) the networks read."""
+    view_encoder_sha: str = ""
+    """``"frozen-encoder"``: sha256 of the pretrained encoder's weights the views come from
+    (:func:`hybridmp.image_features.frozen_encoder_view`; another encoder is refused)."""
     goal_joints: bool = False
     """Observations carry the goal's joints after its end-effector point:
     ``[joints, goal point, goal joints]`` (the authors' code; the paper's text: the point only)."""
@@ -89,6 +92,8 @@ class NetworkConfig:
             return self.embed_dim
         if self.view == "sdf-local":
             return self.grid_width + int(self.image_shape[0] * self.image_shape[1])
+        if self.view == "frozen-encoder":
+            return self.embed_dim
         return self.grid_width
 
     @property
@@ -136,7 +141,7 @@ class ImageEncoder(nn.Module):
         return self.fc(self.conv(images[:, None]))
 
 
-VIEWS = ("encoder", "sdf-grid", "sdf-local")
+VIEWS = ("encoder", "sdf-grid", "sdf-local", "frozen-encoder")
 """The image views a network can read (:attr:`NetworkConfig.view`)."""
 
 
@@ -155,14 +160,23 @@ class FixedView(nn.Module):
         return views
 
 
-def view_inputs(config: NetworkConfig, images: np.ndarray) -> np.ndarray:
+def view_inputs(config: NetworkConfig, images: np.ndarray, *, encoder: str | os.PathLike | None = None) -> np.ndarray:
     """What :meth:`Actor.embed` takes for the workspaces of ``images`` ``(B, H, W)``: the images
     themselves (``view="encoder"``), or their precomputed views ``(B, E)`` (``"sdf-grid"``;
     ``"sdf-local"``: the grid view, then the flattened signed distance field, from which the
-    networks read the arm's local minima at each row's joints)."""
+    networks read the arm's local minima at each row's joints; ``"frozen-encoder"``: the frozen
+    pretrained encoder's features, from ``encoder``, default the shipped one)."""
     images = np.asarray(images, np.float32)
     if config.view == "encoder":
         return images
+    if config.view == "frozen-encoder":
+        from .image_features import frozen_encoder_view
+
+        views, sha = frozen_encoder_view(images, encoder)
+        if config.view_encoder_sha and sha != config.view_encoder_sha:
+            raise PolicyFileError(f"the frozen-encoder network was trained on encoder {config.view_encoder_sha[:12]}, "
+                                  f"but {encoder or 'the shipped encoder'} is {sha[:12]}")
+        return views
     if images.ndim != 3 or tuple(images.shape[1:]) != tuple(config.image_shape):
         raise ValueError(f"expected occupancy images (B, {config.image_shape[0]}, {config.image_shape[1]}), got "
                          f"shape {images.shape}")

@@ -179,6 +179,10 @@ class Agent:
             from hybridmp.arm_features import ArmFieldMinimaNumpy
 
             local = {"local_robot": robot.name, "local_primitives": ArmFieldMinimaNumpy(robot).n_primitives}
+        if config.scenario == "vision" and config.view == "frozen-encoder":
+            from hybridmp.image_features import _frozen_encoder
+
+            local = {"view_encoder_sha": _frozen_encoder(str(frozen_encoder_path(config)))[1]}
         net = NetworkConfig(image=config.scenario == "vision", goal_joints=config.goal_joints, view=config.view, **local)
         make_actor = lambda: Actor(offset, scale, robot.dof, net, robot=robot)
         make_critic = lambda: Critic(offset, scale, robot.dof, net, robot=robot)
@@ -209,6 +213,13 @@ class Agent:
             self.average_actor.load_state_dict(self.actor.state_dict())
         if "slow_actor" not in state:  # from before the slow average: it starts at the average
             self.slow_actor.load_state_dict(self.average_actor.state_dict())
+
+
+def frozen_encoder_path(config: Config):
+    """The pretrained encoder file of a ``frozen-encoder`` run."""
+    from .ddpgmp_config import WEIGHTS_DIR
+
+    return config.view_encoder or WEIGHTS_DIR / "view_encoder.pt"
 
 
 def explore(directions: np.ndarray, p_random: float, sigma: float, rng: np.random.Generator) -> np.ndarray:

@@ -61,6 +61,7 @@ from .agent import (
     ddpg_actor_loss,
     embed_rows,
     explore,
+    frozen_encoder_path,
     model_based_actor_loss,
     replace_rows,
     soft_update,
@@ -131,7 +132,8 @@ class Trainer:
         self.counters = Counters()
         # What the networks' embed() takes per workspace: the images, or their fixed views
         # (computed once here; the replay buffer stores workspace indices, never images).
-        self.net_images = view_inputs(self.agent.actor.config, self.setup.images) if config.scenario == "vision" else None
+        self.net_images = view_inputs(self.agent.actor.config, self.setup.images, encoder=frozen_encoder_path(config)) \
+            if config.scenario == "vision" else None
         self.images_t = torch.as_tensor(self.net_images, device=self.device) if self.net_images is not None else None
         self.model = self.fields = None
         self.risk_pool: np.ndarray | None = None

@@ -65,3 +65,29 @@ def test_the_view_has_the_documented_range_and_rejects_bad_input():
     assert view_inputs(config, img[None]).shape == (1, 242)
     with pytest.raises(PolicyFileError, match="unknown image view"):
         NetworkConfig(image=True, view="pixels")
+
+
+def test_a_frozen_encoder_view_is_computed_once_from_the_pretrained_file(tmp_path):
+    from hybridmp.image_features import frozen_encoder_view
+    from training.view_pretrain import field_target, train
+
+    info = train(40, epochs=1, batch=16, out=tmp_path / "enc", family_check=False)
+    path = tmp_path / "enc" / "view_encoder.pt"
+    assert info["workspaces"] == 40 and np.isfinite(info["validation_mse"])
+    img = occupancy_image([hm.Box((0.0, 0.0, 0.25), (0.1, 0.02, 0.1))])
+    t = field_target(img)
+    assert t.shape == (22 * 44,) and -1.0 <= t.min() < t.max() <= 1.0
+    trainer = Trainer(Config(scenario="vision", smoke=True, view="frozen-encoder", view_encoder=path,
+                             run_dir=tmp_path / "run-smoke", progress=False, expert_workers=0))
+    views, sha = frozen_encoder_view(trainer.setup.images, path)
+    assert views.shape == (20, 512) and trainer.agent.actor.config.view_encoder_sha == sha
+    np.testing.assert_array_equal(trainer.net_images, views)  # one table, computed once
+    assert not any(True for _ in trainer.agent.actor.encoder.parameters())  # nothing of it trains
+    other = tmp_path / "other"
+    train(40, epochs=1, batch=16, seed=1, out=other, family_check=False)
+    with pytest.raises(PolicyFileError, match="trained on encoder"):
+        view_inputs(trainer.agent.actor.config, trainer.setup.images[:2], encoder=other / "view_encoder.pt")
+    with pytest.raises(PolicyFileError, match="no pretrained view encoder"):
+        view_inputs(trainer.agent.actor.config, trainer.setup.images[:2], encoder=tmp_path / "missing.pt")
+    result = trainer.run()
+    assert result["episodes"] == 48

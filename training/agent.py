@@ -183,7 +183,9 @@ class Agent:
             from hybridmp.image_features import _frozen_encoder
 
             local = {"view_encoder_sha": _frozen_encoder(str(frozen_encoder_path(config)))[1]}
-        net = NetworkConfig(image=config.scenario == "vision", goal_joints=config.goal_joints, view=config.view, **local)
+        vision = config.scenario == "vision"  # (the view means nothing without an image)
+        net = NetworkConfig(image=vision, goal_joints=config.goal_joints, view=config.view if vision else "encoder",
+                            **local)
         make_actor = lambda: Actor(offset, scale, robot.dof, net, robot=robot)
         make_critic = lambda: Critic(offset, scale, robot.dof, net, robot=robot)
         with torch.random.fork_rng(devices=[]):  # seeded initialisation, global generator untouched

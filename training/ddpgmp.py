@@ -274,6 +274,40 @@ class Trainer:
         self.counters.updates += 1
         return {"losses/critic": lc.item(), "losses/actor": la.item()}
 
+    def warm_start(self) -> None:
+        """``--warm-start``: the actor (targets, averages) from a policy file; with
+        ``warm_start_demos``, the corpus's demonstrations into the replay buffer and critic-only
+        updates on them."""
+        c, ag = self.config, self.agent
+        pol = load_policy(c.warm_start, robot=self.robot)
+        if pol.network != ag.actor.config or pol.actor.obs_dim != ag.actor.obs_dim:
+            raise ValueError(f"--warm-start {c.warm_start}: its network ({pol.network}) is not this run's "
+                             f"({ag.actor.config})")
+        for net in (ag.actor, ag.target_actor, ag.average_actor, ag.slow_actor):
+            net.load_state_dict(pol.actor.state_dict())
+        log.info("warm start: the actor from %s (%s)", c.warm_start, pol.info.get("command", "?"))
+        if not c.warm_start_demos:
+            return
+        from .demo_corpus import CorpusConfig, load_or_plan
+
+        corpus = load_or_plan(CorpusConfig(scenario=c.scenario, robot=c.robot, seed=c.seed, timeout=c.expert_timeout,
+                                           goal_joints=c.goal_joints, vision_size=self.vision_size,
+                                           max_steps=c.max_steps, chunk=20 if c.smoke else 250),
+                              c.warm_start_demos, cache_dir=c.demo_cache, workers=max(c.expert_workers, 1))
+        self.buffer.add(corpus.transitions())
+        self.counters.demos += corpus.n_demos
+        t0 = time.perf_counter()
+        for _ in range(c.warm_start_critic):
+            b = batch_tensors(self.buffer.sample(c.batch_size, self.rng_batch), self.device)
+            lc = critic_loss(ag.critic, ag.target_actor, ag.target_critic, b, c.gamma, c.critic_l2, self.images_t)
+            ag.critic_opt.zero_grad()
+            lc.backward()
+            nn.utils.clip_grad_norm_(ag.critic.parameters(), c.grad_clip)
+            ag.critic_opt.step()
+            soft_update(ag.target_critic, ag.critic, c.tau)
+        log.info("warm start: %d demonstrations (%d transitions) in the replay buffer, %d critic updates in %.0f s",
+                 corpus.n_demos, len(corpus), c.warm_start_critic, time.perf_counter() - t0)
+
     def scan_risk(self) -> dict[str, float]:
         """``--risk-focus``: rank ``risk_scan`` replay states by ``collision_risk`` and keep the
         ``risk_keep`` riskiest as this cycle's pool (``self.risk_pool``, buffer row indices)."""
@@ -306,6 +340,8 @@ class Trainer:
             self.run_dir.mkdir(parents=True, exist_ok=True)
             (self.run_dir / "config.json").write_text(json.dumps(
                 {"config": c.to_json(), "command": " ".join(sys.argv)}, indent=1))
+            if c.warm_start is not None:
+                self.warm_start()
         k = self.counters
         k.test_set = checkpoints.fingerprint(self.test_set)
         bar = progress_bar(c, k.episodes)
@@ -369,9 +405,10 @@ class Trainer:
                 t0 = time.perf_counter()
                 flush = k.cycle % c.test_every == 0 or k.episodes >= c.episodes
                 while pending and (len(pending) > 1 or flush) and not signals.requested:
-                    demos = self._finish(list(pending.pop(0)))  # the previous cycle's demonstrations
-                    for d in demos:
+                    late = self._finish(list(pending.pop(0)))  # the previous cycle's demonstrations
+                    for d in late:
                         self.buffer.add(d)
+                    demos = demos + late
                 times["expert_wait"] = time.perf_counter() - t0
                 k.wall = time.perf_counter() - t_start
                 if signals.requested:

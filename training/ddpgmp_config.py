@@ -21,7 +21,7 @@ _VARIANT = {"ddpgmp": (True, True, False), "ddpgmp-noexpert": (True, False, Fals
 _RESUMABLE = {"refill", "episodes", "max_wall_time", "resume", "threads", "device", "progress", "target_success", "test_queries",
               "validation_queries", "expert_workers", "expert_timeout", "run_dir", "reward_model", "policy_average", "slow_average", "max_steps",
               "actor_lr", "critic_lr", "hindsight", "risk_focus", "risk_scan", "risk_keep",
-              "rescue", "rescue_back", "checkpoint_every", "transition_model", "planned_queries", "planned_timeout", "planned_max_draws"}
+              "rescue", "rescue_back", "checkpoint_every", "transition_model", "demo_cache", "planned_queries", "planned_timeout", "planned_max_draws"}
 
 
 @dataclass(frozen=True)
@@ -120,6 +120,14 @@ class Config:
     """Vision: what actor and critic read of the workspace's occupancy image: the paper's conv encoder trained end to end (``encoder``), or a fixed vector computed once per workspace, the signed distance field min-pooled over an 11 x 22 grid (``sdf-grid``: no learned encoder, about 5x cheaper updates; the planner computes the same vector from a user's boxes), or that grid plus the field's minimum over each moving link at the current joints (``sdf-local``, differentiable in the joints), or the 512 features of an encoder pretrained once on other workspaces and frozen (``frozen-encoder``, see ``view_encoder``)."""
     view_encoder: Path | None = None
     """``--view frozen-encoder``: the pretrained encoder file (default ``training/weights/view_encoder.pt``, made by ``python -m training.view_pretrain``)."""
+    warm_start: Path | None = None
+    """Start the actor (and its targets and averages) from this policy file, e.g. an imitation run's ``best_policy.pt`` (``python -m training.imitation``; the same network); see ``warm_start_demos``."""
+    warm_start_demos: int = 0
+    """With ``warm_start``: put the first this many expert demonstrations of the scenario's corpus (``training.demo_corpus``, cached in ``demo_cache``) in the replay buffer and run ``warm_start_critic`` critic-only updates on them before the first actor update."""
+    warm_start_critic: int = 2000
+    """Critic-only updates on the warm-start demonstrations (the critic learns the warm actor's values first)."""
+    demo_cache: Path = Path("runs/demos")
+    """Where demonstration corpora are cached (shared with ``training.imitation``)."""
     resume: bool = False
     """Continue the run in ``run_dir`` from its checkpoint."""
     checkpoint_every: float = 300.0
@@ -157,6 +165,10 @@ class Config:
         if not self.planned_timeout > 0 or self.planned_max_draws < 1:
             raise ValueError(f"planned_timeout must be > 0 and planned_max_draws >= 1, got {self.planned_timeout} "
                              f"and {self.planned_max_draws}")
+        if self.warm_start_demos < 0 or self.warm_start_critic < 0:
+            raise ValueError("warm_start_demos and warm_start_critic must be >= 0")
+        if self.warm_start_demos and self.warm_start is None:
+            raise ValueError("warm_start_demos needs --warm-start (the policy whose values the critic learns)")
         if self.rescue and not self.experts:
             raise ValueError(f"rescue needs expert demonstrations; {self.variant!r} has none")
         if not 0 <= self.policy_average <= 1 or not 0 <= self.slow_average <= 1:
@@ -199,7 +211,8 @@ class Config:
                                                    f"-s{self.seed}{'-smoke' if self.smoke else ''}",
             reward_model=self.reward_model or WEIGHTS_DIR / f"reward_{self.scenario}.pt")
         if self.smoke:
-            c = dataclasses.replace(c, episodes=min(c.episodes, 48), updates_per_cycle=4, batch_size=64,
+            c = dataclasses.replace(c, episodes=min(c.episodes, 48), warm_start_demos=min(c.warm_start_demos, 40),
+                                    warm_start_critic=min(c.warm_start_critic, 5), updates_per_cycle=4, batch_size=64,
                                     replay_size=20_000, test_every=1, test_queries=8, validation_queries=8,
                                     expert_limit=2, expert_timeout=1.0, max_steps=min(c.max_steps, 40),
                                     planned_max_draws=min(c.planned_max_draws, 32))

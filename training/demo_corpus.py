@@ -37,8 +37,9 @@ from .query_cache import read_npz, write_npz
 
 log = logging.getLogger("training.demo_corpus")
 
-FORMAT_VERSION = 1
-"""Version of the chunk format and of how a chunk is drawn and planned."""
+FORMAT_VERSION = 2
+"""Version of the chunk format and of how a chunk is drawn and planned (2: whole transitions)."""
+_ARRAYS = ("joints", "actions", "goals", "workspace", "demo", "rewards", "next_joints", "classes")
 
 
 @dataclass(frozen=True)
@@ -67,13 +68,17 @@ class CorpusConfig:
 class Corpus:
     """Demonstrations as state-action rows: ``joints (T, dof)``, ``actions (T, dof)`` (unit
     joint directions), ``goals (T, goal_dim)``, ``workspace (T,)``, ``demo (T,)`` (which
-    demonstration each row belongs to, 0..n-1)."""
+    demonstration each row belongs to, 0..n-1), and the environment's answer to each step:
+    ``rewards (T,)``, ``next_joints (T, dof)``, ``classes (T,)``."""
 
     joints: np.ndarray
     actions: np.ndarray
     goals: np.ndarray
     workspace: np.ndarray
     demo: np.ndarray
+    rewards: np.ndarray
+    next_joints: np.ndarray
+    classes: np.ndarray
     n_demos: int
     """Demonstrations in the corpus."""
     drawn: int
@@ -85,6 +90,13 @@ class Corpus:
 
     def __len__(self) -> int:
         return len(self.joints)
+
+    def transitions(self):
+        """The rows as :class:`training.experts.Transitions` (e.g. for a replay buffer)."""
+        from .experts import Transitions
+
+        return Transitions(self.joints, self.actions, self.rewards, self.next_joints, self.classes, self.goals,
+                           self.workspace)
 
 
 def cache_dir_for(config: CorpusConfig, cache_dir: str | os.PathLike) -> Path:
@@ -119,7 +131,8 @@ def plan_chunk(job: dict) -> dict:
     cat = lambda name, width: (np.concatenate([getattr(t, name) for t in rows]) if rows
                                else np.zeros((0, width) if width else 0))
     return {"joints": cat("joints", dof), "actions": cat("actions", dof), "goals": cat("goals", gdim),
-            "workspace": cat("workspace", 0).astype(np.int64),
+            "workspace": cat("workspace", 0).astype(np.int64), "rewards": cat("rewards", 0),
+            "next_joints": cat("next_joints", dof), "classes": cat("classes", 0).astype(np.int64),
             "demo": np.concatenate([np.full(len(t), k) for k, t in enumerate(rows)]) if rows else np.zeros(0, np.int64),
             "kept": len(rows), "drawn": config.chunk, "seconds": time.perf_counter() - t0}
 
@@ -182,8 +195,7 @@ def load_or_plan(config: CorpusConfig, n: int, *, cache_dir: str | os.PathLike, 
                 for i, res in zip(missing, results):
                     meta = {"config": dataclasses.asdict(config), "version": FORMAT_VERSION, "kept": res["kept"],
                             "drawn": res["drawn"], "seconds": res["seconds"]}
-                    write_npz(_chunk_path(folder, i), meta, {k: res[k] for k in
-                                                             ("joints", "actions", "goals", "workspace", "demo")})
+                    write_npz(_chunk_path(folder, i), meta, {k: res[k] for k in _ARRAYS})
                     found[i] = res
                     planned += 1
             for i in batch:
@@ -206,7 +218,7 @@ def load_or_plan(config: CorpusConfig, n: int, *, cache_dir: str | os.PathLike, 
 
 
 def _assemble(chunks: list[dict], n: int, planned: int) -> Corpus:
-    parts = {k: [] for k in ("joints", "actions", "goals", "workspace", "demo")}
+    parts = {k: [] for k in _ARRAYS}
     offset = drawn = 0
     seconds = 0.0
     for c in chunks:
@@ -214,8 +226,9 @@ def _assemble(chunks: list[dict], n: int, planned: int) -> Corpus:
         if take <= 0:
             break
         rows = c["demo"] < take
-        for k in ("joints", "actions", "goals", "workspace"):
-            parts[k].append(c[k][rows])
+        for k in _ARRAYS:
+            if k != "demo":
+                parts[k].append(c[k][rows])
         parts["demo"].append(c["demo"][rows] + offset)
         offset += take
         # a chunk cut short counts only the draws up to its last kept demonstration: approximately
@@ -223,7 +236,8 @@ def _assemble(chunks: list[dict], n: int, planned: int) -> Corpus:
         seconds += 0.0 if c.get("cached") else c["seconds"]
     arr = {k: np.concatenate(v) for k, v in parts.items()}
     return Corpus(arr["joints"], arr["actions"], arr["goals"], arr["workspace"].astype(np.int64),
-                  arr["demo"].astype(np.int64), offset, drawn, seconds, planned)
+                  arr["demo"].astype(np.int64), arr["rewards"], arr["next_joints"], arr["classes"].astype(np.int64),
+                  offset, drawn, seconds, planned)
 
 
 __all__ = ["FORMAT_VERSION", "Corpus", "CorpusConfig", "cache_dir_for", "load_or_plan", "plan_chunk"]

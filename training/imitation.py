@@ -259,7 +259,8 @@ class ImitationTrainer:
             from hybridmp.arm_features import ArmFieldMinimaNumpy
 
             local = {"local_robot": robot.name, "local_primitives": ArmFieldMinimaNumpy(robot).n_primitives}
-        net = NetworkConfig(image=config.scenario == "vision", goal_joints=config.goal_joints, view=config.view,
+        vision = config.scenario == "vision"  # (the view means nothing without an image)
+        net = NetworkConfig(image=vision, goal_joints=config.goal_joints, view=config.view if vision else "encoder",
                             **local)
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(config.seed)

@@ -185,3 +185,36 @@ def test_help_is_written_for_users():
     for option in ("--method", "--demos", "--dagger-states", "--cache-dir", "--resume", "--smoke"):
         assert option in out, option
     assert "the last dagger_last of each failed episode" in out.replace("``", "")
+
+
+def test_a_bc_policy_warm_starts_ddpgmp(tmp_path, cache):
+    """``training.ddpgmp --warm-start``: the actor starts as the imitation policy, the corpus's
+    demonstrations (whole transitions, true rewards) fill the replay buffer first, and the
+    critic is warmed up on them before the actor's first update."""
+    from hybridmp.networks import load_policy
+    from training.ddpgmp import Config, Trainer
+
+    main(["--method", "bc", "--scenario", "simple", "--smoke", "--run-dir", str(tmp_path / "bc-smoke"),
+          "--cache-dir", str(cache), "--no-progress"])
+    policy = tmp_path / "bc-smoke" / "best_policy.pt"
+    trainer = Trainer(Config(scenario="simple", smoke=True, warm_start=policy, warm_start_demos=40,
+                             demo_cache=cache, run_dir=tmp_path / "rl-smoke", progress=False, expert_workers=0))
+    critic_before = {k: v.clone() for k, v in trainer.agent.critic.state_dict().items()}
+    trainer.warm_start()
+    ref = load_policy(policy).actor.state_dict()
+    for net in (trainer.agent.actor, trainer.agent.target_actor, trainer.agent.average_actor):
+        for k, v in net.state_dict().items():
+            torch.testing.assert_close(v, ref[k], rtol=0, atol=0)
+    corpus = load_or_plan(trainer_corpus_config(trainer), 40, cache_dir=cache, workers=0)
+    assert len(trainer.buffer) == len(corpus) and trainer.counters.demos == 40
+    assert set(np.unique(trainer.buffer.rows(np.arange(len(trainer.buffer)))["classes"])) >= {0, 1}  # free, goal
+    changed = any(not torch.equal(v, critic_before[k]) for k, v in trainer.agent.critic.state_dict().items())
+    assert changed  # the critic learned before any actor update
+    with pytest.raises(ValueError, match="warm_start_demos needs --warm-start"):
+        Config(warm_start_demos=10)
+
+
+def trainer_corpus_config(trainer) -> CorpusConfig:
+    c = trainer.config
+    return CorpusConfig(scenario=c.scenario, robot=c.robot, seed=c.seed, timeout=c.expert_timeout,
+                        goal_joints=c.goal_joints, vision_size=trainer.vision_size, max_steps=c.max_steps, chunk=20)

@@ -2,12 +2,14 @@
 
     python examples/compare_rrt.py [--scenario simple hard] [--queries 200] [--split test] [--timeout 5]
         [--handovers join start perturb perturb-join] [--seed 0] [--out runs/compare_rrt] [--no-progress]
+    python examples/compare_rrt.py --scenario vision --policy RUN/best_policy.pt   # unseen workspaces
 
 On the first ``--queries`` shipped test (or ``--split validation``) queries of each scenario (``training/data``: drawn the
 authors' way, i.e. uniform starts and goals, challenging, each solved by the OMPL expert in
-5 s), among that scenario's obstacles, with one time limit, it runs for every query:
+5 s), among that scenario's obstacles (``vision``: each query's own held-out workspace, 800-999), with one
+time limit, it runs for every query:
 
-* ``policy``: the shipped policy's rollout alone, no OMPL (start check + certified rollout,
+* ``policy``: the shipped policy's rollout alone (or ``--policy``'s), no OMPL (start check + certified rollout,
   ``hybridmp.hybrid.neural_attempt``); solved when it reaches the goal with every segment
   certified. Its collision world is built once, outside the timing (``Planner.plan`` builds
   one per call, about a millisecond, inside its ``time_total``); no time limit (milliseconds).
@@ -61,13 +63,14 @@ import hybridmp as hm
 from hybridmp._cli import HelpFormatter, progress
 from hybridmp.hybrid import HANDOVERS, HybridOptions, neural_attempt
 from hybridmp.policy import choose, load
-from hybridmp.scenarios import fixed_workspace
+from hybridmp.scenarios import fixed_workspace, vision_workspaces
 
 log = logging.getLogger("examples.compare_rrt")
 
 TOLERANCE = 0.04
 """End-effector goal radius (m), the paper's."""
-SCENARIOS = ("simple", "hard")
+SCENARIOS = ("simple", "hard", "vision")
+DEFAULT_SCENARIOS = ("simple", "hard")
 OMPL_METHODS = ("rrtconnect", "rrt")
 WARMUP_TIMEOUT = 1.0
 """Time limit (s) of the untimed warm-up plans (they only load and cache)."""
@@ -81,16 +84,22 @@ class PolicyAlone:
 
     name = "policy"
 
-    def __init__(self, checker: hm.Planner, policy, world) -> None:
-        self.checker, self.policy, self.world = checker, policy, world
+    def __init__(self, checker: hm.Planner, policy) -> None:
+        self.checker, self.policy = checker, policy
         self.options = HybridOptions()
+        self._worlds: dict = {}
 
-    def __call__(self, start: np.ndarray, goal: np.ndarray, timeout: float) -> dict:
+    def __call__(self, start: np.ndarray, goal: np.ndarray, timeout: float, obstacles) -> dict:
+        key = id(obstacles)
+        if key not in self._worlds:  # built outside the timing (see the module)
+            world = self.checker.world(obstacles)
+            self._worlds[key] = (obstacles, world, self.policy.embedding(obstacles) if self.policy.image else None)
+        _, self.world, embedding = self._worlds[key]
         before = self.world.counter.snapshot()
         t0 = time.perf_counter()
         q0 = self.checker.check_configuration(self.world, start)
         row = self.checker.policy_goal(self.world, self.policy, hm.EndEffectorGoal(tuple(goal), TOLERANCE), q0)
-        attempt = neural_attempt(self.policy, self.world, q0, row, TOLERANCE, self.options, None)
+        attempt = neural_attempt(self.policy, self.world, q0, row, TOLERANCE, self.options, embedding)
         elapsed = time.perf_counter() - t0
         counts = self.world.counter.since(before)
         ok = bool(attempt.success)
@@ -107,16 +116,15 @@ def _rollout_failure(attempt) -> str:
 
 
 class Planned:
-    """One :class:`hybridmp.Planner` (hybrid or pure OMPL) on one scenario's obstacles."""
+    """One :class:`hybridmp.Planner` (hybrid or pure OMPL), planning among each query's obstacles."""
 
-    def __init__(self, name: str, planner: hm.Planner, obstacles) -> None:
-        self.name, self.planner, self.obstacles = name, planner, obstacles
+    def __init__(self, name: str, planner: hm.Planner) -> None:
+        self.name, self.planner = name, planner
 
-    def __call__(self, start: np.ndarray, goal: np.ndarray, timeout: float) -> dict:
+    def __call__(self, start: np.ndarray, goal: np.ndarray, timeout: float, obstacles) -> dict:
         t0 = time.perf_counter()
         try:
-            res = self.planner.plan(start, hm.EndEffectorGoal(tuple(goal), TOLERANCE), self.obstacles,
-                                    timeout=timeout)
+            res = self.planner.plan(start, hm.EndEffectorGoal(tuple(goal), TOLERANCE), obstacles, timeout=timeout)
         except hm.HybridMPError as exc:  # not expected for the shipped queries; counted as a failure
             wall = time.perf_counter() - t0
             return dict(success=False, source="error", time_total=wall, wall=wall, motion_checks=0,
@@ -131,23 +139,29 @@ class Planned:
                     ompl_status=x.get("ompl_status"), over_time=bool(x.get("over_time", False)))
 
 
-def make_methods(scenario: str, handovers: list[str], seed: int) -> tuple[list, hm.Planner, object]:
-    """The methods for one scenario, the plain planner and a verification world."""
-    obstacles = fixed_workspace(scenario).obstacles
+def make_methods(scenario: str, handovers: list[str], seed: int, policy_spec: str = "auto",
+                 obstacles=None) -> tuple[list, hm.Planner]:
+    """The methods for one scenario and the plain planner; ``policy_spec``: the hybrids' and
+    the policy-alone row's policy (``"auto"``: what the default Planner picks for the
+    scenario's ``obstacles``, one of its workspaces)."""
     base = hm.Planner(robot="widowx", policy=None, seed=seed)
-    policy = load(scenario, base.robot)
-    hybrids = {h: hm.Planner(robot="widowx", policy="auto", hybrid=HybridOptions(handover=h), seed=seed)
+    hybrids = {h: hm.Planner(robot="widowx", policy=policy_spec, hybrid=HybridOptions(handover=h), seed=seed)
                for h in handovers}
+    if policy_spec == "auto":
+        policy = choose(next(iter(hybrids.values())).policies if hybrids else
+                        hm.Planner(robot="widowx", seed=seed).policies, obstacles)
+    else:
+        policy = load(policy_spec, base.robot)
     for h, p in hybrids.items():  # the hybrid must roll out the same policy as "policy alone"
         picked = choose(p.policies, obstacles)
         if picked is None or picked.name != policy.name:
             log.warning("%s: hybrid-%s uses policy %r, the policy-alone row %r", scenario, h,
                         getattr(picked, "name", None), policy.name)
-    methods = [PolicyAlone(base, policy, base.world(obstacles))]
-    methods += [Planned(f"hybrid-{h}", p, obstacles) for h, p in hybrids.items()]
-    methods.append(Planned("rrtconnect", base, obstacles))
-    methods.append(Planned("rrt", hm.Planner(robot="widowx", policy=None, ompl="rrt", seed=seed), obstacles))
-    return methods, base, base.world(obstacles)
+    methods = [PolicyAlone(base, policy)]
+    methods += [Planned(f"hybrid-{h}", p) for h, p in hybrids.items()]
+    methods.append(Planned("rrtconnect", base))
+    methods.append(Planned("rrt", hm.Planner(robot="widowx", policy=None, ompl="rrt", seed=seed)))
+    return methods, base
 
 
 # ---------------------------------------------------------------------------------- checks
@@ -196,19 +210,28 @@ def run_scenario(scenario: str, args) -> tuple[list[dict], list[str]]:
     n = min(args.queries, len(test))
     if n < args.queries:
         log.warning("%s: only %d shipped %s queries, not %d", scenario, n, args.split, args.queries)
-    methods, planner, world = make_methods(scenario, args.handovers, args.seed)
+    if scenario == "vision":
+        family = vision_workspaces()
+        query_obstacles = [family[int(w)].obstacles for w in test.workspace[:n]]
+    else:
+        query_obstacles = [fixed_workspace(scenario).obstacles] * n
+    methods, planner = make_methods(scenario, args.handovers, args.seed, args.policy, query_obstacles[0])
+    worlds: dict = {}
     names = [m.name for m in methods]
     log.info("%s: %d queries x %d methods (%s), timeout %g s", scenario, n, len(methods), ", ".join(names),
              args.timeout)
     for m in methods:  # untimed: imports, lazy kinematics caches, OMPL set-up
-        m(test.starts[0], test.goals[0], min(args.timeout, WARMUP_TIMEOUT))
+        m(test.starts[0], test.goals[0], min(args.timeout, WARMUP_TIMEOUT), query_obstacles[0])
     records = []
     t0 = time.perf_counter()
     for i in progress(range(n), scenario, log, every=10) if args.progress else range(n):
-        start, goal = test.starts[i], test.goals[i]
+        start, goal, obstacles = test.starts[i], test.goals[i], query_obstacles[i]
+        if id(obstacles) not in worlds:
+            worlds[id(obstacles)] = planner.world(obstacles)
+        world = worlds[id(obstacles)]
         k = i % len(methods)
         for m in methods[k:] + methods[:k]:
-            rec = m(start, goal, args.timeout)
+            rec = m(start, goal, args.timeout, obstacles)
             path = rec.pop("path")
             rec.update(scenario=scenario, query=i, method=m.name, length=None, waypoints=0, violations=[],
                        revalidate_s=None)
@@ -372,8 +395,11 @@ def _json_default(o):
 
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=HelpFormatter)
-    ap.add_argument("--scenario", nargs="+", default=list(SCENARIOS), choices=SCENARIOS,
-                    help="fixed workspaces whose shipped test queries to plan")
+    ap.add_argument("--scenario", nargs="+", default=list(DEFAULT_SCENARIOS), choices=SCENARIOS,
+                    help="scenarios whose shipped queries to plan (vision: in the held-out workspaces 800-999)")
+    ap.add_argument("--policy", default="auto",
+                    help="policy of the hybrids and the policy-alone row: 'auto' (what the default Planner picks) "
+                         "or a policy name or file, e.g. a vision run's best_policy.pt")
     ap.add_argument("--queries", type=int, default=200, help="the first N shipped queries of each scenario")
     ap.add_argument("--split", default="test", choices=("test", "validation"),
                     help="which shipped queries: the 200 test queries (the trainer picks its best policy on "

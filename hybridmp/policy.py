@@ -35,6 +35,9 @@ FALLBACK_POLICY = "simple"
 """The shipped fixed-workspace policy ``"auto"`` uses when no shipped policy was trained on the
 given obstacles (and no image policy ships): the one trained among the fewest obstacles."""
 
+EMBEDDING_CACHE = 16
+"""Embeddings of this many recent box obstacle sets an image policy keeps."""
+
 WORKSPACE_MATCH_TOL = 1e-6
 """Metres / radians within which obstacles count as a policy's training workspace."""
 
@@ -61,6 +64,8 @@ class Policy:
     """The torch actor (image policies embed the workspace image with it)."""
     robot: dict = field(default_factory=dict)
     """The robot record it was trained for (:func:`hybridmp.robot.robot_record`)."""
+    _embeddings: dict = field(default_factory=dict, repr=False, compare=False)
+    """Recent embeddings by obstacle set (see :meth:`embedding`)."""
 
     @property
     def goal_joints(self) -> bool:
@@ -90,10 +95,26 @@ class Policy:
 
     def embedding(self, obstacles: Sequence[Obstacle]) -> np.ndarray | None:
         """Image policies: the ``(1, E)`` embedding of the obstacles' occupancy image (through the
-        policy's view: its encoder, or the fixed ``sdf-grid`` view computed as in training). Raises
-        :class:`UnrenderableObstacles` when the image cannot show them faithfully."""
+        policy's view: its encoder, or the fixed view computed as in training). Raises
+        :class:`UnrenderableObstacles` when the image cannot show them faithfully. The last
+        :data:`EMBEDDING_CACHE` embeddings of box obstacle sets are kept (rendering the image and
+        its distance field costs milliseconds; planning many queries among the same boxes pays
+        it once)."""
         if not self.image:
             return None
+        key = tuple(obstacles) if all(isinstance(o, Box) for o in obstacles) else None
+        cache = self._embeddings
+        if key is not None and key in cache:
+            cache[key] = cache.pop(key)  # most recently used last
+            return cache[key].copy()
+        emb = self._embed(obstacles)
+        if key is not None:
+            cache[key] = emb
+            while len(cache) > EMBEDDING_CACHE:
+                cache.pop(next(iter(cache)))
+        return emb.copy()
+
+    def _embed(self, obstacles: Sequence[Obstacle]) -> np.ndarray:
         import torch
 
         from .scenarios import occupancy_image

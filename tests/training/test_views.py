@@ -36,6 +36,8 @@ def test_the_planner_computes_the_trainers_view_from_the_boxes(view_run):
     for w in (0, 7, 19):
         from_boxes = policy.embedding(ws[w].obstacles)[0]  # what Planner does with a user's boxes
         np.testing.assert_array_equal(from_boxes, trainer.net_images[w].astype(float))
+        from_boxes[:] = 0.0  # the policy keeps recent embeddings: a caller's copy, not the cache
+        np.testing.assert_array_equal(policy.embedding(list(ws[w].obstacles))[0], trainer.net_images[w].astype(float))
         np.testing.assert_array_equal(trainer.net_images[w][:242], sdf_grid_view(occupancy_image(ws[w].obstacles)))
         if view == "sdf-local":
             np.testing.assert_array_equal(trainer.net_images[w][242:],

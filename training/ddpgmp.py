@@ -73,7 +73,7 @@ from .expert_pool import expert_job, expert_pool, planned_queries_job, share_set
 from .experts import Transitions, rescue_start
 from .replay import ReplayBuffer, her_future
 from . import checkpoint_io as checkpoints
-from .run_control import StopRequest, check_run_dir, json_safe, refuse_package_dir, resume_command, stop_pool
+from .run_control import StopRequest, check_run_dir, cli_main, json_safe, refuse_package_dir, resume_command, stop_pool
 from .run_log import MetricsLog, progress_bar
 from .scenario import QuerySplitData, Setup, workspace_records
 
@@ -245,12 +245,7 @@ class Trainer:
     def update(self) -> dict[str, float]:
         """One critic, actor and target update on a batch from the replay buffer."""
         c, ag = self.config, self.agent
-        b = batch_tensors(self.buffer.sample(c.batch_size, self.rng_batch), self.device)
-        lc = critic_loss(ag.critic, ag.target_actor, ag.target_critic, b, c.gamma, c.critic_l2, self.images_t)
-        ag.critic_opt.zero_grad()
-        lc.backward()
-        nn.utils.clip_grad_norm_(ag.critic.parameters(), c.grad_clip)
-        ag.critic_opt.step()
+        b, lc = self.critic_step()
         if self.risk_pool is not None:
             m = min(len(self.risk_pool), max(1, round(c.risk_focus * c.batch_size)))
             pick = self.risk_pool[self.rng_batch.integers(len(self.risk_pool), size=m)]
@@ -298,15 +293,21 @@ class Trainer:
         self.counters.demos += corpus.n_demos
         t0 = time.perf_counter()
         for _ in range(c.warm_start_critic):
-            b = batch_tensors(self.buffer.sample(c.batch_size, self.rng_batch), self.device)
-            lc = critic_loss(ag.critic, ag.target_actor, ag.target_critic, b, c.gamma, c.critic_l2, self.images_t)
-            ag.critic_opt.zero_grad()
-            lc.backward()
-            nn.utils.clip_grad_norm_(ag.critic.parameters(), c.grad_clip)
-            ag.critic_opt.step()
+            self.critic_step()
             soft_update(ag.target_critic, ag.critic, c.tau)
         log.info("warm start: %d demonstrations (%d transitions) in the replay buffer, %d critic updates in %.0f s",
                  corpus.n_demos, len(corpus), c.warm_start_critic, time.perf_counter() - t0)
+
+    def critic_step(self) -> tuple[dict, torch.Tensor]:
+        """One critic update on a fresh batch from the replay buffer: the batch and its loss."""
+        c, ag = self.config, self.agent
+        b = batch_tensors(self.buffer.sample(c.batch_size, self.rng_batch), self.device)
+        lc = critic_loss(ag.critic, ag.target_actor, ag.target_critic, b, c.gamma, c.critic_l2, self.images_t)
+        ag.critic_opt.zero_grad()
+        lc.backward()
+        nn.utils.clip_grad_norm_(ag.critic.parameters(), c.grad_clip)
+        ag.critic_opt.step()
+        return b, lc
 
     def scan_risk(self) -> dict[str, float]:
         """``--risk-focus``: rank ``risk_scan`` replay states by ``collision_risk`` and keep the
@@ -539,17 +540,7 @@ SIGTERM writes a checkpoint and prints the command that resumes the run.""".spli
 
 
 def main(argv: list[str] | None = None) -> dict:
-    import tyro
-
-    config = tyro.cli(Config, args=argv, prog="python -m training.ddpgmp", description=DESCRIPTION)
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s", datefmt="%H:%M:%S")
-    result = Trainer(config).run()
-    print(json.dumps(json_safe(result), indent=1))
-    if result.get("interrupted"):
-        import signal
-
-        raise SystemExit(128 + signal.Signals[result["interrupted"]].value)
-    return result
+    return cli_main(Config, Trainer, "python -m training.ddpgmp", DESCRIPTION, argv)
 
 
 if __name__ == "__main__":

@@ -55,7 +55,7 @@ from hybridmp.scenarios import VISION_SIZE
 from .demo_corpus import Corpus, CorpusConfig, load_or_plan
 from .evaluate import evaluate_actor, goal_rows
 from .expert_pool import expert_job, expert_pool, share_setup
-from .run_control import StopRequest, check_run_dir, json_safe, refuse_package_dir, resume_command, stop_pool
+from .run_control import StopRequest, check_run_dir, cli_main, json_safe, refuse_package_dir, resume_command, stop_pool
 from .run_log import MetricsLog
 from .scenario import QuerySplitData, Setup, workspace_records
 
@@ -529,17 +529,7 @@ that resumes the run.""".split())
 
 
 def main(argv: list[str] | None = None) -> dict:
-    import tyro
-
-    config = tyro.cli(ImitationConfig, args=argv, prog="python -m training.imitation", description=DESCRIPTION)
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s", datefmt="%H:%M:%S")
-    result = ImitationTrainer(config).run()
-    print(json.dumps(json_safe(result), indent=1))
-    if result.get("interrupted"):
-        import signal
-
-        raise SystemExit(128 + signal.Signals[result["interrupted"]].value)
-    return result
+    return cli_main(ImitationConfig, ImitationTrainer, "python -m training.imitation", DESCRIPTION, argv)
 
 
 if __name__ == "__main__":

@@ -87,6 +87,20 @@ def resume_command(argv: list[str] | None = None, *, module: str = "training.ddp
     return shlex.join(["python", "-m", module, *args, "--resume"])
 
 
+def cli_main(config_cls, trainer_cls, prog: str, description: str, argv: list[str] | None = None) -> dict:
+    """A training entry point: the config from the command line (tyro), the run, its result
+    printed as JSON; a run stopped by a signal exits with the shell's code for it."""
+    import tyro
+
+    config = tyro.cli(config_cls, args=argv, prog=prog, description=description)
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s", datefmt="%H:%M:%S")
+    result = trainer_cls(config).run()
+    print(json.dumps(json_safe(result), indent=1))
+    if result.get("interrupted"):
+        raise SystemExit(128 + signal.Signals[result["interrupted"]].value)
+    return result
+
+
 def json_safe(value):
     """``value`` with every NaN or infinite float replaced by None (JSON has neither)."""
     if isinstance(value, float) and not math.isfinite(value):

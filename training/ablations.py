@@ -1,6 +1,7 @@
 """The ablation table: runs of several variants compared at the same episode budget.
 
     python -m training.ablations runs/abl-hard-ddpg-s0 runs/abl-hard-ddpg-her-s0 ... --episodes 2000
+    python -m training.ablations runs/vision-sdf-s0 runs/vision-local-s0 --episodes 8000 --plot views.png
 
 For each run directory (its ``config.json`` and ``metrics.csv``) prints one markdown row: the
 variant, the best test success among the tests at or before ``--episodes`` (and where it was
@@ -8,7 +9,9 @@ reached; the actor's or its weight average's, whichever the trainer kept), the l
 success at or before the budget, the wall time to the budget and, when
 the run's ``result.json`` holds the validation of its best test policy and the run stopped at
 the budget, that validation success. The paper's figures (validation, 1000 queries, 80K
-episodes on hard) are printed beside them.
+episodes on hard) are printed beside them. Vision runs are labelled with their view, transition
+model and query source. ``--plot PNG`` draws every run's test success (the better of the actor
+and its weight average at each test) against episodes and against wall time.
 """
 
 from __future__ import annotations
@@ -26,7 +29,7 @@ expert), DDPG-MP+HER (no expert), DDPG-MP)."""
 def run_row(run_dir: Path, budget: int) -> dict:
     """One run's figures at the episode budget."""
     cfg = json.loads((run_dir / "config.json").read_text())["config"]
-    tests, wall = [], None
+    tests, wall, curve = [], None, {}
     with open(run_dir / "metrics.csv") as fh:
         for r in csv.DictReader(fh):
             ep = int(r["episodes"])
@@ -34,6 +37,8 @@ def run_row(run_dir: Path, budget: int) -> dict:
                 wall = float(r["wall_s"])
                 if r["name"] in ("eval/test_success", "eval/test_success_average"):
                     tests.append((ep, float(r["value"])))
+                    best_so = curve.get(ep, (0.0, 0.0))[1]
+                    curve[ep] = (float(r["wall_s"]), max(best_so, float(r["value"])))
     if not tests:
         raise ValueError(f"{run_dir}: no test at or before {budget} episodes")
     best_ep, best = max(tests, key=lambda t: (t[1], -t[0]))
@@ -48,15 +53,45 @@ def run_row(run_dir: Path, budget: int) -> dict:
     return {"variant": cfg["variant"], "label": _label(cfg),
             "seed": cfg["seed"], "scenario": cfg["scenario"], "best_test": best,
             "best_episode": best_ep, "last_test": last, "last_episode": last_ep, "wall_s": wall,
-            "validation": val}
+            "validation": val, "curve": sorted((ep, w, v) for ep, (w, v) in curve.items())}
 
 
 def _label(cfg: dict) -> str:
     """The variant and what was added to it, from a run's recorded config."""
     from .ddpgmp import Config
 
-    return Config(scenario=cfg["scenario"], variant=cfg["variant"], goal_joints=bool(cfg.get("goal_joints")),
-                  hindsight=cfg.get("hindsight")).label
+    label = Config(scenario=cfg["scenario"], variant=cfg["variant"], goal_joints=bool(cfg.get("goal_joints")),
+                   hindsight=cfg.get("hindsight")).label
+    if cfg["scenario"] == "vision":
+        label += f", view {cfg.get('view', 'encoder')}"
+        label += ", exact p~" if cfg.get("transition_model") == "exact" else ""
+        label += ", planned queries" if cfg.get("planned_queries") else ""
+    if cfg.get("warm_start"):
+        label += ", BC warm start"
+    return label
+
+
+def plot(rows: list[dict], path: Path, budget: int) -> None:
+    """Test success against episodes and wall time, one line per run."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4), sharey=True)
+    for r in rows:
+        ep, wall, v = zip(*r["curve"]) if r["curve"] else ((), (), ())
+        axes[0].plot(ep, v, "-o", ms=3, label=f"{r['label']} (seed {r['seed']})")
+        axes[1].plot([w / 60 for w in wall], v, "-o", ms=3)
+    axes[0].set(xlabel="episodes", ylabel="test success (200, best of actor / average)", ylim=(0, 1.02))
+    axes[1].set(xlabel="wall time (min)")
+    for ax in axes:
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8, loc="upper left")
+    fig.suptitle(f"{rows[0]['scenario']}: runs compared up to {budget} episodes")
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
 
 
 def table(rows: list[dict], budget: int) -> str:
@@ -78,8 +113,12 @@ def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=HelpFormatter)
     ap.add_argument("runs", type=Path, nargs="+", help="run directories")
     ap.add_argument("--episodes", type=int, required=True, help="the episode budget compared")
+    ap.add_argument("--plot", type=Path, default=None, help="also draw the runs' test curves into this PNG")
     args = ap.parse_args(argv)
-    print(table([run_row(r, args.episodes) for r in args.runs], args.episodes))
+    rows = [run_row(r, args.episodes) for r in args.runs]
+    print(table(rows, args.episodes))
+    if args.plot is not None:
+        plot(rows, args.plot, args.episodes)
 
 
 if __name__ == "__main__":

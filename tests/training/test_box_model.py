@@ -104,8 +104,8 @@ def test_p_tilde_finds_the_collisions_of_unseen_workspaces(robot):
     assert col_recall >= 0.95 and free_precision >= 0.99  # the targets (measured 0.984 / 0.997)
     # r~ is the true reward where the step is clear of contact by more than a few sharpness widths
     q, a = f("joints"), f("actions")
-    q_next = torch.clamp(q + 0.025 * a, torch.as_tensor(robot.lower, dtype=torch.float32),
-                         torch.as_tensor(robot.upper, dtype=torch.float32))
+    q_next = torch.clamp(q + 0.025 * a, torch.tensor(np.array(robot.lower), dtype=torch.float32),
+                         torch.tensor(np.array(robot.upper), dtype=torch.float32))
     ws = torch.as_tensor(data["workspace"])
     with torch.no_grad():
         d = torch.minimum(model.clearance(0.5 * (q + q_next), ws), model.clearance(q_next, ws)).numpy()

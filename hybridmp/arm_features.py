@@ -12,7 +12,8 @@ differentiable in the joints, so the model-based actor update sees which way cle
 Two implementations of the same numbers:
 
 - :class:`ArmFieldMinima` (torch, differentiable; the trainer's batches and the networks);
-- :func:`arm_field_minima` (numpy, float64; the planner's step-by-step rollout).
+- :class:`ArmFieldMinimaNumpy` (float64, compiled with numba, one row at a time; the planner's
+  rollouts), and :func:`arm_field_minima` for one field.
 
 Both read the field from the row's embedding (``(H * W,)`` flattened field after the grid view,
 see :func:`hybridmp.networks.view_inputs`), so a policy needs nothing but its inputs.
@@ -26,7 +27,7 @@ from numba import njit
 from torch import nn
 
 from .collision_kernels import H_LINKS, H_PRIMS, primitive_poses_into
-from .image_features import _pixel_size, arm_outline_points
+from .image_features import arm_outline_points, sample_flat
 from .numba_mlp import _forward_row
 from .robot import RobotModel
 from .scenarios import IMAGE_X, IMAGE_Z
@@ -85,34 +86,12 @@ class ArmFieldMinima(nn.Module):
         pts = self.points(joints)
         n = len(joints)
         if shape is None:
-            _, H, W = fields.shape
-            flat = fields.reshape(n, H * W)
-        else:
-            (H, W), flat = shape, fields
-        values = _bilinear_torch(flat, pts, H, W, column)  # (N, Q)
+            shape = tuple(fields.shape[1:])
+        rows = torch.arange(n, device=fields.device)[:, None] * fields[0].numel() + column
+        values = sample_flat(fields.reshape(-1), rows, pts, shape)  # (N, Q)
         out = torch.full((n, self.n_primitives), float("inf"), dtype=values.dtype, device=values.device)
         out = out.scatter_reduce(1, self.prims.expand(n, -1), values, reduce="amin", include_self=True)
         return _scale(out, *LOCAL_CLIP)
-
-
-def _bilinear_torch(flat: torch.Tensor, pts: torch.Tensor, H: int, W: int, column: int = 0) -> torch.Tensor:
-    """Bilinear lookup of row ``i``'s flattened field ``flat[i]`` at its points ``pts[i]``
-    (world ``(x, z)``, m); points beyond the image read the border (as
-    :func:`hybridmp.image_features.sample_field`)."""
-    dz, dx = _pixel_size((H, W))
-    col = ((pts[..., 0] - IMAGE_X[0]) / dx - 0.5).clamp(0.0, W - 1.0)
-    row = ((IMAGE_Z[1] - pts[..., 1]) / dz - 0.5).clamp(0.0, H - 1.0)
-    c0 = col.detach().floor().clamp(max=W - 2).long()
-    r0 = row.detach().floor().clamp(max=H - 2).long()
-    fc, fr = col - c0, row - r0
-    base = r0 * W + c0 + column
-
-    def at(off):
-        return flat.gather(1, base + off)
-
-    top = at(0) * (1 - fc) + at(1) * fc
-    bottom = at(W) * (1 - fc) + at(W + 1) * fc
-    return top * (1 - fr) + bottom * fr
 
 
 @njit(cache=True)

@@ -159,6 +159,14 @@ def sample_field(fields, index, points):
     """
 
     _, H, W = fields.shape
+    return sample_flat(fields.reshape(-1), index[:, None] * (H * W), points, (H, W))
+
+
+def sample_flat(flat, offset, points, shape: tuple[int, int]):
+    """:func:`sample_field` on fields laid out anywhere in one flat tensor: row ``i``'s field
+    ``(H, W)`` = ``shape`` starts at ``flat[offset[i, 0]]`` (row-major). ``points`` ``(N, P, 2)``
+    -> ``(N, P)`` distances (m), differentiable in the points."""
+    H, W = shape
     dz, dx = _pixel_size((H, W))
     col = (points[..., 0] - IMAGE_X[0]) / dx - 0.5
     row = (IMAGE_Z[1] - points[..., 1]) / dz - 0.5
@@ -167,14 +175,14 @@ def sample_field(fields, index, points):
     c0 = col.detach().floor().clamp(max=W - 2).long()
     r0 = row.detach().floor().clamp(max=H - 2).long()
     fc, fr = col - c0, row - r0
-    flat = fields.reshape(-1)
-    offset = index[:, None] * (H * W)
+    base = offset + r0 * W + c0
 
-    def at(r, c):
-        return flat[offset + r * W + c]
+    def at(step):
+        idx = base + step
+        return flat.gather(0, idx.reshape(-1)).view(idx.shape)
 
-    top = at(r0, c0) * (1 - fc) + at(r0, c0 + 1) * fc
-    bottom = at(r0 + 1, c0) * (1 - fc) + at(r0 + 1, c0 + 1) * fc
+    top = at(0) * (1 - fc) + at(1) * fc
+    bottom = at(W) * (1 - fc) + at(W + 1) * fc
     return top * (1 - fr) + bottom * fr
 
 
@@ -214,9 +222,17 @@ def frozen_encoder_view(images: np.ndarray, path=None) -> tuple[np.ndarray, str]
     enc, sha = _frozen_encoder(str(path or FROZEN_ENCODER))
     x = torch.as_tensor(np.asarray(images, np.float32))
     with torch.no_grad():
-        out = torch.cat([enc(x[i:i + 256]) for i in range(0, len(x), 256)]) if len(x) else torch.zeros(0, 512)
+        out = torch.cat([enc(x[i:i + 256]) for i in range(0, len(x), 256)]) if len(x) else \
+            torch.zeros(0, enc.fc[-2].out_features)
     return out.numpy(), sha
 
 
-__all__ = ["FROZEN_ENCODER", "frozen_encoder_view", "IMAGE_SHAPE", "SDF_GRID", "arm_outline_points", "primitive_sections", "sample_field", "sdf_grid_view",
+def frozen_encoder_sha(path=None) -> str:
+    """The sha256 of the frozen pretrained encoder's weights at ``path`` (default
+    :data:`FROZEN_ENCODER`): what a ``"frozen-encoder"`` network records."""
+    return _frozen_encoder(str(path or FROZEN_ENCODER))[1]
+
+
+__all__ = ["FROZEN_ENCODER", "IMAGE_SHAPE", "SDF_GRID", "arm_outline_points", "frozen_encoder_sha",
+           "frozen_encoder_view", "primitive_sections", "sample_field", "sample_flat", "sdf_grid_view",
            "signed_distance_field"]

@@ -57,9 +57,10 @@ class NetworkConfig:
     view: str = "encoder"
     """What the networks read of the image: ``"encoder"`` (the paper's conv encoder, trained end
     to end), ``"sdf-grid"`` (:func:`hybridmp.image_features.sdf_grid_view`, a fixed vector of
-    ``view_grid`` cells computed once per workspace; no learned encoder) or ``"sdf-local"`` (the
+    ``view_grid`` cells computed once per workspace; no learned encoder), ``"sdf-local"`` (the
     grid view plus the field's minimum over each moving link at the current joints,
-    :mod:`hybridmp.arm_features`)."""
+    :mod:`hybridmp.arm_features`) or ``"frozen-encoder"`` (the 512 features of an encoder
+    pretrained once and frozen, :func:`hybridmp.image_features.frozen_encoder_view`)."""
     view_grid: tuple[int, int] = (11, 22)
     """Cells of the ``"sdf-grid"`` / ``"sdf-local"`` grid view (rows over z, columns over x)."""
     local_robot: str = ""
@@ -88,12 +89,10 @@ class NetworkConfig:
         an image); ``"sdf-local"``: the grid view, then the flattened ``image_shape`` field."""
         if not self.image:
             return 0
-        if self.view == "encoder":
+        if self.view in ("encoder", "frozen-encoder"):
             return self.embed_dim
         if self.view == "sdf-local":
             return self.grid_width + int(self.image_shape[0] * self.image_shape[1])
-        if self.view == "frozen-encoder":
-            return self.embed_dim
         return self.grid_width
 
     @property

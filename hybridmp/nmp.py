@@ -205,8 +205,7 @@ def rollout_one(actor, world, start: np.ndarray, goal: np.ndarray, *, tolerance:
     dist = float(np.linalg.norm(robot.task_point(path[0]) - point))
     reached = dist <= tolerance
     skip = _steps_out_of_reach(dist, tolerance, speed)
-    compiled = isinstance(actor, NumpyActor)
-    steps = _compiled_steps(actor, goal, embedding, robot, step_size) if compiled else \
+    steps = _compiled_steps(actor, goal, embedding, robot, step_size) if isinstance(actor, NumpyActor) else \
         _python_steps(actor, goal, embedding, robot, step_size)
     t = checked = 0
     while not reached and t < max_steps:

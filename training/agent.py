@@ -174,18 +174,7 @@ class Agent:
     @classmethod
     def create(cls, robot: RobotModel, config: Config, device: torch.device) -> Agent:
         offset, scale = observation_scaling(robot, goal_joints=config.goal_joints)
-        local = {}
-        if config.scenario == "vision" and config.view == "sdf-local":
-            from hybridmp.arm_features import ArmFieldMinimaNumpy
-
-            local = {"local_robot": robot.name, "local_primitives": ArmFieldMinimaNumpy(robot).n_primitives}
-        if config.scenario == "vision" and config.view == "frozen-encoder":
-            from hybridmp.image_features import _frozen_encoder
-
-            local = {"view_encoder_sha": _frozen_encoder(str(frozen_encoder_path(config)))[1]}
-        vision = config.scenario == "vision"  # (the view means nothing without an image)
-        net = NetworkConfig(image=vision, goal_joints=config.goal_joints, view=config.view if vision else "encoder",
-                            **local)
+        net = network_config(robot, config)
         make_actor = lambda: Actor(offset, scale, robot.dof, net, robot=robot)
         make_critic = lambda: Critic(offset, scale, robot.dof, net, robot=robot)
         with torch.random.fork_rng(devices=[]):  # seeded initialisation, global generator untouched
@@ -217,8 +206,26 @@ class Agent:
             self.slow_actor.load_state_dict(self.average_actor.state_dict())
 
 
-def frozen_encoder_path(config: Config):
-    """The pretrained encoder file of a ``frozen-encoder`` run."""
+def network_config(robot: RobotModel, config) -> NetworkConfig:
+    """The networks' settings of a run (``config``: a DDPG-MP or imitation config): an image
+    view only for vision, with what that view needs recorded (the sdf-local robot and its
+    primitive count, the frozen encoder's sha256)."""
+    vision = config.scenario == "vision"  # (the view means nothing without an image)
+    extra = {}
+    if vision and config.view == "sdf-local":
+        from hybridmp.arm_features import ArmFieldMinimaNumpy
+
+        extra = {"local_robot": robot.name, "local_primitives": ArmFieldMinimaNumpy(robot).n_primitives}
+    elif vision and config.view == "frozen-encoder":
+        from hybridmp.image_features import frozen_encoder_sha
+
+        extra = {"view_encoder_sha": frozen_encoder_sha(frozen_encoder_path(config))}
+    return NetworkConfig(image=vision, goal_joints=config.goal_joints, view=config.view if vision else "encoder",
+                         **extra)
+
+
+def frozen_encoder_path(config):
+    """The pretrained encoder file of a ``frozen-encoder`` run (DDPG-MP or imitation config)."""
     from .ddpgmp_config import WEIGHTS_DIR
 
     return config.view_encoder or WEIGHTS_DIR / "view_encoder.pt"
@@ -234,4 +241,5 @@ def explore(directions: np.ndarray, p_random: float, sigma: float, rng: np.rando
 
 
 __all__ = ["Agent", "batch_tensors", "collision_risk", "critic_loss", "ddpg_actor_loss", "embed_rows", "explore",
-           "goal_points", "model_based_actor_loss", "replace_rows", "soft_update"]
+           "frozen_encoder_path", "goal_points", "model_based_actor_loss", "network_config", "replace_rows",
+           "soft_update"]

@@ -207,9 +207,9 @@ class BoxGeometryModel(nn.Module):
         dist = torch.linalg.vector_norm(ee - goal, dim=-1)
         p_goal = (1 - p_col) * torch.sigmoid((self.mdp.goal_tolerance - dist) / self.goal_sharpness)
         p_free = (1 - p_col - p_goal).clamp_min(0.0)
-        probs = torch.zeros(n, 3, dtype=joints.dtype, device=joints.device)
-        probs = probs.index_copy(1, torch.tensor([FREE, GOAL, COLLISION], device=joints.device),
-                                 torch.stack([p_free, p_goal, p_col], 1))
+        columns = [p_free] * 3  # in class order
+        columns[FREE], columns[GOAL], columns[COLLISION] = p_free, p_goal, p_col
+        probs = torch.stack(columns, 1)
         r = probs @ self.rewards.to(joints.dtype) - self.mdp.penalty_per_rad * truncated
         return torch.log(probs.clamp_min(1e-12)), r
 

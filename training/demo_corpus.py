@@ -202,7 +202,7 @@ def load_or_plan(config: CorpusConfig, n: int, *, cache_dir: str | os.PathLike, 
                 chunks.append(found[i])
                 kept += found[i]["kept"]
                 if bar is not None:
-                    bar.update(min(found[i]["kept"], max(n - (kept - found[i]["kept"]), 0)))
+                    bar.update(min(kept, n) - bar.n)
                 if kept >= n:
                     break
             index += len(batch)

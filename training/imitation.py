@@ -47,11 +47,12 @@ import torch
 from torch import nn
 
 from hybridmp.mdp import MDPConfig, observation
-from hybridmp.networks import Actor, NetworkConfig, load_policy, observation_scaling, save_policy, view_inputs
+from hybridmp.networks import Actor, load_policy, observation_scaling, save_policy, view_inputs
 from hybridmp.nmp import NumpyActor, certify, rollout
 from hybridmp.robot import robot_record
 from hybridmp.scenarios import VISION_SIZE
 
+from .agent import embed_rows, frozen_encoder_path, network_config
 from .demo_corpus import Corpus, CorpusConfig, load_or_plan
 from .evaluate import evaluate_actor, goal_rows
 from .expert_pool import expert_job, expert_pool, share_setup
@@ -103,8 +104,10 @@ class ImitationConfig:
     """DAgger ``failed-last``: states labelled per failed episode (the paper: 5)."""
     dagger_labels: int = 500
     """DAgger: at most this many expert labels (plans) per round."""
-    view: Literal["encoder", "sdf-grid", "sdf-local"] = "sdf-local"
+    view: Literal["encoder", "sdf-grid", "sdf-local", "frozen-encoder"] = "sdf-local"
     """Vision: what the actor reads of the workspace image (as ``training.ddpgmp --view``)."""
+    view_encoder: Path | None = None
+    """``--view frozen-encoder``: the pretrained encoder file (as ``training.ddpgmp --view-encoder``)."""
     goal_joints: bool = False
     """Also feed the goal's joints to the actor (as ``training.ddpgmp --goal-joints``)."""
     test_every: int = 5
@@ -254,21 +257,15 @@ class ImitationTrainer:
         self.robot = robot = self.setup.robot
         self.mdp = MDPConfig()
         offset, scale = observation_scaling(robot, goal_joints=config.goal_joints)
-        local = {}
-        if config.scenario == "vision" and config.view == "sdf-local":
-            from hybridmp.arm_features import ArmFieldMinimaNumpy
-
-            local = {"local_robot": robot.name, "local_primitives": ArmFieldMinimaNumpy(robot).n_primitives}
-        vision = config.scenario == "vision"  # (the view means nothing without an image)
-        net = NetworkConfig(image=vision, goal_joints=config.goal_joints, view=config.view if vision else "encoder",
-                            **local)
+        net = network_config(robot, config)
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(config.seed)
             self.actor = Actor(offset, scale, robot.dof, net, robot=robot)
         self.opt = torch.optim.Adam(self.actor.parameters(), lr=config.lr)
         seeds = np.random.SeedSequence([config.seed, 0x1A]).spawn(2)
         self.rng_batch, self.rng_dagger = (np.random.default_rng(s) for s in seeds)
-        self.net_images = view_inputs(net, self.setup.images) if config.scenario == "vision" else None
+        self.net_images = view_inputs(net, self.setup.images, encoder=frozen_encoder_path(config)) \
+            if config.scenario == "vision" else None
         self.images_t = torch.as_tensor(self.net_images) if self.net_images is not None else None
         self.corpus_config = CorpusConfig(scenario=config.scenario, robot=config.robot, seed=config.seed,
                                           timeout=config.expert_timeout, goal_joints=config.goal_joints,
@@ -301,8 +298,6 @@ class ImitationTrainer:
     def _emb(self, workspace: np.ndarray) -> torch.Tensor | None:
         if self.images_t is None:
             return None
-        from .agent import embed_rows
-
         return embed_rows(self.actor, self.images_t, torch.as_tensor(workspace, dtype=torch.long))
 
     def epoch(self, data: Dataset, signals) -> float:

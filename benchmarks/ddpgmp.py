@@ -51,7 +51,9 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=1, help="torch threads")
     ap.add_argument("--repeats", type=int, default=20, help="timed repetitions per item")
     ap.add_argument("--cycles", type=int, default=3, help="real training cycles to time (0: skip)")
-    ap.add_argument("--view", default="encoder", choices=("encoder", "sdf-grid", "sdf-local"),
+    ap.add_argument("--transition-model", default="learned", choices=("learned", "exact"),
+                    help="the model-based actor's p~ and r~ (see python -m training.ddpgmp --help)")
+    ap.add_argument("--view", default="encoder", choices=("encoder", "sdf-grid", "sdf-local", "frozen-encoder"),
                     help="vision: what actor and critic read of the image (see python -m training.ddpgmp --help)")
     ap.add_argument("--workspaces", type=int, default=0,
                     help="vision: spread the timed batch over this many distinct training workspaces (a long "
@@ -60,7 +62,8 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     with tempfile.TemporaryDirectory() as tmp:
         tr = Trainer(Config(scenario=args.scenario, run_dir=Path(tmp) / "run", progress=False, threads=args.threads,
-                            batch_size=args.batch, test_every=10_000, view=args.view))
+                            batch_size=args.batch, test_every=10_000, view=args.view,
+                            transition_model=args.transition_model))
         ag, c = tr.agent, tr.config
         # fill the buffer with real exploration episodes
         while len(tr.buffer) < 4 * args.batch:
@@ -92,18 +95,22 @@ def main() -> None:
 
         def features():
             a = torch.nn.functional.normalize(torch.randn(args.batch, tr.robot.dof), dim=1).requires_grad_(True)
-            f = tr.model.features(b["goals"], b["joints"], a, tr.fields, b["workspace"])
-            f.sum().backward()
+            if hasattr(tr.model, "features"):
+                f = tr.model.features(b["goals"], b["joints"], a, tr.fields, b["workspace"])
+                f.sum().backward()
+            else:  # the exact-geometry model: its whole forward pass
+                logits, r = tr.model(b["goals"], b["joints"], a, index=b["workspace"])
+                (logits.sum() + r.sum()).backward()
 
         def full_update():
             tr.update()
 
         names = ["critic update (fwd+bwd, targets)", "plain DDPG actor (fwd+bwd)", "model-based actor (fwd+bwd)",
-                 "reward-model features alone (fwd+bwd)", "one full DDPG-MP update (critic+actor+targets+opt)"]
+                 "p~ features alone (fwd+bwd; exact: the whole model)", "one full DDPG-MP update (critic+actor+targets+opt)"]
         ms, ratios = _interleaved_ms([critic_step, plain_actor, mb_actor, features, full_update], args.repeats)
         distinct = len(torch.unique(b["workspace"])) if "workspace" in b else 1
         print(f"# {args.scenario}, batch {args.batch}, {args.threads} thread(s), torch {torch.__version__}, "
-              f"timed in turn, medians of {args.repeats}; view {args.view}, {distinct} distinct workspaces in the batch")
+              f"timed in turn, medians of {args.repeats}; view {args.view}, {args.transition_model} p~, {distinct} distinct workspaces in the batch")
         for name, t, r in zip(names, ms, ratios):
             print(f"{name:55s} {t:8.1f} ms  {r:5.2f} x plain actor")
         print(f"{'model-based / plain actor update (median ratio)':55s} {ratios[2]:8.2f} x")

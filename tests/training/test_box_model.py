@@ -64,6 +64,26 @@ def test_the_distances_are_the_collision_cores(robot, held_out):
     assert d_self.shape[1] == len(model.pair_a) > 0
 
 
+def test_the_nearest_pair_shortcut_is_the_full_minimum(robot, held_out):
+    """clearance finds each row's nearest pair compiled and differentiates only that pair: its
+    values and gradients are the minimum over every pair's distance, differentiated in full."""
+    model = BoxGeometryModel(robot, [list(w.obstacles) for w in held_out]).double()
+    rng = np.random.default_rng(3)
+    q = torch.as_tensor(robot.random_configurations(400, rng), dtype=torch.float64).requires_grad_()
+    ws = torch.as_tensor(rng.integers(len(held_out), size=400))
+    fast = model.clearance(q, ws)
+    (g_fast,) = torch.autograd.grad(fast.sum(), q)
+    d_ob, d_self = model.distances(q, ws)
+    full = torch.cat([d_ob.flatten(1), d_self], 1)
+    (g_full,) = torch.autograd.grad(full.amin(1).sum(), q)
+    torch.testing.assert_close(fast, full.amin(1), rtol=0, atol=1e-12)
+    torch.testing.assert_close(g_fast, g_full, rtol=0, atol=1e-9)
+    best = full.argmin(1)
+    assert (best < d_ob[0].numel()).any() and (best >= d_ob[0].numel()).any()  # both kinds of pair win somewhere
+    torch.testing.assert_close(model._nearest_pairs_torch(model.arm_rectangles(q.detach()),
+                                                          model.obstacles.double()[ws], ws), best)
+
+
 def test_the_gradient_is_finite_differences(robot, held_out):
     model = BoxGeometryModel(robot, [list(w.obstacles) for w in held_out]).double()
     rng = np.random.default_rng(1)

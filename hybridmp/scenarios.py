@@ -25,6 +25,7 @@ from exactly the same boxes, so what the policy sees is what the collision check
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -146,6 +147,11 @@ def vision_workspaces(
     seed: int = VISION_WORKSPACE_SEED,
     robot: RobotModel | None = None,
     min_free_fraction: float = 0.05,
+    box_counts: Sequence[int] = _VISION_COUNTS,
+    count_p: Sequence[float] | None = _VISION_COUNT_P,
+    radius: tuple[float, float] = _VISION_RADIUS,
+    size_scale: float = 1.0,
+    name: str = "vision",
 ) -> list[Workspace]:
     """The paper's random obstacle configurations.
 
@@ -156,10 +162,26 @@ def vision_workspaces(
     configuration that leaves fewer than ``min_free_fraction`` of random robot configurations
     collision-free (e.g. a box through the fixed base) is redrawn.
 
-    Returns ``n`` workspaces named ``vision-<i>``; by convention the first 800 train, the rest test.
+    The keyword options other than ``seed`` and ``robot`` draw *other* families, out of the
+    paper's distribution (left at their defaults, the family is the paper's, the same for a
+    seed): ``box_counts`` with probabilities ``count_p`` (None: uniform), the centres'
+    ``radius`` range (m) around the pivot, and ``size_scale`` times the sides.
+
+    Returns ``n`` workspaces named ``<name>-<i>``; by convention the first 800 train, the rest test.
     """
     if n <= 0:
         raise InvalidOptionError(f"n must be positive, got {n}")
+    counts = tuple(int(c) for c in box_counts)
+    if not counts or min(counts) < 1:
+        raise InvalidOptionError(f"box_counts must be positive integers, got {box_counts!r}")
+    probs = None if count_p is None else np.asarray(count_p, float)
+    if probs is not None and (probs.shape != (len(counts),) or np.any(probs < 0) or abs(probs.sum() - 1) > 1e-9):
+        raise InvalidOptionError(f"count_p must be {len(counts)} probabilities summing to 1, got {count_p!r}")
+    if not (0 <= radius[0] <= radius[1]):
+        raise InvalidOptionError(f"radius must be a range (low, high) with 0 <= low <= high (m), got {radius!r}")
+    if not size_scale > 0:
+        raise InvalidOptionError(f"size_scale must be positive, got {size_scale!r}")
+    side = (_VISION_SIDE[0] * size_scale, _VISION_SIDE[1] * size_scale)
     rng = np.random.default_rng(seed)
     d = _VISION_REF - _VISION_PIVOT
     base_angle = math.atan2(d[1], d[0])
@@ -167,20 +189,20 @@ def vision_workspaces(
     probe = robot.random_configurations(200, np.random.default_rng(seed + 1)) if robot is not None else None
     out: list[Workspace] = []
     while len(out) < n:
-        count = int(rng.choice(_VISION_COUNTS, p=_VISION_COUNT_P))
+        count = int(rng.choice(counts, p=probs))
         params = []
         for _ in range(count):
-            r = rng.uniform(*_VISION_RADIUS)
+            r = rng.uniform(*radius)
             a = base_angle + rng.uniform(0.0, math.pi)
             cx, cz = _VISION_PIVOT + r * np.array([math.cos(a), math.sin(a)])
-            sx, sz = rng.uniform(*_VISION_SIDE, size=2)
+            sx, sz = rng.uniform(*side, size=2)
             params.append((float(cx), float(cz), float(sx), float(sz), float(rng.uniform(0.0, math.pi / 2))))
         boxes = tuple(paper_box(*p) for p in params)
         if world is not None:
             free = world.with_obstacles(boxes).is_valid_batch(probe).mean()
             if free < min_free_fraction:
                 continue
-        out.append(Workspace(f"vision-{len(out)}", boxes, tuple(params)))
+        out.append(Workspace(f"{name}-{len(out)}", boxes, tuple(params)))
     return out
 
 

@@ -74,6 +74,26 @@ def test_vision_generator_follows_the_paper():
             assert 0.01 <= sx <= 0.1 and 0.01 <= sz <= 0.1 and 0.0 <= theta <= math.pi / 2
 
 
+def test_vision_generator_draws_other_families_on_request():
+    """Out-of-distribution families (the generalisation report): more boxes, larger, off-centre;
+    the paper's family is untouched by the options' defaults."""
+    assert [w.params for w in vision_workspaces(5, seed=0, box_counts=(2, 3, 4, 5),
+                                                count_p=(0.05, 0.5, 0.4, 0.05))] == \
+        [w.params for w in vision_workspaces(5, seed=0)]
+    many = vision_workspaces(60, seed=4, box_counts=(6, 7, 8), count_p=None, name="ood")
+    assert {len(w.obstacles) for w in many} == {6, 7, 8} and many[0].name == "ood-0"
+    big = vision_workspaces(60, seed=4, size_scale=1.5)
+    sides = np.array([p[2:4] for w in big for p in w.params])
+    assert sides.min() >= 0.015 and sides.max() <= 0.15 and sides.max() > 0.12
+    far = vision_workspaces(60, seed=4, radius=(0.3, 0.36))
+    r = np.array([math.hypot(p[0], p[1] - 0.125) for w in far for p in w.params])
+    assert r.min() >= 0.3 - 1e-12 and r.max() <= 0.36 + 1e-12
+    for bad in ({"box_counts": ()}, {"box_counts": (0, 2)}, {"count_p": (0.5, 0.5)}, {"radius": (0.3, 0.2)},
+                {"size_scale": 0.0}):
+        with pytest.raises(InvalidOptionError):
+            vision_workspaces(3, **bad)
+
+
 def test_vision_workspaces_leave_the_arm_room(widowx):
     ws = vision_workspaces(20, seed=3, robot=widowx)
     q = widowx.random_configurations(200, np.random.default_rng(0))

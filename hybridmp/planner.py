@@ -331,7 +331,14 @@ class Planner:
             emb = policy.embedding(world.obstacles)
         except UnrenderableObstacles as exc:
             run.time_validation += time.perf_counter() - t
-            return policy, None, f"the image policy {policy.name!r} cannot see the obstacles ({exc}): OMPL alone"
+            others = [p for p in self._policies if not p.image]
+            if not others:
+                return policy, None, f"the image policy {policy.name!r} cannot see the obstacles ({exc}): OMPL alone"
+            fallback = choose(others, world.obstacles)  # "auto": a fixed-workspace policy still tries
+            run.extra["policy"] = fallback.name
+            run.extra["policy_note"] = (f"the image policy {policy.name!r} cannot see the obstacles ({exc}): "
+                                        f"policy {fallback.name!r} (trained for another workspace) tries instead")
+            return fallback, fallback.embedding(world.obstacles), ""
         run.time_nmp += time.perf_counter() - t
         return policy, emb, ""
 

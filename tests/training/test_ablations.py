@@ -6,6 +6,7 @@ import json
 
 from training.ablations import PAPER_HARD, run_row, table
 from training.ddpgmp import Config, Trainer
+from training.il_figure import ddpgmp_curve
 
 
 def test_ablation_row_and_table_from_a_smoke_run(tmp_path):
@@ -23,3 +24,8 @@ def test_ablation_row_and_table_from_a_smoke_run(tmp_path):
     # a goal-joints run is labelled as such and has no paper figure beside it
     gj = table([dict(row, variant="ddpgmp", label="ddpgmp + goal joints")], result["episodes"])
     assert "| ddpgmp + goal joints |" in gj and str(PAPER_HARD["ddpgmp"]) not in gj
+    # the IL-versus-RL figure's DDPG-MP curve: test success against the demonstrations consumed
+    curve = ddpgmp_curve(run)
+    assert [v for _, v, _ in curve["points"]] and curve["points"][-1][2] <= result["episodes"]
+    assert all(0 <= d <= result["demos"] for d, _, _ in curve["points"])
+    assert curve["validation"] == (result["demos"], result["validation"]["success"])

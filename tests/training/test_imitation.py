@@ -21,6 +21,7 @@ from hybridmp.mdp import observation
 from hybridmp.nmp import NumpyActor, certify, rollout
 from hybridmp.scenarios import fixed_workspace
 from training.demo_corpus import CorpusConfig, load_or_plan
+from training.il_figure import imitation_point, plot, table
 from training.queries import load_shipped
 from training.imitation import (
     ImitationConfig,
@@ -129,6 +130,14 @@ def test_smoke_run_end_to_end_and_the_policy_plans_in_hybridmp(tmp_path, cache, 
                        timeout=5.0)
     assert res.success and "nmp_steps" in res.extra  # the imitation policy ran (OMPL may finish the path)
     np.testing.assert_array_equal(res.path[0], sp.starts[0])
+    # the IL-versus-RL figure reads the run: its validation against the expert plans it used
+    point = imitation_point(run)
+    assert point["success"] == result["validation"]["success"] and point["measure"] == "validation"
+    assert point["expert_plans"] == 40 + result["label_attempts"] and (point["labels"] > 0) == (method == "dagger")
+    assert point["variant"] == ("bc" if method == "bc" else "dagger (failed-last)")
+    assert f"| {point['variant']} | {point['expert_plans']:,} | {point['success']:.3f} | validation |" in table([point], [])
+    plot([point], [], tmp_path / "il.png")
+    assert (tmp_path / "il.png").stat().st_size > 10_000
 
 
 def test_resuming_continues_the_same_run(tmp_path, cache):

@@ -1,0 +1,144 @@
+"""The paper's imitation-versus-RL figure: success against the number of expert demonstrations.
+
+    python -m training.il_figure runs/il-bc-simple-1k runs/il-bc-simple-5k runs/il-dagger-simple-14k \\
+        --ddpgmp runs/simple-ddpgmp-s0 --plot training/results/il_vs_rl_simple.png
+
+Each imitation run (``python -m training.imitation``; its ``config.json`` and ``result.json``) is one
+point: the validation success of its best test policy (1000 unseen queries) against the expert
+plans it used (BC: its corpus; DAgger: its seed corpus plus every labelling plan). A run not yet
+finished has no validation: its best test success (200 queries) is drawn hollow and marked in the
+table. Each DDPG-MP run (``python -m training.ddpgmp``) is a curve: its test success at each test
+against the demonstrations it had consumed by then (``charts/demos``), with its final validation
+success as a filled point when the run holds one. The paper's figures (simple: BC ~0.78 at
+most, DAgger 0.80, DDPG-MP 0.994) are drawn as lines for reference.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+from pathlib import Path
+
+PAPER_SIMPLE = {"bc": 0.78, "dagger": 0.80, "ddpgmp": 0.994}
+"""The paper's simple-scenario figures: BC's peak, DAgger's and DDPG-MP's success."""
+
+
+def imitation_point(run_dir: Path) -> dict:
+    """One imitation run's point: method, demonstrations used, success and what it is."""
+    cfg = json.loads((run_dir / "config.json").read_text())["config"]
+    res_path = run_dir / "result.json"
+    res = json.loads(res_path.read_text()) if res_path.exists() else {}
+    demos = int(res.get("demos", cfg["demos"]))
+    labels = int(res.get("label_attempts", 0))
+    val = res.get("validation", {}).get("success")
+    variant = cfg["method"] if cfg["method"] == "bc" else f"dagger ({cfg.get('dagger_states', 'failed-last')})"
+    return {"run": str(run_dir), "method": cfg["method"], "variant": variant, "scenario": cfg["scenario"],
+            "seed": cfg["seed"], "demos": demos, "labels": labels, "expert_plans": demos + labels,
+            "success": val if val is not None else res.get("best_test"), "measure": "validation" if val is not None
+            else "best test (unfinished)", "epochs": res.get("epochs"), "wall_s": res.get("wall")}
+
+
+def ddpgmp_curve(run_dir: Path) -> dict:
+    """A DDPG-MP run's test success against the demonstrations consumed by each test."""
+    cfg = json.loads((run_dir / "config.json").read_text())["config"]
+    demos_at, tests = {}, {}
+    with open(run_dir / "metrics.csv") as fh:
+        for r in csv.DictReader(fh):
+            ep = int(r["episodes"])
+            if r["name"] == "charts/demos":
+                demos_at[ep] = float(r["value"])
+            elif r["name"] in ("eval/test_success", "eval/test_success_average"):
+                tests[ep] = max(tests.get(ep, 0.0), float(r["value"]))
+    points = []
+    for ep, v in sorted(tests.items()):
+        before = [e for e in demos_at if e <= ep]
+        if before:
+            points.append((demos_at[max(before)], v, ep))
+    val = None
+    res_path = run_dir / "result.json"
+    if res_path.exists():
+        res = json.loads(res_path.read_text())
+        if "validation" in res:
+            val = (float(res.get("demos", points[-1][0] if points else 0)), res["validation"]["success"])
+    return {"run": str(run_dir), "scenario": cfg["scenario"], "seed": cfg["seed"], "points": points,
+            "validation": val}
+
+
+def table(points: list[dict], curves: list[dict]) -> str:
+    """Markdown rows of the imitation points and the DDPG-MP curves' milestones."""
+    lines = ["| method | expert plans | success | measured on | epochs | wall |", "|---|---:|---:|---|---:|---:|"]
+    for p in sorted(points, key=lambda p: (p["method"], p["expert_plans"])):
+        wall = f"{p['wall_s'] / 60:.0f} min" if p["wall_s"] else "-"
+        lines.append(f"| {p['variant']} | {p['expert_plans']:,} | {p['success']:.3f} | {p['measure']} | "
+                     f"{p['epochs']} | {wall} |")
+    for c in curves:
+        for target in (0.5, 0.8, 0.9, 0.95):
+            hit = next(((d, v, ep) for d, v, ep in c["points"] if v >= target), None)
+            if hit:
+                lines.append(f"| DDPG-MP, first test >= {target:g} | {hit[0]:,.0f} | {hit[1]:.3f} | test (200), "
+                             f"episode {hit[2]:,} | - | - |")
+        if c["validation"]:
+            lines.append(f"| DDPG-MP, end of run | {c['validation'][0]:,.0f} | {c['validation'][1]:.3f} | "
+                         "validation | - | - |")
+    return "\n".join(lines)
+
+
+def plot(points: list[dict], curves: list[dict], path: Path, *, title: str = "") -> None:
+    """Success against expert plans (log x), imitation points and DDPG-MP curves."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    colors = {"bc": "tab:blue", "dagger": "tab:orange"}
+    for method in ("bc", "dagger"):
+        mine = sorted((p for p in points if p["method"] == method), key=lambda p: p["expert_plans"])
+        if not mine:
+            continue
+        xs = [p["expert_plans"] for p in mine]
+        ax.plot(xs, [p["success"] for p in mine], "-", color=colors[method], alpha=0.6)
+        for p in mine:
+            ax.plot(p["expert_plans"], p["success"], "o", color=colors[method],
+                    mfc=colors[method] if p["measure"] == "validation" else "white")
+        ax.plot([], [], "o-", color=colors[method], label=f"{method.upper() if method == 'bc' else 'DAgger'} (ours)")
+    for c in curves:
+        if c["points"]:
+            ax.plot([max(d, 1) for d, _, _ in c["points"]], [v for _, v, _ in c["points"]], "-", color="tab:green",
+                    label=f"DDPG-MP (ours, test, seed {c['seed']})")
+        if c["validation"]:
+            ax.plot(max(c["validation"][0], 1), c["validation"][1], "s", color="tab:green")
+    for key, style, label in (("bc", ":", "paper BC peak"), ("dagger", "--", "paper DAgger"),
+                              ("ddpgmp", "-.", "paper DDPG-MP")):
+        ax.axhline(PAPER_SIMPLE[key], ls=style, lw=1, color={"bc": "tab:blue", "dagger": "tab:orange",
+                                                             "ddpgmp": "tab:green"}[key], alpha=0.7, label=label)
+    ax.set_xscale("log")
+    ax.set_ylim(0, 1.02)
+    ax.set_xlabel("expert demonstrations (plans) used")
+    ax.set_ylabel("success (filled: validation 1000; hollow: test 200)")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=7, loc="lower right")
+    ax.set_title(title, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(prog="python -m training.il_figure", description=__doc__.split("\n\n")[0])
+    ap.add_argument("runs", nargs="*", type=Path, help="imitation run directories")
+    ap.add_argument("--ddpgmp", nargs="*", type=Path, default=[], help="DDPG-MP run directories (curves)")
+    ap.add_argument("--plot", type=Path, default=None, help="write the figure to this PNG")
+    args = ap.parse_args(argv)
+    points = [imitation_point(r) for r in args.runs]
+    curves = [ddpgmp_curve(r) for r in args.ddpgmp]
+    print(table(points, curves))
+    if args.plot:
+        scen = {p["scenario"] for p in points} | {c["scenario"] for c in curves}
+        plot(points, curves, args.plot, title=f"{'/'.join(sorted(scen))}: imitation against DDPG-MP")
+        print(f"wrote {args.plot}")
+
+
+if __name__ == "__main__":
+    main()

@@ -285,7 +285,8 @@ class Trainer:
             return
         from .demo_corpus import CorpusConfig, load_or_plan
 
-        corpus = load_or_plan(CorpusConfig(scenario=c.scenario, robot=c.robot, seed=c.seed, timeout=c.expert_timeout,
+        timeout = c.expert_timeout if c.warm_start_timeout is None else c.warm_start_timeout
+        corpus = load_or_plan(CorpusConfig(scenario=c.scenario, robot=c.robot, seed=c.seed, timeout=timeout,
                                            goal_joints=c.goal_joints, vision_size=self.vision_size,
                                            max_steps=c.max_steps, chunk=20 if c.smoke else 250),
                               c.warm_start_demos, cache_dir=c.demo_cache, workers=max(c.expert_workers, 1))

@@ -126,6 +126,8 @@ class Config:
     """With ``warm_start``: put the first this many expert demonstrations of the scenario's corpus (``training.demo_corpus``, cached in ``demo_cache``) in the replay buffer and run ``warm_start_critic`` critic-only updates on them before the first actor update."""
     warm_start_critic: int = 2000
     """Critic-only updates on the warm-start demonstrations (the critic learns the warm actor's values first)."""
+    warm_start_timeout: float | None = None
+    """The warm-start corpus's OMPL budget per demonstration (s; part of its cache key, as ``training.imitation --expert-timeout``); None: ``expert_timeout``."""
     demo_cache: Path = Path("runs/demos")
     """Where demonstration corpora are cached (shared with ``training.imitation``)."""
     resume: bool = False
@@ -167,6 +169,8 @@ class Config:
                              f"and {self.planned_max_draws}")
         if self.warm_start_demos < 0 or self.warm_start_critic < 0:
             raise ValueError("warm_start_demos and warm_start_critic must be >= 0")
+        if self.warm_start_timeout is not None and not self.warm_start_timeout > 0:
+            raise ValueError(f"warm_start_timeout must be positive (s), got {self.warm_start_timeout!r}")
         if self.warm_start_demos and self.warm_start is None:
             raise ValueError("warm_start_demos needs --warm-start (the policy whose values the critic learns)")
         if self.rescue and not self.experts:

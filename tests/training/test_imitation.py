@@ -221,6 +221,8 @@ def test_a_bc_policy_warm_starts_ddpgmp(tmp_path, cache):
     assert changed  # the critic learned before any actor update
     with pytest.raises(ValueError, match="warm_start_demos needs --warm-start"):
         Config(warm_start_demos=10)
+    with pytest.raises(ValueError, match="warm_start_timeout must be positive"):
+        Config(warm_start=policy, warm_start_demos=10, warm_start_timeout=0.0)
 
 
 def trainer_corpus_config(trainer) -> CorpusConfig:

@@ -56,7 +56,8 @@ from .agent import embed_rows, frozen_encoder_path, network_config
 from .demo_corpus import Corpus, CorpusConfig, load_or_plan
 from .evaluate import evaluate_actor, goal_rows
 from .expert_pool import expert_job, expert_pool, share_setup
-from .run_control import StopRequest, check_run_dir, cli_main, json_safe, refuse_package_dir, resume_command, stop_pool
+from .run_control import (StopRequest, check_run_dir, cli_main, config_command, json_safe, refuse_package_dir,
+                          resume_command, stop_pool)
 from .run_log import MetricsLog
 from .scenario import QuerySplitData, Setup, workspace_records
 
@@ -476,8 +477,9 @@ class ImitationTrainer:
         c, k = self.config, self.counters
         import copy
 
-        info = {"command": f"python -m training.imitation --method {c.method} --scenario {c.scenario} --demos {c.demos} "
-                           f"--seed {c.seed}", "config": c.to_json(), "method": c.method, "epochs": k.epoch,
+        baseline = ImitationConfig(scenario=c.scenario, method=c.method, smoke=c.smoke).resolved()
+        info = {"command": config_command("training.imitation", c, baseline,
+                                          first=("method", "scenario", "demos", "seed")), "config": c.to_json(), "method": c.method, "epochs": k.epoch,
                 "updates": k.updates, "wall_s": round(k.wall, 1), "demos": self.corpus.n_demos, "labels": k.labels,
                 "test_success": test_success, "test_queries": len(self.test_set.starts),
                 "machine": f"{os.cpu_count()} CPU cores, torch {torch.__version__}, {c.threads} thread(s)"}

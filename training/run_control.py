@@ -5,6 +5,8 @@ resume command of a run, and JSON that is real JSON (no NaN)."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import json
 import logging
 import math
@@ -85,6 +87,43 @@ def resume_command(argv: list[str] | None = None, *, module: str = "training.ddp
     args = list(sys.argv[1:] if argv is None else argv)
     args = [a for a in args if a not in ("--resume", "--resume=True")]
     return shlex.join(["python", "-m", module, *args, "--resume"])
+
+
+_NOT_IN_COMMAND = frozenset({"run_dir", "resume", "progress", "threads", "device", "checkpoint_every", "cache_dir",
+                             "demo_cache", "workers", "expert_workers", "smoke"})
+"""Config fields that do not change what a run computes (where it writes, how fast, resuming)."""
+
+
+def _jsonish(value):
+    return str(value) if isinstance(value, Path) else list(value) if isinstance(value, tuple) else value
+
+
+def config_command(module: str, config, baseline, *, first: tuple[str, ...] = ()) -> str:
+    """The command line of ``python -m module`` that makes ``config`` (a config dataclass, or
+    its JSON record as runs store it): the ``first`` fields, then every other field whose value
+    differs from ``baseline`` (the default config of the same kind, resolved alike), skipping
+    :data:`_NOT_IN_COMMAND` (``--smoke`` when set). ``tyro`` reads it back into ``config``
+    (tested)."""
+    record = config if isinstance(config, dict) else {f.name: getattr(config, f.name)
+                                                      for f in dataclasses.fields(config)}
+    types = {f.name: f.type for f in dataclasses.fields(baseline)}
+    args: list[str] = []
+    for name in [*first, *(n for n in types if n not in first)]:
+        if name in _NOT_IN_COMMAND or name not in record:
+            continue
+        value = record[name]
+        if name not in first and _jsonish(value) == _jsonish(getattr(baseline, name)):
+            continue
+        flag = "--" + name.replace("_", "-")
+        if types[name] in ("bool", bool):  # a flag (Optional bools take a value, as tyro reads them)
+            args.append(flag if value else "--no-" + name.replace("_", "-"))
+        elif isinstance(value, (list, tuple)):
+            args += [flag, *map(str, value)]
+        else:
+            args += [flag, str(value)]
+    if record.get("smoke"):
+        args.append("--smoke")
+    return shlex.join(["python", "-m", module, *args])
 
 
 def cli_main(config_cls, trainer_cls, prog: str, description: str, argv: list[str] | None = None) -> dict:

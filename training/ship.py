@@ -29,6 +29,26 @@ from hybridmp.networks import load_policy, save_policy
 PACKAGE_WEIGHTS = Path(__file__).resolve().parent.parent / "hybridmp" / "weights"
 
 
+def recorded_command(info: dict) -> str:
+    """The command that makes the recorded config (``info["config"]``), rebuilt with the current
+    :func:`training.run_control.config_command` (policies written before it recorded fewer
+    flags); the recorded command when there is no config."""
+    from .run_control import config_command
+
+    cfg = info.get("config")
+    if not cfg:
+        return info.get("command", "?")
+    if "method" in cfg:
+        from .imitation import ImitationConfig
+
+        base = ImitationConfig(scenario=cfg["scenario"], method=cfg["method"], smoke=bool(cfg.get("smoke"))).resolved()
+        return config_command("training.imitation", cfg, base, first=("method", "scenario", "demos", "seed"))
+    from .ddpgmp_config import Config
+
+    base = Config(scenario=cfg["scenario"], variant=cfg.get("variant", "ddpgmp"), smoke=bool(cfg.get("smoke"))).resolved()
+    return config_command("training.ddpgmp", cfg, base, first=("scenario", "variant", "seed"))
+
+
 def model_card(name: str, info: dict, scenario: str) -> str:
     """The markdown model card of a shipped policy from its recorded ``info``."""
     val = info.get("validation", {})
@@ -38,7 +58,7 @@ def model_card(name: str, info: dict, scenario: str) -> str:
         "",
         "| what | value |",
         "|---|---|",
-        f"| command | `{info.get('command', '?')}` |",
+        f"| command | `{recorded_command(info)}` |",
         f"| variant | {cfg.get('variant', '?')} |",
         f"| seed | {cfg.get('seed', '?')} |",
         f"| episodes | {info.get('episodes', '?')} |",
@@ -49,7 +69,17 @@ def model_card(name: str, info: dict, scenario: str) -> str:
         f"| test success | {info.get('test_success', '?')} on {info.get('test_queries', '?')} test queries |",
         *([f"| written from | `{info['source']}` |"] if "source" in info else []),
         f"| validation success | {val.get('success', 'not validated')} on {val.get('n', '?')} unseen queries |",
+        *([f"| validation: reached / collided | {val['reached']:.3f} / {val['collided']:.3f} (stuck: "
+           f"{max(1 - val['success'] - val['collided'], 0):.3f}) |"] if "reached" in val and "collided" in val else []),
+        *([f"| view of the image | `{cfg.get('view')}`; transition model `{cfg.get('transition_model', 'learned')}`"
+           f"{'; planned training queries' if cfg.get('planned_queries') else ''}"
+           f"{'; warm start ' + str(cfg['warm_start']) if cfg.get('warm_start') else ''} |"] if scenario == "vision" else []),
         "",
+        *([f"An image policy: `Planner(policy=\"auto\")` uses it for any box obstacles that cross the arm's plane "
+           "inside the image window (x in [-0.5, 0.5] m, z in [0, 0.5] m), and says so in `extra[\"policy\"]`; "
+           "every path it returns is certified, and OMPL takes over where it fails. Where it stops working "
+           "(more, larger or off-centre boxes): `python -m training.ood` and the table in training/README.md.", ""]
+          if scenario == "vision" else []),
         f"Re-evaluate: `python -m training.evaluate hybridmp/weights/policy_{name}.pt --split validation`.",
         "",
         "Full config:",

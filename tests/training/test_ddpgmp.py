@@ -281,7 +281,7 @@ def test_goal_joints_smoke_run_stores_points_with_their_joints(tmp_path, widowx)
     np.testing.assert_allclose(widowx.task_position(g[:, 2:]), g[:, :2], atol=1e-5)
     pol = load_policy(tmp_path / "run" / "best_policy.pt")
     assert pol.network.goal_joints and pol.actor.obs_dim == 2 * widowx.dof + widowx.task_dim
-    assert pol.info["command"].endswith("--goal-joints")
+    assert " --goal-joints" in pol.info["command"] and pol.info["command"].endswith("--smoke")
 
 
 def test_replay_buffer_ring_and_state_round_trip(widowx, hard_world):
@@ -441,7 +441,7 @@ def test_hindsight_adds_her_to_ddpgmp_with_its_experts(tmp_path, widowx):
     assert result["demos"] > 0
     # every exploration step is stored once and relabelled (up to) k = 4 times
     assert trainer.buffer.size > 3 * trainer.counters.transitions
-    assert load_policy(tmp_path / "run" / "best_policy.pt").info["command"].endswith("--hindsight True")
+    assert load_policy(tmp_path / "run" / "best_policy.pt").info["command"].endswith("--hindsight True --smoke")
 
 
 def test_the_weight_average_follows_the_actor_at_its_rate(widowx):

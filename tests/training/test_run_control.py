@@ -16,7 +16,7 @@ import pytest
 import torch
 
 from training.ddpgmp import Config, Trainer
-from training.run_control import check_run_dir, json_safe, resume_command
+from training.run_control import _NOT_IN_COMMAND, check_run_dir, config_command, json_safe, resume_command
 
 ROOT = Path(__file__).resolve().parents[2]
 # A small real run that tests rarely (never within these tests): only the wall clock checkpoints.
@@ -126,6 +126,35 @@ def test_resume_command_repeats_the_arguments_with_resume():
     assert resume_command(["--scenario", "vision", "--run-dir", "runs/my run"]) == \
         "python -m training.ddpgmp --scenario vision --run-dir 'runs/my run' --resume"
     assert resume_command(["--resume", "--seed", "1"]).count("--resume") == 1
+
+
+@pytest.mark.parametrize("kind", ["ddpgmp", "imitation"])
+def test_the_recorded_command_makes_the_same_config(kind):
+    """A shipped policy's model card gives the command that made it: read back by the CLI, it is
+    the run's config in every field that changes what the run computes."""
+    import dataclasses
+    import shlex
+
+    import tyro
+
+    from training.imitation import ImitationConfig
+
+    if kind == "ddpgmp":
+        cfg = Config(scenario="vision", view="sdf-grid", transition_model="exact", planned_queries=True, seed=3,
+                     episodes=8000, hindsight=True, warm_start=Path("/runs/bc/best_policy.pt"), warm_start_demos=100,
+                     warm_start_timeout=0.5, goal_joints=False, run_dir=Path("/tmp/somewhere"), threads=2).resolved()
+        base, first, module = Config(scenario="vision", variant=cfg.variant).resolved(), ("scenario", "variant", "seed"), "training.ddpgmp"
+    else:
+        cfg = ImitationConfig(method="dagger", scenario="hard", demos=14000, seed=2, dagger_states="visited",
+                              expert_timeout=0.5, goal_joints=True).resolved()
+        base, first, module = ImitationConfig(scenario="hard", method="dagger").resolved(), ("method", "scenario", "demos", "seed"), "training.imitation"
+    cmd = config_command(module, cfg, base, first=first)
+    assert cmd.startswith(f"python -m {module} --{first[0]} ") and "--run-dir" not in cmd and "--threads" not in cmd
+    back = tyro.cli(type(cfg), args=shlex.split(cmd)[3:]).resolved()
+    differ = [f.name for f in dataclasses.fields(cfg)
+              if f.name not in _NOT_IN_COMMAND and getattr(cfg, f.name) != getattr(back, f.name)]
+    assert differ == []
+    assert "--episodes 8000" in cmd if kind == "ddpgmp" else "--dagger-states visited" in cmd
 
 
 def test_help_is_written_for_users():

@@ -64,9 +64,10 @@ class Planner:
         ik: IK settings for end-effector goals (:class:`IKOptions`).
         policy: the neural planner: ``"auto"`` (default: a shipped policy for this robot,
             picked per call by the obstacles: the one trained on exactly them, else an image
-            policy once one ships, else ``"simple"``; none for robots without one), a shipped
-            name (``"simple"``, ``"hard"``), a policy file path, a :class:`hybridmp.policy.Policy`,
-            or None for OMPL alone.
+            policy once one ships (for obstacles it cannot see, the fixed-workspace fallback),
+            else ``"simple"``; none for robots without one), a shipped name (``"simple"``,
+            ``"hard"``), a policy file path, a :class:`hybridmp.policy.Policy`, a list of those
+            (picked per call as for ``"auto"``), or None for OMPL alone.
         hybrid: how the policy is used and handed over to OMPL (:class:`HybridOptions`).
         self_collision: test non-adjacent robot links against each other.
         tolerance: clearance (m) the certified motion check demands (> 0).
@@ -93,7 +94,7 @@ class Planner:
         task_axes: Sequence[int] | None = None,
         ompl: OMPLOptions | str | None = None,
         ik: IKOptions | None = None,
-        policy: str | Path | Policy | None = AUTO,
+        policy: str | Path | Policy | Sequence[str | Path | Policy] | None = AUTO,
         hybrid: HybridOptions | None = None,
         self_collision: bool = True,
         tolerance: float = DEFAULT_TOLERANCE,

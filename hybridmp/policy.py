@@ -200,12 +200,22 @@ def shipped_for(robot: RobotModel) -> list[Policy]:
 
 def resolve_policy(policy, robot: RobotModel) -> list[Policy] | None:
     """The candidates behind :class:`hybridmp.Planner`'s ``policy=``: None (pure OMPL), one
-    :class:`Policy` (a name, a path or a Policy), or for ``"auto"`` every shipped policy for
-    the robot (one is picked per call by :func:`choose`; an empty list when none ships)."""
+    :class:`Policy` (a name, a path or a Policy), a list or tuple of those (one is picked per
+    call by :func:`choose`, as for ``"auto"``), or for ``"auto"`` every shipped policy for the
+    robot (an empty list when none ships)."""
     from .errors import InvalidOptionError
 
     if policy is None:
         return None
+    if isinstance(policy, (list, tuple)):
+        if not policy:
+            raise InvalidOptionError("policy: an empty list (None plans with OMPL alone)")
+        out = []
+        for p in policy:
+            if p is None or (isinstance(p, str) and p == AUTO) or isinstance(p, (list, tuple)):
+                raise InvalidOptionError(f"policy: a list holds policy names, files or Policy objects, got {p!r}")
+            out += resolve_policy(p, robot)
+        return out
     if isinstance(policy, Policy):
         check_robot_record(policy.robot, robot_record(robot), f"policy {policy.name!r} ({policy.path})")
         return [policy]
@@ -213,7 +223,7 @@ def resolve_policy(policy, robot: RobotModel) -> list[Policy] | None:
         return shipped_for(robot)
     if not isinstance(policy, (str, os.PathLike)):
         raise InvalidOptionError(f"policy must be None, 'auto', a shipped policy name ({', '.join(shipped_policies())}), "
-                                 f"a policy file path or a Policy, got {type(policy).__name__} {policy!r}")
+                                 f"a policy file path, a Policy or a list of them, got {type(policy).__name__} {policy!r}")
     return [load(policy, robot)]
 
 

@@ -38,7 +38,8 @@ class PlanResult:
     """Why planning failed, in plain words, e.g. ``"no collision-free path found within the
     time limit (4.9 s of search); the closest it got was the end effector 0.12 m from the goal
     point (OMPL rrtconnect, timeout 5 s)"``. Empty on success: notes on how the planner
-    worked (e.g. an image policy that cannot see the obstacles) are in ``extra["policy_note"]``."""
+    worked (e.g. an image policy that cannot see the obstacles, and which policy tried instead)
+    are in ``extra["policy_note"]``."""
     time_total: float = 0.0
     """Wall-clock seconds of the whole call."""
     time_nmp: float = 0.0

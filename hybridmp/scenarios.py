@@ -148,7 +148,7 @@ def vision_workspaces(
     robot: RobotModel | None = None,
     min_free_fraction: float = 0.05,
     box_counts: Sequence[int] = _VISION_COUNTS,
-    count_p: Sequence[float] | None = _VISION_COUNT_P,
+    count_p: Sequence[float] | None = None,
     radius: tuple[float, float] = _VISION_RADIUS,
     size_scale: float = 1.0,
     name: str = "vision",
@@ -164,8 +164,9 @@ def vision_workspaces(
 
     The keyword options other than ``seed`` and ``robot`` draw *other* families, out of the
     paper's distribution (left at their defaults, the family is the paper's, the same for a
-    seed): ``box_counts`` with probabilities ``count_p`` (None: uniform), the centres'
-    ``radius`` range (m) around the pivot, and ``size_scale`` times the sides.
+    seed): ``box_counts`` with probabilities ``count_p`` (left out: the paper's probabilities
+    for the paper's counts, uniform for other counts), the centres' ``radius`` range (m) around
+    the pivot, and ``size_scale`` times the sides.
 
     Returns ``n`` workspaces named ``<name>-<i>``; by convention the first 800 train, the rest test.
     """
@@ -174,9 +175,13 @@ def vision_workspaces(
     counts = tuple(int(c) for c in box_counts)
     if not counts or min(counts) < 1:
         raise InvalidOptionError(f"box_counts must be positive integers, got {box_counts!r}")
-    probs = None if count_p is None else np.asarray(count_p, float)
-    if probs is not None and (probs.shape != (len(counts),) or np.any(probs < 0) or abs(probs.sum() - 1) > 1e-9):
-        raise InvalidOptionError(f"count_p must be {len(counts)} probabilities summing to 1, got {count_p!r}")
+    if count_p is None:
+        probs = np.asarray(_VISION_COUNT_P, float) if counts == _VISION_COUNTS else None  # None: uniform
+    else:
+        probs = np.asarray(count_p, float)
+        if probs.shape != (len(counts),) or np.any(probs < 0) or abs(probs.sum() - 1) > 1e-9:
+            raise InvalidOptionError(f"count_p must be {len(counts)} probabilities (one per box count "
+                                     f"{counts}) summing to 1, got {count_p!r}")
     if not (0 <= radius[0] <= radius[1]):
         raise InvalidOptionError(f"radius must be a range (low, high) with 0 <= low <= high (m), got {radius!r}")
     if not size_scale > 0:

@@ -282,6 +282,16 @@ def test_obstacles_an_image_policy_cannot_see_fall_back_to_ompl(tmp_path):
     seen = planner.plan(start, goal, [hm.Box((0.3, 0.0, 0.4), (0.05, 0.05, 0.05))])
     assert seen.success and seen.reason == "" and "nmp_steps" in seen.extra
     assert "cannot see" not in seen.extra.get("policy_note", "")
+    # with a fixed-workspace policy among the candidates, that one tries instead of OMPL alone
+    both = hm.Planner("widowx", policy=[path, "simple"])
+    assert [p.name for p in both.policies] == ["image", "simple"]
+    res = both.plan(start, goal, outside)
+    assert res.success and res.extra["policy"] == "simple" and "nmp_steps" in res.extra
+    assert "cannot see" in res.extra["policy_note"] and "'simple'" in res.extra["policy_note"]
+    assert both.plan(start, goal, [hm.Box((0.3, 0.0, 0.4), (0.05, 0.05, 0.05))]).extra["policy"] == "image"
+    for bad in ([], [None], ["auto"], [[path]]):
+        with pytest.raises(hm.InvalidOptionError, match="policy"):
+            hm.Planner("widowx", policy=bad)
 
 
 def test_a_timeout_shorter_than_the_rollout_gives_an_honest_result(planner, simple_queries):

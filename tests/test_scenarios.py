@@ -80,7 +80,7 @@ def test_vision_generator_draws_other_families_on_request():
     assert [w.params for w in vision_workspaces(5, seed=0, box_counts=(2, 3, 4, 5),
                                                 count_p=(0.05, 0.5, 0.4, 0.05))] == \
         [w.params for w in vision_workspaces(5, seed=0)]
-    many = vision_workspaces(60, seed=4, box_counts=(6, 7, 8), count_p=None, name="ood")
+    many = vision_workspaces(60, seed=4, box_counts=(6, 7, 8), name="ood")  # other counts: uniform
     assert {len(w.obstacles) for w in many} == {6, 7, 8} and many[0].name == "ood-0"
     big = vision_workspaces(60, seed=4, size_scale=1.5)
     sides = np.array([p[2:4] for w in big for p in w.params])

@@ -131,11 +131,12 @@ def _rect_distance_scalar(a, b):  # pragma: no cover - compiled
 def nearest_pairs(arm, ob, mask, moving, pair_a, pair_b):  # pragma: no cover - compiled
     """Per row, the index of the smallest signed distance in the order of
     :meth:`BoxGeometryModel.clearance`: moving primitive ``p`` to obstacle ``m`` at ``p M + m``,
-    then self pair ``k`` at ``P M + k``. ``arm (N, S, 6)``, ``ob (N, M, 6)``, ``mask (N, M)``."""
+    then self pair ``k`` at ``P M + k``; -1 where the row has neither an obstacle nor a self
+    pair. ``arm (N, S, 6)``, ``ob (N, M, 6)``, ``mask (N, M)``."""
     n, M, P = arm.shape[0], ob.shape[1], len(moving)
     best = np.zeros(n, np.int64)
     for i in range(n):
-        low, arg = np.inf, 0
+        low, arg = np.inf, -1  # -1: no obstacle and no self pair at all
         for p in range(P):
             for m in range(M):
                 if mask[i, m]:
@@ -201,6 +202,9 @@ class BoxGeometryModel(nn.Module):
         sections = primitive_sections(robot, moving_only=False)
         self.kinematics = TorchKinematics(robot, dtype=torch.float32)
         moving = [j for j, s in enumerate(sections) if robot.link_ancestor_joints(s["link"])]
+        if not moving:
+            raise ValueError(f"robot {robot.name!r} has no collision primitive that its joints move: "
+                             "the exact-geometry model has nothing to measure")
         by_index = {s["index"]: j for j, s in enumerate(sections)}
         pairs = [(by_index[a], by_index[b]) for a, b in CollisionWorld(robot).self_pairs
                  if a in by_index and b in by_index]
@@ -252,7 +256,8 @@ class BoxGeometryModel(nn.Module):
         if len(self.pair_a):
             parts.append(rectangle_distance(tuple(x[:, self.pair_a] for x in arm),
                                             tuple(x[:, self.pair_b] for x in arm)))
-        return torch.cat(parts, 1).argmin(1)
+        d = torch.cat(parts, 1)
+        return torch.where(torch.isfinite(d).any(1), d.argmin(1), torch.full_like(d[:, 0], -1, dtype=torch.long))
 
     def clearance(self, q: torch.Tensor, workspace: torch.Tensor) -> torch.Tensor:
         """``(N,)`` the smallest signed distance over obstacles and self pairs (m).
@@ -260,7 +265,8 @@ class BoxGeometryModel(nn.Module):
         Every pair's distance is computed without autograd to find each row's nearest pair;
         only that pair's distance is then computed again with autograd. The value is the same
         as the minimum over :meth:`distances` (the same function of the same numbers), and so is
-        the gradient (the minimum's gradient is its argument's), at a fraction of the cost:
+        the gradient (the minimum's gradient is its argument's; at an exact tie, where torch's
+        ``amin`` splits it between the tied pairs, it goes to one of them), at a fraction of the cost:
         the backward pass sees ``N`` pairs instead of ``N x (P M + pairs)``."""
         arm = self.arm_rectangles(q)  # with autograd: the kinematics are shared by both passes
         ob = self.obstacles.to(q.dtype)[workspace]  # (N, M, 6)
@@ -273,6 +279,8 @@ class BoxGeometryModel(nn.Module):
                     self.pair_b.numpy()))
             else:
                 best = self._nearest_pairs_torch(tuple(x.detach() for x in arm), ob, workspace)
+        none = best < 0  # nothing to collide with: infinitely clear
+        best = best.clamp_min(0)
         is_ob = best < P * M
         k_self = (best - P * M).clamp_min(0)
         sec_a = torch.where(is_ob, self.moving[(best // max(M, 1)).clamp_max(P - 1)],
@@ -286,7 +294,8 @@ class BoxGeometryModel(nn.Module):
             arm_b = a
         ob_b = ob[rows, best % max(M, 1)]  # (N, 6)
         b = tuple(torch.where(is_ob, ob_b[:, k], arm_b[k]) for k in range(6))
-        return rectangle_distance(a, b)
+        d = rectangle_distance(a, b)
+        return torch.where(none, torch.full_like(d, float("inf")), d) if bool(none.any()) else d
 
     # ------------------------------------------------------------------ the model
     def forward(self, goal, joints, action, embedding=None, fields=None, index=None) -> tuple[torch.Tensor, torch.Tensor]:

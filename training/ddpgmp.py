@@ -419,6 +419,7 @@ class Trainer:
                     break
                 train_success = (train_success + [float(success.mean())])[-10:]
                 scalars = {**losses, "charts/train_success": float(success.mean()), "charts/demos": len(demos),
+                           "charts/demos_total": k.demos,
                            "charts/expert_jobs": len(jobs),
                            **({"charts/planned_share": n_planned / max(planned["drawn"], 1)} if planned else {}),
                            "charts/buffer": len(self.buffer), "charts/updates": k.updates,

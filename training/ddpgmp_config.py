@@ -217,6 +217,7 @@ class Config:
         if self.smoke:
             c = dataclasses.replace(c, episodes=min(c.episodes, 48), warm_start_demos=min(c.warm_start_demos, 40),
                                     warm_start_critic=min(c.warm_start_critic, 5), updates_per_cycle=4, batch_size=64,
+                                    warm_start_timeout=None if c.warm_start_timeout is None else min(c.warm_start_timeout, 1.0),
                                     replay_size=20_000, test_every=1, test_queries=8, validation_queries=8,
                                     expert_limit=2, expert_timeout=1.0, max_steps=min(c.max_steps, 40),
                                     planned_max_draws=min(c.planned_max_draws, 32))

@@ -7,8 +7,10 @@ Each imitation run (``python -m training.imitation``; its ``config.json`` and ``
 point: the validation success of its best test policy (1000 unseen queries) against the expert
 plans it used (BC: its corpus; DAgger: its seed corpus plus every labelling plan). A run not yet
 finished has no validation: its best test success (200 queries) is drawn hollow and marked in the
-table. Each DDPG-MP run (``python -m training.ddpgmp``) is a curve: its test success at each test
-against the demonstrations it had consumed by then (``charts/demos``), with its final validation
+table (a run without any test yet is left out, with a message). Each DDPG-MP run (``python -m
+training.ddpgmp``) is a curve: at each test, the success of the policy the trainer keeps (the best
+of the actor and its weight averages on the 200 test queries) against the demonstrations consumed
+by then (``charts/demos_total``, the warm-start corpus included), with its final validation
 success as a filled point when the run holds one. The paper's figures (simple: BC ~0.78 at
 most, DAgger 0.80, DDPG-MP 0.994) are drawn as lines for reference.
 """
@@ -24,32 +26,58 @@ PAPER_SIMPLE = {"bc": 0.78, "dagger": 0.80, "ddpgmp": 0.994}
 """The paper's simple-scenario figures: BC's peak, DAgger's and DDPG-MP's success."""
 
 
-def imitation_point(run_dir: Path) -> dict:
-    """One imitation run's point: method, demonstrations used, success and what it is."""
+def _best_test(run_dir: Path) -> float | None:
+    """The best ``eval/test_success*`` in a run's ``metrics.csv`` (None: no test yet)."""
+    best = None
+    path = run_dir / "metrics.csv"
+    if path.exists():
+        with open(path) as fh:
+            for r in csv.DictReader(fh):
+                if r["name"].startswith("eval/test_success"):
+                    best = max(best or 0.0, float(r["value"]))
+    return best
+
+
+def imitation_point(run_dir: Path) -> dict | None:
+    """One imitation run's point: method, demonstrations used, success and what it is (None:
+    the run has no test yet)."""
     cfg = json.loads((run_dir / "config.json").read_text())["config"]
     res_path = run_dir / "result.json"
     res = json.loads(res_path.read_text()) if res_path.exists() else {}
     demos = int(res.get("demos", cfg["demos"]))
     labels = int(res.get("label_attempts", 0))
     val = res.get("validation", {}).get("success")
+    success = val if val is not None else (res.get("best_test") if res.get("best_test") is not None
+                                           else _best_test(run_dir))
+    if success is None:
+        return None
     variant = cfg["method"] if cfg["method"] == "bc" else f"dagger ({cfg.get('dagger_states', 'failed-last')})"
     return {"run": str(run_dir), "method": cfg["method"], "variant": variant, "scenario": cfg["scenario"],
             "seed": cfg["seed"], "demos": demos, "labels": labels, "expert_plans": demos + labels,
-            "success": val if val is not None else res.get("best_test"), "measure": "validation" if val is not None
-            else "best test (unfinished)", "epochs": res.get("epochs"), "wall_s": res.get("wall")}
+            "success": float(success), "measure": "validation" if val is not None else "best test (unfinished)",
+            "epochs": res.get("epochs"), "wall_s": res.get("wall")}
 
 
 def ddpgmp_curve(run_dir: Path) -> dict:
-    """A DDPG-MP run's test success against the demonstrations consumed by each test."""
+    """A DDPG-MP run's test success (the best of the actor and its weight averages at each test)
+    against the demonstrations consumed by then.
+
+    Raises:
+        ValueError: a run logged before ``charts/demos_total`` existed (its per-cycle counts
+            miss the demonstrations the expert worker delivered).
+    """
     cfg = json.loads((run_dir / "config.json").read_text())["config"]
     demos_at, tests = {}, {}
     with open(run_dir / "metrics.csv") as fh:
         for r in csv.DictReader(fh):
             ep = int(r["episodes"])
-            if r["name"] == "charts/demos":
+            if r["name"] == "charts/demos_total":
                 demos_at[ep] = float(r["value"])
-            elif r["name"] in ("eval/test_success", "eval/test_success_average"):
+            elif r["name"].startswith("eval/test_success"):
                 tests[ep] = max(tests.get(ep, 0.0), float(r["value"]))
+    if tests and not demos_at:
+        raise ValueError(f"{run_dir}: no charts/demos_total in its metrics.csv (a run logged before the "
+                         "cumulative count existed): its demonstrations per test are unknown")
     points = []
     for ep, v in sorted(tests.items()):
         before = [e for e in demos_at if e <= ep]
@@ -131,7 +159,13 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--ddpgmp", nargs="*", type=Path, default=[], help="DDPG-MP run directories (curves)")
     ap.add_argument("--plot", type=Path, default=None, help="write the figure to this PNG")
     args = ap.parse_args(argv)
-    points = [imitation_point(r) for r in args.runs]
+    points = []
+    for r in args.runs:
+        p = imitation_point(r)
+        if p is None:
+            print(f"{r}: no test yet, left out")
+        else:
+            points.append(p)
     curves = [ddpgmp_curve(r) for r in args.ddpgmp]
     print(table(points, curves))
     if args.plot:

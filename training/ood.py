@@ -36,7 +36,7 @@ log = logging.getLogger("training.ood")
 
 VARIANTS: dict[str, dict] = {
     "paper's family, new workspaces": {},
-    "6-8 boxes": {"box_counts": (6, 7, 8), "count_p": None},
+    "6-8 boxes": {"box_counts": (6, 7, 8)},
     "boxes 1.25x larger": {"size_scale": 1.25},
     "boxes 1.5x larger": {"size_scale": 1.5},
     "off-centre: nearer (r 0.10-0.20 m)": {"radius": (0.10, 0.20)},
@@ -48,7 +48,7 @@ VARIANTS: dict[str, dict] = {
 
 @dataclass(frozen=True)
 class OODConfig:
-    """What to measure (every field but ``out`` and ``policy`` determines the queries)."""
+    """What to measure: with the policy's robot and MDP, these fields determine the queries."""
 
     workspaces: int = 40
     """Fresh workspaces per variant."""
@@ -85,11 +85,12 @@ def variant_workspaces(config: OODConfig, index: int, robot) -> tuple[list, int]
     return out, redrawn
 
 
-def plan_queries(config: OODConfig, index: int, setup, rng: np.random.Generator) -> dict:
-    """Draw and plan until ``config.queries`` queries have an expert walk that ends in GOAL."""
+def plan_queries(config: OODConfig, index: int, setup, rng: np.random.Generator, mdp: MDPConfig | None = None) -> dict:
+    """Draw and plan until ``config.queries`` queries have an expert walk (in ``mdp``'s steps,
+    the policy's MDP) that ends in GOAL, or ``config.max_draws`` queries were drawn."""
     from .experts import demonstration
 
-    mdp = MDPConfig()
+    mdp = mdp or MDPConfig()
     pool = np.arange(len(setup.worlds))
     rows: dict[str, list] = {"starts": [], "goals": [], "goal_configs": [], "workspace": [], "expert_steps": []}
     drawn = 0
@@ -112,12 +113,17 @@ def plan_queries(config: OODConfig, index: int, setup, rng: np.random.Generator)
                  config.queries, drawn, time.perf_counter() - t0)
     out = {k: np.asarray(v) for k, v in rows.items()}
     out["drawn"] = np.asarray(drawn)
+    if len(rows["starts"]) < config.queries:
+        log.warning("%s: only %d of %d queries planned in %d draws (--max-draws)", list(VARIANTS)[index],
+                    len(rows["starts"]), config.queries, drawn)
     return out
 
 
-def _key(config: OODConfig, index: int) -> str:
-    blob = json.dumps({"config": dataclasses.asdict(config), "variant": list(VARIANTS.items())[index]},
-                      sort_keys=True, default=list)
+def _key(config: OODConfig, index: int, robot, mdp: MDPConfig) -> str:
+    from hybridmp.robot import robot_record
+
+    blob = json.dumps({"config": dataclasses.asdict(config), "variant": list(VARIANTS.items())[index],
+                       "robot": robot_record(robot), "mdp": dataclasses.asdict(mdp)}, sort_keys=True, default=list)
     return hashlib.sha256(blob.encode()).hexdigest()[:12]
 
 
@@ -132,6 +138,11 @@ def measure(policy_path: str | Path, config: OODConfig | None = None, *, out: st
     from .scenario import Setup
 
     config = config or OODConfig()
+    chosen = list(range(len(VARIANTS))) if variants is None else list(variants)
+    bad = [v for v in chosen if not 0 <= v < len(VARIANTS)]
+    if bad:
+        raise ValueError(f"variants {bad} do not exist: choose among 0..{len(VARIANTS) - 1} "
+                         f"({', '.join(f'{i}: {n}' for i, n in enumerate(VARIANTS))})")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     pol = load_policy(policy_path)
@@ -140,25 +151,28 @@ def measure(policy_path: str | Path, config: OODConfig | None = None, *, out: st
     robot = resolve_robot(pol.robot.get("name", "widowx"))
     base = CollisionWorld(robot)
     rows = []
-    for index in variants if variants is not None else range(len(VARIANTS)):
+    mdp = MDPConfig(**pol.mdp)
+    for index in chosen:
         name = list(VARIANTS)[index]
         ws, redrawn = variant_workspaces(config, index, robot)
         worlds = [base.with_obstacles(w.obstacles) for w in ws]
         images = np.stack([w.image() for w in ws]).astype(np.float32)
         setup = Setup("vision", robot, worlds, images, np.arange(len(ws)), np.arange(len(ws)))
-        cache = out / f"queries-{index}-{_key(config, index)}.npz"
+        cache = out / f"queries-{index}-{_key(config, index, robot, mdp)}.npz"
         if cache.exists():
             q = dict(np.load(cache))
         else:
-            q = plan_queries(config, index, setup, np.random.default_rng([config.seed, 0x0D0, index]))
+            q = plan_queries(config, index, setup, np.random.default_rng([config.seed, 0x0D0, index]), mdp)
             np.savez(cache, **q)
+        if not len(q["starts"]):
+            raise RuntimeError(f"variant {name!r}: no plannable query in {int(q['drawn'])} draws")
         ev = evaluate_actor(pol.actor, worlds, q["starts"], q["goals"], workspace=q["workspace"],
-                            expert_steps=q["expert_steps"], mdp=MDPConfig(**pol.mdp),
+                            expert_steps=q["expert_steps"], mdp=mdp,
                             images=view_inputs(pol.actor.config, images), goal_configs=q["goal_configs"])
         n, drawn = len(q["starts"]), int(q["drawn"])
         row = {"variant": name, "options": {k: v for k, v in VARIANTS[name].items()}, "workspaces": len(ws),
                "boxes_mean": float(np.mean([len(w.obstacles) for w in ws])), "workspaces_redrawn": redrawn,
-               "queries": n, "drawn": drawn, "plannable_share": n / drawn if drawn else 0.0,
+               "queries": n, "short": n < config.queries, "drawn": drawn, "plannable_share": n / drawn if drawn else 0.0,
                "success": ev.success, "reached": ev.reached, "collided": ev.collided,
                "stuck": max(1.0 - ev.success - ev.collided, 0.0) if n else 0.0, "seconds": ev.seconds}
         log.info("%-38s success %.3f  collided %.3f  (%d queries)", name, ev.success, ev.collided, n)
@@ -171,7 +185,8 @@ def table(rows: list[dict]) -> str:
     lines = ["| workspaces | boxes (mean) | plannable share of draws | queries | success | collided | stuck |",
              "|---|---:|---:|---:|---:|---:|---:|"]
     for r in rows:
-        lines.append(f"| {r['variant']} | {r['boxes_mean']:.1f} | {r['plannable_share']:.2f} | {r['queries']} | "
+        lines.append(f"| {r['variant']} | {r['boxes_mean']:.1f} | {r['plannable_share']:.2f} | "
+                     f"{r['queries']}{' (short of the target)' if r.get('short') else ''} | "
                      f"**{r['success']:.3f}** | {r['collided']:.3f} | {r['stuck']:.3f} |")
     return "\n".join(lines)
 

@@ -89,13 +89,23 @@ def resume_command(argv: list[str] | None = None, *, module: str = "training.ddp
     return shlex.join(["python", "-m", module, *args, "--resume"])
 
 
-_NOT_IN_COMMAND = frozenset({"run_dir", "resume", "progress", "threads", "device", "checkpoint_every", "cache_dir",
-                             "demo_cache", "workers", "expert_workers", "smoke"})
-"""Config fields that do not change what a run computes (where it writes, how fast, resuming)."""
+_NOT_IN_COMMAND = frozenset({"run_dir", "resume", "progress", "threads", "checkpoint_every", "cache_dir",
+                             "demo_cache", "workers", "smoke"})
+"""Config fields that do not change what a run computes (where it writes, how fast, resuming;
+``workers``: corpora and labels are seeded per job). ``expert_workers`` does (with a worker,
+demonstrations join the buffer a cycle later), and so does ``device``."""
 
 
 def _jsonish(value):
     return str(value) if isinstance(value, Path) else list(value) if isinstance(value, tuple) else value
+
+
+def _same(value, default) -> bool:
+    """Whether a recorded value is the default; a path default (the package's own weights) is
+    matched by its last two parts, so a record from another checkout matches it too."""
+    if isinstance(default, Path) and value is not None:
+        return Path(value).parts[-2:] == default.parts[-2:]
+    return _jsonish(value) == _jsonish(default)
 
 
 def config_command(module: str, config, baseline, *, first: tuple[str, ...] = ()) -> str:
@@ -112,7 +122,7 @@ def config_command(module: str, config, baseline, *, first: tuple[str, ...] = ()
         if name in _NOT_IN_COMMAND or name not in record:
             continue
         value = record[name]
-        if name not in first and _jsonish(value) == _jsonish(getattr(baseline, name)):
+        if name not in first and _same(value, getattr(baseline, name)):
             continue
         flag = "--" + name.replace("_", "-")
         if types[name] in ("bool", bool):  # a flag (Optional bools take a value, as tyro reads them)

@@ -71,11 +71,14 @@ def model_card(name: str, info: dict, scenario: str) -> str:
         f"| validation success | {val.get('success', 'not validated')} on {val.get('n', '?')} unseen queries |",
         *([f"| validation: reached / collided | {val['reached']:.3f} / {val['collided']:.3f} (stuck: "
            f"{max(1 - val['success'] - val['collided'], 0):.3f}) |"] if "reached" in val and "collided" in val else []),
-        *([f"| view of the image | `{cfg.get('view')}`; transition model `{cfg.get('transition_model', 'learned')}`"
-           f"{'; planned training queries' if cfg.get('planned_queries') else ''}"
-           f"{'; warm start ' + str(cfg['warm_start']) if cfg.get('warm_start') else ''} |"] if scenario == "vision" else []),
+        *([f"| view of the image | `{cfg.get('view')}`"
+           + (f"; imitation ({cfg['method']})" if "method" in cfg else
+              f"; transition model `{cfg.get('transition_model', 'learned')}`"
+              f"{'; planned training queries' if cfg.get('planned_queries') else ''}"
+              f"{'; warm start ' + str(cfg['warm_start']) if cfg.get('warm_start') else ''}") + " |"]
+          if scenario == "vision" else []),
         "",
-        *([f"An image policy: `Planner(policy=\"auto\")` uses it for any box obstacles that cross the arm's plane "
+        *(["An image policy: `Planner(policy=\"auto\")` uses it for any box obstacles that cross the arm's plane "
            "inside the image window (x in [-0.5, 0.5] m, z in [0, 0.5] m), and says so in `extra[\"policy\"]`; "
            "every path it returns is certified, and OMPL takes over where it fails. Where it stops working "
            "(more, larger or off-centre boxes): `python -m training.ood` and the table in training/README.md.", ""]

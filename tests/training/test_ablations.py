@@ -26,6 +26,7 @@ def test_ablation_row_and_table_from_a_smoke_run(tmp_path):
     assert "| ddpgmp + goal joints |" in gj and str(PAPER_HARD["ddpgmp"]) not in gj
     # the IL-versus-RL figure's DDPG-MP curve: test success against the demonstrations consumed
     curve = ddpgmp_curve(run)
-    assert [v for _, v, _ in curve["points"]] and curve["points"][-1][2] <= result["episodes"]
-    assert all(0 <= d <= result["demos"] for d, _, _ in curve["points"])
+    xs = [d for d, _, _ in curve["points"]]
+    assert xs and curve["points"][-1][2] <= result["episodes"] and xs == sorted(xs)  # cumulative
+    assert xs[-1] == result["demos"]  # (plain DDPG has no expert: 0; test_ddpgmp counts real ones)
     assert curve["validation"] == (result["demos"], result["validation"]["success"])

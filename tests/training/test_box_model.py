@@ -84,6 +84,20 @@ def test_the_nearest_pair_shortcut_is_the_full_minimum(robot, held_out):
                                                           model.obstacles.double()[ws], ws), best)
 
 
+def test_no_obstacle_means_self_pairs_only_and_nothing_means_infinitely_clear(robot):
+    model = BoxGeometryModel(robot, [[]]).double()
+    q = torch.as_tensor(robot.random_configurations(50, np.random.default_rng(4)))
+    ws = torch.zeros(50, dtype=torch.long)
+    d_ob, d_self = model.distances(q, ws)
+    assert torch.isinf(d_ob).all()
+    torch.testing.assert_close(model.clearance(q, ws), d_self.amin(1), rtol=0, atol=1e-12)
+    model.pair_a, model.pair_b = model.pair_a[:0], model.pair_b[:0]  # a robot without self pairs
+    assert torch.isinf(model.clearance(q, ws)).all()
+    logits, _ = model(torch.zeros(50, robot.task_dim, dtype=torch.float64), q,
+                      torch.nn.functional.normalize(torch.ones(50, robot.dof, dtype=torch.float64), dim=1), index=ws)
+    assert (logits[:, COLLISION].exp() < 1e-9).all()  # never a collision
+
+
 def test_the_gradient_is_finite_differences(robot, held_out):
     model = BoxGeometryModel(robot, [list(w.obstacles) for w in held_out]).double()
     rng = np.random.default_rng(1)

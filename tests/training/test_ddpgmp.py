@@ -442,6 +442,11 @@ def test_hindsight_adds_her_to_ddpgmp_with_its_experts(tmp_path, widowx):
     # every exploration step is stored once and relabelled (up to) k = 4 times
     assert trainer.buffer.size > 3 * trainer.counters.transitions
     assert load_policy(tmp_path / "run" / "best_policy.pt").info["command"].endswith("--hindsight True --smoke")
+    # the IL-versus-RL figure's x: the demonstrations consumed by each test, cumulative
+    from training.il_figure import ddpgmp_curve
+
+    xs = [d for d, _, _ in ddpgmp_curve(tmp_path / "run")["points"]]
+    assert xs == sorted(xs) and xs[-1] == result["demos"] and len(set(xs)) > 1
 
 
 def test_the_weight_average_follows_the_actor_at_its_rate(widowx):

@@ -138,6 +138,13 @@ def test_smoke_run_end_to_end_and_the_policy_plans_in_hybridmp(tmp_path, cache, 
     assert f"| {point['variant']} | {point['expert_plans']:,} | {point['success']:.3f} | validation |" in table([point], [])
     plot([point], [], tmp_path / "il.png")
     assert (tmp_path / "il.png").stat().st_size > 10_000
+    # a run still going (no result.json yet): its best test so far, marked as such
+    (run / "result.json").unlink()
+    going = imitation_point(run)
+    assert going["measure"] == "best test (unfinished)" and going["success"] == max(
+        float(line.split(",")[3]) for line in (run / "metrics.csv").read_text().splitlines()
+        if ",eval/test_success," in line)
+    assert "best test (unfinished)" in table([going], [])
 
 
 def test_resuming_continues_the_same_run(tmp_path, cache):

@@ -43,6 +43,8 @@ def test_kept_queries_are_plannable_with_their_step_caps(robot):
         assert worlds[w].is_valid(s)
 
 
-def test_only_image_policies_are_measured(tmp_path):
+def test_only_image_policies_and_known_variants_are_measured(tmp_path):
     with pytest.raises(ValueError, match="not an image policy"):
         measure(shipped_policy_path("hard"), OODConfig(workspaces=2, queries=2), out=tmp_path)
+    with pytest.raises(ValueError, match=r"variants \[9, -1\] do not exist"):
+        measure(shipped_policy_path("hard"), OODConfig(workspaces=2, queries=2), out=tmp_path, variants=[0, 9, -1])

@@ -16,7 +16,7 @@ import pytest
 import torch
 
 from training.ddpgmp import Config, Trainer
-from training.run_control import _NOT_IN_COMMAND, check_run_dir, config_command, json_safe, resume_command
+from training.run_control import check_run_dir, config_command, json_safe, resume_command
 
 ROOT = Path(__file__).resolve().parents[2]
 # A small real run that tests rarely (never within these tests): only the wall clock checkpoints.
@@ -148,13 +148,22 @@ def test_the_recorded_command_makes_the_same_config(kind):
         cfg = ImitationConfig(method="dagger", scenario="hard", demos=14000, seed=2, dagger_states="visited",
                               expert_timeout=0.5, goal_joints=True).resolved()
         base, first, module = ImitationConfig(scenario="hard", method="dagger").resolved(), ("method", "scenario", "demos", "seed"), "training.imitation"
-    cmd = config_command(module, cfg, base, first=first)
-    assert cmd.startswith(f"python -m {module} --{first[0]} ") and "--run-dir" not in cmd and "--threads" not in cmd
-    back = tyro.cli(type(cfg), args=shlex.split(cmd)[3:]).resolved()
-    differ = [f.name for f in dataclasses.fields(cfg)
-              if f.name not in _NOT_IN_COMMAND and getattr(cfg, f.name) != getattr(back, f.name)]
-    assert differ == []
-    assert "--episodes 8000" in cmd if kind == "ddpgmp" else "--dagger-states visited" in cmd
+    bookkeeping = {"run_dir", "resume", "progress", "threads", "checkpoint_every", "cache_dir", "demo_cache",
+                   "workers", "smoke"}  # where a run writes and how fast: nothing else may be left out
+    record = json.loads(json.dumps(cfg.to_json()))  # as runs store it (paths as strings, lists)
+    for source in (cfg, record):
+        cmd = config_command(module, source, base, first=first)
+        assert cmd.startswith(f"python -m {module} --{first[0]} ") and "--run-dir" not in cmd and "--threads" not in cmd
+        back = tyro.cli(type(cfg), args=shlex.split(cmd)[3:]).resolved()
+        differ = [f.name for f in dataclasses.fields(cfg)
+                  if f.name not in bookkeeping and getattr(cfg, f.name) != getattr(back, f.name)]
+        assert differ == []
+        assert "--episodes 8000 " in cmd if kind == "ddpgmp" else "--dagger-states visited" in cmd
+    if kind == "ddpgmp":
+        assert "--expert-workers 0" in config_command(module, dataclasses.replace(cfg, expert_workers=0), base)
+        # the package's own reward model, recorded by another checkout: still the default
+        moved = dict(record, reward_model="/elsewhere/training/weights/reward_vision.pt")
+        assert "--reward-model" not in config_command(module, moved, base)
 
 
 def test_help_is_written_for_users():

@@ -93,8 +93,9 @@ def ddpgmp_curve(run_dir: Path) -> dict:
             "validation": val}
 
 
-def table(points: list[dict], curves: list[dict]) -> str:
-    """Markdown rows of the imitation points and the DDPG-MP curves' milestones."""
+def table(points: list[dict], curves: list[dict], extra: list[tuple[float, float, str]] = ()) -> str:
+    """Markdown rows of the imitation points, the DDPG-MP curves' milestones and ``extra``
+    points ``(demonstrations, success, label)``."""
     lines = ["| method | expert plans | success | measured on | epochs | wall |", "|---|---:|---:|---|---:|---:|"]
     for p in sorted(points, key=lambda p: (p["method"], p["expert_plans"])):
         wall = f"{p['wall_s'] / 60:.0f} min" if p["wall_s"] else "-"
@@ -109,10 +110,13 @@ def table(points: list[dict], curves: list[dict]) -> str:
         if c["validation"]:
             lines.append(f"| DDPG-MP, end of run | {c['validation'][0]:,.0f} | {c['validation'][1]:.3f} | "
                          "validation | - | - |")
+    for d, v, label in extra:
+        lines.append(f"| {label} | {d:,.0f} | {v:.3f} | validation | - | - |")
     return "\n".join(lines)
 
 
-def plot(points: list[dict], curves: list[dict], path: Path, *, title: str = "") -> None:
+def plot(points: list[dict], curves: list[dict], path: Path, *, title: str = "",
+         extra: list[tuple[float, float, str]] = ()) -> None:
     """Success against expert plans (log x), imitation points and DDPG-MP curves."""
     import matplotlib
 
@@ -137,6 +141,8 @@ def plot(points: list[dict], curves: list[dict], path: Path, *, title: str = "")
                     label=f"DDPG-MP (ours, test, seed {c['seed']})")
         if c["validation"]:
             ax.plot(max(c["validation"][0], 1), c["validation"][1], "s", color="tab:green")
+    for d, v, label in extra:
+        ax.plot(d, v, "s", color="tab:green", label=label)
     for key, style, label in (("bc", ":", "paper BC peak"), ("dagger", "--", "paper DAgger"),
                               ("ddpgmp", "-.", "paper DDPG-MP")):
         ax.axhline(PAPER_SIMPLE[key], ls=style, lw=1, color={"bc": "tab:blue", "dagger": "tab:orange",
@@ -157,6 +163,9 @@ def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(prog="python -m training.il_figure", description=__doc__.split("\n\n")[0])
     ap.add_argument("runs", nargs="*", type=Path, help="imitation run directories")
     ap.add_argument("--ddpgmp", nargs="*", type=Path, default=[], help="DDPG-MP run directories (curves)")
+    ap.add_argument("--point", nargs=3, action="append", default=[], metavar=("DEMOS", "SUCCESS", "LABEL"),
+                    help="a DDPG-MP point known otherwise (e.g. a shipped policy's model card): demonstrations "
+                         "consumed, validation success, label; may repeat")
     ap.add_argument("--plot", type=Path, default=None, help="write the figure to this PNG")
     args = ap.parse_args(argv)
     points = []
@@ -167,10 +176,11 @@ def main(argv: list[str] | None = None) -> None:
         else:
             points.append(p)
     curves = [ddpgmp_curve(r) for r in args.ddpgmp]
-    print(table(points, curves))
+    extra = [(float(d), float(v), label) for d, v, label in args.point]
+    print(table(points, curves, extra))
     if args.plot:
         scen = {p["scenario"] for p in points} | {c["scenario"] for c in curves}
-        plot(points, curves, args.plot, title=f"{'/'.join(sorted(scen))}: imitation against DDPG-MP")
+        plot(points, curves, args.plot, title=f"{'/'.join(sorted(scen))}: imitation against DDPG-MP", extra=extra)
         print(f"wrote {args.plot}")
 
 

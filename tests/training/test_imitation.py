@@ -136,7 +136,8 @@ def test_smoke_run_end_to_end_and_the_policy_plans_in_hybridmp(tmp_path, cache, 
     assert point["expert_plans"] == 40 + result["label_attempts"] and (point["labels"] > 0) == (method == "dagger")
     assert point["variant"] == ("bc" if method == "bc" else "dagger (failed-last)")
     assert f"| {point['variant']} | {point['expert_plans']:,} | {point['success']:.3f} | validation |" in table([point], [])
-    plot([point], [], tmp_path / "il.png")
+    assert "| DDPG-MP shipped | 4,081 | 0.993 | validation |" in table([point], [], [(4081, 0.993, "DDPG-MP shipped")])
+    plot([point], [], tmp_path / "il.png", extra=[(4081, 0.993, "DDPG-MP shipped")])
     assert (tmp_path / "il.png").stat().st_size > 10_000
     # a run still going (no result.json yet): its best test so far, marked as such
     (run / "result.json").unlink()

@@ -84,8 +84,10 @@ def test_the_policy_for_the_workspace_is_chosen(planner):
     goal = hm.EndEffectorGoal(tuple(planner.robot.task_position(np.array([0.3, 0.2, 0.1, 0.0]))))
     assert planner.plan(start, goal, HARD).extra["policy"] == "hard"
     assert planner.plan(start, goal, list(reversed(SIMPLE))).extra["policy"] == "simple"
-    other = planner.plan(start, goal, [])
-    assert other.extra["policy"] == "simple" and "another workspace" in other.extra["policy_note"]
+    other = planner.plan(start, goal, [hm.Box((0.3, 0.0, 0.4), (0.05, 0.05, 0.05))])  # a user's own box
+    assert other.extra["policy"] == "vision" and "policy_note" not in other.extra  # the image policy sees it
+    unseen = planner.plan(start, goal, [hm.Box((0.0, 0.3, 0.3), (0.05, 0.05, 0.05))])  # off the arm's plane
+    assert unseen.extra["policy"] == "simple" and "cannot see" in unseen.extra["policy_note"]
     assert hm.Planner("widowx", policy=None).plan(start, goal, HARD).extra["policy"] is None
     assert hm.Planner("planar2").policies == []
 
@@ -139,7 +141,7 @@ def test_joined_paths_are_continuous_and_certified_at_the_seam(planner, simple_q
     s, g, _ = simple_queries[0][2]
     obstacles = _blocked(planner, s, g)
     goal = hm.EndEffectorGoal(tuple(g))
-    dense = hm.Planner("widowx", hybrid=HybridOptions(handover="join", shortcut_prefix=False))
+    dense = hm.Planner("widowx", policy="simple", hybrid=HybridOptions(handover="join", shortcut_prefix=False))
     res = dense.plan(s, goal, obstacles, timeout=20.0)
     assert res.source == "nmp+ompl", res.source
     k = res.extra["join_step"]
@@ -260,8 +262,8 @@ def test_corrupt_or_missing_policy_file(tmp_path):
         hm.Planner("widowx", policy=bad)
     with pytest.raises(PolicyFileError, match="does not exist"):
         hm.Planner("widowx", policy=tmp_path / "missing.pt")
-    with pytest.raises(PolicyFileError, match="no shipped policy 'vision'"):
-        hm.Planner("widowx", policy="vision")
+    with pytest.raises(PolicyFileError, match="no shipped policy 'cluttered'"):
+        hm.Planner("widowx", policy="cluttered")
     with pytest.raises(hm.InvalidOptionError, match="policy must be"):
         hm.Planner("widowx", policy=3)
     with pytest.raises(hm.InvalidOptionError, match="handover"):
@@ -300,8 +302,8 @@ def test_a_timeout_shorter_than_the_rollout_gives_an_honest_result(planner, simp
     solved = planner.plan(s, goal, SIMPLE, timeout=1e-6)
     assert solved.success and solved.source == "nmp" and solved.extra["over_time"]
     assert_valid(planner, solved, s, goal, SIMPLE)
-    obstacles = _blocked(planner, s, g)
-    failed = planner.plan(s, goal, obstacles, timeout=1e-6)
+    obstacles = _blocked(planner, s, g)  # blocks the simple policy's path
+    failed = hm.Planner("widowx", policy="simple", seed=0).plan(s, goal, obstacles, timeout=1e-6)
     assert not failed.success and failed.source == "none" and "no time left" in failed.reason
     assert failed.ompl_calls == 0 and failed.extra["nmp_first_invalid"] >= 0
 

@@ -26,9 +26,9 @@ def _queries(scenario: str, n: int):
     return z["test__starts"][:n], z["test__goals"][:n], z["test__expert_steps"][:n]
 
 
-def test_the_simple_and_hard_policies_ship_with_model_cards():
-    assert set(SHIPPED) <= set(shipped_policies())
-    for name in SHIPPED:
+def test_the_shipped_policies_have_model_cards():
+    assert set(SHIPPED) | {"vision"} <= set(shipped_policies())
+    for name in (*SHIPPED, "vision"):
         card = (WEIGHTS_DIR / f"policy_{name}.md").read_text()
         assert "command" in card and "validation success" in card and "seed" in card
 
@@ -39,7 +39,7 @@ def test_policies_load_without_the_training_package():
             "assert 'training' not in sys.modules, 'training was imported'\n"
             "print(len(p))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd="/", check=True)
-    assert int(out.stdout.strip()) >= len(SHIPPED)
+    assert int(out.stdout.strip()) >= len(SHIPPED) + 1
 
 
 @pytest.mark.parametrize("name", SHIPPED)
@@ -61,3 +61,37 @@ def test_shipped_policy_solves_its_test_queries(name, widowx):
         assert np.linalg.norm(widowx.task_position(p[-1]) - goals[i]) <= mdp.goal_tolerance
         assert widowx.within_limits(p).all() and world.path_is_valid(p)
     assert json.loads(json.dumps(pol.info))  # plain data
+
+def test_the_vision_policy_plans_among_unseen_boxes_from_hybridmp_alone(widowx):
+    """The shipped image policy: loaded by hybridmp alone, it embeds each held-out workspace's
+    boxes itself (as a user's boxes) and solves a share of the first 40 planned vision test
+    queries (workspaces 800-999, never trained on) near its recorded test success; each solved
+    path is a valid plan; and policy="auto" picks it for those boxes."""
+    from hybridmp import EndEffectorGoal, Planner
+    from hybridmp.policy import load
+    from hybridmp.scenarios import VISION_WORKSPACE_SEED, vision_workspaces
+
+    pol = load("vision", widowx)
+    assert pol.image and pol.scenario == "vision" and pol.workspace is None
+    z = np.load(DATA / "queries-vision.npz", allow_pickle=False)
+    starts, goals = z["test__starts"][:40], z["test__goals"][:40]
+    ws, steps = z["test__workspace"][:40], z["test__expert_steps"][:40]
+    assert ((ws >= 800) & (ws < 1000)).all()
+    family = vision_workspaces(1000, robot=widowx, seed=VISION_WORKSPACE_SEED)
+    mdp = pol.mdp
+    solved = np.zeros(40, bool)
+    for i in range(40):
+        boxes = family[int(ws[i])].obstacles
+        res = rollout(pol.actor, widowx, starts[i:i + 1], goals[i:i + 1], mdp=mdp,
+                      max_steps=np.array([mdp.episode_cap(int(steps[i]))]), embedding=pol.embedding(boxes))
+        world = CollisionWorld(widowx, boxes)
+        solved[i] = bool(res.reached[0] and certify(world, res)[0] < 0)
+        if solved[i]:
+            p = res.path(0)
+            assert np.array_equal(p[0], starts[i]) and widowx.within_limits(p).all() and world.path_is_valid(p)
+            assert np.linalg.norm(widowx.task_position(p[-1]) - goals[i]) <= mdp.goal_tolerance
+    recorded = pol.info["test_success"]
+    assert solved.mean() >= recorded - 0.15, (solved.mean(), recorded)
+    i = int(np.flatnonzero(solved)[0])
+    res = Planner("widowx").plan(starts[i], EndEffectorGoal(tuple(goals[i])), family[int(ws[i])].obstacles)
+    assert res.success and res.extra["policy"] == "vision" and res.source == "nmp"

@@ -107,6 +107,17 @@ def model_based_actor_loss(actor: Actor, critic: Critic, model: nn.Module, batch
     return -(r_tilde + gamma * p_free * q).mean() + preact_l2 * (pre ** 2).mean()
 
 
+def anchor_loss(actor: Actor, anchor: Actor, batch: dict, images: torch.Tensor | None = None) -> torch.Tensor:
+    """``mean(1 - cos(pi(s), pi_0(s)))`` over the batch states: how far the actor's directions
+    have moved from a frozen policy ``anchor`` (``--warm-start-anchor``: the imitation policy the
+    run started from; 0 while they agree). Gradients reach the actor only."""
+    rows = _rows(images, batch["workspace"])
+    a, _ = actor(batch["obs"], rows(actor))
+    with torch.no_grad():
+        a0, _ = anchor(batch["obs"], rows(anchor))
+    return (1.0 - nn.functional.cosine_similarity(a, a0, dim=-1, eps=1e-8)).mean()
+
+
 @torch.no_grad()
 def collision_risk(actor: Actor, model: nn.Module, batch: dict, *, images: torch.Tensor | None = None,
                    fields: torch.Tensor | None = None, chunk: int = 8192) -> torch.Tensor:

@@ -55,6 +55,7 @@ from hybridmp.scenarios import VISION_SIZE
 
 from .agent import (
     Agent,
+    anchor_loss,
     batch_tensors,
     collision_risk,
     critic_loss,
@@ -244,9 +245,14 @@ class Trainer:
 
     # ------------------------------------------------------------------ updates
     def update(self) -> dict[str, float]:
-        """One critic, actor and target update on a batch from the replay buffer."""
+        """One critic, actor and target update on a batch from the replay buffer (critic and
+        target critic only during ``warm_start_actor_delay``)."""
         c, ag = self.config, self.agent
         b, lc = self.critic_step()
+        if c.warm_start is not None and self.counters.updates < c.warm_start_actor_delay:
+            soft_update(ag.target_critic, ag.critic, c.tau)
+            self.counters.updates += 1
+            return {"losses/critic": lc.item(), "losses/actor": 0.0}
         if self.risk_pool is not None:
             m = min(len(self.risk_pool), max(1, round(c.risk_focus * c.batch_size)))
             pick = self.risk_pool[self.rng_batch.integers(len(self.risk_pool), size=m)]
@@ -257,6 +263,9 @@ class Trainer:
                                         step_size=self.mdp.step_size, images=self.images_t, fields=self.fields)
         else:
             la = ddpg_actor_loss(ag.actor, ag.critic, b, c.actor_preact_l2, self.images_t)
+        weight = self.anchor_weight()
+        if weight > 0:
+            la = la + weight * anchor_loss(ag.actor, self.anchor_actor(), b, self.images_t)
         ag.actor_opt.zero_grad()
         la.backward(inputs=list(ag.actor.parameters()))
         nn.utils.clip_grad_norm_(ag.actor.parameters(), c.grad_clip)
@@ -299,6 +308,24 @@ class Trainer:
             soft_update(ag.target_critic, ag.critic, c.tau)
         log.info("warm start: %d demonstrations (%d transitions) in the replay buffer, %d critic updates in %.0f s",
                  corpus.n_demos, len(corpus), c.warm_start_critic, time.perf_counter() - t0)
+
+    def anchor_weight(self) -> float:
+        """``--warm-start-anchor`` at this update: decaying linearly to 0 over
+        ``warm_start_anchor_updates`` actor updates (after ``warm_start_actor_delay``)."""
+        c = self.config
+        if c.warm_start is None or c.warm_start_anchor <= 0:
+            return 0.0
+        done = max(self.counters.updates - c.warm_start_actor_delay, 0)
+        return c.warm_start_anchor * max(1.0 - done / c.warm_start_anchor_updates, 0.0)
+
+    def anchor_actor(self) -> Actor:
+        """The frozen imitation policy of ``--warm-start`` (loaded once, also after ``--resume``)."""
+        if getattr(self, "_anchor", None) is None:
+            pol = load_policy(self.config.warm_start, robot=self.robot)
+            self._anchor = pol.actor.to(self.device).eval()
+            for p in self._anchor.parameters():
+                p.requires_grad_(False)
+        return self._anchor
 
     def critic_step(self) -> tuple[dict, torch.Tensor]:
         """One critic update on a fresh batch from the replay buffer: the batch and its loss."""

@@ -126,6 +126,12 @@ class Config:
     """With ``warm_start``: put the first this many expert demonstrations of the scenario's corpus (``training.demo_corpus``, cached in ``demo_cache``) in the replay buffer and run ``warm_start_critic`` critic-only updates on them before the first actor update."""
     warm_start_critic: int = 2000
     """Critic-only updates on the warm-start demonstrations (the critic learns the warm actor's values first)."""
+    warm_start_actor_delay: int = 0
+    """With ``warm_start``: the first this many updates of the run are critic-only (the actor stays the imitation policy while the critic learns its values on its own episodes, failures included)."""
+    warm_start_anchor: float = 0.0
+    """With ``warm_start``: weight of the cosine distance between the actor's directions and the (frozen) imitation policy's at the batch states, added to the actor loss and decaying linearly to 0 over ``warm_start_anchor_updates`` actor updates (training.agent.anchor_loss)."""
+    warm_start_anchor_updates: int = 20000
+    """Actor updates over which ``warm_start_anchor`` decays to 0."""
     warm_start_timeout: float | None = None
     """The warm-start corpus's OMPL budget per demonstration (s; part of its cache key, as ``training.imitation --expert-timeout``); None: ``expert_timeout``."""
     demo_cache: Path = Path("runs/demos")
@@ -169,6 +175,10 @@ class Config:
                              f"and {self.planned_max_draws}")
         if self.warm_start_demos < 0 or self.warm_start_critic < 0:
             raise ValueError("warm_start_demos and warm_start_critic must be >= 0")
+        if self.warm_start_actor_delay < 0 or self.warm_start_anchor < 0 or self.warm_start_anchor_updates < 1:
+            raise ValueError("warm_start_actor_delay and warm_start_anchor must be >= 0, warm_start_anchor_updates >= 1")
+        if (self.warm_start_actor_delay or self.warm_start_anchor) and self.warm_start is None:
+            raise ValueError("warm_start_actor_delay and warm_start_anchor need --warm-start (the imitation policy)")
         if self.warm_start_timeout is not None and not self.warm_start_timeout > 0:
             raise ValueError(f"warm_start_timeout must be positive (s), got {self.warm_start_timeout!r}")
         if self.warm_start_demos and self.warm_start is None:

@@ -227,6 +227,28 @@ def test_a_bc_policy_warm_starts_ddpgmp(tmp_path, cache):
     assert set(np.unique(trainer.buffer.rows(np.arange(len(trainer.buffer)))["classes"])) >= {0, 1}  # free, goal
     changed = any(not torch.equal(v, critic_before[k]) for k, v in trainer.agent.critic.state_dict().items())
     assert changed  # the critic learned before any actor update
+    # --warm-start-actor-delay: critic-only updates first; --warm-start-anchor: the actor is held
+    # near the imitation policy (distance 0 while they agree), with a weight decaying to 0
+    from training.agent import anchor_loss, batch_tensors
+
+    held = Trainer(Config(scenario="simple", smoke=True, warm_start=policy, warm_start_demos=40,
+                          warm_start_actor_delay=2, warm_start_anchor=2.0, warm_start_anchor_updates=4,
+                          demo_cache=cache, run_dir=tmp_path / "rl-held-smoke", progress=False, expert_workers=0))
+    held.warm_start()
+    b = batch_tensors(held.buffer.sample(16, np.random.default_rng(0)), held.device)
+    assert anchor_loss(held.agent.actor, held.anchor_actor(), b).item() < 1e-6
+    for _ in range(2):
+        assert held.update()["losses/actor"] == 0.0
+    for k, v in held.agent.actor.state_dict().items():
+        torch.testing.assert_close(v, ref[k], rtol=0, atol=0)  # not yet moved
+    assert held.anchor_weight() == 2.0
+    held.update()
+    assert held.anchor_weight() == 1.5 and any(not torch.equal(v, ref[k]) for k, v in held.agent.actor.state_dict().items())
+    for _ in range(4):
+        held.update()
+    assert held.anchor_weight() == 0.0
+    with pytest.raises(ValueError, match="need --warm-start"):
+        Config(warm_start_anchor=1.0)
     with pytest.raises(ValueError, match="warm_start_demos needs --warm-start"):
         Config(warm_start_demos=10)
     with pytest.raises(ValueError, match="warm_start_timeout must be positive"):

@@ -441,7 +441,8 @@ def test_hindsight_adds_her_to_ddpgmp_with_its_experts(tmp_path, widowx):
     assert result["demos"] > 0
     # every exploration step is stored once and relabelled (up to) k = 4 times
     assert trainer.buffer.size > 3 * trainer.counters.transitions
-    assert load_policy(tmp_path / "run" / "best_policy.pt").info["command"].endswith("--hindsight True --smoke")
+    command = load_policy(tmp_path / "run" / "best_policy.pt").info["command"]
+    assert " --hindsight True " in command and command.endswith("--expert-workers 0 --smoke")
     # the IL-versus-RL figure's x: the demonstrations consumed by each test, cumulative
     from training.il_figure import ddpgmp_curve
 

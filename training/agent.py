@@ -107,6 +107,13 @@ def model_based_actor_loss(actor: Actor, critic: Critic, model: nn.Module, batch
     return -(r_tilde + gamma * p_free * q).mean() + preact_l2 * (pre ** 2).mean()
 
 
+def cosine_loss(directions: torch.Tensor, targets: torch.Tensor) -> torch.Tensor:
+    """The paper's imitation loss: the mean cosine distance ``1 - cos(d, a*)`` between the
+    actor's directions ``(B, dof)`` and the demonstrated ones ``(B, dof)`` (0 for a perfect copy,
+    2 for the opposite direction)."""
+    return (1.0 - nn.functional.cosine_similarity(directions, targets, dim=-1, eps=1e-8)).mean()
+
+
 def anchor_loss(actor: Actor, anchor: Actor, batch: dict, images: torch.Tensor | None = None) -> torch.Tensor:
     """``mean(1 - cos(pi(s), pi_0(s)))`` over the batch states: how far the actor's directions
     have moved from a frozen policy ``anchor`` (``--warm-start-anchor``: the imitation policy the
@@ -115,7 +122,7 @@ def anchor_loss(actor: Actor, anchor: Actor, batch: dict, images: torch.Tensor |
     a, _ = actor(batch["obs"], rows(actor))
     with torch.no_grad():
         a0, _ = anchor(batch["obs"], rows(anchor))
-    return (1.0 - nn.functional.cosine_similarity(a, a0, dim=-1, eps=1e-8)).mean()
+    return cosine_loss(a, a0)
 
 
 @torch.no_grad()
@@ -251,6 +258,6 @@ def explore(directions: np.ndarray, p_random: float, sigma: float, rng: np.rando
     return normalize(noisy)
 
 
-__all__ = ["Agent", "batch_tensors", "collision_risk", "critic_loss", "ddpg_actor_loss", "embed_rows", "explore",
-           "frozen_encoder_path", "goal_points", "model_based_actor_loss", "network_config", "replace_rows",
+__all__ = ["Agent", "anchor_loss", "batch_tensors", "collision_risk", "cosine_loss", "critic_loss", "ddpg_actor_loss",
+           "embed_rows", "explore", "frozen_encoder_path", "goal_points", "model_based_actor_loss", "network_config", "replace_rows",
            "soft_update"]

@@ -8,7 +8,7 @@ and DAgger on the DDPG-MP actor (the paper's IL-versus-RL question).
 The paper's settings (appendix "Training Imitation Learning Agents"): the same actor network as
 the RL agents (:class:`hybridmp.networks.Actor`; vision: the chosen view), trained for 100 epochs
 whatever the corpus size, Adam with learning rate 1e-4, gradient clip 5.0, the cosine distance
-between the actor's direction and the demonstrated one as the loss (:func:`cosine_loss`).
+between the actor's direction and the demonstrated one as the loss (:func:`training.agent.cosine_loss`).
 
 * **BC**: a corpus of ``--demos`` expert demonstrations (:mod:`training.demo_corpus`: OMPL
   paths of the scenario's training queries, resampled into the MDP's 0.025-rad steps, planned
@@ -52,7 +52,7 @@ from hybridmp.nmp import NumpyActor, certify, rollout
 from hybridmp.robot import robot_record
 from hybridmp.scenarios import VISION_SIZE
 
-from .agent import embed_rows, frozen_encoder_path, network_config
+from .agent import cosine_loss, embed_rows, frozen_encoder_path, network_config
 from .demo_corpus import Corpus, CorpusConfig, load_or_plan
 from .evaluate import evaluate_actor, goal_rows
 from .expert_pool import expert_job, expert_pool, share_setup
@@ -161,13 +161,6 @@ _RESUMABLE = {"resume", "run_dir", "threads", "progress", "max_wall_time", "chec
 
 
 # ================================================================================ pure parts
-def cosine_loss(directions: torch.Tensor, targets: torch.Tensor) -> torch.Tensor:
-    """The paper's imitation loss: the mean cosine distance ``1 - cos(d, a*)`` between the
-    actor's directions ``(B, dof)`` and the demonstrated ones ``(B, dof)`` (0 for a perfect copy,
-    2 for the opposite direction)."""
-    return (1.0 - nn.functional.cosine_similarity(directions, targets, dim=-1, eps=1e-8)).mean()
-
-
 def bc_step(actor: Actor, opt: torch.optim.Optimizer, obs: torch.Tensor, targets: torch.Tensor,
             embedding: torch.Tensor | None, grad_clip: float) -> float:
     """One gradient step of the cosine loss; returns the loss before the step."""

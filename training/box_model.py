@@ -238,8 +238,10 @@ class BoxGeometryModel(nn.Module):
     def distances(self, q: torch.Tensor, workspace: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Signed distances at joints ``q`` ``(N, dof)``: moving primitive to obstacle
         ``(N, P, M)`` (+inf for padding) and self pairs ``(N, pairs)`` (m)."""
-        arm = self.arm_rectangles(q)
-        ob = self.obstacles.to(q.dtype)[workspace]  # (N, M, 6)
+        return self._pair_distances(self.arm_rectangles(q), self.obstacles.to(q.dtype)[workspace], workspace)
+
+    def _pair_distances(self, arm, ob, workspace) -> tuple[torch.Tensor, torch.Tensor]:
+        """:meth:`distances` from the arm's rectangles and the rows' obstacles ``(N, M, 6)``."""
         A = tuple(x[:, self.moving][:, :, None] for x in arm)  # (N, P, 1)
         B = tuple(ob[:, None, :, k] for k in range(6))  # (N, 1, M)
         d_ob = rectangle_distance(A, B)
@@ -249,14 +251,8 @@ class BoxGeometryModel(nn.Module):
 
     def _nearest_pairs_torch(self, arm, ob, workspace) -> torch.Tensor:
         """:func:`nearest_pairs` in torch (devices other than the CPU)."""
-        A = tuple(x[:, self.moving][:, :, None] for x in arm)
-        d_ob = rectangle_distance(A, tuple(ob[:, None, :, k] for k in range(6)))
-        d_ob = torch.where(self.obstacle_mask[workspace][:, None, :], d_ob, torch.full_like(d_ob, float("inf")))
-        parts = [d_ob.flatten(1)]
-        if len(self.pair_a):
-            parts.append(rectangle_distance(tuple(x[:, self.pair_a] for x in arm),
-                                            tuple(x[:, self.pair_b] for x in arm)))
-        d = torch.cat(parts, 1)
+        d_ob, d_self = self._pair_distances(arm, ob, workspace)
+        d = torch.cat([d_ob.flatten(1), d_self], 1)
         return torch.where(torch.isfinite(d).any(1), d.argmin(1), torch.full_like(d[:, 0], -1, dtype=torch.long))
 
     def clearance(self, q: torch.Tensor, workspace: torch.Tensor) -> torch.Tensor:

@@ -74,8 +74,7 @@ from .expert_pool import expert_job, expert_pool, planned_queries_job, share_set
 from .experts import Transitions, rescue_start
 from .replay import ReplayBuffer, her_future
 from . import checkpoint_io as checkpoints
-from .run_control import (StopRequest, check_run_dir, cli_main, config_command, json_safe, refuse_package_dir,
-                          resume_command, stop_pool)
+from .run_control import StopRequest, check_run_dir, cli_main, json_safe, refuse_package_dir, resume_command, stop_pool
 from .run_log import MetricsLog, progress_bar
 from .scenario import QuerySplitData, Setup, workspace_records
 
@@ -533,18 +532,13 @@ class Trainer:
         return out
 
     # ------------------------------------------------------------------ files
-    def command(self) -> str:
-        """The command line that makes this run's config (what the model card records)."""
-        c = self.config
-        baseline = Config(scenario=c.scenario, variant=c.variant, smoke=c.smoke).resolved()
-        return config_command("training.ddpgmp", c, baseline, first=("scenario", "variant", "seed"))
-
     def save_policy(self, path: Path, test_success: float, actor: Actor | None = None, which: str = "actor") -> None:
         c, k = self.config, self.counters
         actor = actor or self.agent.actor
         ws = workspace_records(c.scenario)
-        info = {"command": self.command(),
-                "config": c.to_json(), "episodes": k.episodes, "updates": k.updates, "wall_s": round(k.wall, 1),
+        record = c.to_json()
+        info = {"command": Config.command_of(record),
+                "config": record, "episodes": k.episodes, "updates": k.updates, "wall_s": round(k.wall, 1),
                 "test_success": test_success, "test_queries": len(self.test_set.starts), "weights": which,
                 "machine": f"{os.cpu_count()} CPU cores, torch {torch.__version__}, {c.threads} thread(s)"}
         save_policy(path, _cpu_copy(actor), mdp=dataclasses.asdict(self.mdp), robot=robot_record(self.robot),

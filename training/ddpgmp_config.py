@@ -235,3 +235,13 @@ class Config:
 
     def to_json(self) -> dict:
         return {k: str(v) if isinstance(v, Path) else v for k, v in dataclasses.asdict(self).items()}
+
+    @staticmethod
+    def command_of(record: dict) -> str:
+        """The ``python -m training.ddpgmp`` command that makes a run's config from its JSON
+        record (:meth:`to_json`; :func:`training.run_control.config_command`)."""
+        from .run_control import config_command
+
+        base = Config(scenario=record["scenario"], variant=record.get("variant", "ddpgmp"),
+                      smoke=bool(record.get("smoke"))).resolved()
+        return config_command("training.ddpgmp", record, base, first=("scenario", "variant", "seed"))

@@ -154,6 +154,14 @@ class ImitationConfig:
     def to_json(self) -> dict:
         return {k: str(v) if isinstance(v, Path) else v for k, v in dataclasses.asdict(self).items()}
 
+    @staticmethod
+    def command_of(record: dict) -> str:
+        """The ``python -m training.imitation`` command that makes a run's config from its JSON
+        record (:meth:`to_json`; :func:`training.run_control.config_command`)."""
+        base = ImitationConfig(scenario=record["scenario"], method=record["method"],
+                               smoke=bool(record.get("smoke"))).resolved()
+        return config_command("training.imitation", record, base, first=("method", "scenario", "demos", "seed"))
+
 
 _RESUMABLE = {"resume", "run_dir", "threads", "progress", "max_wall_time", "checkpoint_every", "workers",
               "test_queries", "validation_queries", "epochs", "cache_dir"}
@@ -470,9 +478,8 @@ class ImitationTrainer:
         c, k = self.config, self.counters
         import copy
 
-        baseline = ImitationConfig(scenario=c.scenario, method=c.method, smoke=c.smoke).resolved()
-        info = {"command": config_command("training.imitation", c, baseline,
-                                          first=("method", "scenario", "demos", "seed")), "config": c.to_json(), "method": c.method, "epochs": k.epoch,
+        record = c.to_json()
+        info = {"command": ImitationConfig.command_of(record), "config": record, "method": c.method, "epochs": k.epoch,
                 "updates": k.updates, "wall_s": round(k.wall, 1), "demos": self.corpus.n_demos, "labels": k.labels,
                 "test_success": test_success, "test_queries": len(self.test_set.starts),
                 "machine": f"{os.cpu_count()} CPU cores, torch {torch.__version__}, {c.threads} thread(s)"}

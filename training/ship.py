@@ -30,23 +30,19 @@ PACKAGE_WEIGHTS = Path(__file__).resolve().parent.parent / "hybridmp" / "weights
 
 
 def recorded_command(info: dict) -> str:
-    """The command that makes the recorded config (``info["config"]``), rebuilt with the current
-    :func:`training.run_control.config_command` (policies written before it recorded fewer
-    flags); the recorded command when there is no config."""
-    from .run_control import config_command
-
+    """The command that makes the recorded config (``info["config"]``), rebuilt by its config
+    class (``command_of``: policies written before it recorded fewer flags); the recorded
+    command when there is no config."""
     cfg = info.get("config")
     if not cfg:
         return info.get("command", "?")
     if "method" in cfg:
         from .imitation import ImitationConfig
 
-        base = ImitationConfig(scenario=cfg["scenario"], method=cfg["method"], smoke=bool(cfg.get("smoke"))).resolved()
-        return config_command("training.imitation", cfg, base, first=("method", "scenario", "demos", "seed"))
+        return ImitationConfig.command_of(cfg)
     from .ddpgmp_config import Config
 
-    base = Config(scenario=cfg["scenario"], variant=cfg.get("variant", "ddpgmp"), smoke=bool(cfg.get("smoke"))).resolved()
-    return config_command("training.ddpgmp", cfg, base, first=("scenario", "variant", "seed"))
+    return Config.command_of(cfg)
 
 
 def model_card(name: str, info: dict, scenario: str) -> str:

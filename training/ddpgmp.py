@@ -377,7 +377,7 @@ class Trainer:
         t_start = time.perf_counter() - k.wall
         last_checkpoint = time.perf_counter()
         stop = ""
-        pool = expert_pool(c.expert_workers) if c.experts and c.expert_workers > 0 else None
+        pool = expert_pool(c.expert_workers) if (c.experts or c.planned_queries) and c.expert_workers > 0 else None
         pending: list = []
         train_success: list[float] = []
         postfix: dict[str, str] = {}
@@ -403,7 +403,7 @@ class Trainer:
                 n_planned = 0 if planned is None else len(planned["starts"])
                 jobs = self.expert_jobs(q, success, episodes, planned=n_planned) if c.experts else []
                 demos = []
-                if planned is not None:  # the failed planned queries' demonstrations: planned already
+                if planned is not None and c.experts:  # the failed planned queries' demonstrations: planned already
                     failed = [i for i in np.flatnonzero(~success) if i < n_planned][: c.expert_limit]
                     demos = self._finish([planned["demos"][i] for i in failed])
                     jobs = jobs[: max(c.expert_limit - len(demos), 0)]

@@ -97,7 +97,7 @@ class Config:
     risk_keep: int = 512
     """Riskiest scanned states kept as the cycle's pool for ``risk_focus``."""
     planned_queries: bool = False
-    """Train only on queries the expert planned: a background job draws fresh training queries and keeps those OMPL solves within ``planned_timeout`` (most uniform vision draws have no path at all), one cycle ahead; a failed episode's demonstration is the path already planned. May change on ``--resume``."""
+    """Train only on queries the expert planned: a background job draws fresh training queries and keeps those OMPL solves within ``planned_timeout`` (most uniform vision draws have no path at all), one cycle ahead; a failed episode's demonstration is the path already planned (variants without experts, ``ddpg`` and ``ddpg-her``, train on the same feasible queries and never see the paths: the baselines of the vision table). May change on ``--resume``."""
     planned_timeout: float = 0.5
     """OMPL budget (s) per drawn query for ``planned_queries`` (on vision, 0.5 s finds ~96 % of the paths 2 s finds)."""
     planned_max_draws: int = 96
@@ -168,8 +168,6 @@ class Config:
                              f"and {self.max_wall_time}")
         if self.rescue_back < 0:
             raise ValueError(f"rescue_back must be >= 0, got {self.rescue_back}")
-        if self.planned_queries and not self.experts:
-            raise ValueError(f"planned_queries needs the expert; {self.variant!r} has none")
         if not self.planned_timeout > 0 or self.planned_max_draws < 1:
             raise ValueError(f"planned_timeout must be > 0 and planned_max_draws >= 1, got {self.planned_timeout} "
                              f"and {self.planned_max_draws}")

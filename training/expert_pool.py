@@ -41,32 +41,47 @@ def _setup(job: dict) -> Setup:
     return _WORKER_SETUP[key]
 
 
+def planned_draws(setup: Setup, seed: int):
+    """The draws of a ``planned_queries_job`` with ``seed``, one at a time, forever: ``(start,
+    goal, goal_config, workspace, ompl_seed)``. They depend on the seed alone (drawn in fixed
+    chunks from their own generator); which of them OMPL solves within its budget also depends
+    on the machine's speed."""
+    draw_rng, seed_rng = (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(2))
+    while True:
+        q = setup.draw(_DRAW_CHUNK, draw_rng)
+        for i in range(_DRAW_CHUNK):
+            yield q.starts[i], q.goals[i], q.goal_configs[i], int(q.workspace[i]), int(seed_rng.integers(1, 2**31))
+
+
+_DRAW_CHUNK = 16
+"""Queries drawn at a time by :func:`planned_draws`."""
+
+
 def planned_queries_job(job: dict) -> dict:
-    """Draw training queries the authors' way and plan each with the expert (budget
-    ``job["timeout"]`` s) until ``job["n"]`` have a demonstration or ``job["max_draws"]`` were
-    drawn. Returns plain arrays: ``starts``, ``goals``, ``goal_configs``, ``workspace`` of the
-    planned queries, their ``demos`` (:class:`Transitions`, one per query) and ``drawn`` (how
-    many were drawn in all: the rest had no path within the budget or a failed walk)."""
+    """Draw training queries the authors' way (:func:`planned_draws`) and plan each with the
+    expert (budget ``job["timeout"]`` s) until ``job["n"]`` have a demonstration or
+    ``job["max_draws"]`` were drawn. Returns plain arrays: ``starts``, ``goals``,
+    ``goal_configs``, ``workspace`` of the planned queries, their ``demos``
+    (:class:`Transitions`, one per query), ``index`` (each one's place among the draws) and
+    ``drawn`` (how many were drawn in all: the rest had no path within the budget or a failed
+    walk)."""
     setup = _setup(job)
-    rng = np.random.default_rng(job["seed"])
     keep: list[tuple] = []
     drawn = 0
+    draws = planned_draws(setup, job["seed"])
     while len(keep) < job["n"] and drawn < job["max_draws"]:
-        k = min(job["n"] - len(keep), job["max_draws"] - drawn)
-        q = setup.draw(k, rng)
-        for i in range(k):
-            drawn += 1
-            sub = {**job, "workspace": int(q.workspace[i]), "start": q.starts[i], "goal": q.goals[i],
-                   "goal_config": q.goal_configs[i] if job.get("goal_joints") else None,
-                   "seed": int(rng.integers(1, 2**31))}
-            tr = expert_job(sub)
-            if tr is not None:
-                keep.append((q.starts[i], q.goals[i], q.goal_configs[i], int(q.workspace[i]), tr))
+        start, goal, goal_config, w, ompl_seed = next(draws)
+        sub = {**job, "workspace": w, "start": start, "goal": goal,
+               "goal_config": goal_config if job.get("goal_joints") else None, "seed": ompl_seed}
+        tr = expert_job(sub)
+        if tr is not None:
+            keep.append((start, goal, goal_config, w, tr, drawn))
+        drawn += 1
     dof, task = setup.robot.dof, setup.robot.task_dim
-    cols = list(zip(*keep)) if keep else [np.zeros((0, dof)), np.zeros((0, task)), np.zeros((0, dof)), [], []]
+    cols = list(zip(*keep)) if keep else [np.zeros((0, dof)), np.zeros((0, task)), np.zeros((0, dof)), [], [], []]
     return {"starts": np.array(cols[0], float).reshape(-1, dof), "goals": np.array(cols[1], float).reshape(-1, task),
             "goal_configs": np.array(cols[2], float).reshape(-1, dof), "workspace": np.array(cols[3], int),
-            "demos": list(cols[4]), "drawn": drawn}
+            "demos": list(cols[4]), "index": np.array(cols[5], int), "drawn": drawn}
 
 
 def expert_job(job: dict) -> Transitions | None:
@@ -109,4 +124,4 @@ def expert_pool(workers: int):
                                initializer=_worker_init, initargs=(os.getpid(),))
 
 
-__all__ = ["expert_job", "expert_pool", "planned_queries_job", "share_setup"]
+__all__ = ["expert_job", "expert_pool", "planned_draws", "planned_queries_job", "share_setup"]

@@ -348,9 +348,9 @@ def test_rescue_jobs_plan_from_the_failure_states_after_the_starts(tmp_path, har
 
 def test_planned_queries_come_with_their_demonstrations_and_are_reproducible(tmp_path):
     """``--planned-queries``: every kept query has an expert demonstration from its start to
-    GOAL in its own workspace; the job depends on its seed alone; the trainer's episodes run on
+    GOAL in its own workspace; the job's draws depend on its seed alone; the trainer's episodes run on
     those queries and a failed one's demonstration is the planned path."""
-    from training.expert_pool import planned_queries_job
+    from training.expert_pool import planned_draws, planned_queries_job
 
     trainer = Trainer(Config(scenario="vision", smoke=True, planned_queries=True, run_dir=tmp_path / "run",
                              progress=False, expert_workers=0))
@@ -364,8 +364,14 @@ def test_planned_queries_come_with_their_demonstrations_and_are_reproducible(tmp
         assert tr.classes[-1] == GOAL and (tr.classes[:-1] == FREE).all()
         assert (tr.workspace == out["workspace"][i]).all() and np.allclose(tr.goals, out["goals"][i])
         assert out["workspace"][i] in trainer.setup.train_pool
-    again = planned_queries_job(job)
-    np.testing.assert_array_equal(again["starts"], out["starts"])
+    # the draws depend on the seed alone (which of them OMPL solves in 0.5 s also on the load)
+    draws = planned_draws(trainer.setup, job["seed"])
+    seq = [next(draws) for _ in range(out["drawn"])]
+    for i, at in enumerate(out["index"]):
+        np.testing.assert_array_equal(out["starts"][i], seq[at][0])
+        np.testing.assert_array_equal(out["goals"][i], seq[at][1])
+        assert out["workspace"][i] == seq[at][3]
+    assert len(set(out["index"])) == m and out["index"].max() < out["drawn"]
     q = trainer.planned_queries(out)
     assert len(q.starts) == 16
     np.testing.assert_array_equal(q.starts[:m], out["starts"])  # the planned ones first, then top-up draws
@@ -374,8 +380,13 @@ def test_planned_queries_come_with_their_demonstrations_and_are_reproducible(tmp
     k = trainer.counters
     assert result["episodes"] == 32 and k.planned_drawn >= k.planned_kept > 0 and k.demos > 0
     assert "charts/planned_share" in (tmp_path / "run" / "metrics.csv").read_text()
-    with pytest.raises(ValueError, match="planned_queries needs the expert"):
-        Config(variant="ddpg", planned_queries=True)
+    # a baseline without experts trains on the same planned queries and never sees their paths
+    base = Trainer(Config(scenario="vision", variant="ddpg", smoke=True, planned_queries=True, episodes=16,
+                          run_dir=tmp_path / "ddpg", progress=False, expert_workers=0))
+    base.run()
+    kb = base.counters
+    assert kb.episodes == 16 and kb.planned_drawn >= kb.planned_kept > 0 and kb.demos == 0
+    assert len(base.buffer) == kb.transitions  # the episodes' own rows, no demonstration rows
 
 
 @pytest.mark.parametrize("scenario", ["simple", "hard", "vision"])

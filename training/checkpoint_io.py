@@ -48,10 +48,13 @@ def load(self: Trainer, path: Path | None = None) -> None:
     diff = [f"{n}: checkpoint {v!r} vs now {now[n]!r}" for n, v in blob["config"].items()
             if n not in _RESUMABLE and now.get(n) != v]
     if diff:
-        raise ValueError(f"checkpoint {path} was made with another config: " + "; ".join(diff))
+        hint = " ".join(f"--{n.replace('_', '-')} {v}" for n, v in blob["config"].items()
+                        if n not in _RESUMABLE and now.get(n) != v and not isinstance(v, (dict, list)))
+        raise ValueError(f"checkpoint {path} was made with another config: " + "; ".join(diff)
+                         + (f" (to resume it, pass the checkpoint's settings: {hint})" if hint else ""))
     changed = [f"{n} {v!r} -> {now[n]!r}" for n, v in blob["config"].items()
                if n in _RESUMABLE and n not in ("resume", "run_dir") and now.get(n) != v]
-    defaults = Config().to_json()
+    defaults = Config(scenario=self.config.scenario, variant=self.config.variant).resolved().to_json()
     changed += [f"{n} (new setting) -> {v!r}" for n, v in now.items()
                 if n not in blob["config"] and n in _RESUMABLE and v != defaults.get(n)]
     if changed:

@@ -84,8 +84,8 @@ class Config:
     """Step cap of a training episode (fresh queries have no expert path to scale from); may change on ``--resume`` (a longer cap only lengthens later episodes; stored transitions stay valid)."""
     reward_model: Path | None = None
     """Reward/transition model file (default ``training/weights/reward_<scenario>.pt``)."""
-    transition_model: Literal["learned", "exact"] = "learned"
-    """The model-based actor's p~ and r~: the pretrained network (``reward_model``) or the exact box geometry (``exact``: signed distances of the arm's rectangles to the boxes and to itself at the mid-step and next joints, training.box_model; used only in the actor update). May change on ``--resume``."""
+    transition_model: Literal["learned", "exact"] | None = None
+    """The model-based actor's p~ and r~: the pretrained network (``learned``: ``reward_model``) or the exact box geometry (``exact``: signed distances of the arm's rectangles to the boxes and to itself at the mid-step and next joints, training.box_model; used only in the actor update). None: ``exact`` on vision (the representation study's choice), ``learned`` on simple and hard. May change on ``--resume``."""
     test_every: int = 25
     """Test (and checkpoint) every this many cycles."""
     goal_joints: bool = False
@@ -96,8 +96,8 @@ class Config:
     """Replay states scanned per cycle for ``risk_focus``."""
     risk_keep: int = 512
     """Riskiest scanned states kept as the cycle's pool for ``risk_focus``."""
-    planned_queries: bool = False
-    """Train only on queries the expert planned: a background job draws fresh training queries and keeps those OMPL solves within ``planned_timeout`` (most uniform vision draws have no path at all), one cycle ahead; a failed episode's demonstration is the path already planned (variants without experts, ``ddpg`` and ``ddpg-her``, train on the same feasible queries and never see the paths: the baselines of the vision table). May change on ``--resume``."""
+    planned_queries: bool | None = None
+    """(``--planned-queries`` / ``--no-planned-queries``; None: on for vision, where most uniform draws have no path, off for simple and hard.) Train only on queries the expert planned: a background job draws fresh training queries and keeps those OMPL solves within ``planned_timeout`` (most uniform vision draws have no path at all), one cycle ahead; a failed episode's demonstration is the path already planned (variants without experts, ``ddpg`` and ``ddpg-her``, train on the same feasible queries and never see the paths: the baselines of the vision table). May change on ``--resume``."""
     planned_timeout: float = 0.5
     """OMPL budget (s) per drawn query for ``planned_queries`` (on vision, 0.5 s finds ~96 % of the paths 2 s finds)."""
     planned_max_draws: int = 96
@@ -116,8 +116,8 @@ class Config:
     """Validation queries for the best test policy at the end."""
     target_success: float = 1.0
     """Stop early once the test success reaches this."""
-    view: Literal["encoder", "sdf-grid", "sdf-local", "frozen-encoder"] = "encoder"
-    """Vision: what actor and critic read of the workspace's occupancy image: the paper's conv encoder trained end to end (``encoder``), or a fixed vector computed once per workspace, the signed distance field min-pooled over an 11 x 22 grid (``sdf-grid``: no learned encoder, about 5x cheaper updates; the planner computes the same vector from a user's boxes), or that grid plus the field's minimum over each moving link at the current joints (``sdf-local``, differentiable in the joints), or the 512 features of an encoder pretrained once on other workspaces and frozen (``frozen-encoder``, see ``view_encoder``)."""
+    view: Literal["encoder", "sdf-grid", "sdf-local", "frozen-encoder"] | None = None
+    """Vision (None: ``sdf-grid``, the representation study's choice; simple and hard read no image): what actor and critic read of the workspace's occupancy image: the paper's conv encoder trained end to end (``encoder``), or a fixed vector computed once per workspace, the signed distance field min-pooled over an 11 x 22 grid (``sdf-grid``: no learned encoder, about 5x cheaper updates; the planner computes the same vector from a user's boxes), or that grid plus the field's minimum over each moving link at the current joints (``sdf-local``, differentiable in the joints), or the 512 features of an encoder pretrained once on other workspaces and frozen (``frozen-encoder``, see ``view_encoder``)."""
     view_encoder: Path | None = None
     """``--view frozen-encoder``: the pretrained encoder file (default ``training/weights/view_encoder.pt``, made by ``python -m training.view_pretrain``)."""
     warm_start: Path | None = None
@@ -213,11 +213,15 @@ class Config:
     def resolved(self) -> Config:
         """The config with every 'variant default' filled in (and the smoke budget applied)."""
         mp_noise = self.variant == "ddpgmp"
+        vision = self.scenario == "vision"
         c = dataclasses.replace(
             self,
             random_action_prob=self.random_action_prob if self.random_action_prob >= 0 else (0.02 if mp_noise else 0.2),
             noise_std=self.noise_std if self.noise_std >= 0 else (0.005 if mp_noise else 0.05),
             her_k=self.her_k if self.her_k >= 0 else (1 if self.scenario == "vision" else 4),
+            view=self.view or ("sdf-grid" if vision else "encoder"),
+            transition_model=self.transition_model or ("exact" if vision else "learned"),
+            planned_queries=vision if self.planned_queries is None else self.planned_queries,
             run_dir=self.run_dir or Path("runs") / f"{self.scenario}-{self.variant}{'-gj' if self.goal_joints else ''}"
                                                    f"{'' if self.hindsight is None else '-withher' if self.hindsight else '-noher'}"
                                                    f"-s{self.seed}{'-smoke' if self.smoke else ''}",

@@ -105,8 +105,8 @@ class ImitationConfig:
     """DAgger ``failed-last``: states labelled per failed episode (the paper: 5)."""
     dagger_labels: int = 500
     """DAgger: at most this many expert labels (plans) per round."""
-    view: Literal["encoder", "sdf-grid", "sdf-local", "frozen-encoder"] = "sdf-local"
-    """Vision: what the actor reads of the workspace image (as ``training.ddpgmp --view``)."""
+    view: Literal["encoder", "sdf-grid", "sdf-local", "frozen-encoder"] | None = None
+    """Vision: what the actor reads of the workspace image (as ``training.ddpgmp --view``; None: ``sdf-grid``, DDPG-MP's choice on vision)."""
     view_encoder: Path | None = None
     """``--view frozen-encoder``: the pretrained encoder file (as ``training.ddpgmp --view-encoder``)."""
     goal_joints: bool = False
@@ -142,7 +142,9 @@ class ImitationConfig:
             raise ValueError("workers, checkpoint_every and max_wall_time must be >= 0")
 
     def resolved(self) -> ImitationConfig:
-        c = dataclasses.replace(self, run_dir=self.run_dir or Path("runs") / (
+        # (simple and hard read no image: their runs have always recorded "sdf-local")
+        c = dataclasses.replace(self, view=self.view or ("sdf-grid" if self.scenario == "vision" else "sdf-local"),
+                                run_dir=self.run_dir or Path("runs") / (
             f"imitation-{self.scenario}-{self.method}-{self.demos}-s{self.seed}{'-smoke' if self.smoke else ''}"))
         if self.smoke:
             c = dataclasses.replace(c, demos=min(c.demos, 40), epochs=3 if c.epochs == 100 else c.epochs,

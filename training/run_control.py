@@ -136,12 +136,33 @@ def config_command(module: str, config, baseline, *, first: tuple[str, ...] = ()
     return shlex.join(["python", "-m", module, *args])
 
 
+def optional_bool_flags(config_cls, argv: list[str]) -> list[str]:
+    """``argv`` with the flag forms of the config's ``bool | None`` fields spelled as ``tyro``
+    reads them: ``--name`` (not followed by a value) as ``--name True``, ``--no-name`` as
+    ``--name False`` (their default None means "the scenario's choice")."""
+    import typing
+
+    hints = typing.get_type_hints(config_cls)
+    names = {"--" + n.replace("_", "-") for n, t in hints.items() if t == (bool | None)}
+    out: list[str] = []
+    for i, a in enumerate(argv):
+        nxt = argv[i + 1] if i + 1 < len(argv) else None
+        if a in names and (nxt is None or nxt.startswith("-")):
+            out += [a, "True"]
+        elif a.startswith("--no-") and "--" + a[5:] in names:
+            out += ["--" + a[5:], "False"]
+        else:
+            out.append(a)
+    return out
+
+
 def cli_main(config_cls, trainer_cls, prog: str, description: str, argv: list[str] | None = None) -> dict:
     """A training entry point: the config from the command line (tyro), the run, its result
     printed as JSON; a run stopped by a signal exits with the shell's code for it."""
     import tyro
 
-    config = tyro.cli(config_cls, args=argv, prog=prog, description=description)
+    args = optional_bool_flags(config_cls, sys.argv[1:] if argv is None else argv)
+    config = tyro.cli(config_cls, args=args, prog=prog, description=description)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s", datefmt="%H:%M:%S")
     result = trainer_cls(config).run()
     print(json.dumps(json_safe(result), indent=1))

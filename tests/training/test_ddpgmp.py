@@ -425,7 +425,7 @@ def test_resumed_run_continues_where_the_checkpoint_left_off(tmp_path):
         torch.testing.assert_close(p1, p2)
     with pytest.raises(FileExistsError):
         Trainer(Config(**base, run_dir=tmp_path / "b")).run()
-    with pytest.raises(ValueError, match="another config"):
+    with pytest.raises(ValueError, match="another config.*pass the checkpoint's settings: --variant ddpgmp-her"):
         Trainer(Config(**{**base, "variant": "ddpg"}, run_dir=tmp_path / "b", resume=True)).run()
     # the episode cap and the learning rates may change on resume (here shorter: smoke caps it at 40)
     longer = Trainer(Config(**base, episodes=48, max_steps=30, actor_lr=1e-4, run_dir=tmp_path / "b", resume=True))

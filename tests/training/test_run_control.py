@@ -128,6 +128,33 @@ def test_resume_command_repeats_the_arguments_with_resume():
     assert resume_command(["--resume", "--seed", "1"]).count("--resume") == 1
 
 
+def test_vision_defaults_are_the_studys_choice_and_optional_flags_parse():
+    """``python -m training.ddpgmp --scenario vision`` trains the representation study's winner
+    (grid view, exact p~, planned queries); simple and hard keep theirs; explicit settings win;
+    ``--planned-queries`` / ``--no-planned-queries`` read as flags (their default None means
+    the scenario's choice)."""
+    import tyro
+
+    from training.imitation import ImitationConfig
+    from training.run_control import optional_bool_flags
+
+    def cli(*args):
+        return tyro.cli(Config, args=optional_bool_flags(Config, list(args))).resolved()
+
+    v = cli("--scenario", "vision")
+    assert (v.view, v.transition_model, v.planned_queries) == ("sdf-grid", "exact", True)
+    for scenario in ("simple", "hard"):
+        h = cli("--scenario", scenario)
+        assert (h.transition_model, h.planned_queries) == ("learned", False)
+    assert cli("--scenario", "vision", "--no-planned-queries", "--view", "encoder").planned_queries is False
+    assert cli("--scenario", "hard", "--planned-queries", "--seed", "2").planned_queries is True
+    assert cli("--scenario", "hard", "--planned-queries").planned_queries is True
+    assert cli("--hindsight", "--seed", "1").her and not cli("--no-hindsight", "--variant", "ddpgmp-her").her
+    assert cli("--scenario", "vision", "--transition-model", "learned").transition_model == "learned"
+    assert ImitationConfig(scenario="vision").resolved().view == "sdf-grid"
+    assert Config.command_of(v.to_json()) == "python -m training.ddpgmp --scenario vision --variant ddpgmp --seed 0"
+
+
 @pytest.mark.parametrize("kind", ["ddpgmp", "imitation"])
 def test_the_recorded_command_makes_the_same_config(kind):
     """A shipped policy's model card gives the command that made it: read back by the CLI, it is

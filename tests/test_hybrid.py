@@ -153,7 +153,8 @@ def test_joined_paths_are_continuous_and_certified_at_the_seam(planner, simple_q
     seam = res.path[k - 1: k + 2]
     assert np.all(world.is_motion_valid_batch(seam[:-1], seam[1:]))
     assert_valid(dense, res, s, goal, obstacles)
-    joining = hm.Planner("widowx", seed=0, hybrid=HybridOptions(handover="join"))
+    # the same policy (auto would pick the image policy, which may plan around the box itself)
+    joining = hm.Planner("widowx", seed=0, policy="simple", hybrid=HybridOptions(handover="join"))
     short = joining.plan(s, goal, obstacles, timeout=20.0)  # by default with the prefix shortcut
     assert short.source == "nmp+ompl" and len(short.path) < len(res.path)
     assert_valid(joining, short, s, goal, obstacles)

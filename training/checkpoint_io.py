@@ -15,6 +15,7 @@ import torch
 
 from .ddpgmp_config import _RESUMABLE, Config
 from .replay import ReplayBuffer
+from .run_control import refuse_other_config
 
 if TYPE_CHECKING:
     from .ddpgmp import Trainer
@@ -44,14 +45,8 @@ def load(self: Trainer, path: Path | None = None) -> None:
         else:
             raise FileNotFoundError(f"--resume: no checkpoint in {self.run_dir}")
     blob = torch.load(path, map_location=self.device, weights_only=False)
+    refuse_other_config(path, blob["config"], self.config, _RESUMABLE)
     now = self.config.to_json()
-    diff = [f"{n}: checkpoint {v!r} vs now {now[n]!r}" for n, v in blob["config"].items()
-            if n not in _RESUMABLE and now.get(n) != v]
-    if diff:
-        hint = " ".join(f"--{n.replace('_', '-')} {v}" for n, v in blob["config"].items()
-                        if n not in _RESUMABLE and now.get(n) != v and not isinstance(v, (dict, list)))
-        raise ValueError(f"checkpoint {path} was made with another config: " + "; ".join(diff)
-                         + (f" (to resume it, pass the checkpoint's settings: {hint})" if hint else ""))
     changed = [f"{n} {v!r} -> {now[n]!r}" for n, v in blob["config"].items()
                if n in _RESUMABLE and n not in ("resume", "run_dir") and now.get(n) != v]
     defaults = Config(scenario=self.config.scenario, variant=self.config.variant).resolved().to_json()

@@ -218,7 +218,7 @@ class Config:
             self,
             random_action_prob=self.random_action_prob if self.random_action_prob >= 0 else (0.02 if mp_noise else 0.2),
             noise_std=self.noise_std if self.noise_std >= 0 else (0.005 if mp_noise else 0.05),
-            her_k=self.her_k if self.her_k >= 0 else (1 if self.scenario == "vision" else 4),
+            her_k=self.her_k if self.her_k >= 0 else (1 if vision else 4),
             view=self.view or ("sdf-grid" if vision else "encoder"),
             transition_model=self.transition_model or ("exact" if vision else "learned"),
             planned_queries=vision if self.planned_queries is None else self.planned_queries,

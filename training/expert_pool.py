@@ -41,6 +41,10 @@ def _setup(job: dict) -> Setup:
     return _WORKER_SETUP[key]
 
 
+_DRAW_CHUNK = 16
+"""Queries drawn at a time by :func:`planned_draws`."""
+
+
 def planned_draws(setup: Setup, seed: int):
     """The draws of a ``planned_queries_job`` with ``seed``, one at a time, forever: ``(start,
     goal, goal_config, workspace, ompl_seed)``. They depend on the seed alone (drawn in fixed
@@ -51,10 +55,6 @@ def planned_draws(setup: Setup, seed: int):
         q = setup.draw(_DRAW_CHUNK, draw_rng)
         for i in range(_DRAW_CHUNK):
             yield q.starts[i], q.goals[i], q.goal_configs[i], int(q.workspace[i]), int(seed_rng.integers(1, 2**31))
-
-
-_DRAW_CHUNK = 16
-"""Queries drawn at a time by :func:`planned_draws`."""
 
 
 def planned_queries_job(job: dict) -> dict:

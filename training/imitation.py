@@ -56,8 +56,8 @@ from .agent import cosine_loss, embed_rows, frozen_encoder_path, network_config
 from .demo_corpus import Corpus, CorpusConfig, load_or_plan
 from .evaluate import evaluate_actor, goal_rows
 from .expert_pool import expert_job, expert_pool, share_setup
-from .run_control import (StopRequest, check_run_dir, cli_main, config_command, json_safe, refuse_package_dir,
-                          resume_command, stop_pool)
+from .run_control import (StopRequest, check_run_dir, cli_main, config_command, json_safe, refuse_other_config,
+                          refuse_package_dir, resume_command, stop_pool)
 from .run_log import MetricsLog
 from .scenario import QuerySplitData, Setup, workspace_records
 
@@ -504,11 +504,7 @@ class ImitationTrainer:
     def load_checkpoint(self) -> None:
         path = self.run_dir / "checkpoint.pt"
         blob = torch.load(path, map_location="cpu", weights_only=False)
-        now = self.config.to_json()
-        diff = [f"{n}: checkpoint {v!r} vs now {now.get(n)!r}" for n, v in blob["config"].items()
-                if n not in _RESUMABLE and now.get(n) != v]
-        if diff:
-            raise ValueError(f"checkpoint {path} was made with another config: " + "; ".join(diff))
+        refuse_other_config(path, blob["config"], self.config, _RESUMABLE)
         self.actor.load_state_dict(blob["actor"])
         self.opt.load_state_dict(blob["opt"])
         self.counters = Counters(**blob["counters"])

@@ -136,6 +136,20 @@ def config_command(module: str, config, baseline, *, first: tuple[str, ...] = ()
     return shlex.join(["python", "-m", module, *args])
 
 
+def refuse_other_config(path, recorded: dict, config, resumable) -> None:
+    """Raise ValueError when a checkpoint's ``recorded`` config (its JSON record) differs from
+    ``config`` (the run's, resolved) in a field outside ``resumable``: the message lists each
+    difference and the flags (as :func:`config_command` writes them) that resume the checkpoint."""
+    now = config.to_json()
+    differ = {n: v for n, v in recorded.items() if n not in resumable and now.get(n) != v}
+    if not differ:
+        return
+    flags = shlex.join(shlex.split(config_command("m", differ, config))[3:])
+    raise ValueError(f"checkpoint {path} was made with another config: "
+                     + "; ".join(f"{n}: checkpoint {v!r} vs now {now.get(n)!r}" for n, v in differ.items())
+                     + (f" (to resume it, pass the checkpoint's settings: {flags})" if flags else ""))
+
+
 def optional_bool_flags(config_cls, argv: list[str]) -> list[str]:
     """``argv`` with the flag forms of the config's ``bool | None`` fields spelled as ``tyro``
     reads them: ``--name`` (not followed by a value) as ``--name True``, ``--no-name`` as

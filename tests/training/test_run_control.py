@@ -16,6 +16,7 @@ import pytest
 import torch
 
 from training.ddpgmp import Config, Trainer
+from training.ddpgmp_config import _RESUMABLE
 from training.run_control import check_run_dir, config_command, json_safe, resume_command
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -153,6 +154,22 @@ def test_vision_defaults_are_the_studys_choice_and_optional_flags_parse():
     assert cli("--scenario", "vision", "--transition-model", "learned").transition_model == "learned"
     assert ImitationConfig(scenario="vision").resolved().view == "sdf-grid"
     assert Config.command_of(v.to_json()) == "python -m training.ddpgmp --scenario vision --variant ddpgmp --seed 0"
+
+
+def test_a_checkpoint_of_another_config_is_refused_with_the_flags_that_resume_it():
+    from training.imitation import _RESUMABLE as IMITATION_RESUMABLE
+    from training.imitation import ImitationConfig
+    from training.run_control import refuse_other_config
+
+    now = Config(scenario="vision").resolved()
+    recorded = {**now.to_json(), "goal_joints": True, "view": "encoder", "episodes": 5}  # episodes may change
+    with pytest.raises(ValueError, match=r"goal_joints: checkpoint True vs now False.*settings: --goal-joints --view "
+                                         r"encoder\)$"):
+        refuse_other_config("ck.pt", recorded, now, _RESUMABLE)
+    refuse_other_config("ck.pt", {**now.to_json(), "episodes": 5}, now, _RESUMABLE)  # nothing else differs
+    il = ImitationConfig(scenario="vision").resolved()
+    with pytest.raises(ValueError, match="settings: --view sdf-local"):
+        refuse_other_config("ck.pt", {**il.to_json(), "view": "sdf-local"}, il, IMITATION_RESUMABLE)
 
 
 @pytest.mark.parametrize("kind", ["ddpgmp", "imitation"])

@@ -16,8 +16,6 @@ equivariant view of the same image that needs nothing but the image and forward 
 
 from __future__ import annotations
 
-from functools import lru_cache
-from pathlib import Path
 
 import numpy as np
 
@@ -186,53 +184,5 @@ def sample_flat(flat, offset, points, shape: tuple[int, int]):
     return top * (1 - fr) + bottom * fr
 
 
-FROZEN_ENCODER = Path(__file__).resolve().parent / "weights" / "view_encoder.pt"
-"""The shipped pretrained encoder of the ``"frozen-encoder"`` view (when it ships)."""
-
-
-@lru_cache(maxsize=4)
-def _frozen_encoder(path: str):
-    import hashlib
-
-    import torch
-
-    from .networks import ImageEncoder, PolicyFileError
-
-    p = Path(path)
-    if not p.is_file():
-        raise PolicyFileError(f"no pretrained view encoder at {p} (python -m training.view_pretrain makes one)")
-    blob = torch.load(p, map_location="cpu", weights_only=True)
-    if not isinstance(blob, dict) or blob.get("format") != "hybridmp.view_encoder/1":
-        raise PolicyFileError(f"{p} is not a hybridmp.view_encoder/1 file")
-    enc = ImageEncoder(tuple(blob["shape"]), int(blob["width"]))
-    enc.load_state_dict({k: v.float() for k, v in blob["state_dict"].items()})
-    enc.eval().requires_grad_(False)
-    h = hashlib.sha256()
-    for k, v in sorted(blob["state_dict"].items()):
-        h.update(k.encode())
-        h.update(v.detach().cpu().contiguous().numpy().tobytes())
-    return enc, h.hexdigest()
-
-
-def frozen_encoder_view(images: np.ndarray, path=None) -> tuple[np.ndarray, str]:
-    """The frozen pretrained encoder's features ``(B, 512)`` (float32) of occupancy images
-    ``(B, H, W)``, and the sha256 of its weights; ``path`` default :data:`FROZEN_ENCODER`."""
-    import torch
-
-    enc, sha = _frozen_encoder(str(path or FROZEN_ENCODER))
-    x = torch.as_tensor(np.asarray(images, np.float32))
-    with torch.no_grad():
-        out = torch.cat([enc(x[i:i + 256]) for i in range(0, len(x), 256)]) if len(x) else \
-            torch.zeros(0, enc.fc[-2].out_features)
-    return out.numpy(), sha
-
-
-def frozen_encoder_sha(path=None) -> str:
-    """The sha256 of the frozen pretrained encoder's weights at ``path`` (default
-    :data:`FROZEN_ENCODER`): what a ``"frozen-encoder"`` network records."""
-    return _frozen_encoder(str(path or FROZEN_ENCODER))[1]
-
-
-__all__ = ["FROZEN_ENCODER", "IMAGE_SHAPE", "SDF_GRID", "arm_outline_points", "frozen_encoder_sha",
-           "frozen_encoder_view", "primitive_sections", "sample_field", "sample_flat", "sdf_grid_view",
-           "signed_distance_field"]
+__all__ = ["IMAGE_SHAPE", "SDF_GRID", "arm_outline_points", "primitive_sections", "sample_field", "sample_flat",
+           "sdf_grid_view", "signed_distance_field"]

@@ -19,6 +19,7 @@ from __future__ import annotations
 import dataclasses
 import os
 from dataclasses import dataclass, field
+from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
@@ -60,7 +61,7 @@ class NetworkConfig:
     ``view_grid`` cells computed once per workspace; no learned encoder), ``"sdf-local"`` (the
     grid view plus the field's minimum over each moving link at the current joints,
     :mod:`hybridmp.arm_features`) or ``"frozen-encoder"`` (the 512 features of an encoder
-    pretrained once and frozen, :func:`hybridmp.image_features.frozen_encoder_view`)."""
+    pretrained once and frozen, :func:`frozen_encoder_view`)."""
     view_grid: tuple[int, int] = (11, 22)
     """Cells of the ``"sdf-grid"`` / ``"sdf-local"`` grid view (rows over z, columns over x)."""
     local_robot: str = ""
@@ -69,7 +70,7 @@ class NetworkConfig:
     """``"sdf-local"``: how many moving primitives (local minima) the networks read."""
     view_encoder_sha: str = ""
     """``"frozen-encoder"``: sha256 of the pretrained encoder's weights the views come from
-    (:func:`hybridmp.image_features.frozen_encoder_view`; another encoder is refused)."""
+    (:func:`frozen_encoder_view`; another encoder is refused)."""
     goal_joints: bool = False
     """Observations carry the goal's joints after its end-effector point:
     ``[joints, goal point, goal joints]`` (the authors' code; the paper's text: the point only)."""
@@ -159,6 +160,51 @@ class FixedView(nn.Module):
         return views
 
 
+FROZEN_ENCODER = WEIGHTS_DIR / "view_encoder.pt"
+"""The shipped pretrained encoder of the ``"frozen-encoder"`` view (when it ships)."""
+
+
+@lru_cache(maxsize=4)
+def _frozen_encoder(path: str):
+    import hashlib
+
+    import torch
+
+    p = Path(path)
+    if not p.is_file():
+        raise PolicyFileError(f"no pretrained view encoder at {p} (python -m training.view_pretrain makes one)")
+    blob = torch.load(p, map_location="cpu", weights_only=True)
+    if not isinstance(blob, dict) or blob.get("format") != "hybridmp.view_encoder/1":
+        raise PolicyFileError(f"{p} is not a hybridmp.view_encoder/1 file")
+    enc = ImageEncoder(tuple(blob["shape"]), int(blob["width"]))
+    enc.load_state_dict({k: v.float() for k, v in blob["state_dict"].items()})
+    enc.eval().requires_grad_(False)
+    h = hashlib.sha256()
+    for k, v in sorted(blob["state_dict"].items()):
+        h.update(k.encode())
+        h.update(v.detach().cpu().contiguous().numpy().tobytes())
+    return enc, h.hexdigest()
+
+
+def frozen_encoder_view(images: np.ndarray, path=None) -> tuple[np.ndarray, str]:
+    """The frozen pretrained encoder's features ``(B, 512)`` (float32) of occupancy images
+    ``(B, H, W)``, and the sha256 of its weights; ``path`` default :data:`FROZEN_ENCODER`."""
+    import torch
+
+    enc, sha = _frozen_encoder(str(path or FROZEN_ENCODER))
+    x = torch.as_tensor(np.asarray(images, np.float32))
+    with torch.no_grad():
+        out = torch.cat([enc(x[i:i + 256]) for i in range(0, len(x), 256)]) if len(x) else \
+            torch.zeros(0, enc.fc[-2].out_features)
+    return out.numpy(), sha
+
+
+def frozen_encoder_sha(path=None) -> str:
+    """The sha256 of the frozen pretrained encoder's weights at ``path`` (default
+    :data:`FROZEN_ENCODER`): what a ``"frozen-encoder"`` network records."""
+    return _frozen_encoder(str(path or FROZEN_ENCODER))[1]
+
+
 def view_inputs(config: NetworkConfig, images: np.ndarray, *, encoder: str | os.PathLike | None = None) -> np.ndarray:
     """What :meth:`Actor.embed` takes for the workspaces of ``images`` ``(B, H, W)``: the images
     themselves (``view="encoder"``), or their precomputed views ``(B, E)`` (``"sdf-grid"``;
@@ -169,8 +215,6 @@ def view_inputs(config: NetworkConfig, images: np.ndarray, *, encoder: str | os.
     if config.view == "encoder":
         return images
     if config.view == "frozen-encoder":
-        from .image_features import frozen_encoder_view
-
         views, sha = frozen_encoder_view(images, encoder)
         if config.view_encoder_sha and sha != config.view_encoder_sha:
             raise PolicyFileError(f"the frozen-encoder network was trained on encoder {config.view_encoder_sha[:12]}, "
@@ -414,7 +458,10 @@ def load_policy(path: str | os.PathLike, *, robot_record: dict[str, Any] | None 
 __all__ = [
     "POLICY_FORMAT",
     "VIEWS",
+    "FROZEN_ENCODER",
     "FixedView",
+    "frozen_encoder_sha",
+    "frozen_encoder_view",
     "view_inputs",
     "Actor",
     "Critic",

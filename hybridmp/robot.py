@@ -10,112 +10,17 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from .errors import InvalidConfigurationError, JointLimitError, UnknownRobotError
-
-# The bundled-robot registry sits above this module (it builds RobotModels): its names are
-# re-exported here lazily, so importing this module never imports the registry (no circle).
-_REGISTRY_NAMES = ("BUNDLED_ROBOTS", "BundledRobot", "bundled_robot_path", "resolve_robot", "robot_record")
-
-
-def __getattr__(name: str):
-    if name in _REGISTRY_NAMES:
-        from . import robot_registry
-
-        return getattr(robot_registry, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+from .robot_registry import BUNDLED_ROBOTS, BundledRobot, bundled_robot_path  # noqa: F401 - re-exported
+from .urdf_chain import Joint, axis_matrix, check_xml, follow_mimic, mimic_table
 
 log = logging.getLogger(__name__)
 
 _REVOLUTE = ("revolute", "continuous")
-
-
-def _check_xml(path: Path) -> None:
-    """Raise :class:`UnknownRobotError` naming the XML error if ``path`` is not a well-formed
-    URDF document (yourdfpy would print the error, retry leniently and fail later with a
-    misleading message)."""
-    import xml.etree.ElementTree as ET
-
-    try:
-        root = ET.parse(path).getroot()
-    except ET.ParseError as exc:
-        lines = path.read_bytes().count(b"\n") + 1
-        hint = " (at the end of the file: is it truncated?)" if exc.position[0] >= lines - 1 else ""
-        raise UnknownRobotError(f"URDF {path} is not well-formed XML: {exc}{hint}") from None
-    except OSError as exc:
-        raise UnknownRobotError(f"could not read URDF {path}: {exc}") from None
-    if root.tag != "robot":
-        raise UnknownRobotError(f"URDF {path}: the root element is <{root.tag}>, expected <robot>")
-
-
-def _axis_matrix(axis: np.ndarray) -> np.ndarray:
-    x, y, z = axis
-    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
-
-
-@dataclass(frozen=True)
-class _Joint:
-    name: str
-    kind: str  # "revolute", "prismatic" or "fixed"
-    parent: int
-    child: int
-    origin_R: np.ndarray
-    origin_t: np.ndarray
-    axis: np.ndarray
-    active: int  # index into the configuration vector, or -1
-    value: float  # constant value for inactive joints
-    multiplier: float = 1.0  # an active joint's value is multiplier * q[active] + offset
-    offset: float = 0.0
-    mimics: str | None = None  # the joint this one follows (URDF <mimic>), if any
-
-
-def _mimic_table(joints, path: Path) -> dict[str, tuple[str, float, float]]:
-    """``{mimic joint: (leader, multiplier, offset)}`` from the URDF's ``<mimic>`` tags."""
-    names = {j.name for j in joints}
-    table = {}
-    for j in joints:
-        if j.mimic is None:
-            continue
-        leader = j.mimic.joint
-        if leader not in names:
-            raise UnknownRobotError(f"joint {j.name!r} of {path.name} mimics {leader!r}, which is not a joint")
-        if j.type == "fixed":
-            raise UnknownRobotError(f"joint {j.name!r} of {path.name} is fixed but has a <mimic> tag")
-        mult = 1.0 if j.mimic.multiplier is None else float(j.mimic.multiplier)
-        off = 0.0 if j.mimic.offset is None else float(j.mimic.offset)
-        if not (math.isfinite(mult) and math.isfinite(off)):
-            raise UnknownRobotError(f"joint {j.name!r} of {path.name} has a non-finite <mimic> multiplier or offset")
-        table[j.name] = (leader, mult, off)
-    return table
-
-
-def _follow_mimic(name: str, mimic: dict, active: list[str], fixed: dict[str, float]):
-    """Resolve a mimic joint to the joint it finally follows: ``(leader, multiplier, offset,
-    active index, held value)``; a held leader makes the mimic joint a held joint
-    (``multiplier * value + offset``)."""
-    mult, off, seen, root = 1.0, 0.0, [name], name
-    while root in mimic:
-        leader, m, o = mimic[root][:3]
-        mult, off = mult * m, mult * o + off
-        root = leader
-        if root in seen:
-            raise UnknownRobotError(f"mimic joints {seen} follow each other in a circle")
-        seen.append(root)
-    held = mimic[name][3] if len(mimic[name]) > 3 else None
-    if root in active:
-        if held is not None:
-            raise UnknownRobotError(f"joint {name!r} mimics {root!r}, which is active: it follows it and "
-                                    "cannot be held (leave it out of fixed_joints)")
-        return root, mult, off, active.index(root), 0.0
-    value = mult * fixed.get(root, 0.0) + off
-    if held is not None and abs(held - value) > 1e-9:
-        raise UnknownRobotError(f"joint {name!r} mimics {root!r} (held at {fixed.get(root, 0.0):g}), so it is at "
-                                f"{value:g}, not {held:g}; hold {root!r} instead (or leave {name!r} out)")
-    return root, 1.0, 0.0, -1, value
 
 
 class RobotModel:
@@ -156,7 +61,7 @@ class RobotModel:
         path = Path(urdf)
         if not path.is_file():
             raise UnknownRobotError(f"URDF file not found: {path}")
-        _check_xml(path)
+        check_xml(path)
         try:
             self.urdf = yourdfpy.URDF.load(
                 str(path), build_scene_graph=False, load_meshes=False, load_collision_meshes=False
@@ -183,7 +88,7 @@ class RobotModel:
         for j in joints:
             if j.type not in (*_REVOLUTE, "prismatic", "fixed"):
                 raise UnknownRobotError(f"joint {j.name!r} has unsupported type {j.type!r}")
-        mimic = _mimic_table(joints, path)
+        mimic = mimic_table(joints, path)
         # Mimic joints follow their leader (URDF <mimic>): never configuration entries themselves.
         actuated = [j.name for j in joints if j.type in (*_REVOLUTE, "prismatic") and j.name not in mimic]
         for n in list(fixed):
@@ -240,7 +145,7 @@ class RobotModel:
         self.link_names: tuple[str, ...] = tuple(order)
         self._link_index = {n: i for i, n in enumerate(order)}
 
-        self._joints: list[_Joint] = []
+        self._joints: list[Joint] = []
         lower, upper = [0.0] * len(active), [0.0] * len(active)
         for j in ordered_joints:
             origin = np.eye(4) if j.origin is None else np.asarray(j.origin, float)
@@ -255,7 +160,7 @@ class RobotModel:
             value = fixed.get(j.name, 0.0) if kind != "fixed" else 0.0
             mult, off, leader = 1.0, 0.0, None
             if j.name in mimic:
-                leader, mult, off, idx, value = _follow_mimic(j.name, mimic, active, fixed)
+                leader, mult, off, idx, value = follow_mimic(j.name, mimic, active, fixed)
             if idx >= 0 and leader is None:
                 if j.type == "continuous":
                     lo, hi = -math.pi, math.pi
@@ -267,7 +172,7 @@ class RobotModel:
                     raise UnknownRobotError(f"joint {j.name!r} has empty limits [{lo}, {hi}]")
                 lower[idx], upper[idx] = lo, hi
             self._joints.append(
-                _Joint(j.name, kind, self._link_index[j.parent], self._link_index[j.child],
+                Joint(j.name, kind, self._link_index[j.parent], self._link_index[j.child],
                        origin[:3, :3].copy(), origin[:3, 3].copy(), axis, idx, value, mult, off, leader)
             )
         self.joint_names: tuple[str, ...] = tuple(active)
@@ -296,8 +201,6 @@ class RobotModel:
     @classmethod
     def from_name(cls, name: str) -> RobotModel:
         """Load a bundled robot (``"widowx"`` or ``"planar2"``)."""
-        from .robot_registry import BUNDLED_ROBOTS, bundled_robot_path
-
         if name not in BUNDLED_ROBOTS:
             raise UnknownRobotError(f"unknown robot {name!r}; bundled robots: {sorted(BUNDLED_ROBOTS)} "
                                     "(or pass a URDF path)")
@@ -346,7 +249,7 @@ class RobotModel:
         return -1
 
     @property
-    def joints(self) -> tuple[_Joint, ...]:
+    def joints(self) -> tuple[Joint, ...]:
         """Every joint of the chain, parents before children (name, kind, parent and child link
         indices, origin, unit axis, active index or -1, held value)."""
         return tuple(self._joints)
@@ -431,7 +334,7 @@ class RobotModel:
         for k, jt in enumerate(self._joints):
             origin[k, :3, :3], origin[k, :3, 3], origin[k, 3, 3] = jt.origin_R, jt.origin_t, 1.0
             axis[k] = jt.axis if jt.kind != "fixed" else 0.0
-            K[k] = _axis_matrix(axis[k])
+            K[k] = axis_matrix(axis[k])
         active_cols = [k for k, jt in enumerate(self._joints) if jt.active >= 0]
         const_cols = [k for k, jt in enumerate(self._joints) if jt.active < 0]
         K4 = np.zeros((J, 4, 4))
@@ -574,3 +477,77 @@ class RobotModel:
     def __repr__(self) -> str:
         return (f"RobotModel(name={self.name!r}, dof={self.dof}, joints={list(self.joint_names)}, "
                 f"ee_link={self.ee_link!r})")
+
+
+def resolve_robot(
+    robot: str | Path | RobotModel,
+    *,
+    active_joints: Sequence[str] | None = None,
+    fixed_joints: Mapping[str, float] | None = None,
+    ee_link: str | None = None,
+    ee_offset: Sequence[float] | None = None,
+    task_axes: Sequence[int] | None = None,
+) -> RobotModel:
+    """The :class:`RobotModel` meant by ``robot``: a bundled robot name (``"widowx"``,
+    ``"planar2"``), the path of a URDF file, or a model (returned as is).
+
+    The options (see :class:`RobotModel`) override a bundled robot's defaults; for a URDF path
+    they default to every actuated joint, the chain's last link, no offset and task axes
+    ``(0, 1, 2)``; with a :class:`RobotModel` they must be left out.
+
+    Raises:
+        UnknownRobotError: an unknown name, a missing or unreadable file, options given with a
+            model, or an argument of another type.
+    """
+    custom = (active_joints, fixed_joints, ee_link, ee_offset, task_axes)
+    if isinstance(robot, RobotModel):
+        if any(v is not None for v in custom):
+            raise UnknownRobotError("pass robot options either to RobotModel or to Planner, not both")
+        return robot
+    if isinstance(robot, str) and robot in BUNDLED_ROBOTS:
+        if all(v is None for v in custom):
+            return RobotModel.from_name(robot)
+        spec = BUNDLED_ROBOTS[robot]
+        held = dict(spec.fixed_joints)
+        if fixed_joints is None and active_joints is not None:
+            clash = [str(n) for n in active_joints if n in held]
+            if clash:
+                raise UnknownRobotError(
+                    f"{robot!r} holds {', '.join(f'{n}={held[n]:g}' for n in clash)} fixed by default, so "
+                    f"{clash} cannot be active; pass fixed_joints={{}} (or fixed_joints without "
+                    f"{', '.join(repr(n) for n in clash)}) to free {'it' if len(clash) == 1 else 'them'}")
+        return RobotModel(
+            bundled_robot_path(spec.urdf),
+            active_joints=active_joints,
+            fixed_joints=held if fixed_joints is None else fixed_joints,
+            ee_link=ee_link or spec.ee_link,
+            ee_offset=spec.ee_offset if ee_offset is None else ee_offset,
+            task_axes=spec.task_axes if task_axes is None else task_axes,
+            name=robot,
+        )
+    if isinstance(robot, (str, Path)):
+        path = Path(robot)
+        if path.suffix.lower() != ".urdf" and not path.is_file():
+            raise UnknownRobotError(f"unknown robot {str(robot)!r}; bundled robots: {sorted(BUNDLED_ROBOTS)}, "
+                                    "or pass the path of a .urdf file")
+        return RobotModel(path, active_joints=active_joints, fixed_joints=fixed_joints, ee_link=ee_link,
+                          ee_offset=(0.0, 0.0, 0.0) if ee_offset is None else ee_offset,
+                          task_axes=(0, 1, 2) if task_axes is None else task_axes)
+    raise UnknownRobotError(f"robot must be a bundled name, a URDF path or a RobotModel, got {type(robot).__name__}")
+
+
+def robot_record(robot: str | Path | RobotModel) -> dict:
+    """What identifies a robot in a cache or a shipped data file: name, URDF content hash
+    (sha256) and kinematic settings (``robot`` as for :func:`resolve_robot`)."""
+    import hashlib
+
+    robot = resolve_robot(robot)
+    return {
+        "name": robot.name,
+        "urdf_sha256": hashlib.sha256(Path(robot.urdf_path).read_bytes()).hexdigest(),
+        "active_joints": list(robot.joint_names),
+        "fixed_joints": {k: float(v) for k, v in sorted(robot.fixed_joint_values.items())},
+        "ee_link": robot.ee_link,
+        "ee_offset": [float(v) for v in robot.ee_offset],
+        "task_axes": list(robot.task_axes),
+    }

@@ -11,14 +11,26 @@ or ``.to(torch.float32)`` moves them with the module.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from typing import Any, Protocol
 
 import numpy as np
 import torch
 from torch import nn
 
-if TYPE_CHECKING:  # pragma: no cover
-    from .robot import RobotModel
+
+class KinematicChain(Protocol):
+    """What :class:`TorchKinematics` reads of a robot (a :class:`hybridmp.robot.RobotModel`)."""
+
+    dof: int
+    joints: tuple[Any, ...]
+    link_names: Any
+    ee_link: str
+    ee_offset: Any
+    task_axes: Any
+
+    def chain_tables(self) -> dict: ...
+
+    def link_index(self, link: str) -> int: ...
 
 
 class TorchKinematics(nn.Module):
@@ -30,7 +42,7 @@ class TorchKinematics(nn.Module):
             in the dtype of the configurations passed in, the constants converted as needed).
     """
 
-    def __init__(self, robot: RobotModel, *, dtype: torch.dtype = torch.float64) -> None:
+    def __init__(self, robot: KinematicChain, *, dtype: torch.dtype = torch.float64) -> None:
         super().__init__()
         chain = robot.chain_tables()  # numpy constants of RobotModel.link_matrices
         joints = robot.joints

@@ -27,8 +27,10 @@ from hybridmp.mdp import COLLISION, FREE, next_joints_torch, normalize, observat
 from hybridmp.networks import Actor, Critic, FixedView, NetworkConfig, observation_scaling
 from hybridmp.robot import RobotModel
 
+from .paths import WEIGHTS_DIR
+
 if TYPE_CHECKING:  # pragma: no cover
-    from .ddpgmp import Config
+    from .ddpgmp_config import Config
 
 
 def embed_rows(net: nn.Module, images: torch.Tensor | None, workspace: torch.Tensor) -> torch.Tensor | None:
@@ -235,7 +237,7 @@ def network_config(robot: RobotModel, config) -> NetworkConfig:
 
         extra = {"local_robot": robot.name, "local_primitives": ArmFieldMinimaNumpy(robot).n_primitives}
     elif vision and config.view == "frozen-encoder":
-        from hybridmp.image_features import frozen_encoder_sha
+        from hybridmp.networks import frozen_encoder_sha
 
         extra = {"view_encoder_sha": frozen_encoder_sha(frozen_encoder_path(config))}
     return NetworkConfig(image=vision, goal_joints=config.goal_joints, view=config.view if vision else "encoder",
@@ -244,8 +246,6 @@ def network_config(robot: RobotModel, config) -> NetworkConfig:
 
 def frozen_encoder_path(config):
     """The pretrained encoder file of a ``frozen-encoder`` run (DDPG-MP or imitation config)."""
-    from .ddpgmp_config import WEIGHTS_DIR
-
     return config.view_encoder or WEIGHTS_DIR / "view_encoder.pt"
 
 

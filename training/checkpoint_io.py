@@ -9,7 +9,7 @@ import dataclasses
 import logging
 import os
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import Any, Protocol
 
 import torch
 
@@ -17,13 +17,30 @@ from .ddpgmp_config import _RESUMABLE, Config
 from .replay import ReplayBuffer
 from .run_control import refuse_other_config
 
-if TYPE_CHECKING:
-    from .ddpgmp import Trainer
-
 log = logging.getLogger("training.ddpgmp")
 
 
-def save(self: Trainer, *, replay: bool = True) -> Path:
+class Checkpointed(Protocol):
+    """What a checkpoint saves and restores of a trainer (:class:`training.ddpgmp.Trainer`)."""
+
+    config: Config
+    run_dir: Path
+    device: Any
+    robot: Any
+    goal_dim: int
+    agent: Any
+    """:class:`training.agent.Agent`: networks, averages, optimisers."""
+    counters: Any
+    """The run's counters (a dataclass)."""
+    buffer: ReplayBuffer
+    learning_starts: int
+    test_set: Any
+    rng_env: Any
+    rng_batch: Any
+    rng_expert: Any
+
+
+def save(self: Checkpointed, *, replay: bool = True) -> Path:
     """Everything to resume (atomic: a temporary file, then renamed)."""
     k = self.counters
     blob = {"config": self.config.to_json(), "agent": self.agent.state_dict(),
@@ -36,7 +53,7 @@ def save(self: Trainer, *, replay: bool = True) -> Path:
     os.replace(tmp, path)
     return path
 
-def load(self: Trainer, path: Path | None = None) -> None:
+def load(self: Checkpointed, path: Path | None = None) -> None:
     path = path or self.run_dir / "checkpoint.pt"
     if not path.exists():
         compact = self.run_dir / "compact.pt"

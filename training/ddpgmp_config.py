@@ -11,9 +11,10 @@ from typing import Literal
 
 from hybridmp.scenarios import SCENARIOS
 
+from .paths import PACKAGE_WEIGHTS, WEIGHTS_DIR  # noqa: F401 - PACKAGE_WEIGHTS re-exported
+from .run_control import config_command
+
 VARIANTS = ("ddpgmp", "ddpgmp-noexpert", "ddpgmp-her", "ddpg", "ddpg-her")
-WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
-PACKAGE_WEIGHTS = Path(__file__).resolve().parent.parent / "hybridmp" / "weights"
 # what each variant uses: model-based actor, expert demonstrations, HER
 _VARIANT = {"ddpgmp": (True, True, False), "ddpgmp-noexpert": (True, False, False), "ddpgmp-her": (True, False, True),
             "ddpg": (False, False, False), "ddpg-her": (False, False, True)}
@@ -242,8 +243,6 @@ class Config:
     def command_of(record: dict) -> str:
         """The ``python -m training.ddpgmp`` command that makes a run's config from its JSON
         record (:meth:`to_json`; :func:`training.run_control.config_command`)."""
-        from .run_control import config_command
-
         base = Config(scenario=record["scenario"], variant=record.get("variant", "ddpgmp"),
                       smoke=bool(record.get("smoke"))).resolved()
         return config_command("training.ddpgmp", record, base, first=("scenario", "variant", "seed"))

@@ -37,7 +37,6 @@ import dataclasses
 import json
 import logging
 import time
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -46,17 +45,15 @@ from torch import nn
 
 from hybridmp._cli import HelpFormatter
 from hybridmp.robot import RobotModel, resolve_robot
-from hybridmp.scenarios import SCENARIOS, VISION_WORKSPACE_SEED, check_scenario
+from hybridmp.scenarios import SCENARIOS, VISION_WORKSPACE_SEED
 
 from .env import CLASS_NAMES, COLLISION, FREE, GOAL, EnvConfig
-from .transition_model import ImageEncoder, RewardHead, TransitionModel, image_fields  # noqa: F401 - re-exported
+from .paths import WEIGHTS_DIR
+from .transition_model import (  # noqa: F401 - re-exported
+    ImageEncoder, RewardHead, RewardModelConfig, TransitionModel, image_fields)
 from .transitions import collect_transitions, load_data, save_data, world_list
 
 log = logging.getLogger("training.reward_model")
-
-WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
-"""The shipped models. Training never writes here; copy a run's files here to ship them."""
-
 
 def default_out_dir(scenario: str) -> Path:
     """A run's default output folder: ``runs/reward_<scenario>/``, relative to the current directory."""
@@ -65,83 +62,6 @@ def default_out_dir(scenario: str) -> Path:
 
 def _inside(path: Path, folder: Path) -> bool:
     return path.resolve().is_relative_to(folder.resolve())
-
-
-@dataclass(frozen=True)
-class RewardModelConfig:
-    """Settings of the reward/transition model pretraining."""
-
-    scenario: str = "hard"
-    """Scenario: simple, hard or vision."""
-    robot: str = "widowx"
-    """Bundled robot name."""
-    transitions: int = 1_000_000
-    """Training transitions to collect."""
-    holdout: int = 200_000
-    """Held-out transitions for the reported metrics (vision: half from unseen test workspaces)."""
-    near_goal_fraction: float = 0.5
-    """Share of transitions whose goal is drawn near the next end-effector point."""
-    near_goal_radius: float = 0.08
-    """Radius (m) of that neighbourhood."""
-    near_contact_fraction: float = 0.5
-    """Share of start configurations drawn close to contact, where collisions happen: valid
-    configurations with a colliding configuration within ``near_contact`` rad in a random
-    direction. The rest are uniform over valid configurations."""
-    near_contact: float = 0.05
-    """Joint-space radius (rad, L2) of that contact probe."""
-    hidden: int = 100
-    """Width of the classifier's hidden layers."""
-    layers: int = 4
-    """Number of hidden layers."""
-    fk_features: bool = True
-    """Add differentiable forward-kinematics features to the inputs."""
-    embed_dim: int = 64
-    """Vision only: width of the image embedding fed to the classifier (projected from the
-    encoder's 512)."""
-    encoder: str = "joint"
-    """Vision only: ``joint`` trains the paper's conv encoder with the classifier; ``none`` drops it."""
-    image_features: bool = True
-    """Add the workspace image's signed distance field read at points covering the arm
-    (per-primitive minimum at the next and the mid-step joints; see hybridmp.image_features)."""
-    self_features: bool = True
-    """Add the signed distances of the self-collision primitive pairs (sections in the task plane)."""
-    outline_spacing: float = 0.01
-    """Spacing (m) of the points covering each primitive's section."""
-    sharpness: float = 0.002
-    """Width (m) of the smooth steps ``tanh(d / sharpness)`` added at the contact and goal boundaries."""
-    lr: float = 1e-3
-    """Adam learning rate (initial)."""
-    lr_final: float = 0.03
-    """Final learning rate as a fraction of ``lr`` (cosine decay over the updates; 1 keeps it constant)."""
-    weight_decay: float = 1e-4
-    """L2 weight decay."""
-    grad_clip: float = 5.0
-    """Gradient-norm clip."""
-    batch_size: int = 0
-    """Batch size (0: 10,000 for simple/hard, 2,000 for vision, as in the paper)."""
-    steps: int = 6000
-    """Classifier updates."""
-    reward_steps: int = 1500
-    """Reward-head updates (classifier frozen)."""
-    workspaces_per_batch: int = 64
-    """Vision only: distinct workspaces per batch (bounds the encoder's cost per update)."""
-    seed: int = 0
-    """Seed of every generator used (the experiment seed: not the vision workspaces)."""
-    workspace_seed: int = VISION_WORKSPACE_SEED
-    """Vision only: seed of the workspace family (the query sets' family by default)."""
-    log_every: int = 500
-    """Progress lines every this many updates."""
-
-    def __post_init__(self) -> None:
-        check_scenario(self.scenario)
-        if self.encoder not in ("joint", "none"):
-            raise ValueError(f"unknown encoder {self.encoder!r}; choose 'joint' or 'none'")
-        if not 0 < self.lr_final <= 1:
-            raise ValueError(f"lr_final must be in (0, 1], got {self.lr_final}")
-
-    @property
-    def effective_batch(self) -> int:
-        return self.batch_size or (2000 if self.scenario == "vision" else 10_000)
 
 
 # ---------------------------------------------------------------------------- training

@@ -15,12 +15,9 @@ import signal
 import sys
 import threading
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import Protocol
 
-from .ddpgmp_config import PACKAGE_WEIGHTS, WEIGHTS_DIR
-
-if TYPE_CHECKING:
-    from .ddpgmp_config import Config
+from .paths import PACKAGE_WEIGHTS, WEIGHTS_DIR
 
 log = logging.getLogger("training.run_control")
 
@@ -196,7 +193,15 @@ def json_safe(value):
     return value
 
 
-def check_run_dir(config: Config) -> None:
+class RunConfig(Protocol):
+    """What :func:`check_run_dir` reads of a trainer's config (DDPG-MP's or imitation's)."""
+
+    run_dir: Path | str | None
+    resume: bool
+    smoke: bool
+
+
+def check_run_dir(config: RunConfig) -> None:
     """Refuse, before any preparation, a run directory the run cannot use: the package's
     weights, a fresh run where a run already is, ``--resume`` without a checkpoint, and a smoke
     run in a real run's directory (or the reverse)."""

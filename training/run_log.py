@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:  # pragma: no cover
-    from .ddpgmp import Config
+    from .ddpgmp_config import Config
 
 
 def progress_bar(config: Config, start: int):

@@ -26,7 +26,8 @@ import torch
 
 from hybridmp.networks import load_policy, save_policy
 
-PACKAGE_WEIGHTS = Path(__file__).resolve().parent.parent / "hybridmp" / "weights"
+from .paths import PACKAGE_WEIGHTS
+
 
 
 def recorded_command(info: dict) -> str:

@@ -12,7 +12,8 @@ from torch import nn
 
 from hybridmp.collision import CollisionWorld
 from hybridmp.image_features import _pixel_size, arm_outline_points, primitive_sections
-from hybridmp.robot import RobotModel, _axis_matrix
+from hybridmp.robot import RobotModel
+from hybridmp.urdf_chain import axis_matrix as _axis_matrix
 from hybridmp.scenarios import IMAGE_X, IMAGE_Z
 
 

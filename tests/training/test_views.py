@@ -70,7 +70,7 @@ def test_the_view_has_the_documented_range_and_rejects_bad_input():
 
 
 def test_a_frozen_encoder_view_is_computed_once_from_the_pretrained_file(tmp_path):
-    from hybridmp.image_features import frozen_encoder_view
+    from hybridmp.networks import frozen_encoder_view
     from training.view_pretrain import field_target, train
 
     info = train(40, epochs=1, batch=16, out=tmp_path / "enc", family_check=False)

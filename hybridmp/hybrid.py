@@ -1,8 +1,9 @@
 """The hybrid planner's neural half: options, the neural attempt and the OMPL handover.
 
-:class:`hybridmp.Planner` calls :func:`neural_attempt` (the policy's rollout, certified as it
-goes), then, when the attempt does not solve the query, :func:`handover` (OMPL, from where the
-strategy says). Everything the planner returns is certified: neural segments by the rollout's
+:class:`hybridmp.Planner` validates the query and calls :func:`neural_attempt` (the policy's
+rollout, certified as it goes), then :meth:`Handover.complete`: the one home of the strategy
+(done, connect to a goal configuration, noisy rollouts, OMPL joined to the neural prefix or
+from the start). Everything the planner returns is certified: neural segments by the rollout's
 check, OMPL's path by :class:`hybridmp.ompl_planner.OMPLPlanner`'s re-validation, and the seam
 of a joined path is a shared waypoint (the OMPL path starts bit for bit where the neural
 prefix ends).
@@ -11,12 +12,19 @@ prefix ends).
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass
 
 import numpy as np
 
 from .errors import InvalidOptionError
+from .goals import EndEffectorGoal
+from .ik import IKOptions
 from .nmp import Attempt, certify, rollout, rollout_one, shortcut
+from .ompl_planner import OMPLOptions, OMPLPlanner, ompl_seed
+from .query import Query, valid_goal_configurations
+from .result import PlanResult, Run
+from .robot import RobotModel
 
 HANDOVERS = ("join", "start", "perturb", "perturb-join")
 """Handover strategies: ``"join"`` OMPL from the last certified neural state (a few steps back),
@@ -170,5 +178,128 @@ def join_prefix(world, prefix: np.ndarray, options: HybridOptions) -> np.ndarray
     return shortcut(world, prefix) if options.shortcut_prefix or options.shortcut else prefix
 
 
-__all__ = ["HANDOVERS", "HybridOptions", "finish_path", "join_point", "join_prefix", "joined", "neural_attempt",
+@dataclass(frozen=True)
+class Handover:
+    """What happens to a query after the policy's attempt (:class:`hybridmp.Planner` validates
+    the query, rolls the policy out, then calls :meth:`complete`): return the certified neural
+    path, connect it to a goal configuration, try noisy rollouts, join OMPL to its certified
+    prefix, or plan with OMPL from the start, as :attr:`HybridOptions.handover` says. Every path
+    it returns is certified; OMPL's re-validated by :class:`hybridmp.ompl_planner.OMPLPlanner`."""
+
+    robot: RobotModel
+    options: HybridOptions
+    ompl_options: OMPLOptions
+    ik_options: IKOptions
+    seed: int
+    """The planner's seed: IK's generator, OMPL's and the noisy rollouts' are seeded from it."""
+
+    def goal_configurations(self, world, goal: EndEffectorGoal, near: np.ndarray | None,
+                            query: Query | None) -> np.ndarray:
+        """Valid IK solutions ``(K, dof)`` of an end-effector goal, nearest ``near`` first, solved
+        once per ``query`` (kept on it) when given (:func:`hybridmp.query.valid_goal_configurations`)."""
+        return valid_goal_configurations(self.robot, world, goal, seed=self.seed, ik_options=self.ik_options,
+                                         count=self.ompl_options.goal_samples, near=near, query=query)
+
+    def complete(self, run: Run, query: Query, policy, emb, attempt: Attempt | None, problem: str) -> PlanResult:
+        """Everything after the neural attempt: done, connect, or hand over to OMPL."""
+        opts, world, robot = self.options, run.world, self.robot
+        if problem:
+            run.notes.append(problem)
+        if attempt is not None:
+            tol = query.radius(policy)
+            run.extra.update(nmp_steps=len(attempt.path) - 1, nmp_reached=attempt.reached,
+                             nmp_first_invalid=attempt.first_invalid)
+            if attempt.success and len(attempt.path) == 1:
+                # a joint goal whose end-effector point the start already reaches: nothing to join
+                run.extra["handover"] = "start"
+            elif attempt.success:
+                if query.goal_config is None:
+                    return run.result(robot, True, finish_path(world, attempt.path, opts), "nmp")
+                last = attempt.path[-1]
+                t = time.perf_counter()
+                straight = np.array_equal(last, query.goal_config) or world.motion_validator()(last, query.goal_config)
+                run.time_validation += time.perf_counter() - t
+                if straight:
+                    path = attempt.path if np.array_equal(last, query.goal_config) else \
+                        np.vstack([attempt.path, query.goal_config[None]])
+                    return run.result(robot, True, finish_path(world, path, opts), "nmp")
+                res = self.ompl(run, query, last, fraction=opts.join_fraction)
+                if res is not None:
+                    run.extra["handover"] = "connect"
+                    path = joined(join_prefix(world, attempt.path, opts), res.path)
+                    return run.result(robot, True, finish_path(world, path, opts), "nmp+ompl")
+                run.extra["handover"] = "start"
+            else:
+                join = opts.handover == "join"
+                if opts.handover in ("perturb", "perturb-join"):
+                    t = time.perf_counter()
+                    found, k = perturbed_attempt(policy, world, query.start, query.policy_goal, tol, opts, emb,
+                                                 self.seed)
+                    run.time_nmp += time.perf_counter() - t
+                    run.extra["handover"] = opts.handover
+                    if found is not None:
+                        run.extra["perturbed_rollout"] = k
+                        return self.complete(run, query, policy, emb, found, "")
+                    join = opts.handover == "perturb-join"
+                if join:
+                    res = self.join(run, query, attempt)
+                    if res is not None:
+                        return res
+                elif opts.handover == "start":
+                    run.extra["handover"] = "start"
+        if run.remaining() <= 0 and attempt is not None:
+            return run.result(robot, False, None, "none", reason=(
+                f"the {run.timeout:g} s timeout was used up by the neural rollout and checks "
+                f"({run.elapsed():.3g} s): no time left for OMPL"))
+        res = self.ompl(run, query, query.start, fraction=1.0)
+        if res is None:
+            return run.result(robot, False, None, "none", reason=run.failure)
+        return run.result(robot, True, res.path, "ompl")
+
+    def join(self, run: Run, query: Query, attempt: Attempt) -> PlanResult | None:
+        """``"join"``: OMPL from the certified neural waypoint nearest the goal (with
+        :attr:`HybridOptions.join_fraction` of the time left), joined to the neural prefix; None
+        when there is no such waypoint or OMPL fails from it."""
+        opts, world = self.options, run.world
+        t = time.perf_counter()
+        j = join_point(attempt, self.robot, query.target, opts.backoff)
+        prefix = join_prefix(world, attempt.path[: j + 1], opts) if j > 0 else None
+        run.time_nmp += time.perf_counter() - t
+        run.extra["handover"] = opts.handover  # "join", or "perturb-join" once its noisy rollouts failed
+        if j == 0:
+            return None
+        run.extra["join_step"] = j
+        res = self.ompl(run, query, prefix[-1], fraction=opts.join_fraction)
+        if res is None:
+            return None
+        return run.result(self.robot, True, finish_path(world, joined(prefix, res.path), opts), "nmp+ompl")
+
+    def ompl(self, run: Run, query: Query, start: np.ndarray, *, fraction: float):
+        """OMPL from ``start`` to the query's goal with ``fraction`` of the time left: its
+        result on success, else None (the failure is kept in ``run``)."""
+        t = time.perf_counter()
+        goal_configs = None
+        if query.goal_config is None:
+            goal_configs = self.goal_configurations(run.world, query.goal, start, query)
+        run.time_validation += time.perf_counter() - t
+        remaining = run.remaining() * fraction
+        if remaining <= 0:
+            run.failure = run.failure or (f"the {run.timeout:g} s timeout was used up by the input checks, the "
+                                          "neural attempt and IK before the search could start")
+            return None
+        ompl = OMPLPlanner(run.world, options=self.ompl_options)
+        goal = query.goal if query.goal_config is None else query.goal_config
+        res = ompl.plan(start, goal, timeout=remaining, goal_configs=goal_configs, seed=ompl_seed(self.seed))
+        run.ompl_calls += 1
+        run.time_ompl += res.solve_time + res.simplify_time
+        run.time_validation += res.validate_time
+        run.extra.update(ompl_status=res.status, planner=self.ompl_options.planner)
+        if not res.success:
+            run.extra["closest_distance"] = res.closest
+            run.failure = f"{res.reason} (OMPL {self.ompl_options.planner}, timeout {run.timeout:g} s)"
+            return None
+        return res
+
+
+__all__ = ["HANDOVERS", "Handover", "HybridOptions", "finish_path", "join_point", "join_prefix", "joined", "neural_attempt",
            "neural_attempts", "perturbed_attempt"]

@@ -13,28 +13,12 @@ from .collision import DEFAULT_TOLERANCE, CollisionWorld
 from .errors import HybridMPError, InvalidConfigurationError, InvalidOptionError
 from .geometry import Box, Obstacle, as_obstacles
 from .goals import EndEffectorGoal
-from .hybrid import (
-    HybridOptions,
-    finish_path,
-    join_point,
-    join_prefix,
-    joined,
-    neural_attempt,
-    neural_attempts,
-    perturbed_attempt,
-)
+from .hybrid import Handover, HybridOptions, neural_attempt, neural_attempts
 from .ik import IKOptions
 from .nmp import Attempt
-from .ompl_planner import OMPLOptions, OMPLPlanner, ompl_seed
+from .ompl_planner import OMPLOptions
 from .policy import AUTO, Policy, UnrenderableObstacles, choose, resolve_policy
-from .query import (
-    Query,
-    check_configuration,
-    check_query,
-    check_timeout,
-    indexed,
-    valid_goal_configurations,
-)
+from .query import Query, check_configuration, check_query, check_timeout, indexed
 from .result import PlanResult, Run, share_counts
 from .robot import RobotModel, resolve_robot
 
@@ -161,8 +145,11 @@ class Planner:
     def _goal_configurations(self, world: CollisionWorld, goal: EndEffectorGoal, near: np.ndarray | None,
                              query: Query | None) -> np.ndarray:
         """:meth:`goal_configurations`, IK solved once per ``query`` (kept on it) when given."""
-        return valid_goal_configurations(self.robot, world, goal, seed=self.seed, ik_options=self.ik_options,
-                                         count=self.ompl_options.goal_samples, near=near, query=query)
+        return self._handover().goal_configurations(world, goal, near, query)
+
+    def _handover(self) -> Handover:
+        """The handover strategy with this planner's current settings."""
+        return Handover(self.robot, self.hybrid, self.ompl_options, self.ik_options, self.seed)
 
     # ------------------------------------------------------------------ planning
     def plan(
@@ -225,7 +212,7 @@ class Planner:
             attempt = neural_attempt(policy, world, query.start, query.policy_goal, query.radius(policy), self.hybrid,
                                      emb)
             run.time_nmp += time.perf_counter() - t
-        return self._complete(run, query, policy, emb, attempt, problem)
+        return self._handover().complete(run, query, policy, emb, attempt, problem)
 
     def plan_many(
         self,
@@ -308,7 +295,7 @@ class Planner:
                 continue
             run.extra.update(shared.extra)
             try:
-                out.append(self._complete(run, q, policy, emb, attempts.get(i), problem))
+                out.append(self._handover().complete(run, q, policy, emb, attempts.get(i), problem))
             except HybridMPError as exc:
                 raise indexed(exc, i) from exc
         return out
@@ -370,106 +357,6 @@ class Planner:
         t = time.perf_counter()
         query.policy_goal = self._policy_goal(run.world, policy, query.goal, query.start, query)
         run.time_validation += time.perf_counter() - t
-
-    def _complete(self, run: Run, query: Query, policy, emb, attempt: Attempt | None, problem: str) -> PlanResult:
-        """Everything after the neural attempt: done, connect, or hand over to OMPL."""
-        opts, world, robot = self.hybrid, run.world, self.robot
-        if problem:
-            run.notes.append(problem)
-        if attempt is not None:
-            tol = query.radius(policy)
-            run.extra.update(nmp_steps=len(attempt.path) - 1, nmp_reached=attempt.reached,
-                             nmp_first_invalid=attempt.first_invalid)
-            if attempt.success and len(attempt.path) == 1:
-                # a joint goal whose end-effector point the start already reaches: nothing to join
-                run.extra["handover"] = "start"
-            elif attempt.success:
-                if query.goal_config is None:
-                    return run.result(robot, True, finish_path(world, attempt.path, opts), "nmp")
-                last = attempt.path[-1]
-                t = time.perf_counter()
-                straight = np.array_equal(last, query.goal_config) or world.motion_validator()(last, query.goal_config)
-                run.time_validation += time.perf_counter() - t
-                if straight:
-                    path = attempt.path if np.array_equal(last, query.goal_config) else \
-                        np.vstack([attempt.path, query.goal_config[None]])
-                    return run.result(robot, True, finish_path(world, path, opts), "nmp")
-                res = self._ompl(run, query, last, fraction=opts.join_fraction)
-                if res is not None:
-                    run.extra["handover"] = "connect"
-                    path = joined(join_prefix(world, attempt.path, opts), res.path)
-                    return run.result(robot, True, finish_path(world, path, opts), "nmp+ompl")
-                run.extra["handover"] = "start"
-            else:
-                join = opts.handover == "join"
-                if opts.handover in ("perturb", "perturb-join"):
-                    t = time.perf_counter()
-                    found, k = perturbed_attempt(policy, world, query.start, query.policy_goal, tol, opts, emb,
-                                                 self.seed)
-                    run.time_nmp += time.perf_counter() - t
-                    run.extra["handover"] = opts.handover
-                    if found is not None:
-                        run.extra["perturbed_rollout"] = k
-                        return self._complete(run, query, policy, emb, found, "")
-                    join = opts.handover == "perturb-join"
-                if join:
-                    res = self._join(run, query, attempt)
-                    if res is not None:
-                        return res
-                elif opts.handover == "start":
-                    run.extra["handover"] = "start"
-        if run.remaining() <= 0 and attempt is not None:
-            return run.result(robot, False, None, "none", reason=(
-                f"the {run.timeout:g} s timeout was used up by the neural rollout and checks "
-                f"({run.elapsed():.3g} s): no time left for OMPL"))
-        res = self._ompl(run, query, query.start, fraction=1.0)
-        if res is None:
-            return run.result(robot, False, None, "none", reason=run.failure)
-        return run.result(robot, True, res.path, "ompl")
-
-    def _join(self, run: Run, query: Query, attempt: Attempt) -> PlanResult | None:
-        """``"join"``: OMPL from the certified neural waypoint nearest the goal (with
-        :attr:`HybridOptions.join_fraction` of the time left), joined to the neural prefix; None
-        when there is no such waypoint or OMPL fails from it."""
-        opts, world = self.hybrid, run.world
-        t = time.perf_counter()
-        j = join_point(attempt, self.robot, query.target, opts.backoff)
-        prefix = join_prefix(world, attempt.path[: j + 1], opts) if j > 0 else None
-        run.time_nmp += time.perf_counter() - t
-        run.extra["handover"] = opts.handover  # "join", or "perturb-join" once its noisy rollouts failed
-        if j == 0:
-            return None
-        run.extra["join_step"] = j
-        res = self._ompl(run, query, prefix[-1], fraction=opts.join_fraction)
-        if res is None:
-            return None
-        return run.result(self.robot, True, finish_path(world, joined(prefix, res.path), opts), "nmp+ompl")
-
-    def _ompl(self, run: Run, query: Query, start: np.ndarray, *, fraction: float):
-        """OMPL from ``start`` to the query's goal with ``fraction`` of the time left: its
-        result on success, else None (the failure is kept in ``run``)."""
-        t = time.perf_counter()
-        goal_configs = None
-        if query.goal_config is None:
-            goal_configs = self._goal_configurations(run.world, query.goal, start, query)
-        run.time_validation += time.perf_counter() - t
-        remaining = run.remaining() * fraction
-        if remaining <= 0:
-            run.failure = run.failure or (f"the {run.timeout:g} s timeout was used up by the input checks, the "
-                                          "neural attempt and IK before the search could start")
-            return None
-        ompl = OMPLPlanner(run.world, options=self.ompl_options)
-        goal = query.goal if query.goal_config is None else query.goal_config
-        res = ompl.plan(start, goal, timeout=remaining, goal_configs=goal_configs, seed=ompl_seed(self.seed))
-        run.ompl_calls += 1
-        run.time_ompl += res.solve_time + res.simplify_time
-        run.time_validation += res.validate_time
-        run.extra.update(ompl_status=res.status, planner=self.ompl_options.planner)
-        if not res.success:
-            run.extra["closest_distance"] = res.closest
-            run.failure = f"{res.reason} (OMPL {self.ompl_options.planner}, timeout {run.timeout:g} s)"
-            return None
-        return res
 
     def __repr__(self) -> str:
         names = [p.name for p in self._policies or []]

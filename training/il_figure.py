@@ -2,6 +2,8 @@
 
     python -m training.il_figure runs/il-bc-simple-1k runs/il-bc-simple-5k runs/il-dagger-simple-14k \\
         --ddpgmp runs/simple-ddpgmp-s0 --plot training/results/il_vs_rl_simple.png
+    python -m training.il_figure RUN... --keep training/results/imitation_runs   # records to commit
+    python -m training.il_figure training/results/imitation_runs/*.json --plot FIGURE.png
 
 Each imitation run (``python -m training.imitation``; its ``config.json`` and ``result.json``) is one
 point: the validation success of its best test policy (1000 unseen queries) against the expert
@@ -38,21 +40,54 @@ def _best_test(run_dir: Path) -> float | None:
     return best
 
 
-def imitation_point(run_dir: Path) -> dict | None:
-    """One imitation run's point: method, demonstrations used, success and what it is (None:
-    the run has no test yet)."""
-    cfg = json.loads((run_dir / "config.json").read_text())["config"]
+RECORD_FORMAT = "hybridmp.imitation_record/1"
+"""A finished imitation run kept small enough to commit (``training/results/imitation_runs/``):
+its config, command and result, without the run directory (which does not survive a new
+machine)."""
+
+
+def run_record(run_dir: Path) -> dict:
+    """What a finished imitation run keeps for the figure: config, command and ``result.json``.
+
+    Raises:
+        FileNotFoundError: the run has no ``result.json`` yet (it has not finished).
+    """
+    saved = json.loads((run_dir / "config.json").read_text())
     res_path = run_dir / "result.json"
-    res = json.loads(res_path.read_text()) if res_path.exists() else {}
+    if not res_path.exists():
+        raise FileNotFoundError(f"{run_dir} has no result.json: only a finished run is recorded")
+    return {"format": RECORD_FORMAT, "run": run_dir.name, "config": saved["config"],
+            "command": saved.get("command"), "result": json.loads(res_path.read_text())}
+
+
+def _load_record(path: Path) -> dict:
+    record = json.loads(path.read_text())
+    if not isinstance(record, dict) or record.get("format") != RECORD_FORMAT:
+        raise ValueError(f"{path} is not a {RECORD_FORMAT} file (python -m training.il_figure RUN --keep DIR "
+                         "writes them)")
+    return record
+
+
+def imitation_point(run: Path) -> dict | None:
+    """One imitation run's point: method, demonstrations used, success and what it is (None:
+    the run has no test yet). ``run``: a run directory, or a run record (:func:`run_record`,
+    a ``.json`` file)."""
+    if run.is_file():
+        record = _load_record(run)
+        cfg, res = record["config"], record["result"]
+    else:
+        cfg = json.loads((run / "config.json").read_text())["config"]
+        res_path = run / "result.json"
+        res = json.loads(res_path.read_text()) if res_path.exists() else {}
     demos = int(res.get("demos", cfg["demos"]))
     labels = int(res.get("label_attempts", 0))
     val = res.get("validation", {}).get("success")
     success = val if val is not None else (res.get("best_test") if res.get("best_test") is not None
-                                           else _best_test(run_dir))
+                                           else _best_test(run) if run.is_dir() else None)
     if success is None:
         return None
     variant = cfg["method"] if cfg["method"] == "bc" else f"dagger ({cfg.get('dagger_states', 'failed-last')})"
-    return {"run": str(run_dir), "method": cfg["method"], "variant": variant, "scenario": cfg["scenario"],
+    return {"run": str(run), "method": cfg["method"], "variant": variant, "scenario": cfg["scenario"],
             "seed": cfg["seed"], "demos": demos, "labels": labels, "expert_plans": demos + labels,
             "success": float(success), "measure": "validation" if val is not None else "best test (unfinished)",
             "epochs": res.get("epochs"), "wall_s": res.get("wall")}
@@ -161,13 +196,23 @@ def plot(points: list[dict], curves: list[dict], path: Path, *, title: str = "",
 
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(prog="python -m training.il_figure", description=__doc__.split("\n\n")[0])
-    ap.add_argument("runs", nargs="*", type=Path, help="imitation run directories")
+    ap.add_argument("runs", nargs="*", type=Path, help="imitation run directories, or their records (.json, --keep)")
     ap.add_argument("--ddpgmp", nargs="*", type=Path, default=[], help="DDPG-MP run directories (curves)")
     ap.add_argument("--point", nargs=3, action="append", default=[], metavar=("DEMOS", "SUCCESS", "LABEL"),
                     help="a DDPG-MP point known otherwise (e.g. a shipped policy's model card): demonstrations "
                          "consumed, validation success, label; may repeat")
     ap.add_argument("--plot", type=Path, default=None, help="write the figure to this PNG")
+    ap.add_argument("--keep", type=Path, default=None, metavar="DIR",
+                    help="write a record of each finished run directory given to DIR/<run name>.json (config, "
+                         "command, result), to commit: the figure can be drawn from the records later")
     args = ap.parse_args(argv)
+    if args.keep:
+        args.keep.mkdir(parents=True, exist_ok=True)
+        for r in args.runs:
+            if r.is_dir():
+                out = args.keep / f"{r.name}.json"
+                out.write_text(json.dumps(run_record(r), indent=1) + "\n")
+                print(f"kept {out}")
     points = []
     for r in args.runs:
         p = imitation_point(r)

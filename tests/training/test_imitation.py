@@ -21,7 +21,7 @@ from hybridmp.mdp import observation
 from hybridmp.nmp import NumpyActor, certify, rollout
 from hybridmp.scenarios import fixed_workspace
 from training.demo_corpus import CorpusConfig, load_or_plan
-from training.il_figure import imitation_point, plot, table
+from training.il_figure import imitation_point, plot, run_record, table
 from training.queries import load_shipped
 from training.imitation import (
     ImitationConfig,
@@ -139,8 +139,18 @@ def test_smoke_run_end_to_end_and_the_policy_plans_in_hybridmp(tmp_path, cache, 
     assert "| DDPG-MP shipped | 4,081 | 0.993 | validation |" in table([point], [], [(4081, 0.993, "DDPG-MP shipped")])
     plot([point], [], tmp_path / "il.png", extra=[(4081, 0.993, "DDPG-MP shipped")])
     assert (tmp_path / "il.png").stat().st_size > 10_000
+    # the record committed for the figure gives the same point without the run directory
+    kept = tmp_path / "records" / f"{run.name}.json"
+    kept.parent.mkdir()
+    kept.write_text(json.dumps(run_record(run)))
+    assert {**imitation_point(kept), "run": None} == {**point, "run": None}
+    (tmp_path / "other.json").write_text(json.dumps({"config": {}}))
+    with pytest.raises(ValueError, match="imitation_record"):
+        imitation_point(tmp_path / "other.json")
     # a run still going (no result.json yet): its best test so far, marked as such
     (run / "result.json").unlink()
+    with pytest.raises(FileNotFoundError, match="finished"):
+        run_record(run)
     going = imitation_point(run)
     assert going["measure"] == "best test (unfinished)" and going["success"] == max(
         float(line.split(",")[3]) for line in (run / "metrics.csv").read_text().splitlines()

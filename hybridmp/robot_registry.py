@@ -9,7 +9,6 @@ from importlib import resources
 from pathlib import Path
 
 
-
 @dataclass(frozen=True)
 class BundledRobot:
     """Description of a robot shipped with hybridmp."""

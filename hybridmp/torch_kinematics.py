@@ -17,12 +17,18 @@ import numpy as np
 import torch
 from torch import nn
 
+from .urdf_chain import Joint
+
 
 class KinematicChain(Protocol):
     """What :class:`TorchKinematics` reads of a robot (a :class:`hybridmp.robot.RobotModel`)."""
 
-    dof: int
-    joints: tuple[Any, ...]
+    @property
+    def dof(self) -> int: ...
+
+    @property
+    def joints(self) -> tuple[Joint, ...]: ...
+
     link_names: Any
     ee_link: str
     ee_offset: Any

@@ -32,12 +32,17 @@ def check_xml(path: Path) -> None:
 
 
 def axis_matrix(axis: np.ndarray) -> np.ndarray:
+    """The cross-product matrix ``[a]x`` ``(3, 3)`` of a unit axis ``(3,)`` (Rodrigues' rotation
+    about it by ``theta`` is ``I + sin(theta) [a]x + (1 - cos(theta)) [a]x^2``)."""
     x, y, z = axis
     return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
 
 
 @dataclass(frozen=True)
 class Joint:
+    """One URDF joint of the chain as :class:`hybridmp.robot.RobotModel` computes with it
+    (links as indices into its ``link_names``)."""
+
     name: str
     kind: str  # "revolute", "prismatic" or "fixed"
     parent: int

@@ -3,11 +3,12 @@
     python -m training.il_figure runs/il-bc-simple-1k runs/il-bc-simple-5k runs/il-dagger-simple-14k \\
         --ddpgmp runs/simple-ddpgmp-s0 --plot training/results/il_vs_rl_simple.png
     python -m training.il_figure RUN... --keep training/results/imitation_runs   # records to commit
-    python -m training.il_figure training/results/imitation_runs/*.json --plot FIGURE.png
+    python -m training.il_figure training/results/imitation_runs/imitation-simple-*.json --plot FIGURE.png
 
 Each imitation run (``python -m training.imitation``; its ``config.json`` and ``result.json``) is one
 point: the validation success of its best test policy (1000 unseen queries) against the expert
-plans it used (BC: its corpus; DAgger: its seed corpus plus every labelling plan). A run not yet
+demonstrations it learnt from (BC: its corpus; DAgger: its seed corpus plus every label, i.e.
+every labelling plan that succeeded; the attempts are in the point as ``label_attempts``). A run not yet
 finished has no validation: its best test success (200 queries) is drawn hollow and marked in the
 table (a run without any test yet is left out, with a message). Each DDPG-MP run (``python -m
 training.ddpgmp``) is a curve: at each test, the success of the policy the trainer keeps (the best
@@ -50,14 +51,18 @@ def run_record(run_dir: Path) -> dict:
     """What a finished imitation run keeps for the figure: config, command and ``result.json``.
 
     Raises:
-        FileNotFoundError: the run has no ``result.json`` yet (it has not finished).
+        FileNotFoundError: the run has no validation yet (it has not finished, or it was
+            interrupted: resume it first).
     """
-    saved = json.loads((run_dir / "config.json").read_text())
+    from .imitation import ImitationConfig
+
+    config = json.loads((run_dir / "config.json").read_text())["config"]
     res_path = run_dir / "result.json"
-    if not res_path.exists():
-        raise FileNotFoundError(f"{run_dir} has no result.json: only a finished run is recorded")
-    return {"format": RECORD_FORMAT, "run": run_dir.name, "config": saved["config"],
-            "command": saved.get("command"), "result": json.loads(res_path.read_text())}
+    result = json.loads(res_path.read_text()) if res_path.exists() else {}
+    if "validation" not in result:
+        raise FileNotFoundError(f"{run_dir} has no validation in a result.json: only a finished run is recorded")
+    return {"format": RECORD_FORMAT, "run": run_dir.name, "config": config,
+            "command": ImitationConfig.command_of(config), "result": result}
 
 
 def _load_record(path: Path) -> dict:
@@ -72,24 +77,33 @@ def imitation_point(run: Path) -> dict | None:
     """One imitation run's point: method, demonstrations used, success and what it is (None:
     the run has no test yet). ``run``: a run directory, or a run record (:func:`run_record`,
     a ``.json`` file)."""
+    note = None
     if run.is_file():
         record = _load_record(run)
-        cfg, res = record["config"], record["result"]
+        cfg, res, note = record["config"], record["result"], record.get("note")
     else:
         cfg = json.loads((run / "config.json").read_text())["config"]
         res_path = run / "result.json"
         res = json.loads(res_path.read_text()) if res_path.exists() else {}
     demos = int(res.get("demos", cfg["demos"]))
-    labels = int(res.get("label_attempts", 0))
+    labels = int(res.get("labels", 0))
     val = res.get("validation", {}).get("success")
     success = val if val is not None else (res.get("best_test") if res.get("best_test") is not None
                                            else _best_test(run) if run.is_dir() else None)
     if success is None:
         return None
-    variant = cfg["method"] if cfg["method"] == "bc" else f"dagger ({cfg.get('dagger_states', 'failed-last')})"
+    if cfg["method"] == "bc":
+        variant = "bc"
+    else:
+        variant = (f"dagger ({cfg.get('dagger_states', 'failed-last')}, every {cfg.get('dagger_every', 1)} "
+                   f"epoch{'s' if cfg.get('dagger_every', 1) != 1 else ''}, <= {cfg.get('dagger_labels', 500)} "
+                   "labels a round)")
+    measure = "validation" if val is not None else "best test (unfinished)"
+    if note:
+        measure += " (reconstructed)"
     return {"run": str(run), "method": cfg["method"], "variant": variant, "scenario": cfg["scenario"],
-            "seed": cfg["seed"], "demos": demos, "labels": labels, "expert_plans": demos + labels,
-            "success": float(success), "measure": "validation" if val is not None else "best test (unfinished)",
+            "seed": cfg["seed"], "demos": demos, "labels": labels, "label_attempts": int(res.get("label_attempts", 0)),
+            "demonstrations": demos + labels, "success": float(success), "measure": measure,
             "epochs": res.get("epochs"), "wall_s": res.get("wall")}
 
 
@@ -131,10 +145,10 @@ def ddpgmp_curve(run_dir: Path) -> dict:
 def table(points: list[dict], curves: list[dict], extra: list[tuple[float, float, str]] = ()) -> str:
     """Markdown rows of the imitation points, the DDPG-MP curves' milestones and ``extra``
     points ``(demonstrations, success, label)``."""
-    lines = ["| method | expert plans | success | measured on | epochs | wall |", "|---|---:|---:|---|---:|---:|"]
-    for p in sorted(points, key=lambda p: (p["method"], p["expert_plans"])):
+    lines = ["| method | demonstrations | success | measured on | epochs | wall |", "|---|---:|---:|---|---:|---:|"]
+    for p in sorted(points, key=lambda p: (p["method"], p["demonstrations"])):
         wall = f"{p['wall_s'] / 60:.0f} min" if p["wall_s"] else "-"
-        lines.append(f"| {p['variant']} | {p['expert_plans']:,} | {p['success']:.3f} | {p['measure']} | "
+        lines.append(f"| {p['variant']} | {p['demonstrations']:,} | {p['success']:.3f} | {p['measure']} | "
                      f"{p['epochs']} | {wall} |")
     for c in curves:
         for target in (0.5, 0.8, 0.9, 0.95):
@@ -152,7 +166,7 @@ def table(points: list[dict], curves: list[dict], extra: list[tuple[float, float
 
 def plot(points: list[dict], curves: list[dict], path: Path, *, title: str = "",
          extra: list[tuple[float, float, str]] = ()) -> None:
-    """Success against expert plans (log x), imitation points and DDPG-MP curves."""
+    """Success against expert demonstrations (log x), imitation points and DDPG-MP curves."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -161,14 +175,14 @@ def plot(points: list[dict], curves: list[dict], path: Path, *, title: str = "",
     fig, ax = plt.subplots(figsize=(7, 4.5))
     colors = {"bc": "tab:blue", "dagger": "tab:orange"}
     for method in ("bc", "dagger"):
-        mine = sorted((p for p in points if p["method"] == method), key=lambda p: p["expert_plans"])
+        mine = sorted((p for p in points if p["method"] == method), key=lambda p: p["demonstrations"])
         if not mine:
             continue
-        xs = [p["expert_plans"] for p in mine]
+        xs = [p["demonstrations"] for p in mine]
         ax.plot(xs, [p["success"] for p in mine], "-", color=colors[method], alpha=0.6)
         for p in mine:
-            ax.plot(p["expert_plans"], p["success"], "o", color=colors[method],
-                    mfc=colors[method] if p["measure"] == "validation" else "white")
+            ax.plot(p["demonstrations"], p["success"], "o", color=colors[method],
+                    mfc=colors[method] if p["measure"].startswith("validation") else "white")
         ax.plot([], [], "o-", color=colors[method], label=f"{method.upper() if method == 'bc' else 'DAgger'} (ours)")
     for c in curves:
         if c["points"]:
@@ -184,7 +198,7 @@ def plot(points: list[dict], curves: list[dict], path: Path, *, title: str = "",
                                                              "ddpgmp": "tab:green"}[key], alpha=0.7, label=label)
     ax.set_xscale("log")
     ax.set_ylim(0, 1.02)
-    ax.set_xlabel("expert demonstrations (plans) used")
+    ax.set_xlabel("expert demonstrations used")
     ax.set_ylabel("success (filled: validation 1000; hollow: test 200)")
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=7, loc="lower right")
@@ -210,9 +224,14 @@ def main(argv: list[str] | None = None) -> None:
         args.keep.mkdir(parents=True, exist_ok=True)
         for r in args.runs:
             if r.is_dir():
+                try:
+                    record = run_record(r)
+                except FileNotFoundError as exc:
+                    print(f"not kept: {exc}")
+                    continue
                 out = args.keep / f"{r.name}.json"
-                out.write_text(json.dumps(run_record(r), indent=1) + "\n")
-                print(f"kept {out}")
+                print(f"{'replaced' if out.exists() else 'kept'} {out}")
+                out.write_text(json.dumps(record, indent=1) + "\n")
     points = []
     for r in args.runs:
         p = imitation_point(r)
@@ -221,11 +240,14 @@ def main(argv: list[str] | None = None) -> None:
         else:
             points.append(p)
     curves = [ddpgmp_curve(r) for r in args.ddpgmp]
+    scenarios = {p["scenario"] for p in points} | {c["scenario"] for c in curves}
+    if len(scenarios) > 1:
+        ap.error(f"the runs are of several scenarios ({', '.join(sorted(scenarios))}): one figure is one scenario")
     extra = [(float(d), float(v), label) for d, v, label in args.point]
     print(table(points, curves, extra))
     if args.plot:
-        scen = {p["scenario"] for p in points} | {c["scenario"] for c in curves}
-        plot(points, curves, args.plot, title=f"{'/'.join(sorted(scen))}: imitation against DDPG-MP", extra=extra)
+        plot(points, curves, args.plot, title=f"{'/'.join(sorted(scenarios))}: imitation against DDPG-MP",
+             extra=extra)
         print(f"wrote {args.plot}")
 
 

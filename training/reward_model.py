@@ -55,6 +55,7 @@ from .transitions import collect_transitions, load_data, save_data, world_list
 
 log = logging.getLogger("training.reward_model")
 
+
 def default_out_dir(scenario: str) -> Path:
     """A run's default output folder: ``runs/reward_<scenario>/``, relative to the current directory."""
     return Path("runs") / f"reward_{scenario}"

@@ -194,11 +194,17 @@ def json_safe(value):
 
 
 class RunConfig(Protocol):
-    """What :func:`check_run_dir` reads of a trainer's config (DDPG-MP's or imitation's)."""
+    """What :func:`check_run_dir` reads of a trainer's resolved config (DDPG-MP's or
+    imitation's: ``run_dir`` set)."""
 
-    run_dir: Path | str | None
-    resume: bool
-    smoke: bool
+    @property
+    def run_dir(self) -> Path | None: ...
+
+    @property
+    def resume(self) -> bool: ...
+
+    @property
+    def smoke(self) -> bool: ...
 
 
 def check_run_dir(config: RunConfig) -> None:

@@ -29,7 +29,6 @@ from hybridmp.networks import load_policy, save_policy
 from .paths import PACKAGE_WEIGHTS
 
 
-
 def recorded_command(info: dict) -> str:
     """The command that makes the recorded config (``info["config"]``), rebuilt by its config
     class (``command_of``: policies written before it recorded fewer flags); the recorded

@@ -223,4 +223,4 @@ def image_fields(images: np.ndarray) -> torch.Tensor:
     return torch.as_tensor(np.stack([signed_distance_field(im) for im in images]))
 
 
-__all__ = ["ImageEncoder", "RewardHead", "TransitionModel", "image_fields"]
+__all__ = ["ImageEncoder", "RewardHead", "RewardModelConfig", "TransitionModel", "image_fields"]

@@ -130,12 +130,13 @@ def test_smoke_run_end_to_end_and_the_policy_plans_in_hybridmp(tmp_path, cache, 
                        timeout=5.0)
     assert res.success and "nmp_steps" in res.extra  # the imitation policy ran (OMPL may finish the path)
     np.testing.assert_array_equal(res.path[0], sp.starts[0])
-    # the IL-versus-RL figure reads the run: its validation against the expert plans it used
+    # the IL-versus-RL figure reads the run: its validation against the demonstrations it learnt from
     point = imitation_point(run)
     assert point["success"] == result["validation"]["success"] and point["measure"] == "validation"
-    assert point["expert_plans"] == 40 + result["label_attempts"] and (point["labels"] > 0) == (method == "dagger")
-    assert point["variant"] == ("bc" if method == "bc" else "dagger (failed-last)")
-    assert f"| {point['variant']} | {point['expert_plans']:,} | {point['success']:.3f} | validation |" in table([point], [])
+    assert point["demonstrations"] == 40 + result["labels"] and (point["labels"] > 0) == (method == "dagger")
+    assert point["label_attempts"] == result["label_attempts"] >= result["labels"]
+    assert point["variant"] == ("bc" if method == "bc" else "dagger (failed-last, every 1 epoch, <= 6 labels a round)")
+    assert f"| {point['variant']} | {point['demonstrations']:,} | {point['success']:.3f} | validation |" in table([point], [])
     assert "| DDPG-MP shipped | 4,081 | 0.993 | validation |" in table([point], [], [(4081, 0.993, "DDPG-MP shipped")])
     plot([point], [], tmp_path / "il.png", extra=[(4081, 0.993, "DDPG-MP shipped")])
     assert (tmp_path / "il.png").stat().st_size > 10_000
@@ -144,13 +145,14 @@ def test_smoke_run_end_to_end_and_the_policy_plans_in_hybridmp(tmp_path, cache, 
     kept.parent.mkdir()
     kept.write_text(json.dumps(run_record(run)))
     assert {**imitation_point(kept), "run": None} == {**point, "run": None}
+    assert run_record(run)["command"].startswith(f"python -m training.imitation --method {method} --scenario simple")
     (tmp_path / "other.json").write_text(json.dumps({"config": {}}))
     with pytest.raises(ValueError, match="imitation_record"):
         imitation_point(tmp_path / "other.json")
     # a run still going (no result.json yet): its best test so far, marked as such
     (run / "result.json").unlink()
     with pytest.raises(FileNotFoundError, match="finished"):
-        run_record(run)
+        run_record(run)  # an unfinished run is not recorded
     going = imitation_point(run)
     assert going["measure"] == "best test (unfinished)" and going["success"] == max(
         float(line.split(",")[3]) for line in (run / "metrics.csv").read_text().splitlines()

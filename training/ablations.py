@@ -2,6 +2,7 @@
 
     python -m training.ablations runs/abl-hard-ddpg-s0 runs/abl-hard-ddpg-her-s0 ... --episodes 2000
     python -m training.ablations runs/vision-sdf-s0 runs/vision-local-s0 --episodes 8000 --plot views.png
+    python -m training.ablations RUN... --episodes 8000 --keep training/results/runs   # summaries to commit
 
 For each run directory (its ``config.json`` and ``metrics.csv``) prints one markdown row: the
 variant, the best test success among the tests at or before ``--episodes`` (and where it was
@@ -11,7 +12,10 @@ the run's ``result.json`` holds the validation of its best test policy and the r
 the budget, that validation success. The paper's figures (validation, 1000 queries, 80K
 episodes on hard) are printed beside them. Vision runs are labelled with their view, transition
 model and query source. ``--plot PNG`` draws every run's test success (the better of the actor
-and its weight average at each test) against episodes and against wall time.
+and its weight average at each test) against episodes and against wall time. ``--keep DIR``
+writes a summary of each run (its config, result and test rows: a directory this module and
+``training.il_figure`` read like the run's own) small enough to commit, since run directories
+do not survive a new machine.
 """
 
 from __future__ import annotations
@@ -24,6 +28,30 @@ from pathlib import Path
 PAPER_HARD = {"ddpg": 0.318, "ddpg-her": 0.286, "ddpgmp-noexpert": 0.819, "ddpgmp-her": 0.689, "ddpgmp": 0.973}
 """The paper's validation success on hard per variant (Table: DDPG, DDPG+HER, DDPG-MP (no
 expert), DDPG-MP+HER (no expert), DDPG-MP)."""
+PAPER_VISION = {"ddpg": 0.897, "ddpg-her": 0.925, "ddpgmp": 0.936}
+"""The paper's validation success on vision per variant (160K episodes)."""
+PAPER = {"hard": PAPER_HARD, "vision": PAPER_VISION}
+
+SUMMARY_ROWS = ("eval/", "charts/demos_total")
+"""The metrics a run summary (:func:`keep_summary`) keeps: every test, and the demonstrations consumed."""
+
+
+def keep_summary(run_dir: Path, dest: Path) -> Path:
+    """Write ``dest/<run name>/`` with the run's ``config.json``, ``result.json`` (when it has
+    one) and the rows of its ``metrics.csv`` named in :data:`SUMMARY_ROWS` plus its last row
+    (where it stopped); returns that directory."""
+    import shutil
+
+    out = dest / run_dir.name
+    out.mkdir(parents=True, exist_ok=True)
+    shutil.copyfile(run_dir / "config.json", out / "config.json")
+    if (run_dir / "result.json").exists():
+        shutil.copyfile(run_dir / "result.json", out / "result.json")
+    with open(run_dir / "metrics.csv") as fh:
+        lines = fh.read().splitlines()
+    kept = [lines[0]] + [ln for ln in lines[1:-1] if ln.split(",")[2].startswith(SUMMARY_ROWS)] + lines[-1:]
+    (out / "metrics.csv").write_text("\n".join(kept) + "\n")
+    return out
 
 
 def run_row(run_dir: Path, budget: int) -> dict:
@@ -64,7 +92,8 @@ def _label(cfg: dict) -> str:
                    hindsight=cfg.get("hindsight")).label
     if cfg["scenario"] == "vision":
         label += f", view {cfg.get('view', 'encoder')}"
-        label += ", exact p~" if cfg.get("transition_model") == "exact" else ""
+        model_based = cfg["variant"].startswith("ddpgmp")  # the plain variants have no p~
+        label += ", exact p~" if cfg.get("transition_model") == "exact" and model_based else ""
         label += ", planned queries" if cfg.get("planned_queries") else ""
     if cfg.get("warm_start"):
         label += ", BC warm start"
@@ -95,12 +124,15 @@ def plot(rows: list[dict], path: Path, budget: int) -> None:
 
 
 def table(rows: list[dict], budget: int) -> str:
-    out = [f"| variant | best test (200), <= {budget} episodes | last test | validation (1000) | wall | paper (80K episodes) |",
+    paper = "paper (160K episodes)" if rows and rows[0]["scenario"] == "vision" else "paper (80K episodes)"
+    out = [f"| variant | best test (200), <= {budget} episodes | last test | validation (1000) | wall | {paper} |",
            "|---|---|---|---|---|---|"]
     for r in rows:
         val = f"{r['validation']:.3f}" if r["validation"] is not None else "-"
-        paper = PAPER_HARD.get(r["variant"]) if r["scenario"] == "hard" and r.get("label", r["variant"]) == r["variant"] \
-            else None
+        plain = r.get("label", r["variant"]) == r["variant"] or (
+            r["scenario"] == "vision" and r["label"].startswith(f"{r['variant']}, view sdf-grid")
+            and "warm start" not in r["label"])
+        paper = PAPER.get(r["scenario"], {}).get(r["variant"]) if plain else None
         out.append(f"| {r.get('label', r['variant'])} | {r['best_test']:.3f} (at {r['best_episode']}) | {r['last_test']:.3f} "
                    f"(at {r['last_episode']}) | {val} | {r['wall_s'] / 60:.0f} min | "
                    f"{paper if paper is not None else '-'} |")
@@ -114,7 +146,11 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("runs", type=Path, nargs="+", help="run directories")
     ap.add_argument("--episodes", type=int, required=True, help="the episode budget compared")
     ap.add_argument("--plot", type=Path, default=None, help="also draw the runs' test curves into this PNG")
+    ap.add_argument("--keep", type=Path, default=None, metavar="DIR",
+                    help="write a summary of each run to DIR/<run name>/ (config, result, test rows), to commit")
     args = ap.parse_args(argv)
+    for r in args.runs if args.keep else ():
+        print(f"kept {keep_summary(r, args.keep)}")
     rows = [run_row(r, args.episodes) for r in args.runs]
     print(table(rows, args.episodes))
     if args.plot is not None:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 
-from training.ablations import PAPER_HARD, run_row, table
+from training.ablations import PAPER_HARD, keep_summary, run_row, table
 from training.ddpgmp import Config, Trainer
 from training.il_figure import ddpgmp_curve
 
@@ -30,3 +30,9 @@ def test_ablation_row_and_table_from_a_smoke_run(tmp_path):
     assert xs and curve["points"][-1][2] <= result["episodes"] and xs == sorted(xs)  # cumulative
     assert xs[-1] == result["demos"]  # (plain DDPG has no expert: 0; test_ddpgmp counts real ones)
     assert curve["validation"] == (result["demos"], result["validation"]["success"])
+    # the summary kept for the repository reads as the run itself
+    kept = keep_summary(run, tmp_path / "kept")
+    assert kept.name == run.name and (kept / "metrics.csv").stat().st_size < (run / "metrics.csv").stat().st_size
+    assert {k: v for k, v in run_row(kept, result["episodes"]).items() if k != "wall_s"} == \
+        {k: v for k, v in row.items() if k != "wall_s"}
+    assert ddpgmp_curve(kept)["points"] == curve["points"]

@@ -170,6 +170,11 @@ def test_risk_focus_run_draws_part_of_the_actor_batch_from_the_riskiest_states(t
     trainer = Trainer(Config(scenario="hard", smoke=True, risk_focus=0.25, risk_scan=500, risk_keep=16,
                              run_dir=tmp_path / "run", progress=False, expert_workers=0))
     trainer.run()
+    assert trainer.risk_pool is not None and len(trainer.risk_pool) == 16
+    # the pool was ranked by the actor of its cycle, which later updates moved: rank again with the
+    # final actor so the comparison below reads one actor (the buffer's contents depend on what
+    # the in-process expert found within its wall-clock budget, so they vary with the machine's load)
+    trainer.scan_risk()
     pool = trainer.risk_pool
     assert pool is not None and len(pool) == 16 and pool.max() < len(trainer.buffer)
     rows = batch_tensors(trainer.buffer.rows(pool), torch.device("cpu"))

@@ -101,7 +101,8 @@ def imitation_point(run: Path) -> dict | None:
     measure = "validation" if val is not None else "best test (unfinished)"
     if note:
         measure += " (reconstructed)"
-    return {"run": str(run), "method": cfg["method"], "variant": variant, "scenario": cfg["scenario"],
+    family = "bc" if cfg["method"] == "bc" else f"dagger {cfg.get('dagger_states', 'failed-last')}"
+    return {"run": str(run), "method": cfg["method"], "variant": variant, "family": family, "scenario": cfg["scenario"],
             "seed": cfg["seed"], "demos": demos, "labels": labels, "label_attempts": int(res.get("label_attempts", 0)),
             "demonstrations": demos + labels, "success": float(success), "measure": measure,
             "epochs": res.get("epochs"), "wall_s": res.get("wall")}
@@ -173,17 +174,18 @@ def plot(points: list[dict], curves: list[dict], path: Path, *, title: str = "",
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(7, 4.5))
-    colors = {"bc": "tab:blue", "dagger": "tab:orange"}
-    for method in ("bc", "dagger"):
-        mine = sorted((p for p in points if p["method"] == method), key=lambda p: p["demonstrations"])
+    families = {"bc": ("tab:blue", "BC (ours)"), "dagger failed-last": ("tab:orange", "DAgger, failed-last (ours)"),
+                "dagger visited": ("tab:red", "DAgger, visited (ours)")}
+    for family, (color, label) in families.items():
+        mine = sorted((p for p in points if p.get("family", p["method"]) == family), key=lambda p: p["demonstrations"])
         if not mine:
             continue
         xs = [p["demonstrations"] for p in mine]
-        ax.plot(xs, [p["success"] for p in mine], "-", color=colors[method], alpha=0.6)
+        ax.plot(xs, [p["success"] for p in mine], "-", color=color, alpha=0.6)
         for p in mine:
-            ax.plot(p["demonstrations"], p["success"], "o", color=colors[method],
-                    mfc=colors[method] if p["measure"].startswith("validation") else "white")
-        ax.plot([], [], "o-", color=colors[method], label=f"{method.upper() if method == 'bc' else 'DAgger'} (ours)")
+            ax.plot(p["demonstrations"], p["success"], "o", color=color,
+                    mfc=color if p["measure"].startswith("validation") else "white")
+        ax.plot([], [], "o-", color=color, label=label)
     for c in curves:
         if c["points"]:
             ax.plot([max(d, 1) for d, _, _ in c["points"]], [v for _, v, _ in c["points"]], "-", color="tab:green",

@@ -168,8 +168,6 @@ FROZEN_ENCODER = WEIGHTS_DIR / "view_encoder.pt"
 def _frozen_encoder(path: str):
     import hashlib
 
-    import torch
-
     p = Path(path)
     if not p.is_file():
         raise PolicyFileError(f"no pretrained view encoder at {p} (python -m training.view_pretrain makes one)")
@@ -189,8 +187,6 @@ def _frozen_encoder(path: str):
 def frozen_encoder_view(images: np.ndarray, path=None) -> tuple[np.ndarray, str]:
     """The frozen pretrained encoder's features ``(B, 512)`` (float32) of occupancy images
     ``(B, H, W)``, and the sha256 of its weights; ``path`` default :data:`FROZEN_ENCODER`."""
-    import torch
-
     enc, sha = _frozen_encoder(str(path or FROZEN_ENCODER))
     x = torch.as_tensor(np.asarray(images, np.float32))
     with torch.no_grad():

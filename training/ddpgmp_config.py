@@ -11,7 +11,7 @@ from typing import Literal
 
 from hybridmp.scenarios import SCENARIOS
 
-from .paths import PACKAGE_WEIGHTS, WEIGHTS_DIR  # noqa: F401 - PACKAGE_WEIGHTS re-exported
+from .paths import WEIGHTS_DIR
 from .run_control import config_command
 
 VARIANTS = ("ddpgmp", "ddpgmp-noexpert", "ddpgmp-her", "ddpg", "ddpg-her")

@@ -177,7 +177,7 @@ def plot(points: list[dict], curves: list[dict], path: Path, *, title: str = "",
     families = {"bc": ("tab:blue", "BC (ours)"), "dagger failed-last": ("tab:orange", "DAgger, failed-last (ours)"),
                 "dagger visited": ("tab:red", "DAgger, visited (ours)")}
     for family, (color, label) in families.items():
-        mine = sorted((p for p in points if p.get("family", p["method"]) == family), key=lambda p: p["demonstrations"])
+        mine = sorted((p for p in points if p["family"] == family), key=lambda p: p["demonstrations"])
         if not mine:
             continue
         xs = [p["demonstrations"] for p in mine]

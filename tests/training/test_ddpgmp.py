@@ -527,7 +527,7 @@ def test_bad_input_is_rejected_clearly(tmp_path):
 
 
 def Path_weights():
-    from training.ddpgmp_config import PACKAGE_WEIGHTS
+    from training.paths import PACKAGE_WEIGHTS
 
     return PACKAGE_WEIGHTS / "run"
 

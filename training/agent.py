@@ -127,6 +127,26 @@ def anchor_loss(actor: Actor, anchor: Actor, batch: dict, images: torch.Tensor |
     return cosine_loss(a, a0)
 
 
+def demo_bc_loss(actor: Actor, critic: Critic, batch: dict, images: torch.Tensor | None = None, *,
+                 q_filter: bool = True) -> tuple[torch.Tensor, torch.Tensor]:
+    """Behavioural cloning on demonstration rows with the Q-filter of Nair et al. (2018),
+    ``--demo-bc``: ``mean(m * (1 - cos(pi(s), a_demo)))`` over the batch (expert demonstrations'
+    ``obs`` and ``actions``), where ``m`` is 1 where the critic rates the demonstrated direction
+    above the actor's, ``Q(s, a_demo) > Q(s, pi(s))``, else 0 (always 1 without ``q_filter``): the
+    actor copies the expert only where the critic does not know better. Returns the loss (0 for a
+    perfect copy; gradients reach the actor only) and the share of rows the filter kept."""
+    rows = _rows(images, batch["workspace"])
+    a, _ = actor(batch["obs"], rows(actor))
+    dist = 1.0 - nn.functional.cosine_similarity(a, batch["actions"], dim=-1, eps=1e-8)
+    if q_filter:
+        with torch.no_grad():
+            r = rows(critic)
+            keep = (critic(batch["obs"], batch["actions"], r) > critic(batch["obs"], a.detach(), r)).to(dist.dtype)
+    else:
+        keep = torch.ones_like(dist)
+    return (keep.reshape(dist.shape) * dist).mean(), keep.mean()
+
+
 @torch.no_grad()
 def collision_risk(actor: Actor, model: nn.Module, batch: dict, *, images: torch.Tensor | None = None,
                    fields: torch.Tensor | None = None, chunk: int = 8192) -> torch.Tensor:
@@ -259,5 +279,5 @@ def explore(directions: np.ndarray, p_random: float, sigma: float, rng: np.rando
 
 
 __all__ = ["Agent", "anchor_loss", "batch_tensors", "collision_risk", "cosine_loss", "critic_loss", "ddpg_actor_loss",
-           "embed_rows", "explore", "frozen_encoder_path", "goal_points", "model_based_actor_loss", "network_config", "replace_rows",
+           "demo_bc_loss", "embed_rows", "explore", "frozen_encoder_path", "goal_points", "model_based_actor_loss", "network_config", "replace_rows",
            "soft_update"]

@@ -60,6 +60,7 @@ from .agent import (
     collision_risk,
     critic_loss,
     ddpg_actor_loss,
+    demo_bc_loss,
     embed_rows,
     explore,
     frozen_encoder_path,
@@ -139,6 +140,8 @@ class Trainer:
         self.model = self.fields = None
         self.risk_pool: np.ndarray | None = None
         """Replay rows of this cycle's riskiest states (``--risk-focus``), else None."""
+        self.demo_pool: np.ndarray | None = None
+        """``--demo-bc``: the replay rows of expert demonstrations this cycle (buffer row indices)."""
         if config.model_based and config.transition_model == "exact":
             from .box_model import for_setup
 
@@ -265,6 +268,13 @@ class Trainer:
         weight = self.anchor_weight()
         if weight > 0:
             la = la + weight * anchor_loss(ag.actor, self.anchor_actor(), b, self.images_t)
+        extra = {}
+        if c.demo_bc > 0 and self.demo_pool is not None and len(self.demo_pool):
+            pick = self.demo_pool[self.rng_batch.integers(len(self.demo_pool), size=c.demo_bc_batch)]
+            lb, kept = demo_bc_loss(ag.actor, ag.critic, batch_tensors(self.buffer.rows(pick), self.device),
+                                    self.images_t, q_filter=c.demo_bc_filter)
+            la = la + c.demo_bc * lb
+            extra = {"losses/demo_bc": lb.item(), "charts/demo_bc_kept": kept.item()}
         ag.actor_opt.zero_grad()
         la.backward(inputs=list(ag.actor.parameters()))
         nn.utils.clip_grad_norm_(ag.actor.parameters(), c.grad_clip)
@@ -276,7 +286,7 @@ class Trainer:
         if c.slow_average > 0:
             soft_update(ag.slow_actor, ag.actor, c.slow_average)
         self.counters.updates += 1
-        return {"losses/critic": lc.item(), "losses/actor": la.item()}
+        return {"losses/critic": lc.item(), "losses/actor": la.item(), **extra}
 
     def warm_start(self) -> None:
         """``--warm-start``: the actor (targets, averages) from a policy file; with
@@ -299,7 +309,7 @@ class Trainer:
                                            goal_joints=c.goal_joints, vision_size=self.vision_size,
                                            max_steps=c.max_steps, chunk=20 if c.smoke else 250),
                               c.warm_start_demos, cache_dir=c.demo_cache, workers=max(c.expert_workers, 1))
-        self.buffer.add(corpus.transitions())
+        self.buffer.add(corpus.transitions(), demo=True)
         self.counters.demos += corpus.n_demos
         t0 = time.perf_counter()
         for _ in range(c.warm_start_critic):
@@ -415,7 +425,7 @@ class Trainer:
                     if c.her:
                         self.buffer.add(her_future(e, self.robot, self.mdp, c.her_k, self.rng_env))
                 for d in demos:
-                    self.buffer.add(d)
+                    self.buffer.add(d, demo=True)
                 if pool is not None and not signals.requested:
                     pending.append(pool.map(expert_job, jobs) if jobs else iter(()))
                 k.cycle += 1
@@ -425,6 +435,7 @@ class Trainer:
                 losses = {}
                 if len(self.buffer) >= max(c.batch_size, self.learning_starts):
                     risk = self.scan_risk() if c.risk_focus > 0 else {}
+                    self.demo_pool = self.buffer.demo_rows() if c.demo_bc > 0 else None
                     for _ in range(c.updates_per_cycle):
                         if signals.requested:
                             break
@@ -436,7 +447,7 @@ class Trainer:
                 while pending and (len(pending) > 1 or flush) and not signals.requested:
                     late = self._finish(list(pending.pop(0)))  # the previous cycle's demonstrations
                     for d in late:
-                        self.buffer.add(d)
+                        self.buffer.add(d, demo=True)
                     demos = demos + late
                 times["expert_wait"] = time.perf_counter() - t0
                 k.wall = time.perf_counter() - t_start

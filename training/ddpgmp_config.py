@@ -22,7 +22,7 @@ _VARIANT = {"ddpgmp": (True, True, False), "ddpgmp-noexpert": (True, False, Fals
 _RESUMABLE = {"refill", "episodes", "max_wall_time", "resume", "threads", "device", "progress", "target_success", "test_queries",
               "validation_queries", "expert_workers", "expert_timeout", "run_dir", "reward_model", "policy_average", "slow_average", "max_steps",
               "actor_lr", "critic_lr", "hindsight", "risk_focus", "risk_scan", "risk_keep",
-              "rescue", "rescue_back", "checkpoint_every", "transition_model", "demo_cache", "planned_queries", "planned_timeout", "planned_max_draws"}
+              "rescue", "rescue_back", "demo_bc", "demo_bc_batch", "demo_bc_filter", "checkpoint_every", "transition_model", "demo_cache", "planned_queries", "planned_timeout", "planned_max_draws"}
 
 
 @dataclass(frozen=True)
@@ -107,6 +107,12 @@ class Config:
     """Also plan a *rescue* demonstration for each failed episode, from where it went wrong to its goal: its last state when it ran out of steps, ``rescue_back`` steps before the step that collided otherwise (the states the policy itself reaches, with the expert's way on from there; the paper plans from the start only). Within ``expert_limit``, after the demonstrations from the start. May change on ``--resume``."""
     rescue_back: int = 5
     """Steps before a collision that a rescue demonstration starts from."""
+    demo_bc: float = 0.0
+    """Weight of a behavioural-cloning term on expert demonstrations added to the actor loss, with the Q-filter of Nair et al. (2018): each update also draws ``demo_bc_batch`` rows of the demonstrations in the replay buffer and pulls the actor's direction towards the demonstrated one where the critic rates the expert's above the actor's (training.agent.demo_bc_loss; 0: off, the paper's). May change on ``--resume``."""
+    demo_bc_batch: int = 128
+    """Demonstration rows per update for ``demo_bc``."""
+    demo_bc_filter: bool = True
+    """``demo_bc`` with the Q-filter (``--no-demo-bc-filter``: clone every demonstrated direction)."""
     policy_average: float = 0.005
     """Rate per update of an exponential moving average of the actor's weights, tested beside the actor (the better of the two can become the best policy; 0: the actor only)."""
     slow_average: float = 0.0
@@ -187,6 +193,10 @@ class Config:
         if not 0 <= self.policy_average <= 1 or not 0 <= self.slow_average <= 1:
             raise ValueError(f"policy_average and slow_average must be in [0, 1], got {self.policy_average} and "
                              f"{self.slow_average}")
+        if not self.demo_bc >= 0 or self.demo_bc_batch < 1:
+            raise ValueError(f"demo_bc must be >= 0 and demo_bc_batch >= 1, got {self.demo_bc} and {self.demo_bc_batch}")
+        if self.demo_bc > 0 and not self.experts:
+            raise ValueError(f"demo_bc needs expert demonstrations; {self.variant!r} has none")
         if self.risk_focus > 0 and not self.model_based:
             raise ValueError(f"risk_focus needs the reward model of a model-based variant; {self.variant!r} "
                              "has none")

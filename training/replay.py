@@ -21,7 +21,10 @@ from .experts import Transitions
 
 _FIELDS = {"joints": "dof", "actions": "dof", "next_joints": "dof", "goals": "task", "rewards": None,
            "classes": None, "workspace": None}
-_DTYPES = {"classes": np.int8, "workspace": np.int32}
+_DTYPES = {"classes": np.int8, "workspace": np.int32, "demo": np.bool_}
+_FLAGS = ("demo",)
+"""Per-row flags beside the transition fields: ``demo`` marks an expert demonstration's rows
+(``--demo-bc``). Checkpoints written before a flag existed load with it False."""
 
 
 class ReplayBuffer:
@@ -35,6 +38,8 @@ class ReplayBuffer:
         for name, width in _FIELDS.items():
             shape = (self.capacity,) if width is None else (self.capacity, dof if width == "dof" else task_dim)
             self.data[name] = np.zeros(shape, _DTYPES.get(name, np.float32))
+        for name in _FLAGS:
+            self.data[name] = np.zeros(self.capacity, _DTYPES[name])
         self.size = 0
         self.cursor = 0
         self.added = 0
@@ -43,8 +48,9 @@ class ReplayBuffer:
     def __len__(self) -> int:
         return self.size
 
-    def add(self, tr: Transitions) -> None:
-        """Append ``tr`` (overwriting the oldest rows once full)."""
+    def add(self, tr: Transitions, *, demo: bool = False) -> None:
+        """Append ``tr`` (overwriting the oldest rows once full); ``demo``: they are an expert
+        demonstration's."""
         n = len(tr)
         if n == 0:
             return
@@ -54,6 +60,7 @@ class ReplayBuffer:
         idx = (self.cursor + np.arange(n)) % self.capacity
         for name in _FIELDS:
             self.data[name][idx] = getattr(tr, name)
+        self.data["demo"][idx] = demo
         self.cursor = int((self.cursor + n) % self.capacity)
         self.size = min(self.capacity, self.size + n)
         self.added += n
@@ -71,6 +78,10 @@ class ReplayBuffer:
             raise IndexError(f"replay rows must be in [0, {self.size}), got [{idx.min()}, {idx.max()}]")
         return {name: arr[idx] for name, arr in self.data.items()}
 
+    def demo_rows(self) -> np.ndarray:
+        """Indices of the rows that are expert demonstrations' (``(M,)``, ascending)."""
+        return np.flatnonzero(self.data["demo"][: self.size])
+
     def state(self) -> dict[str, np.ndarray | int]:
         """Plain arrays and counters (only the filled rows) for a checkpoint."""
         order = np.arange(self.size) if self.size < self.capacity else \
@@ -84,6 +95,9 @@ class ReplayBuffer:
         n = len(state["rewards"])
         for name in _FIELDS:
             buf.data[name][:n] = state[name]
+        for name in _FLAGS:
+            if name in state:
+                buf.data[name][:n] = state[name]
         buf.size = n
         buf.cursor = n % buf.capacity
         buf.added = int(state["added"])
@@ -98,7 +112,8 @@ def sample_state(state: dict, n: int, rng: np.random.Generator) -> dict[str, np.
         raise ValueError(f"n must be >= 0, got {n}")
     size = len(state["rewards"])
     keep = np.sort(rng.choice(size, size=min(n, size), replace=False))
-    return {"capacity": state["capacity"], "added": len(keep), **{name: state[name][keep] for name in _FIELDS}}
+    return {"capacity": state["capacity"], "added": len(keep),
+            **{name: state[name][keep] for name in (*_FIELDS, *_FLAGS) if name in state}}
 
 
 def her_future(episode: Transitions, robot, mdp: MDPConfig, k: int, rng: np.random.Generator) -> Transitions:

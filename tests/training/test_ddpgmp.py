@@ -20,6 +20,7 @@ from training.agent import (
     collision_risk,
     critic_loss,
     ddpg_actor_loss,
+    demo_bc_loss,
     model_based_actor_loss,
     replace_rows,
     soft_update,
@@ -187,6 +188,62 @@ def test_risk_focus_run_draws_part_of_the_actor_batch_from_the_riskiest_states(t
     with open(tmp_path / "run" / "metrics.csv") as f:
         names = {r["name"] for r in csv.DictReader(f)}
     assert {"charts/risk_share", "charts/risk_pool_p"} <= names
+
+
+def test_demo_bc_loss_clones_only_where_the_critic_prefers_the_demonstration(widowx):
+    actor, critic = _nets(widowx)
+    b = _batch(widowx, n=32, seed=3)
+    with torch.no_grad():
+        mine, _ = actor(b["obs"])
+    # a perfect copy: loss 0 with and without the filter (the filter keeps no row: Q ties)
+    loss, kept = demo_bc_loss(actor, critic, {**b, "actions": mine}, q_filter=False)
+    assert loss.item() < 1e-12 and kept.item() == 1.0
+    g = torch.Generator().manual_seed(4)
+    demo = nn.functional.normalize(torch.randn(32, 4, generator=g, dtype=torch.float64), dim=1)
+    b = {**b, "actions": demo}
+    dist = 1 - nn.functional.cosine_similarity(mine, demo, dim=-1)
+    with torch.no_grad():
+        better = (critic(b["obs"], demo) > critic(b["obs"], mine)).double()
+    assert 0 < better.mean().item() < 1  # the filter has rows to keep and rows to drop here
+    loss, kept = demo_bc_loss(actor, critic, b)
+    torch.testing.assert_close(loss, (better * dist).mean())
+    torch.testing.assert_close(kept, better.mean())
+    torch.testing.assert_close(demo_bc_loss(actor, critic, b, q_filter=False)[0], dist.mean())
+    # gradients reach the actor only, and a step on it alone brings it closer to the kept rows
+    actor.zero_grad()
+    critic.zero_grad()
+    loss.backward()
+    assert all(p.grad is None or not p.grad.any() for p in critic.parameters())
+    opt = torch.optim.SGD(actor.parameters(), lr=0.05)
+    opt.step()
+    with torch.no_grad():
+        after, _ = actor(b["obs"])
+    kept_rows = better.bool()
+    assert (1 - nn.functional.cosine_similarity(after, demo, dim=-1))[kept_rows].mean() < dist[kept_rows].mean()
+
+
+def test_demo_bc_run_flags_the_demonstrations_and_clones_them(tmp_path, widowx):
+    trainer = Trainer(Config(scenario="hard", smoke=True, demo_bc=1.0, demo_bc_batch=16, run_dir=tmp_path / "run",
+                             progress=False, expert_workers=0))
+    trainer.run()
+    flags = trainer.buffer.data["demo"][: len(trainer.buffer)]
+    assert trainer.counters.demos > 0 and 0 < flags.sum() < len(flags)
+    # the flagged rows are the demonstrations': each starts at a state and walks in 0.025-rad steps to the goal
+    demo_rows = trainer.buffer.rows(trainer.buffer.demo_rows())
+    assert (demo_rows["classes"] == GOAL).sum() == trainer.counters.demos
+    import csv
+
+    with open(tmp_path / "run" / "metrics.csv") as f:
+        rows = [r for r in csv.DictReader(f) if r["name"] in ("losses/demo_bc", "charts/demo_bc_kept")]
+    assert {r["name"] for r in rows} == {"losses/demo_bc", "charts/demo_bc_kept"}
+    assert all(0 <= float(r["value"]) <= (2 if r["name"] == "losses/demo_bc" else 1) for r in rows)
+    # the flag survives a checkpoint, and a buffer state without it (older checkpoints) loads unflagged
+    again = ReplayBuffer.from_state(trainer.buffer.state(), widowx.dof, widowx.task_dim)
+    np.testing.assert_array_equal(again.data["demo"][: len(again)], flags)
+    old = {k: v for k, v in trainer.buffer.state().items() if k != "demo"}
+    assert not ReplayBuffer.from_state(old, widowx.dof, widowx.task_dim).data["demo"].any()
+    with pytest.raises(ValueError, match="demo_bc needs expert demonstrations"):
+        Config(variant="ddpg", demo_bc=1.0)
 
 
 def test_plain_actor_and_critic_losses(widowx):

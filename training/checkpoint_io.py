@@ -46,7 +46,8 @@ def save(self: Checkpointed, *, replay: bool = True) -> Path:
     blob = {"config": self.config.to_json(), "agent": self.agent.state_dict(),
             "counters": dataclasses.asdict(k),
             "rng": {n: getattr(self, n).bit_generator.state for n in ("rng_env", "rng_batch", "rng_expert")},
-            "replay": self.buffer.state() if replay else None}
+            "replay": self.buffer.state() if replay else None,
+            "learning_starts": self.learning_starts if replay else 0}
     path = self.run_dir / ("checkpoint.pt" if replay else "compact.pt")
     tmp = path.with_name(path.name + ".tmp")
     torch.save(blob, tmp)
@@ -82,6 +83,11 @@ def load(self: Checkpointed, path: Path | None = None) -> None:
         getattr(self, n).bit_generator.state = st
     if blob["replay"] is not None:
         self.buffer = ReplayBuffer.from_state(blob["replay"], self.robot.dof, self.goal_dim)
+        # a run resumed from a compact checkpoint and stopped again while refilling goes on refilling
+        self.learning_starts = int(blob.get("learning_starts", 0))
+        if len(self.buffer) < self.learning_starts:
+            log.warning("%s was written while refilling the replay buffer: %d of %d transitions collected "
+                        "before the updates resume", path, len(self.buffer), self.learning_starts)
     else:
         kept = blob.get("replay_sample")
         if kept is not None:  # a compact checkpoint's uniform share of the buffer

@@ -52,3 +52,18 @@ def test_compact_without_rows_and_bad_input(run, tmp_path):
         compact(tmp_path / "missing.pt", tmp_path / "x.pt")
     with pytest.raises(ValueError, match="keep_replay must be"):
         compact(tmp_path / "checkpoint.pt", tmp_path / "x.pt", keep_replay=-1)
+
+
+def test_a_run_stopped_while_refilling_goes_on_refilling_after_resume(run, tmp_path):
+    compact(run / "checkpoint.pt", tmp_path / "r" / "compact.pt", keep_replay=100, seed=3)
+    before = torch.load(tmp_path / "r" / "compact.pt", weights_only=False)["counters"]
+    cfg = dict(scenario="hard", smoke=True, run_dir=tmp_path / "r", progress=False, expert_workers=0, resume=True,
+               refill=100_000)
+    first = Trainer(Config(**cfg, episodes=before["episodes"] + 16))
+    first.run()  # one cycle of the refill, then the episode budget: a full checkpoint mid-refill
+    assert first.counters.updates == before["updates"] and len(first.buffer) < first.learning_starts == 20_000
+    again = Trainer(Config(**cfg, episodes=before["episodes"] + 32))
+    again.load_checkpoint()  # from checkpoint.pt now, with the buffer so far
+    assert len(again.buffer) == len(first.buffer) and again.learning_starts == 20_000
+    again.run()
+    assert again.counters.updates == before["updates"]  # still refilling: no update on the small buffer

@@ -97,6 +97,8 @@ def _label(cfg: dict) -> str:
         label += ", planned queries" if cfg.get("planned_queries") else ""
     if cfg.get("warm_start"):
         label += ", BC warm start"
+    if cfg.get("demo_bc"):
+        label += f", demo BC {cfg['demo_bc']:g}"
     return label
 
 

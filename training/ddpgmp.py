@@ -368,6 +368,14 @@ class Trainer:
         actor.to(self.device).train()
         return ev
 
+    def write_config(self, *, resumed_at: int | None = None) -> None:
+        """``run_dir/config.json``: the config and the command (and, for a run directory first made
+        by ``--resume`` from a copied checkpoint, the episode it resumed at)."""
+        record = {"config": self.config.to_json(), "command": " ".join(sys.argv)}
+        if resumed_at is not None:
+            record["resumed_at_episode"] = resumed_at
+        (self.run_dir / "config.json").write_text(json.dumps(record, indent=1))
+
     # ------------------------------------------------------------------ the loop
     def run(self) -> dict:
         """Train until the episode budget, the wall-time limit, the target or a stop signal
@@ -375,10 +383,11 @@ class Trainer:
         c = self.config
         if c.resume:
             self.load_checkpoint()
+            if not (self.run_dir / "config.json").exists():  # e.g. a compact checkpoint copied to a new folder
+                self.write_config(resumed_at=self.counters.episodes)
         else:
             self.run_dir.mkdir(parents=True, exist_ok=True)
-            (self.run_dir / "config.json").write_text(json.dumps(
-                {"config": c.to_json(), "command": " ".join(sys.argv)}, indent=1))
+            self.write_config()
             if c.warm_start is not None:
                 self.warm_start()
         k = self.counters

@@ -165,9 +165,19 @@ def table(points: list[dict], curves: list[dict], extra: list[tuple[float, float
     return "\n".join(lines)
 
 
+def paper_lines(scenario: str) -> list[tuple[str, float, str]]:
+    """The paper's reference lines for a figure of ``scenario``: ``(key, success, label)``; its
+    imitation-versus-RL figure is on simple only, so other scenarios have none."""
+    if scenario != "simple":
+        return []
+    return [(key, PAPER_SIMPLE[key], label) for key, label in (("bc", "paper BC peak"), ("dagger", "paper DAgger"),
+                                                               ("ddpgmp", "paper DDPG-MP"))]
+
+
 def plot(points: list[dict], curves: list[dict], path: Path, *, title: str = "",
-         extra: list[tuple[float, float, str]] = ()) -> None:
-    """Success against expert demonstrations (log x), imitation points and DDPG-MP curves."""
+         extra: list[tuple[float, float, str]] = (), scenario: str = "simple") -> None:
+    """Success against expert demonstrations (log x), imitation points and DDPG-MP curves (and
+    the paper's lines, :func:`paper_lines`)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -194,10 +204,9 @@ def plot(points: list[dict], curves: list[dict], path: Path, *, title: str = "",
             ax.plot(max(c["validation"][0], 1), c["validation"][1], "s", color="tab:green")
     for d, v, label in extra:
         ax.plot(d, v, "s", color="tab:green", label=label)
-    for key, style, label in (("bc", ":", "paper BC peak"), ("dagger", "--", "paper DAgger"),
-                              ("ddpgmp", "-.", "paper DDPG-MP")):
-        ax.axhline(PAPER_SIMPLE[key], ls=style, lw=1, color={"bc": "tab:blue", "dagger": "tab:orange",
-                                                             "ddpgmp": "tab:green"}[key], alpha=0.7, label=label)
+    styles = {"bc": (":", "tab:blue"), "dagger": ("--", "tab:orange"), "ddpgmp": ("-.", "tab:green")}
+    for key, value, label in paper_lines(scenario):
+        ax.axhline(value, ls=styles[key][0], lw=1, color=styles[key][1], alpha=0.7, label=label)
     ax.set_xscale("log")
     ax.set_ylim(0, 1.02)
     ax.set_xlabel("expert demonstrations used")
@@ -248,8 +257,8 @@ def main(argv: list[str] | None = None) -> None:
     extra = [(float(d), float(v), label) for d, v, label in args.point]
     print(table(points, curves, extra))
     if args.plot:
-        plot(points, curves, args.plot, title=f"{'/'.join(sorted(scenarios))}: imitation against DDPG-MP",
-             extra=extra)
+        scenario = next(iter(scenarios), "simple")
+        plot(points, curves, args.plot, title=f"{scenario}: imitation against DDPG-MP", extra=extra, scenario=scenario)
         print(f"wrote {args.plot}")
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import shutil
 
 import numpy as np
@@ -37,6 +38,9 @@ def test_compact_keeps_a_uniform_share_of_the_replay_and_resumes_from_it(run, tm
     result = Trainer(Config(scenario="hard", smoke=True, episodes=48, run_dir=tmp_path / "new", progress=False,
                             expert_workers=0, refill=50, resume=True)).run()
     assert result["episodes"] == 48
+    # the new folder gets the run's config (training.ablations reads it), with where it resumed
+    record = json.loads((tmp_path / "new" / "config.json").read_text())
+    assert record["config"]["refill"] == 50 and record["resumed_at_episode"] == blob["counters"]["episodes"]
 
 
 def test_compact_without_rows_and_bad_input(run, tmp_path):

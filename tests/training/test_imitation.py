@@ -21,7 +21,7 @@ from hybridmp.mdp import observation
 from hybridmp.nmp import NumpyActor, certify, rollout
 from hybridmp.scenarios import fixed_workspace
 from training.demo_corpus import CorpusConfig, load_or_plan
-from training.il_figure import imitation_point, plot, run_record, table
+from training.il_figure import imitation_point, paper_lines, plot, run_record, table
 from training.queries import load_shipped
 from training.imitation import (
     ImitationConfig,
@@ -140,6 +140,8 @@ def test_smoke_run_end_to_end_and_the_policy_plans_in_hybridmp(tmp_path, cache, 
     assert "| DDPG-MP shipped | 4,081 | 0.993 | validation |" in table([point], [], [(4081, 0.993, "DDPG-MP shipped")])
     plot([point], [], tmp_path / "il.png", extra=[(4081, 0.993, "DDPG-MP shipped")])
     assert (tmp_path / "il.png").stat().st_size > 10_000
+    # the paper's lines are its simple figure's: a figure of another scenario has none
+    assert [v for _, v, _ in paper_lines("simple")] == [0.78, 0.80, 0.994] and paper_lines("vision") == []
     # the record committed for the figure gives the same point without the run directory
     kept = tmp_path / "records" / f"{run.name}.json"
     kept.parent.mkdir()

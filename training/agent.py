@@ -109,11 +109,17 @@ def model_based_actor_loss(actor: Actor, critic: Critic, model: nn.Module, batch
     return -(r_tilde + gamma * p_free * q).mean() + preact_l2 * (pre ** 2).mean()
 
 
+def cosine_distance(directions: torch.Tensor, targets: torch.Tensor) -> torch.Tensor:
+    """``(B,)`` the cosine distance ``1 - cos(d, a*)`` of each row of ``directions`` ``(B, dof)``
+    to ``targets`` ``(B, dof)`` (0 for the same direction, 2 for the opposite one)."""
+    return 1.0 - nn.functional.cosine_similarity(directions, targets, dim=-1, eps=1e-8)
+
+
 def cosine_loss(directions: torch.Tensor, targets: torch.Tensor) -> torch.Tensor:
-    """The paper's imitation loss: the mean cosine distance ``1 - cos(d, a*)`` between the
-    actor's directions ``(B, dof)`` and the demonstrated ones ``(B, dof)`` (0 for a perfect copy,
-    2 for the opposite direction)."""
-    return (1.0 - nn.functional.cosine_similarity(directions, targets, dim=-1, eps=1e-8)).mean()
+    """The paper's imitation loss: the mean :func:`cosine_distance` between the actor's
+    directions ``(B, dof)`` and the demonstrated ones ``(B, dof)`` (0 for a perfect copy, 2 for
+    the opposite direction)."""
+    return cosine_distance(directions, targets).mean()
 
 
 def anchor_loss(actor: Actor, anchor: Actor, batch: dict, images: torch.Tensor | None = None) -> torch.Tensor:
@@ -137,14 +143,14 @@ def demo_bc_loss(actor: Actor, critic: Critic, batch: dict, images: torch.Tensor
     perfect copy; gradients reach the actor only) and the share of rows the filter kept."""
     rows = _rows(images, batch["workspace"])
     a, _ = actor(batch["obs"], rows(actor))
-    dist = 1.0 - nn.functional.cosine_similarity(a, batch["actions"], dim=-1, eps=1e-8)
+    dist = cosine_distance(a, batch["actions"])
     if q_filter:
         with torch.no_grad():
             r = rows(critic)
             keep = (critic(batch["obs"], batch["actions"], r) > critic(batch["obs"], a.detach(), r)).to(dist.dtype)
     else:
         keep = torch.ones_like(dist)
-    return (keep.reshape(dist.shape) * dist).mean(), keep.mean()
+    return (keep * dist).mean(), keep.mean()
 
 
 @torch.no_grad()
@@ -278,6 +284,6 @@ def explore(directions: np.ndarray, p_random: float, sigma: float, rng: np.rando
     return normalize(noisy)
 
 
-__all__ = ["Agent", "anchor_loss", "batch_tensors", "collision_risk", "cosine_loss", "critic_loss", "ddpg_actor_loss",
+__all__ = ["Agent", "anchor_loss", "batch_tensors", "collision_risk", "cosine_distance", "cosine_loss", "critic_loss", "ddpg_actor_loss",
            "demo_bc_loss", "embed_rows", "explore", "frozen_encoder_path", "goal_points", "model_based_actor_loss", "network_config", "replace_rows",
            "soft_update"]

@@ -1,7 +1,7 @@
 """The hybrid planner against the policy alone and pure OMPL RRTConnect and RRT, side by side.
 
     python examples/compare_rrt.py [--scenario simple hard] [--queries 200] [--split test] [--timeout 5]
-        [--handovers join start perturb perturb-join] [--seed 0] [--out runs/compare_rrt] [--no-progress]
+        [--handovers join start perturb perturb-join bridge] [--seed 0] [--out runs/compare_rrt] [--no-progress]
     python examples/compare_rrt.py --scenario vision --policy RUN/best_policy.pt   # unseen workspaces
 
 On the first ``--queries`` shipped test (or ``--split validation``) queries of each scenario (``training/data``: drawn the

@@ -11,6 +11,7 @@ prefix ends).
 
 from __future__ import annotations
 
+import logging
 import math
 import time
 from dataclasses import dataclass
@@ -26,11 +27,15 @@ from .query import Query, valid_goal_configurations
 from .result import PlanResult, Run
 from .robot import RobotModel
 
-HANDOVERS = ("join", "start", "perturb", "perturb-join")
+log = logging.getLogger(__name__)
+
+HANDOVERS = ("join", "start", "perturb", "perturb-join", "bridge")
 """Handover strategies: ``"join"`` OMPL from the last certified neural state (a few steps back),
 joined to the neural prefix; ``"start"`` OMPL from the start; ``"perturb"`` a few noisy
 rollouts first, then OMPL from the start; ``"perturb-join"`` the noisy rollouts, then ``"join"``
-from the first rollout."""
+from the first rollout; ``"bridge"`` the policy's whole rollout with short OMPL bridges around
+each stretch of it that collides (and to the goal where it ends in collision or short of the
+goal), then OMPL from the start if a bridge fails."""
 
 
 @dataclass(frozen=True)
@@ -45,7 +50,8 @@ class HybridOptions:
     searches and can miss a query OMPL needs most of the time for."""
     backoff: int = 4
     """``"join"``, ``"perturb-join"``: OMPL starts at least this many steps before the first
-    rejected segment (room to turn), at the certified waypoint nearest the goal."""
+    rejected segment (room to turn), at the certified waypoint nearest the goal. ``"bridge"``:
+    each bridge starts this many steps before the stretch it goes around."""
     join_fraction: float = 0.5
     """``"join"``, ``"perturb-join"``: share of the remaining time OMPL gets from the neural
     state; if that fails, OMPL from the start gets the rest."""
@@ -60,7 +66,7 @@ class HybridOptions:
     sparser paths for a few more motion checks."""
     shortcut_prefix: bool = True
     """Shortcut the neural prefix of a joined ``"nmp+ompl"`` path (its OMPL part is simplified
-    by OMPL); cheap next to the OMPL search it follows."""
+    by OMPL), and the whole of a ``"bridge"`` path; cheap next to the OMPL search it follows."""
     max_steps: int | None = 400
     """Step cap of a rollout (None: the policy's training cap, its MDP's ``max_steps``). Hard
     queries need up to ~450 steps (1.5x their expert path, the test episodes' cap): on 1000
@@ -68,11 +74,17 @@ class HybridOptions:
     400 and with 600 (the shipped simple policy: 97.3 %, 98.6 %, 98.6 %)."""
     chunk: int = 128
     """Steps rolled out between two batched certifications of a single query."""
+    bridge_timeout: float = 0.1
+    """``"bridge"``: seconds each OMPL bridge may take (at most ``join_fraction`` of the time
+    left); a bridge that fails hands the query to OMPL from the start with the rest."""
+    max_bridges: int = 4
+    """``"bridge"``: most bridges per query (a rollout that collides more often goes to OMPL
+    from the start)."""
 
     def __post_init__(self) -> None:
         if self.handover not in HANDOVERS:
             raise InvalidOptionError(f"unknown handover {self.handover!r}; choose one of {', '.join(HANDOVERS)}")
-        for name, lo in (("backoff", 0), ("perturbed_rollouts", 1), ("chunk", 1)):
+        for name, lo in (("backoff", 0), ("perturbed_rollouts", 1), ("chunk", 1), ("max_bridges", 1)):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lo:
                 raise InvalidOptionError(f"{name} must be an integer >= {lo}, got {v!r}")
@@ -81,9 +93,10 @@ class HybridOptions:
             raise InvalidOptionError(f"max_steps must be None or a positive integer, got {self.max_steps!r}")
         if not (isinstance(self.join_fraction, (int, float)) and 0.0 < self.join_fraction <= 1.0):
             raise InvalidOptionError(f"join_fraction must be in (0, 1], got {self.join_fraction!r}")
-        if not (isinstance(self.perturbation, (int, float)) and math.isfinite(self.perturbation)
-                and self.perturbation > 0):
-            raise InvalidOptionError(f"perturbation must be positive, got {self.perturbation!r}")
+        for name in ("perturbation", "bridge_timeout"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v > 0):
+                raise InvalidOptionError(f"{name} must be a positive number, got {v!r}")
         for name in ("shortcut", "shortcut_prefix"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise InvalidOptionError(f"{name} must be True or False, got {getattr(self, name)!r}")
@@ -231,7 +244,11 @@ class Handover:
                 run.extra["handover"] = "start"
             else:
                 join = opts.handover == "join"
-                if opts.handover in ("perturb", "perturb-join"):
+                if opts.handover == "bridge":
+                    res = self.bridge(run, query, policy, emb)
+                    if res is not None:
+                        return res
+                elif opts.handover in ("perturb", "perturb-join"):
                     t = time.perf_counter()
                     found, k = perturbed_attempt(policy, world, query.start, query.policy_goal, tol, opts, emb,
                                                  self.seed)
@@ -274,15 +291,109 @@ class Handover:
             return None
         return run.result(self.robot, True, finish_path(world, joined(prefix, res.path), opts), "nmp+ompl")
 
-    def ompl(self, run: Run, query: Query, start: np.ndarray, *, fraction: float):
-        """OMPL from ``start`` to the query's goal with ``fraction`` of the time left: its
-        result on success, else None (the failure is kept in ``run``)."""
+    def bridge(self, run: Run, query: Query, policy, emb) -> PlanResult | None:
+        """``"bridge"``: the policy's whole rollout (not stopped at its first collision), each
+        stretch of it the certified motion check rejects replaced by an OMPL path from a
+        certified waypoint :attr:`HybridOptions.backoff` steps before the stretch to the first
+        valid waypoint after it whose next segment is certified too. Where the rollout has no
+        such waypoint left (it ends in collision) or ends short of the goal, the last bridge
+        goes to the goal itself, from the waypoint nearest it. Each bridge gets
+        :attr:`HybridOptions.bridge_timeout`; the seams are shared waypoints (OMPL's path starts
+        and ends bit for bit at them) and the whole path is re-checked before it is returned.
+        None when a bridge fails or more than :attr:`HybridOptions.max_bridges` are needed (the
+        caller then plans from the start)."""
+        opts, world, robot = self.options, run.world, self.robot
+        run.extra["handover"] = "bridge"
+        t = time.perf_counter()
+        e = None if emb is None else np.asarray(emb, float).reshape(1, -1)
+        res = rollout(policy.actor, robot, query.start[None], np.asarray(query.policy_goal, float)[None],
+                      mdp=policy.mdp, max_steps=step_cap(policy, opts), embedding=e,
+                      tolerance=np.array([query.radius(policy)]))
+        path = res.path(0)
+        steps = len(path) - 1
+        seg_ok = world.is_motion_valid_batch(path[:-1], path[1:]) if steps else np.zeros(0, bool)
+        state_ok = world.is_valid_batch(path)
+        run.time_nmp += time.perf_counter() - t
+        out, k, bridges, at_goal = [path[0]], 0, 0, False
+        while not at_goal:
+            if k < steps and seg_ok[k]:
+                out.append(path[k + 1])
+                k += 1
+                continue
+            if k == steps and res.reached[0]:
+                break
+            if bridges == opts.max_bridges:
+                run.extra["bridges"] = bridges
+                return None
+            if k < steps:  # a rejected segment: around it to the next free stretch, or to the goal
+                exits = np.flatnonzero(state_ok[k + 1:] & np.append(seg_ok[k + 1:], True)) + k + 1
+                back = min(opts.backoff, len(out) - 1)
+                del out[len(out) - back:]
+            else:  # ran out of steps short of the goal: from the waypoint nearest the goal
+                exits = np.zeros(0, int)
+                dist = np.linalg.norm(robot.task_position(np.array(out)) - query.target[: robot.task_dim], axis=1)
+                del out[int(np.argmin(dist)) + 1:]
+            bridges += 1
+            if len(exits):
+                k = int(exits[0])
+                piece = self._ompl_between(run, out[-1], path[k])
+            else:
+                r = self.ompl(run, query, out[-1], fraction=opts.join_fraction, cap=opts.bridge_timeout)
+                piece, at_goal = (None if r is None else r.path), True
+            if piece is None:
+                run.extra["bridges"] = bridges
+                return None
+            out.extend(piece[1:])
+        run.extra["bridges"] = bridges
+        full = np.array(out)
+        t = time.perf_counter()
+        bad = world.first_invalid_segment(full)
+        run.time_validation += time.perf_counter() - t
+        if bad >= 0:  # every piece is certified: this would be a bug; plan from the start instead
+            log.error("a bridged path failed hybridmp's final check (segment %d); please report this as a bug", bad)
+            return None
+        if query.goal_config is not None and not at_goal:
+            # the rollout ends at the goal's end-effector point: on to the exact configuration
+            last = full[-1]
+            if not np.array_equal(last, query.goal_config):
+                t = time.perf_counter()
+                straight = world.motion_validator()(last, query.goal_config)
+                run.time_validation += time.perf_counter() - t
+                if straight:
+                    full = np.vstack([full, query.goal_config[None]])
+                else:
+                    r = self.ompl(run, query, last, fraction=opts.join_fraction, cap=opts.bridge_timeout)
+                    if r is None:
+                        return None
+                    full = joined(full, r.path)
+        t = time.perf_counter()
+        full = shortcut(world, full) if opts.shortcut_prefix or opts.shortcut else full
+        run.time_nmp += time.perf_counter() - t
+        return run.result(robot, True, full, "nmp+ompl")
+
+    def _ompl_between(self, run: Run, a: np.ndarray, b: np.ndarray) -> np.ndarray | None:
+        """An OMPL path from configuration ``a`` to ``b`` (both valid) within the bridge time."""
+        remaining = min(self.options.bridge_timeout, run.remaining() * self.options.join_fraction)
+        if remaining <= 0:
+            return None
+        res = OMPLPlanner(run.world, options=self.ompl_options).plan(a, b, timeout=remaining,
+                                                                      seed=ompl_seed(self.seed))
+        run.ompl_calls += 1
+        run.time_ompl += res.solve_time + res.simplify_time
+        run.time_validation += res.validate_time
+        return res.path if res.success else None
+
+    def ompl(self, run: Run, query: Query, start: np.ndarray, *, fraction: float, cap: float | None = None):
+        """OMPL from ``start`` to the query's goal with ``fraction`` of the time left (at most
+        ``cap`` seconds): its result on success, else None (the failure is kept in ``run``)."""
         t = time.perf_counter()
         goal_configs = None
         if query.goal_config is None:
             goal_configs = self.goal_configurations(run.world, query.goal, start, query)
         run.time_validation += time.perf_counter() - t
         remaining = run.remaining() * fraction
+        if cap is not None:
+            remaining = min(remaining, cap)
         if remaining <= 0:
             run.failure = run.failure or (f"the {run.timeout:g} s timeout was used up by the input checks, the "
                                           "neural attempt and IK before the search could start")

@@ -1,7 +1,8 @@
 """Batched inverse kinematics for task-space end-effector goals.
 
 Damped least squares on the task-space point (``robot.task_position``), run from many random
-seeds at once in numpy, with finite-difference Jacobians of the batched forward kinematics.
+seeds at once in numpy, with the exact Jacobian of the batched forward kinematics
+(``robot.task_jacobian``); seeds that have converged drop out of the iterations.
 """
 
 from __future__ import annotations
@@ -29,15 +30,13 @@ class IKOptions:
     """Largest joint change per iteration (L2, rad)."""
     residual: float = 1e-4
     """Task-space error (m) below which a seed counts as solved."""
-    fd_step: float = 1e-6
-    """Finite-difference step for the Jacobian (rad)."""
 
     def __post_init__(self) -> None:
         for name in ("seeds", "iterations"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
                 raise InvalidOptionError(f"IKOptions.{name} must be a positive integer, got {value!r}")
-        for name in ("damping", "max_step", "residual", "fd_step"):
+        for name in ("damping", "max_step", "residual"):
             value = getattr(self, name)
             ok = isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
             if not (ok and math.isfinite(value) and value > 0):
@@ -70,33 +69,32 @@ def solve_ik(
     q = robot.random_configurations(opt.seeds, rng)
     if seeds is not None and len(seeds):
         q = np.vstack([np.asarray(seeds, float), q])
-    dof, k = robot.dof, robot.task_dim
-    eye = np.eye(dof)
+    k = robot.task_dim
+    act = np.arange(len(q))  # seeds still iterating
+    last = np.full(len(q), np.inf)  # their task error at the previous iteration (m^2)
     for _ in range(opt.iterations):
-        err = target - robot.task_position(q)  # (N, k)
-        done = np.einsum("nk,nk->n", err, err) < opt.residual**2
-        if done.all():
+        p, J = robot.task_jacobian(q[act])  # (n, k), (n, k, dof)
+        err = target - p
+        e2 = np.einsum("nk,nk->n", err, err)
+        # done, or stalled (pinned at the joint limits: under 0.1 % progress in an iteration)
+        going = (e2 >= opt.residual**2) & (e2 < last[act] * (1 - 1e-3) ** 2)
+        last[act] = e2
+        act, err, J = act[going], err[going], J[going]
+        if len(act) == 0:
             break
-        act = ~done
-        qa = q[act]
-        probes = qa[:, None, :] + opt.fd_step * eye[None]  # (n, dof, dof)
-        fp = robot.task_position(probes.reshape(-1, dof)).reshape(-1, dof, k)
-        J = (fp - robot.task_position(qa)[:, None, :]).transpose(0, 2, 1) / opt.fd_step  # (n, k, dof)
         JJt = J @ J.transpose(0, 2, 1) + opt.damping * np.eye(k)
-        dq = (J.transpose(0, 2, 1) @ np.linalg.solve(JJt, err[act][..., None]))[..., 0]
+        dq = (J.transpose(0, 2, 1) @ np.linalg.solve(JJt, err[..., None]))[..., 0]
         norm = np.linalg.norm(dq, axis=1, keepdims=True)
         dq *= np.minimum(1.0, opt.max_step / np.maximum(norm, 1e-12))
-        q[act] = np.clip(qa + dq, robot.lower, robot.upper)
+        q[act] = np.clip(q[act] + dq, robot.lower, robot.upper)
     err = np.linalg.norm(target - robot.task_position(q), axis=1)
     sol = q[err < opt.residual]
     if len(sol) == 0:
         return sol
-    # Drop near-duplicates (seeds that converged to the same solution).
-    keep = [0]
-    for i in range(1, len(sol)):
-        if np.min(np.linalg.norm(sol[keep] - sol[i], axis=1)) > 1e-3:
-            keep.append(i)
-    return sol[keep]
+    # Drop near-duplicates: a solution within 1e-3 rad of an earlier one (seeds that converged
+    # to the same solution).
+    close = np.linalg.norm(sol[:, None, :] - sol[None, :, :], axis=-1) <= 1e-3
+    return sol[~np.tril(close, -1).any(axis=1)]
 
 
 def goal_configurations(

@@ -380,6 +380,26 @@ class RobotModel:
         """End-effector point in task space: ``(task_dim,)`` or ``(N, task_dim)``, metres."""
         return self.ee_position(q)[..., list(self.task_axes)]
 
+    def task_jacobian(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The end-effector point in task space ``(N, task_dim)`` (m) and its Jacobian
+        ``(N, task_dim, dof)`` (m/rad, or m/m for prismatic joints) at configurations ``q``
+        ``(N, dof)``, from one batched forward kinematics: a revolute joint moves the point by
+        ``axis x (point - joint origin)``, a prismatic one along its axis, each scaled by its
+        mimic multiplier and summed per active joint. Exact, not finite differences."""
+        q = np.asarray(q, float).reshape(-1, self.dof)
+        T = self.link_matrices(q)
+        ee = self._link_index[self.ee_link]
+        p = T[:, ee, :3, 3] + T[:, ee, :3, :3] @ self.ee_offset  # (N, 3)
+        J = np.zeros((len(q), 3, self.dof))
+        for jt in (self._joints[k] for k in self._ancestors[ee]):
+            if jt.active < 0 or jt.kind not in ("revolute", "prismatic"):
+                continue
+            axis = T[:, jt.child, :3, :3] @ jt.axis  # the joint's axis in the world (N, 3)
+            col = axis if jt.kind == "prismatic" else _cross(axis, p - T[:, jt.child, :3, 3])
+            J[:, :, jt.active] += jt.multiplier * col
+        axes = list(self.task_axes)
+        return p[:, axes], J[:, axes, :]
+
     def task_point(self, q: np.ndarray) -> np.ndarray:
         """:meth:`task_position` of one configuration ``(dof,)`` -> ``(task_dim,)`` (m), faster:
         only the joints between the base and the end-effector link, 2-D matrix products (the
@@ -551,3 +571,12 @@ def robot_record(robot: str | Path | RobotModel) -> dict:
         "ee_offset": [float(v) for v in robot.ee_offset],
         "task_axes": list(robot.task_axes),
     }
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise cross products of ``(N, 3)`` arrays (``np.cross`` costs more in overhead)."""
+    out = np.empty_like(a)
+    out[:, 0] = a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1]
+    out[:, 1] = a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2]
+    out[:, 2] = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+    return out

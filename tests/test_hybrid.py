@@ -123,7 +123,7 @@ def _blocked(planner, s, g):
     pytest.skip("no blocking box found")
 
 
-@pytest.mark.parametrize("handover", ["join", "start", "perturb", "perturb-join"])
+@pytest.mark.parametrize("handover", ["join", "start", "perturb", "perturb-join", "bridge"])
 def test_a_blocked_policy_path_gives_a_valid_ompl_or_joined_path(planner, simple_queries, handover):
     s, g, _ = simple_queries[0][2]
     obstacles = _blocked(planner, s, g)
@@ -158,6 +158,38 @@ def test_joined_paths_are_continuous_and_certified_at_the_seam(planner, simple_q
     short = joining.plan(s, goal, obstacles, timeout=20.0)  # by default with the prefix shortcut
     assert short.source == "nmp+ompl" and len(short.path) < len(res.path)
     assert_valid(joining, short, s, goal, obstacles)
+
+
+def test_bridges_go_around_where_the_rollout_collides(planner, simple_queries):
+    """``"bridge"``: the policy's own path up to a few steps before the box, an OMPL bridge
+    around it, then the policy's path again (or a bridge to the goal); certified throughout."""
+    s, g, _ = simple_queries[0][2]
+    obstacles = _blocked(planner, s, g)
+    goal = hm.EndEffectorGoal(tuple(g))
+    opts = HybridOptions(handover="bridge", shortcut_prefix=False)
+    bridging = hm.Planner("widowx", seed=0, policy="simple", hybrid=opts)
+    res = bridging.plan(s, goal, obstacles, timeout=20.0)
+    assert res.source == "nmp+ompl", (res.source, res.reason)
+    assert res.extra["handover"] == "bridge" and 1 <= res.extra["bridges"] <= opts.max_bridges
+    assert res.ompl_calls == res.extra["bridges"]
+    k = res.extra["nmp_first_invalid"] - opts.backoff
+    assert k > 0
+    alone = bridging.plan(s, goal, SIMPLE)  # the same rollout, unblocked
+    np.testing.assert_array_equal(res.path[: k + 1], alone.path[: k + 1])
+    assert_valid(bridging, res, s, goal, obstacles)
+    # joint goals end at the exact configuration
+    cfg = bridging.plan(s, goal, obstacles, timeout=20.0).path[-1]
+    joint = bridging.plan(s, cfg, obstacles, timeout=20.0)
+    assert joint.source in ("nmp+ompl", "ompl", "nmp")
+    assert_valid(bridging, joint, s, cfg, obstacles)
+
+
+@pytest.mark.parametrize("field, value", [("bridge_timeout", 0.0), ("bridge_timeout", -1.0),
+                                          ("bridge_timeout", float("nan")), ("max_bridges", 0),
+                                          ("max_bridges", 1.5), ("handover", "bridges")])
+def test_bad_bridge_options_raise(field, value):
+    with pytest.raises(hm.InvalidOptionError, match=field if field != "handover" else "unknown handover"):
+        HybridOptions(**{field: value})
 
 
 # ------------------------------------------------------------------------------- plan_many
@@ -321,7 +353,7 @@ def test_goals_the_policy_cannot_reach_raise_as_without_it(planner):
         planner.plan(np.zeros(4), hm.EndEffectorGoal((0.1, 0.0, 0.2)), [])
 
 
-@pytest.mark.parametrize("handover", ["join", "start", "perturb", "perturb-join"])
+@pytest.mark.parametrize("handover", ["join", "start", "perturb", "perturb-join", "bridge"])
 def test_a_joint_goal_the_start_already_reaches_in_task_space_goes_to_ompl(handover):
     """The start's end-effector point is within the policy's tolerance of the goal's: the
     rollout takes no step, so OMPL plans from the start (perturbed rollouts used to recurse)."""

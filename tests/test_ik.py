@@ -21,3 +21,11 @@ def test_ik_planar2(planar2, rng):
     sols = solve_ik(planar2, t, rng)
     assert len(sols) >= 1  # elbow up and/or elbow down
     assert np.all(np.linalg.norm(planar2.task_position(sols) - t, axis=1) < 1e-4)
+
+
+def test_ik_solutions_are_distinct(widowx, rng):
+    t = widowx.task_position(widowx.random_configurations(1, rng))[0]
+    sols = solve_ik(widowx, t, rng)
+    assert len(sols) >= 2
+    gaps = np.linalg.norm(sols[:, None] - sols[None], axis=-1) + np.eye(len(sols))
+    assert gaps.min() > 1e-3

@@ -31,6 +31,22 @@ def test_fk_matches_yourdfpy(name, rng):
     assert worst < 1e-9
 
 
+def _fd_jacobian(robot, q, h=1e-6):
+    eye = np.eye(robot.dof)
+    return np.stack([(robot.task_position(q + h * eye[i]) - robot.task_position(q - h * eye[i])) / (2 * h)
+                     for i in range(robot.dof)], axis=-1)
+
+
+@pytest.mark.parametrize("name", sorted(BUNDLED_ROBOTS))
+def test_task_jacobian_matches_finite_differences(name, rng):
+    robot = RobotModel.from_name(name)
+    q = robot.random_configurations(40, rng)
+    p, J = robot.task_jacobian(q)
+    np.testing.assert_allclose(p, robot.task_position(q), atol=1e-12)
+    assert J.shape == (40, robot.task_dim, robot.dof)
+    np.testing.assert_allclose(J, _fd_jacobian(robot, q), atol=1e-7)
+
+
 def test_widowx_planar_setting(widowx):
     assert widowx.joint_names == ("joint_2", "joint_3", "joint_4", "joint_5")
     assert widowx.fixed_joint_values == {"joint_1": 0.0}
@@ -242,6 +258,9 @@ def test_mimic_joints_follow_an_active_leader_in_every_kinematics(tmp_path, rng)
     local = np.linalg.solve(hand, T[:, f2])[:, :3, 3]
     np.testing.assert_allclose(local[:, 1], -(0.5 * q[:, 7] + 0.01), atol=1e-12)
     np.testing.assert_allclose(local[:, 2], 0.02, atol=1e-12)
+    # the Jacobian of the hand's point sums the mimic joints' columns into their leader's
+    _, J = robot.task_jacobian(q)
+    np.testing.assert_allclose(J, _fd_jacobian(robot, q), atol=1e-7)
     torch_T = robot.link_frames_torch(torch.as_tensor(q))
     np.testing.assert_allclose(torch_T[1].numpy(), T[..., :3, 3], atol=1e-12)
     world = CollisionWorld(robot, [])

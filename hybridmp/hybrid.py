@@ -42,12 +42,15 @@ goal), then OMPL from the start if a bridge fails."""
 class HybridOptions:
     """How :class:`hybridmp.Planner` uses its policy."""
 
-    handover: str = "start"
+    handover: str = "bridge"
     """What to do when the policy's path fails: one of :data:`HANDOVERS` (measured side by side
-    by ``examples/compare_rrt.py``; results in the README). ``"start"`` by default: OMPL gets
-    the whole remaining time from the start, so the hybrid solves whatever OMPL alone would
-    solve with that time; ``"join"`` often hands over faster, but splits the time between two
-    searches and can miss a query OMPL needs most of the time for."""
+    by ``examples/compare_rrt.py``; results in the README). ``"bridge"`` by default: short OMPL
+    bridges around where the rollout collides (at most ``max_bridges`` x ``bridge_timeout``,
+    0.4 s), then OMPL from the start with all the time left, so the hybrid solves whatever
+    OMPL alone would solve in that time less those bridges (on vision it saved 40 of 47 failed
+    rollouts a search from the start); ``"start"`` gives OMPL the whole remaining time from
+    the start at once; ``"join"`` splits the time between two searches and can miss a query
+    OMPL needs most of the time for."""
     backoff: int = 4
     """``"join"``, ``"perturb-join"``: OMPL starts at least this many steps before the first
     rejected segment (room to turn), at the certified waypoint nearest the goal. ``"bridge"``:

@@ -63,8 +63,9 @@ class PlanResult:
     """Backend details: ``"policy"`` (the policy's name, None without one), ``"policy_note"``
     (set when a fixed-workspace policy was trained for other obstacles), ``"nmp_steps"``,
     ``"nmp_reached"``, ``"nmp_first_invalid"`` (the rollout's steps, whether it reached the goal
-    region, its first rejected segment or -1), ``"handover"`` (``"join"``, ``"start"``,
-    ``"perturb"``, or ``"connect"`` for a joint goal joined by OMPL), ``"perturbed_rollout"``,
+    region, its first rejected segment or -1), ``"handover"`` (``"bridge"``, ``"join"``,
+    ``"start"``, ``"perturb"``, or ``"connect"`` for a joint goal joined by OMPL), ``"bridges"``
+    (how many OMPL bridges ``"bridge"`` tried), ``"perturbed_rollout"``,
     ``"over_time"`` (a certified path found after the timeout), ``"planner"`` (the OMPL
     planner's name), ``"ompl_status"`` (OMPL's own status, e.g. ``"Exact solution"``,
     ``"Approximate solution"``, ``"Timeout"``) and, on failure, ``"closest_distance"`` (how

@@ -401,15 +401,17 @@ def test_a_goal_joints_policy_reads_the_goal_configuration(tmp_path):
     np.testing.assert_allclose(rec.seen[0], [np.concatenate([point, goal_q]), np.concatenate([point, ik])], atol=1e-6)
 
 
-def test_ik_runs_once_per_query_for_a_goal_joints_policy(tmp_path, monkeypatch):
+@pytest.mark.parametrize("handover", ["start", "bridge"])
+def test_ik_runs_once_per_query_for_a_goal_joints_policy(tmp_path, monkeypatch, handover):
     """An end-effector goal and a goal-joints policy: the IK that gives the policy its goal row
-    also gives OMPL its goal states (the same solutions as a fresh call), not solved twice."""
+    also gives OMPL its goal states (the same solutions as a fresh call), not solved twice
+    (``"bridge"``: nor for a bridge to the goal)."""
     import hybridmp.query as query_module
     from hybridmp.policy import load
 
     widowx = resolve_robot("widowx")
     pol = load(_save(tmp_path / "gj.pt", widowx, goal_joints=True), widowx)  # untrained: it hands over
-    planner = hm.Planner("widowx", policy=pol)
+    planner = hm.Planner("widowx", policy=pol, hybrid=HybridOptions(handover=handover))
     start = np.zeros(4)
     ee = hm.EndEffectorGoal(tuple(widowx.task_position(np.array([0.4, 0.3, -0.2, 0.1]))), 0.04)
     fresh = planner.goal_configurations(planner.world([]), ee, near=start)
@@ -417,9 +419,11 @@ def test_ik_runs_once_per_query_for_a_goal_joints_policy(tmp_path, monkeypatch):
     real = query_module.goal_configurations
     monkeypatch.setattr(query_module, "goal_configurations", lambda *a, **k: calls.append(1) or real(*a, **k))
     res = planner.plan(start, ee, [], timeout=5.0)
-    assert res.success and res.source == "ompl" and len(calls) == 1
+    assert res.success and len(calls) == 1
+    assert res.source == ("ompl" if handover == "start" else "nmp+ompl"), res.source
     assert np.linalg.norm(widowx.task_position(res.path[-1]) - np.asarray(ee.position)) <= 0.04
-    assert any(np.allclose(res.path[-1], q) for q in fresh)  # OMPL's goal states: the same solutions
+    if handover == "start" or res.extra["nmp_reached"] is False:  # the path ends at an OMPL goal state
+        assert any(np.allclose(res.path[-1], q) for q in fresh)  # the same solutions
 
 
 def test_a_policy_file_whose_inputs_do_not_fit_is_refused(tmp_path):

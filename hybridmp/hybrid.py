@@ -2,11 +2,11 @@
 
 :class:`hybridmp.Planner` validates the query and calls :func:`neural_attempt` (the policy's
 rollout, certified as it goes), then :meth:`Handover.complete`: the one home of the strategy
-(done, connect to a goal configuration, noisy rollouts, OMPL joined to the neural prefix or
-from the start). Everything the planner returns is certified: neural segments by the rollout's
+(done, connect to a goal configuration, OMPL bridges around where the rollout collides, noisy
+rollouts, OMPL joined to the neural prefix or from the start). Everything the planner returns is certified: neural segments by the rollout's
 check, OMPL's path by :class:`hybridmp.ompl_planner.OMPLPlanner`'s re-validation, and the seam
-of a joined path is a shared waypoint (the OMPL path starts bit for bit where the neural
-prefix ends).
+of a joined or bridged path is a shared waypoint (the OMPL path starts bit for bit where the
+neural prefix ends, and a bridge ends bit for bit on the rollout's waypoint).
 """
 
 from __future__ import annotations

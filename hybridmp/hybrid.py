@@ -231,15 +231,10 @@ class Handover:
             elif attempt.success:
                 if query.goal_config is None:
                     return run.result(robot, True, finish_path(world, attempt.path, opts), "nmp")
-                last = attempt.path[-1]
-                t = time.perf_counter()
-                straight = np.array_equal(last, query.goal_config) or world.motion_validator()(last, query.goal_config)
-                run.time_validation += time.perf_counter() - t
-                if straight:
-                    path = attempt.path if np.array_equal(last, query.goal_config) else \
-                        np.vstack([attempt.path, query.goal_config[None]])
+                path = self._straight_to_goal_config(run, query, attempt.path)
+                if path is not None:
                     return run.result(robot, True, finish_path(world, path, opts), "nmp")
-                res = self.ompl(run, query, last, fraction=opts.join_fraction)
+                res = self.ompl(run, query, attempt.path[-1], fraction=opts.join_fraction)
                 if res is not None:
                     run.extra["handover"] = "connect"
                     path = joined(join_prefix(world, attempt.path, opts), res.path)
@@ -248,7 +243,7 @@ class Handover:
             else:
                 join = opts.handover == "join"
                 if opts.handover == "bridge":
-                    res = self.bridge(run, query, policy, emb)
+                    res = self.bridge(run, query, policy, emb, attempt)
                     if res is not None:
                         return res
                 elif opts.handover in ("perturb", "perturb-join"):
@@ -294,39 +289,43 @@ class Handover:
             return None
         return run.result(self.robot, True, finish_path(world, joined(prefix, res.path), opts), "nmp+ompl")
 
-    def bridge(self, run: Run, query: Query, policy, emb) -> PlanResult | None:
-        """``"bridge"``: the policy's whole rollout (not stopped at its first collision), each
-        stretch of it the certified motion check rejects replaced by an OMPL path from a
-        certified waypoint :attr:`HybridOptions.backoff` steps before the stretch to the first
-        valid waypoint after it whose next segment is certified too. Where the rollout has no
-        such waypoint left (it ends in collision) or ends short of the goal, the last bridge
-        goes to the goal itself, from the waypoint nearest it. Each bridge gets
+    def bridge(self, run: Run, query: Query, policy, emb, attempt: Attempt) -> PlanResult | None:
+        """``"bridge"``: the policy's whole rollout (``attempt`` continued past the chunk where
+        its check stopped it), each stretch of it the certified motion check rejects replaced
+        by an OMPL path from a certified waypoint :attr:`HybridOptions.backoff` steps before the
+        stretch to the first valid waypoint after it whose next segment is certified too. Where
+        the rollout has no such waypoint left (it ends in collision) or ends short of the goal,
+        the last bridge goes to the goal itself, from the waypoint nearest it. Each bridge gets
         :attr:`HybridOptions.bridge_timeout`; the seams are shared waypoints (OMPL's path starts
         and ends bit for bit at them) and the whole path is re-checked before it is returned.
         None when a bridge fails or more than :attr:`HybridOptions.max_bridges` are needed (the
         caller then plans from the start)."""
         opts, world, robot = self.options, run.world, self.robot
-        run.extra["handover"] = "bridge"
+        run.extra.update(handover="bridge", bridges=0)
         t = time.perf_counter()
-        e = None if emb is None else np.asarray(emb, float).reshape(1, -1)
-        res = rollout(policy.actor, robot, query.start[None], np.asarray(query.policy_goal, float)[None],
-                      mdp=policy.mdp, max_steps=step_cap(policy, opts), embedding=e,
-                      tolerance=np.array([query.radius(policy)]))
-        path = res.path(0)
-        steps = len(path) - 1
-        seg_ok = world.is_motion_valid_batch(path[:-1], path[1:]) if steps else np.zeros(0, bool)
-        state_ok = world.is_valid_batch(path)
+        path, reached, cap = attempt.path, attempt.reached, step_cap(policy, opts)
+        if not reached and len(path) - 1 < cap:  # the rest of the rollout (it is Markov in the joints)
+            e = None if emb is None else np.asarray(emb, float).reshape(1, -1)
+            rest = rollout(policy.actor, robot, path[-1][None], np.asarray(query.policy_goal, float)[None],
+                           mdp=policy.mdp, max_steps=cap - (len(path) - 1), embedding=e,
+                           tolerance=np.array([query.radius(policy)]))
+            path, reached = np.vstack([path, rest.path(0)[1:]]), bool(rest.reached[0])
+        steps, first = len(path) - 1, attempt.first_invalid
+        seg_ok = np.ones(steps, bool)  # the attempt certified its segments before ``first``
+        state_ok = np.ones(steps + 1, bool)
+        if first >= 0:
+            seg_ok[first:] = world.is_motion_valid_batch(path[first:-1], path[first + 1:])
+            state_ok[first + 1:] = world.is_valid_batch(path[first + 1:])
         run.time_nmp += time.perf_counter() - t
-        out, k, bridges, at_goal = [path[0]], 0, 0, False
+        out, k, at_goal = [path[0]], 0, False
         while not at_goal:
             if k < steps and seg_ok[k]:
                 out.append(path[k + 1])
                 k += 1
                 continue
-            if k == steps and res.reached[0]:
+            if k == steps and reached:
                 break
-            if bridges == opts.max_bridges:
-                run.extra["bridges"] = bridges
+            if run.extra["bridges"] == opts.max_bridges:
                 return None
             if k < steps:  # a rejected segment: around it to the next free stretch, or to the goal
                 exits = np.flatnonzero(state_ok[k + 1:] & np.append(seg_ok[k + 1:], True)) + k + 1
@@ -336,7 +335,7 @@ class Handover:
                 exits = np.zeros(0, int)
                 dist = np.linalg.norm(robot.task_position(np.array(out)) - query.target[: robot.task_dim], axis=1)
                 del out[int(np.argmin(dist)) + 1:]
-            bridges += 1
+            run.extra["bridges"] += 1
             if len(exits):
                 k = int(exits[0])
                 piece = self._ompl_between(run, out[-1], path[k])
@@ -344,10 +343,8 @@ class Handover:
                 r = self.ompl(run, query, out[-1], fraction=opts.join_fraction, cap=opts.bridge_timeout)
                 piece, at_goal = (None if r is None else r.path), True
             if piece is None:
-                run.extra["bridges"] = bridges
                 return None
             out.extend(piece[1:])
-        run.extra["bridges"] = bridges
         full = np.array(out)
         t = time.perf_counter()
         bad = world.first_invalid_segment(full)
@@ -357,22 +354,29 @@ class Handover:
             return None
         if query.goal_config is not None and not at_goal:
             # the rollout ends at the goal's end-effector point: on to the exact configuration
-            last = full[-1]
-            if not np.array_equal(last, query.goal_config):
-                t = time.perf_counter()
-                straight = world.motion_validator()(last, query.goal_config)
-                run.time_validation += time.perf_counter() - t
-                if straight:
-                    full = np.vstack([full, query.goal_config[None]])
-                else:
-                    r = self.ompl(run, query, last, fraction=opts.join_fraction, cap=opts.bridge_timeout)
-                    if r is None:
-                        return None
-                    full = joined(full, r.path)
+            straight = self._straight_to_goal_config(run, query, full)
+            if straight is None:
+                r = self.ompl(run, query, full[-1], fraction=opts.join_fraction, cap=opts.bridge_timeout)
+                if r is None:
+                    return None
+                straight = joined(full, r.path)
+            full = straight
         t = time.perf_counter()
         full = shortcut(world, full) if opts.shortcut_prefix or opts.shortcut else full
         run.time_nmp += time.perf_counter() - t
         return run.result(robot, True, full, "nmp+ompl")
+
+    def _straight_to_goal_config(self, run: Run, query: Query, path: np.ndarray) -> np.ndarray | None:
+        """``path`` ``(K, dof)`` with the query's goal configuration appended when the straight
+        segment to it is certified (``path`` itself when it already ends there); None when
+        the segment is rejected."""
+        last, goal = path[-1], query.goal_config
+        if np.array_equal(last, goal):
+            return path
+        t = time.perf_counter()
+        straight = run.world.motion_validator()(last, goal)
+        run.time_validation += time.perf_counter() - t
+        return np.vstack([path, goal[None]]) if straight else None
 
     def _ompl_between(self, run: Run, a: np.ndarray, b: np.ndarray) -> np.ndarray | None:
         """An OMPL path from configuration ``a`` to ``b`` (both valid) within the bridge time."""

@@ -132,7 +132,7 @@ def table(rows: list[dict], budget: int) -> str:
     for r in rows:
         val = f"{r['validation']:.3f}" if r["validation"] is not None else "-"
         plain = r.get("label", r["variant"]) == r["variant"] or (
-            r["scenario"] == "vision" and r["label"].startswith(f"{r['variant']}, view sdf-grid")
+            r["scenario"] == "vision" and r["label"].startswith(f"{r['variant']}, view ")
             and "warm start" not in r["label"])
         paper = PAPER.get(r["scenario"], {}).get(r["variant"]) if plain else None
         out.append(f"| {r.get('label', r['variant'])} | {r['best_test']:.3f} (at {r['best_episode']}) | {r['last_test']:.3f} "

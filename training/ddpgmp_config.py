@@ -124,7 +124,7 @@ class Config:
     target_success: float = 1.0
     """Stop early once the test success reaches this."""
     view: Literal["encoder", "sdf-grid", "sdf-local", "frozen-encoder"] | None = None
-    """Vision (None: ``sdf-grid``, the representation study's choice; simple and hard read no image): what actor and critic read of the workspace's occupancy image: the paper's conv encoder trained end to end (``encoder``), or a fixed vector computed once per workspace, the signed distance field min-pooled over an 11 x 22 grid (``sdf-grid``: no learned encoder, about 5x cheaper updates; the planner computes the same vector from a user's boxes), or that grid plus the field's minimum over each moving link at the current joints (``sdf-local``, differentiable in the joints), or the 512 features of an encoder pretrained once on other workspaces and frozen (``frozen-encoder``, see ``view_encoder``)."""
+    """Vision (None: ``sdf-local``, the representation study's choice; simple and hard read no image): what actor and critic read of the workspace's occupancy image: the paper's conv encoder trained end to end (``encoder``), or a fixed vector computed once per workspace, the signed distance field min-pooled over an 11 x 22 grid (``sdf-grid``: no learned encoder, about 5x cheaper updates; the planner computes the same vector from a user's boxes), or that grid plus the field's minimum over each moving link at the current joints (``sdf-local``, differentiable in the joints), or the 512 features of an encoder pretrained once on other workspaces and frozen (``frozen-encoder``, see ``view_encoder``)."""
     view_encoder: Path | None = None
     """``--view frozen-encoder``: the pretrained encoder file (default ``training/weights/view_encoder.pt``, made by ``python -m training.view_pretrain``)."""
     warm_start: Path | None = None
@@ -230,7 +230,7 @@ class Config:
             random_action_prob=self.random_action_prob if self.random_action_prob >= 0 else (0.02 if mp_noise else 0.2),
             noise_std=self.noise_std if self.noise_std >= 0 else (0.005 if mp_noise else 0.05),
             her_k=self.her_k if self.her_k >= 0 else (1 if vision else 4),
-            view=self.view or ("sdf-grid" if vision else "encoder"),
+            view=self.view or ("sdf-local" if vision else "encoder"),
             transition_model=self.transition_model or ("exact" if vision else "learned"),
             planned_queries=vision if self.planned_queries is None else self.planned_queries,
             run_dir=self.run_dir or Path("runs") / f"{self.scenario}-{self.variant}{'-gj' if self.goal_joints else ''}"

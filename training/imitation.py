@@ -106,7 +106,7 @@ class ImitationConfig:
     dagger_labels: int = 500
     """DAgger: at most this many expert labels (plans) per round."""
     view: Literal["encoder", "sdf-grid", "sdf-local", "frozen-encoder"] | None = None
-    """Vision: what the actor reads of the workspace image (as ``training.ddpgmp --view``; None: ``sdf-grid``, DDPG-MP's choice on vision)."""
+    """Vision: what the actor reads of the workspace image (as ``training.ddpgmp --view``; None: ``sdf-local``, DDPG-MP's choice on vision)."""
     view_encoder: Path | None = None
     """``--view frozen-encoder``: the pretrained encoder file (as ``training.ddpgmp --view-encoder``)."""
     goal_joints: bool = False
@@ -143,7 +143,7 @@ class ImitationConfig:
 
     def resolved(self) -> ImitationConfig:
         # (simple and hard read no image: their runs have always recorded "sdf-local")
-        c = dataclasses.replace(self, view=self.view or ("sdf-grid" if self.scenario == "vision" else "sdf-local"),
+        c = dataclasses.replace(self, view=self.view or "sdf-local",
                                 run_dir=self.run_dir or Path("runs") / (
             f"imitation-{self.scenario}-{self.method}-{self.demos}-s{self.seed}{'-smoke' if self.smoke else ''}"))
         if self.smoke:

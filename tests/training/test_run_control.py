@@ -143,7 +143,7 @@ def test_vision_defaults_are_the_studys_choice_and_optional_flags_parse():
         return tyro.cli(Config, args=optional_bool_flags(Config, list(args))).resolved()
 
     v = cli("--scenario", "vision")
-    assert (v.view, v.transition_model, v.planned_queries) == ("sdf-grid", "exact", True)
+    assert (v.view, v.transition_model, v.planned_queries) == ("sdf-local", "exact", True)
     for scenario in ("simple", "hard"):
         h = cli("--scenario", scenario)
         assert (h.transition_model, h.planned_queries) == ("learned", False)
@@ -152,7 +152,7 @@ def test_vision_defaults_are_the_studys_choice_and_optional_flags_parse():
     assert cli("--scenario", "hard", "--planned-queries").planned_queries is True
     assert cli("--hindsight", "--seed", "1").her and not cli("--no-hindsight", "--variant", "ddpgmp-her").her
     assert cli("--scenario", "vision", "--transition-model", "learned").transition_model == "learned"
-    assert ImitationConfig(scenario="vision").resolved().view == "sdf-grid"
+    assert ImitationConfig(scenario="vision").resolved().view == "sdf-local"
     assert Config.command_of(v.to_json()) == "python -m training.ddpgmp --scenario vision --variant ddpgmp --seed 0"
 
 
@@ -168,8 +168,8 @@ def test_a_checkpoint_of_another_config_is_refused_with_the_flags_that_resume_it
         refuse_other_config("ck.pt", recorded, now, _RESUMABLE)
     refuse_other_config("ck.pt", {**now.to_json(), "episodes": 5}, now, _RESUMABLE)  # nothing else differs
     il = ImitationConfig(scenario="vision").resolved()
-    with pytest.raises(ValueError, match="settings: --view sdf-local"):
-        refuse_other_config("ck.pt", {**il.to_json(), "view": "sdf-local"}, il, IMITATION_RESUMABLE)
+    with pytest.raises(ValueError, match="settings: --view sdf-grid"):
+        refuse_other_config("ck.pt", {**il.to_json(), "view": "sdf-grid"}, il, IMITATION_RESUMABLE)
 
 
 @pytest.mark.parametrize("kind", ["ddpgmp", "imitation"])

@@ -63,7 +63,7 @@ def run_row(run_dir: Path, budget: int) -> dict:
             ep = int(r["episodes"])
             if ep <= budget:
                 wall = float(r["wall_s"])
-                if r["name"] in ("eval/test_success", "eval/test_success_average"):
+                if r["name"] in ("eval/test_success", "eval/test_success_average", "eval/test_success_slow_average"):
                     tests.append((ep, float(r["value"])))
                     best_so = curve.get(ep, (0.0, 0.0))[1]
                     curve[ep] = (float(r["wall_s"]), max(best_so, float(r["value"])))
@@ -96,7 +96,7 @@ def _label(cfg: dict) -> str:
         label += ", exact p~" if cfg.get("transition_model") == "exact" and model_based else ""
         label += ", planned queries" if cfg.get("planned_queries") else ""
     if cfg.get("warm_start"):
-        label += ", BC warm start"
+        label += ", imitation warm start"
     if cfg.get("demo_bc"):
         label += f", demo BC {cfg['demo_bc']:g}"
     return label
@@ -114,7 +114,7 @@ def plot(rows: list[dict], path: Path, budget: int) -> None:
         ep, wall, v = zip(*r["curve"]) if r["curve"] else ((), (), ())
         axes[0].plot(ep, v, "-o", ms=3, label=f"{r['label']} (seed {r['seed']})")
         axes[1].plot([w / 60 for w in wall], v, "-o", ms=3)
-    axes[0].set(xlabel="episodes", ylabel="test success (200, best of actor / average)", ylim=(0, 1.02))
+    axes[0].set(xlabel="episodes", ylabel="test success (200, best of actor / averages)", ylim=(0, 1.02))
     axes[1].set(xlabel="wall time (min)")
     for ax in axes:
         ax.grid(alpha=0.3)

@@ -310,12 +310,12 @@ class Handover:
                            mdp=policy.mdp, max_steps=cap - (len(path) - 1), embedding=e,
                            tolerance=np.array([query.radius(policy)]))
             path, reached = np.vstack([path, rest.path(0)[1:]]), bool(rest.reached[0])
-        steps, first = len(path) - 1, attempt.first_invalid
-        seg_ok = np.ones(steps, bool)  # the attempt certified its segments before ``first``
+        steps, done = len(path) - 1, len(attempt.certified) - 1
+        seg_ok = np.ones(steps, bool)  # the attempt certified its first ``done`` segments; the rest is checked here
         state_ok = np.ones(steps + 1, bool)
-        if first >= 0:
-            seg_ok[first:] = world.is_motion_valid_batch(path[first:-1], path[first + 1:])
-            state_ok[first + 1:] = world.is_valid_batch(path[first + 1:])
+        if done < steps:
+            seg_ok[done:] = world.is_motion_valid_batch(path[done:-1], path[done + 1:])
+            state_ok[done + 1:] = world.is_valid_batch(path[done + 1:])
         run.time_nmp += time.perf_counter() - t
         out, k, at_goal = [path[0]], 0, False
         while not at_goal:

@@ -97,11 +97,13 @@ def imitation_point(run: Path) -> dict | None:
     else:
         variant = (f"dagger ({cfg.get('dagger_states', 'failed-last')}, every {cfg.get('dagger_every', 1)} "
                    f"epoch{'s' if cfg.get('dagger_every', 1) != 1 else ''}, <= {cfg.get('dagger_labels', 500)} "
-                   "labels a round)")
+                   f"labels a round, {demos:,}-demonstration seed)")
     measure = "validation" if val is not None else "best test (unfinished)"
     if note:
         measure += " (reconstructed)"
-    family = "bc" if cfg["method"] == "bc" else f"dagger {cfg.get('dagger_states', 'failed-last')}"
+    # DAgger runs are one family per labelled-state rule and seed corpus (a curve joins only runs
+    # that differ in how many labels they added)
+    family = "bc" if cfg["method"] == "bc" else f"dagger {cfg.get('dagger_states', 'failed-last')} {demos}"
     return {"run": str(run), "method": cfg["method"], "variant": variant, "family": family, "scenario": cfg["scenario"],
             "seed": cfg["seed"], "demos": demos, "labels": labels, "label_attempts": int(res.get("label_attempts", 0)),
             "demonstrations": demos + labels, "success": float(success), "measure": measure,
@@ -183,9 +185,15 @@ def plot(points: list[dict], curves: list[dict], path: Path, *, title: str = "",
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(7, 4.5))
-    families = {"bc": ("tab:blue", "BC (ours)"), "dagger failed-last": ("tab:orange", "DAgger, failed-last (ours)"),
-                "dagger visited": ("tab:red", "DAgger, visited (ours)")}
+    fig, ax = plt.subplots(figsize=(10, 4.5))
+    families = {"bc": ("tab:blue", "BC (ours)")}
+    palette = {"failed-last": ["tab:orange", "tab:brown", "tab:olive"], "visited": ["tab:red", "tab:pink"]}
+    daggers = sorted({p["family"] for p in points if p["family"] != "bc"}, key=lambda f: (f.split()[1], int(f.split()[2])))
+    for family in daggers:
+        _, states, seed = family.split()
+        colors = palette.get(states, ["tab:gray"])
+        color = colors[sum(f.split()[1] == states for f in families if f != "bc") % len(colors)]
+        families[family] = (color, f"DAgger, {states}, {int(seed):,}-demonstration seed (ours)")
     for family, (color, label) in families.items():
         mine = sorted((p for p in points if p["family"] == family), key=lambda p: p["demonstrations"])
         if not mine:
@@ -212,7 +220,7 @@ def plot(points: list[dict], curves: list[dict], path: Path, *, title: str = "",
     ax.set_xlabel("expert demonstrations used")
     ax.set_ylabel("success (filled: validation 1000; hollow: test 200)")
     ax.grid(alpha=0.3, which="both")
-    ax.legend(fontsize=7, loc="lower right")
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))  # outside: the points stay visible
     ax.set_title(title, fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=120)

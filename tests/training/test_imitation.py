@@ -135,7 +135,9 @@ def test_smoke_run_end_to_end_and_the_policy_plans_in_hybridmp(tmp_path, cache, 
     assert point["success"] == result["validation"]["success"] and point["measure"] == "validation"
     assert point["demonstrations"] == 40 + result["labels"] and (point["labels"] > 0) == (method == "dagger")
     assert point["label_attempts"] == result["label_attempts"] >= result["labels"]
-    assert point["variant"] == ("bc" if method == "bc" else "dagger (failed-last, every 1 epoch, <= 6 labels a round)")
+    assert point["variant"] == ("bc" if method == "bc" else "dagger (failed-last, every 1 epoch, <= 6 labels a round, "
+                                                          "40-demonstration seed)")
+    assert point["family"] == ("bc" if method == "bc" else "dagger failed-last 40")
     assert f"| {point['variant']} | {point['demonstrations']:,} | {point['success']:.3f} | validation |" in table([point], [])
     assert "| DDPG-MP shipped | 4,081 | 0.993 | validation |" in table([point], [], [(4081, 0.993, "DDPG-MP shipped")])
     plot([point], [], tmp_path / "il.png", extra=[(4081, 0.993, "DDPG-MP shipped")])

@@ -194,7 +194,11 @@ def test_bad_bridge_options_raise(field, value):
 
 # ------------------------------------------------------------------------------- plan_many
 @pytest.mark.parametrize("scenario", ["simple", "hard"])
-def test_plan_many_agrees_with_plan(planner, scenario):
+def test_plan_many_agrees_with_plan(scenario):
+    # Bridges get 2 s here, not the default 0.1 s: a seeded bridge that needs tens of
+    # milliseconds then finishes whatever the machine's load, so plan and plan_many take the same
+    # branch (with 0.1 s, one loaded CI run saw plan_many's bridge succeed and plan's time out).
+    planner = hm.Planner("widowx", seed=0, hybrid=HybridOptions(bridge_timeout=2.0))
     starts, points, configs = _test_queries(scenario, 200 if scenario == "hard" else 60)
     obstacles = fixed_workspace(scenario).obstacles
     if scenario == "hard":  # 3 queries the policy fails (OMPL takes over) and 3 it solves

@@ -103,8 +103,10 @@ def imitation_point(run: Path) -> dict | None:
         measure += " (reconstructed)"
     # DAgger runs are one family per labelled-state rule and seed corpus (a curve joins only runs
     # that differ in how many labels they added)
-    family = "bc" if cfg["method"] == "bc" else f"dagger {cfg.get('dagger_states', 'failed-last')} {demos}"
-    return {"run": str(run), "method": cfg["method"], "variant": variant, "family": family, "scenario": cfg["scenario"],
+    states = None if cfg["method"] == "bc" else cfg.get("dagger_states", "failed-last")
+    family = "bc" if states is None else f"dagger {states} {demos}"
+    return {"run": str(run), "method": cfg["method"], "variant": variant, "family": family, "states": states,
+            "scenario": cfg["scenario"],
             "seed": cfg["seed"], "demos": demos, "labels": labels, "label_attempts": int(res.get("label_attempts", 0)),
             "demonstrations": demos + labels, "success": float(success), "measure": measure,
             "epochs": res.get("epochs"), "wall_s": res.get("wall")}
@@ -188,12 +190,12 @@ def plot(points: list[dict], curves: list[dict], path: Path, *, title: str = "",
     fig, ax = plt.subplots(figsize=(10, 4.5))
     families = {"bc": ("tab:blue", "BC (ours)")}
     palette = {"failed-last": ["tab:orange", "tab:brown", "tab:olive"], "visited": ["tab:red", "tab:pink"]}
-    daggers = sorted({p["family"] for p in points if p["family"] != "bc"}, key=lambda f: (f.split()[1], int(f.split()[2])))
-    for family in daggers:
-        _, states, seed = family.split()
-        colors = palette.get(states, ["tab:gray"])
-        color = colors[sum(f.split()[1] == states for f in families if f != "bc") % len(colors)]
-        families[family] = (color, f"DAgger, {states}, {int(seed):,}-demonstration seed (ours)")
+    shades = {}  # DAgger families drawn so far per labelled-state rule
+    for p in sorted((p for p in points if p["states"] is not None), key=lambda p: (p["states"], p["demos"])):
+        if p["family"] not in families:
+            colors = palette.get(p["states"], ["tab:gray"])
+            k = shades[p["states"]] = shades.get(p["states"], -1) + 1
+            families[p["family"]] = (colors[k % len(colors)], f"DAgger, {p['states']}, {p['demos']:,}-demonstration seed (ours)")
     for family, (color, label) in families.items():
         mine = sorted((p for p in points if p["family"] == family), key=lambda p: p["demonstrations"])
         if not mine:

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import collision_kernels as ck
+from . import convex_distance as cd
 from .geometry import Box, Obstacle
 
 
@@ -105,7 +106,7 @@ def _self_pair_rates(contrib: np.ndarray, entry: np.ndarray, dof: int, a: np.nda
     return _per_entry(contrib[a] * only_a + contrib[b] * only_b, entry, dof)
 
 
-_KIND = {"box": ck.BOX, "cylinder": ck.CYLINDER, "sphere": ck.SPHERE, "mesh": ck.HULL}
+_KIND = {"box": cd.BOX, "cylinder": cd.CYLINDER, "sphere": cd.SPHERE, "mesh": cd.HULL}
 
 
 def build_pair_table(robot, primitives, self_pairs: Sequence[tuple[int, int]]) -> PairTable:

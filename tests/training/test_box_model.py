@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from hybridmp import collision_kernels as ck
+from hybridmp import convex_distance as cd
 from hybridmp.geometry import rpy_to_matrix
 from hybridmp.image_features import primitive_sections
 from hybridmp.robot import resolve_robot
@@ -32,7 +32,7 @@ def held_out(robot):
 
 def _gjk(R_a, t_a, half_a, R_b, t_b, half_b) -> tuple[float, float]:
     v = np.zeros((1, 3))
-    return ck.gjk_bounds(ck.BOX, half_a, R_a, t_a, v, ck.BOX, half_b, R_b, t_b, v, np.inf, -np.inf)
+    return cd.gjk_bounds(cd.BOX, half_a, R_a, t_a, v, cd.BOX, half_b, R_b, t_b, v, np.inf, -np.inf)
 
 
 def test_the_distances_are_the_collision_cores(robot, held_out):

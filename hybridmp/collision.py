@@ -13,9 +13,9 @@ the joint axis to the primitive). Each step is therefore provably free.
 
 Two backends give the same answers: worlds whose obstacles are all boxes use the compiled core
 (:mod:`hybridmp.collision_kernels`: separating axes and GJK in numba, a few microseconds a
-check); a world with a mesh obstacle uses FCL (:mod:`hybridmp.collision_geometry`) and the numpy
-certifier of :mod:`hybridmp.motion_check`. ``backend="fcl"`` forces the FCL path (the reference
-the tests compare against).
+check); a world with a mesh obstacle uses FCL (:mod:`hybridmp.fcl_backend` on the shapes of
+:mod:`hybridmp.collision_geometry`) and the numpy certifier of :mod:`hybridmp.motion_check`.
+``backend="fcl"`` forces the FCL path (the reference the tests compare against).
 """
 
 from __future__ import annotations
@@ -24,16 +24,16 @@ import logging
 import os
 from collections.abc import Sequence
 
-import fcl
 import numpy as np
 
 from . import collision_kernels as ck
-from .collision_geometry import build_obstacle, build_robot_primitives
+from .collision_geometry import build_robot_primitives
 from .collision_tables import PairTable, build_pair_table, obstacle_rows, stack_obstacle_rows
-from .contacts import CheckCounter, Contact, describe_obstacle
+from .contacts import CheckCounter, Contact
 from .errors import InvalidConfigurationError, InvalidObstacleError, InvalidOptionError
-from .geometry import Box, Obstacle, as_obstacles
-from .motion_check import ObstacleGroup, certify_segments, self_lower_bounds
+from .fcl_backend import FCLBackend
+from .geometry import Obstacle, as_obstacles
+from .motion_check import ObstacleGroup
 from .robot import RobotModel
 
 log = logging.getLogger(__name__)
@@ -121,11 +121,9 @@ class CollisionWorld:
         self.tolerance = float(tolerance)
         self.max_motion_iterations = MAX_MOTION_ITERATIONS
         self.counter = CheckCounter()
-        self._creq = fcl.CollisionRequest()
-        self._dreq = fcl.DistanceRequest()
         self._backend_choice = backend
         self._prim_source = build_robot_primitives(robot)
-        self._prim_own = self._prim_source
+        self._owns_primitives = True  # worlds made from this one copy its FCL objects
         self._self_pairs = self._build_self_pairs(self_collision, disabled_pairs)
         self._prepare_arrays()
         self._set_obstacles(obstacles)
@@ -147,9 +145,10 @@ class CollisionWorld:
             ia, ib = robot.link_index(a), robot.link_index(b)
             skip.add((min(ia, ib), max(ia, ib)))
         pairs = []
-        for i, p in enumerate(self._primitives):
-            for j in range(i + 1, len(self._primitives)):
-                q = self._primitives[j]
+        prims = self._prim_source
+        for i, p in enumerate(prims):
+            for j in range(i + 1, len(prims)):
+                q = prims[j]
                 ga, gb = group[p.link], group[q.link]
                 if ga == gb or (min(ga, gb), max(ga, gb)) in adjacent:
                     continue
@@ -160,23 +159,25 @@ class CollisionWorld:
 
     def _prepare_arrays(self) -> None:
         robot = self.robot
-        P = len(self._primitives)
-        self._prim_link = np.array([p.link for p in self._primitives])
-        self._prim_local_t = np.array([p.local_t for p in self._primitives])
-        self._prim_local_R = np.array([p.local_R for p in self._primitives])
+        prims = self._prim_source
+        P = len(prims)
+        self._prim_link = np.array([p.link for p in prims])
+        self._prim_local_t = np.array([p.local_t for p in prims])
+        self._prim_local_R = np.array([p.local_R for p in prims])
         self._prim_local = np.zeros((P, 4, 4))
         self._prim_local[:, :3, :3] = self._prim_local_R
         self._prim_local[:, :3, 3] = self._prim_local_t
         self._prim_local[:, 3, 3] = 1.0
         # Motion rates, self pairs and the compiled core's tables (shared by with_obstacles).
-        self._table = build_pair_table(robot, self._primitives, self._self_pairs)
+        self._table = build_pair_table(robot, prims, self._self_pairs)
 
     def _set_obstacles(self, obstacles: Sequence[Obstacle] | None) -> None:
         self.obstacles: tuple[Obstacle, ...] = as_obstacles(obstacles)
         # FCL objects are built on first use: a compiled world needs them only for contacts,
         # clearance and the rare pair the compiled core leaves undecided.
-        self._fcl_obstacles = None
-        self._fcl_group = None
+        self._fcl = FCLBackend(self.robot, self._prim_source, own_primitives=self._owns_primitives,
+                               self_pairs=self._self_pairs, table=self._table, obstacles=self.obstacles,
+                               poses=self.primitive_poses, counter=self.counter)
         rows = obstacle_rows(self.obstacles) if self._backend_choice != "fcl" else None
         if self._backend_choice == "compiled" and rows is None:
             raise InvalidObstacleError("backend='compiled' handles box obstacles only; this world has a mesh "
@@ -188,27 +189,7 @@ class CollisionWorld:
             self._n_ob = int(self._ob_counts[0])
             _warm_up(self)
         else:
-            self._obstacles  # noqa: B018 - build (and so check) the FCL objects now
-
-    @property
-    def _obstacles(self) -> list:
-        """FCL objects of the obstacles (built on first use)."""
-        if self._fcl_obstacles is None:
-            self._fcl_obstacles = [build_obstacle(o) for o in self.obstacles]
-        return self._fcl_obstacles
-
-    @property
-    def _group(self) -> ObstacleGroup:
-        if self._fcl_group is None:
-            self._fcl_group = ObstacleGroup([self._obstacles])
-        return self._fcl_group
-
-    @property
-    def _primitives(self) -> list:
-        """The robot primitives with this world's own FCL objects (copied on first use)."""
-        if self._prim_own is None:
-            self._prim_own = [p.copy() for p in self._prim_source]
-        return self._prim_own
+            self._fcl.geoms  # noqa: B018 - build (and so check) the FCL objects now
 
     # ------------------------------------------------------------------ geometry helpers
     @property
@@ -224,7 +205,7 @@ class CollisionWorld:
     @property
     def n_primitives(self) -> int:
         """Number of collision primitives on the robot."""
-        return len(self._primitives)
+        return len(self._prim_source)
 
     @property
     def n_self_pairs(self) -> int:
@@ -248,81 +229,7 @@ class CollisionWorld:
         ``t`` is the primitive's centre) and its sizes (``size``; ``radius``, ``length``;
         ``vertices``, ``faces`` centred on ``t``), metres. Same order as :meth:`primitive_poses`."""
         return [{"link": self.robot.link_names[p.link], "kind": p.kind, "R": p.local_R, "t": p.local_t, **p.dims}
-                for p in self._primitives]
-
-    def _obstacle_lower_bounds(self, centers: np.ndarray) -> np.ndarray:
-        """Lower bounds ``(N, P, O)`` on the distance between each primitive and each obstacle."""
-        return self._group.lower_bounds(centers, self._table.prim_radius)
-
-    def _self_sphere_bounds(self, centers: np.ndarray) -> np.ndarray:
-        """Cheapest lower bounds ``(N, S)`` for self pairs: centre distance minus both radii."""
-        t = self._table
-        diff = centers[..., t.self_a, :] - centers[..., t.self_b, :]
-        radii = t.prim_radius[t.self_a] + t.prim_radius[t.self_b]
-        return np.sqrt(np.einsum("...k,...k->...", diff, diff)) - radii
-
-    def _self_lower_bounds(self, rots: np.ndarray, centers: np.ndarray) -> np.ndarray:
-        """Lower bounds ``(N, S)`` on the distance between the primitives of each self pair."""
-        return self_lower_bounds(self._table, rots, centers)
-
-    def _collide_geom(self, pi: int, R: np.ndarray, t: np.ndarray, o) -> bool:
-        """Exact collision test of robot primitive ``pi`` at ``(R, t)`` against obstacle ``o``."""
-        self.counter.narrowphase += 1
-        p = self._primitives[pi]
-        p.obj.setRotation(R)
-        p.obj.setTranslation(t)
-        if fcl.collide(p.obj, o.obj, self._creq, fcl.CollisionResult()) > 0:
-            return True
-        # FCL primitives detect containment themselves; mesh-based shapes only see surfaces
-        if p.kind == "mesh" or not isinstance(o.source, Box):
-            return o.contains(t) or p.contains(o.probe, R, t)
-        return False
-
-    def _collide_ss(self, a: int, Ra: np.ndarray, ta: np.ndarray, b: int, Rb: np.ndarray, tb: np.ndarray) -> bool:
-        """Exact collision test of two robot primitives."""
-        self.counter.narrowphase += 1
-        pa, pb = self._primitives[a], self._primitives[b]
-        pa.obj.setRotation(Ra)
-        pa.obj.setTranslation(ta)
-        pb.obj.setRotation(Rb)
-        pb.obj.setTranslation(tb)
-        if fcl.collide(pa.obj, pb.obj, self._creq, fcl.CollisionResult()) > 0:
-            return True
-        if pa.kind == "mesh" or pb.kind == "mesh":
-            return pa.contains(tb, Ra, ta) or pb.contains(ta, Rb, tb)
-        return False
-
-    def _distance_geom(self, pi: int, R: np.ndarray, t: np.ndarray, o, lb: float) -> float:
-        """Lower bound (exact for boxes) on the distance of primitive ``pi`` to obstacle ``o``;
-        0.0 when they touch. ``lb`` is the cheap bound (containment is impossible when > 0)."""
-        self.counter.narrowphase += 1
-        p = self._primitives[pi]
-        p.dist_obj.setRotation(R)
-        p.dist_obj.setTranslation(t)
-        d = fcl.distance(p.dist_obj, o.dist_obj, self._dreq, fcl.DistanceResult())
-        if d <= 0.0:
-            return 0.0
-        # Surfaces apart: the shapes are disjoint unless one holds the other, which needs the
-        # bounding spheres to overlap. Test against the enclosing polytope the distance used.
-        if lb <= 0.0 and (o.contains(t) or p.contains(o.probe, R, t)):
-            return 0.0
-        return float(d)
-
-    def _distance_ss(self, a: int, Ra: np.ndarray, ta: np.ndarray, b: int, Rb: np.ndarray, tb: np.ndarray,
-                     lb: float) -> float:
-        """Lower bound on the distance between two robot primitives; 0.0 when they touch."""
-        self.counter.narrowphase += 1
-        pa, pb = self._primitives[a], self._primitives[b]
-        pa.dist_obj.setRotation(Ra)
-        pa.dist_obj.setTranslation(ta)
-        pb.dist_obj.setRotation(Rb)
-        pb.dist_obj.setTranslation(tb)
-        d = fcl.distance(pa.dist_obj, pb.dist_obj, self._dreq, fcl.DistanceResult())
-        if d <= 0.0:
-            return 0.0
-        if lb <= 0.0 and (pa.contains(tb, Ra, ta) or pb.contains(ta, Rb, tb)):
-            return 0.0
-        return float(d)
+                for p in self._prim_source]
 
     # ------------------------------------------------------------------ state checks
     def _as_config(self, q, what: str = "configuration") -> np.ndarray:
@@ -351,7 +258,7 @@ class CollisionWorld:
                              self.counter.counts)
         if code == ck.NOT_FINITE:
             self.robot.check_configuration(q)  # raises with the standard message
-        return code == ck.FREE or (code == ck.UNDECIDED and bool(self._fcl_free(q[None])[0]))
+        return code == ck.FREE or (code == ck.UNDECIDED and bool(self._fcl.free(q[None])[0]))
 
     def state_validator(self):
         """A function ``q (dof,) float64 array -> bool`` for a search's inner loop: the same
@@ -361,7 +268,7 @@ class CollisionWorld:
             return self._valid_one
         ft, it, ob, n_ob, tol, counts = (self._table.ft, self._table.it, self._ob, self._n_ob, self.tolerance,
                                          self.counter.counts)
-        fcl_free, code_of, free, undecided = self._fcl_free, ck.state_code, ck.FREE, ck.UNDECIDED
+        fcl_free, code_of, free, undecided = self._fcl.free, ck.state_code, ck.FREE, ck.UNDECIDED
 
         def valid(q: np.ndarray) -> bool:
             code = code_of(q, ft, it, ob, n_ob, tol, True, counts)
@@ -411,85 +318,25 @@ class CollisionWorld:
         free = codes == ck.FREE
         undecided = np.flatnonzero(codes == ck.UNDECIDED)
         if len(undecided):
-            free[undecided] = self._fcl_free(q[undecided])
+            free[undecided] = self._fcl.free(q[undecided])
         return free
 
     def _collision_free(self, q: np.ndarray) -> np.ndarray:
         if self._compiled:
             return self._compiled_free(q, check_limits=False)
         self.counter.state_checks += q.shape[0]
-        return self._fcl_free(q)
-
-    def _fcl_free(self, q: np.ndarray) -> np.ndarray:
-        """FCL's answer (limits not checked) for configurations ``(N, dof)``."""
-        n = q.shape[0]
-        rots, centers = self.primitive_poses(q)
-        free = np.ones(n, bool)
-        cand_o = zip(*np.nonzero(self._obstacle_lower_bounds(centers) <= 0.0)) if self._obstacles else ()
-        # FCL's collide is cheap: the sphere bound is enough to pick the self pairs to test
-        cand_s = zip(*np.nonzero(self._self_sphere_bounds(centers) <= 0.0)) if self._self_pairs else ()
-        for ci, pi, oi in cand_o:
-            if free[ci] and self._collide_geom(pi, rots[ci, pi], centers[ci, pi], self._obstacles[oi]):
-                free[ci] = False
-        for ci, si in cand_s:
-            if not free[ci]:
-                continue
-            a, b = self._self_pairs[si]
-            if self._collide_ss(a, rots[ci, a], centers[ci, a], b, rots[ci, b], centers[ci, b]):
-                free[ci] = False
-        return free
+        return self._fcl.free(q)
 
     def contacts(self, q: np.ndarray) -> list[Contact]:
         """Every colliding pair at configuration ``q`` ``(dof,)`` (empty when it is
         collision-free; joint limits are not checked): each robot link with each obstacle it
         touches, then each pair of links that touch."""
-        q = self.robot.check_configuration(q)
-        rots, centers = self.primitive_poses(q)
-        names = self.robot.link_names
-        found: list[Contact] = []
-        seen: set[tuple] = set()
-        if self._obstacles:
-            lb = self._obstacle_lower_bounds(centers[None])[0]
-            for pi, oi in zip(*np.nonzero(lb <= 0.0)):
-                key = ("o", self._primitives[pi].link, int(oi))
-                if key not in seen and self._collide_geom(pi, rots[pi], centers[pi], self._obstacles[oi]):
-                    seen.add(key)
-                    found.append(Contact(names[key[1]], obstacle=int(oi),
-                                         obstacle_description=describe_obstacle(self.obstacles[oi])))
-        if self._self_pairs:
-            for si in np.flatnonzero(self._self_sphere_bounds(centers[None])[0] <= 0.0):
-                a, b = self._self_pairs[si]
-                key = ("s", self._primitives[a].link, self._primitives[b].link)
-                if key not in seen and self._collide_ss(a, rots[a], centers[a], b, rots[b], centers[b]):
-                    seen.add(key)
-                    found.append(Contact(names[key[1]], other_link=names[key[2]]))
-        return found
+        return self._fcl.contacts(self.robot.check_configuration(q))
 
     def clearance(self, q: np.ndarray) -> float:
         """Smallest distance (metres) between the robot and any obstacle or non-adjacent link
         of itself at ``q`` ``(dof,)``; 0.0 when in collision."""
-        q = self.robot.check_configuration(q)
-        rots, centers = self.primitive_poses(q)
-        lb_o = self._obstacle_lower_bounds(centers).reshape(-1)
-        lb_s = self._self_lower_bounds(rots, centers)
-        d_o, d_s = self._exact_min(rots, centers, lb_o, lb_s)
-        return float(min(d_o.min(initial=np.inf), d_s.min(initial=np.inf)))
-
-    def _exact_min(self, rots, centers, lb_o, lb_s):
-        d_o, d_s = np.maximum(lb_o, 0.0), np.maximum(lb_s, 0.0)
-        best = np.inf
-        items = [(lb, 0, k) for k, lb in enumerate(lb_o)] + [(lb, 1, k) for k, lb in enumerate(lb_s)]
-        items.sort()
-        for lb, which, k in items:
-            if lb >= best:
-                break
-            n_ro = len(lb_o)
-            if which == 0:
-                d = d_o[k] = self._group_distance(self._group, 0, n_ro, k, rots, centers, lb)
-            else:
-                d = d_s[k] = self._group_distance(self._group, 0, n_ro, n_ro + k, rots, centers, lb)
-            best = min(best, d)
-        return d_o, d_s
+        return self._fcl.clearance(self.robot.check_configuration(q))
 
     # ------------------------------------------------------------------ motion checks
     def is_motion_valid(self, q0: np.ndarray, q1: np.ndarray) -> bool:
@@ -519,18 +366,11 @@ class CollisionWorld:
             return ck.certify_batch(q0, q1, self._table.ft, self._table.it, self._ob_sets, self._ob_counts,
                                     np.zeros(len(q0), np.int64), self.tolerance, self.max_motion_iterations,
                                     self.counter.counts)
-        return self._fcl_certify(q0, q1, self._group, np.zeros(len(q0), int))
+        return self._fcl_certify(q0, q1, self._fcl.group, np.zeros(len(q0), int))
 
     def _fcl_certify(self, q0: np.ndarray, q1: np.ndarray, group: ObstacleGroup, row_group: np.ndarray) -> np.ndarray:
-        n_ro = group.n_obstacles * self.n_primitives
-
-        def distance(g, k, rots, centers, lb):
-            return self._group_distance(group, g, n_ro, k, rots, centers, lb)
-
-        return certify_segments(self._table, q0, q1, lower=self.robot.lower, upper=self.robot.upper,
-                                poses=self.primitive_poses, group=group, row_group=row_group, distance=distance,
-                                tolerance=self.tolerance, max_probes=self.max_motion_iterations,
-                                counter=self.counter)
+        return self._fcl.certify(q0, q1, group, row_group, tolerance=self.tolerance,
+                                 max_probes=self.max_motion_iterations)
 
     def clearance_lower_bound_batch(self, q: np.ndarray) -> np.ndarray:
         """Cheap lower bounds ``(N,)`` on :meth:`clearance` for ``(N, dof)`` configurations (m),
@@ -538,24 +378,7 @@ class CollisionWorld:
         q = self.robot.check_configuration(q, batch=True)
         if self._compiled:
             return ck.clearance_lower_bounds(q, self._table.ft, self._table.it, self._ob, self._n_ob)
-        rots, centers = self.primitive_poses(q)
-        lb = np.full(len(q), np.inf)
-        if self._obstacles:
-            lb = np.minimum(lb, self._obstacle_lower_bounds(centers).reshape(len(q), -1).min(axis=1))
-        if self._self_pairs:
-            lb = np.minimum(lb, self._self_lower_bounds(rots, centers).min(axis=1))
-        return lb
-
-    def _group_distance(self, group: ObstacleGroup, g: int, n_ro: int, k: int, rots: np.ndarray,
-                        centers: np.ndarray, lb: float) -> float:
-        """Distance lower bound of pair ``k`` for a row whose obstacles are ``group``'s set ``g``."""
-        if k < n_ro:
-            pi, oi = divmod(k, group.n_obstacles)
-            if oi >= len(group.geoms[g]):  # padding of a world with fewer obstacles
-                return np.inf
-            return self._distance_geom(pi, rots[pi], centers[pi], group.geoms[g][oi], lb)
-        a, b = self._self_pairs[k - n_ro]
-        return self._distance_ss(a, rots[a], centers[a], b, rots[b], centers[b], lb)
+        return self._fcl.clearance_lower_bounds(q)
 
     def is_motion_valid_sampled(self, q0: np.ndarray, q1: np.ndarray, resolution: float = 0.001) -> bool:
         """Baseline motion check: state checks at joint-space spacing ``resolution`` (L2, rad).
@@ -607,7 +430,7 @@ class CollisionWorld:
         world.__dict__.update(self.__dict__)
         world.counter = CheckCounter()
         world._backend_choice = backend
-        world._prim_own = None
+        world._owns_primitives = False
         world._set_obstacles(obstacles)
         return world
 
@@ -634,7 +457,7 @@ class WorldGroup:
         if self._compiled:
             self._ob_sets, self._ob_counts = stack_obstacle_rows([obstacle_rows(w.obstacles) for w in worlds])
         else:
-            self._group = ObstacleGroup([w._obstacles for w in worlds])
+            self._group = ObstacleGroup([w._fcl.geoms for w in worlds])
 
     def __len__(self) -> int:
         return len(self.worlds)

@@ -14,9 +14,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import InvalidConfigurationError, JointLimitError, UnknownRobotError
+from .errors import InvalidConfigurationError, UnknownRobotError
 from .robot_registry import BUNDLED_ROBOTS, BundledRobot, bundled_robot_path  # noqa: F401 - re-exported
-from .urdf_chain import Joint, axis_matrix, check_xml, follow_mimic, mimic_table
+from .urdf_chain import (Joint, axis_matrix, check_xml, follow_mimic, mimic_table, root_link, select_joints,
+                         topological_order)
 
 log = logging.getLogger(__name__)
 
@@ -80,68 +81,13 @@ class RobotModel:
                 raise InvalidConfigurationError(f"fixed joint {k!r} must be held at a finite value, got {v!r}")
 
         joints = list(self.urdf.robot.joints)
-        links = [link.name for link in self.urdf.robot.links]
-        children = {j.child for j in joints}
-        roots = [name for name in links if name not in children]
-        if len(roots) != 1:
-            raise UnknownRobotError(f"URDF {path} must have exactly one root link, found {roots}")
+        root = root_link(joints, [link.name for link in self.urdf.robot.links], path)
         for j in joints:
             if j.type not in (*_REVOLUTE, "prismatic", "fixed"):
                 raise UnknownRobotError(f"joint {j.name!r} has unsupported type {j.type!r}")
         mimic = mimic_table(joints, path)
-        # Mimic joints follow their leader (URDF <mimic>): never configuration entries themselves.
-        actuated = [j.name for j in joints if j.type in (*_REVOLUTE, "prismatic") and j.name not in mimic]
-        for n in list(fixed):
-            if n in mimic:
-                held_mimics = fixed.pop(n)
-                mimic[n] = (*mimic[n], held_mimics)  # checked against its leader below
-        for n in fixed:
-            if n not in actuated:
-                raise UnknownRobotError(f"fixed joint {n!r} is not an actuated joint of {path.name}; "
-                                        f"actuated joints: {actuated}")
-        if active_joints is None:
-            active = [n for n in actuated if n not in fixed]
-        else:
-            active = [str(n) for n in active_joints]
-            for n in active:
-                if n in mimic:
-                    raise UnknownRobotError(f"joint {n!r} mimics {mimic[n][0]!r} (URDF <mimic>): it follows that "
-                                            f"joint; make {mimic[n][0]!r} active instead")
-                if n not in actuated:
-                    raise UnknownRobotError(f"active joint {n!r} is not an actuated joint of "
-                                            f"{path.name}; actuated joints: {actuated}")
-                if n in fixed:
-                    raise UnknownRobotError(f"joint {n!r} is both active and fixed (held at {fixed[n]:g}); "
-                                            "leave it out of fixed_joints to make it active")
-            if len(set(active)) != len(active):
-                raise UnknownRobotError(f"active_joints has duplicates: {active}")
-            missing = [n for n in actuated if n not in active and n not in fixed]
-            for n in missing:  # actuated joints nobody mentioned are held at 0
-                fixed[n] = 0.0
-        if not active:
-            raise UnknownRobotError(f"robot {self.name!r} has no active joints")
-        by_name = {j.name: j for j in joints}
-        for n, v in fixed.items():
-            j = by_name[n]
-            if j.type == "continuous" or j.limit is None or j.limit.lower is None or j.limit.upper is None:
-                continue
-            lo, hi = float(j.limit.lower), float(j.limit.upper)
-            if not lo <= v <= hi:
-                raise JointLimitError(f"fixed joint {n!r} is held at {v:g}, outside its limits [{lo:g}, {hi:g}]")
-
-        # Topological order: parents before children.
-        order: list[str] = [roots[0]]
-        by_parent: dict[str, list] = {}
-        for j in joints:
-            by_parent.setdefault(j.parent, []).append(j)
-        ordered_joints = []
-        frontier = [roots[0]]
-        while frontier:
-            parent = frontier.pop(0)
-            for j in by_parent.get(parent, []):
-                ordered_joints.append(j)
-                order.append(j.child)
-                frontier.append(j.child)
+        active = select_joints(joints, active_joints, fixed, mimic, path, self.name)
+        order, ordered_joints = topological_order(joints, root)
         self.link_names: tuple[str, ...] = tuple(order)
         self._link_index = {n: i for i, n in enumerate(order)}
 

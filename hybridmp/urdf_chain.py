@@ -1,6 +1,7 @@
 """Reading a URDF's joints for :class:`hybridmp.robot.RobotModel`: the well-formedness check
 (yourdfpy would print an XML error, retry leniently and fail later with a misleading
-message), the joint record of the chain, and ``<mimic>`` joints resolved to what they follow."""
+message), the joint record of the chain, ``<mimic>`` joints resolved to what they follow, the
+choice of active and held joints, and the links in parent-before-child order."""
 
 from __future__ import annotations
 
@@ -10,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import UnknownRobotError
+from .errors import JointLimitError, UnknownRobotError
 
 
 def check_xml(path: Path) -> None:
@@ -103,3 +104,81 @@ def follow_mimic(name: str, mimic: dict, active: list[str], fixed: dict[str, flo
 
 
 __all__ = ["Joint", "axis_matrix", "check_xml", "follow_mimic", "mimic_table"]
+
+
+def root_link(joints, links: list[str], path: Path) -> str:
+    """The one link that is no joint's child; :class:`UnknownRobotError` unless there is exactly one."""
+    children = {j.child for j in joints}
+    roots = [name for name in links if name not in children]
+    if len(roots) != 1:
+        raise UnknownRobotError(f"URDF {path} must have exactly one root link, found {roots}")
+    return roots[0]
+
+
+def select_joints(joints, active_joints, fixed: dict[str, float], mimic: dict, path: Path, name: str) -> list[str]:
+    """The configuration's joints, in order: ``active_joints`` when given (checked: actuated,
+    not mimic, not also held, no duplicates), else every actuated joint not held in ``fixed``.
+
+    Updates ``fixed`` and ``mimic`` in place: a held mimic joint moves from ``fixed`` into its
+    ``mimic`` entry (checked against its leader later, :func:`follow_mimic`), and with explicit
+    ``active_joints`` every actuated joint nobody mentioned is held at 0. Raises
+    :class:`UnknownRobotError` for a bad name or an empty selection and
+    :class:`JointLimitError` for a held value outside its joint's limits.
+    """
+    # Mimic joints follow their leader (URDF <mimic>): never configuration entries themselves.
+    actuated = [j.name for j in joints if j.type in ("revolute", "continuous", "prismatic") and j.name not in mimic]
+    for n in list(fixed):
+        if n in mimic:
+            mimic[n] = (*mimic[n], fixed.pop(n))
+    for n in fixed:
+        if n not in actuated:
+            raise UnknownRobotError(f"fixed joint {n!r} is not an actuated joint of {path.name}; "
+                                    f"actuated joints: {actuated}")
+    if active_joints is None:
+        active = [n for n in actuated if n not in fixed]
+    else:
+        active = [str(n) for n in active_joints]
+        for n in active:
+            if n in mimic:
+                raise UnknownRobotError(f"joint {n!r} mimics {mimic[n][0]!r} (URDF <mimic>): it follows that "
+                                        f"joint; make {mimic[n][0]!r} active instead")
+            if n not in actuated:
+                raise UnknownRobotError(f"active joint {n!r} is not an actuated joint of "
+                                        f"{path.name}; actuated joints: {actuated}")
+            if n in fixed:
+                raise UnknownRobotError(f"joint {n!r} is both active and fixed (held at {fixed[n]:g}); "
+                                        "leave it out of fixed_joints to make it active")
+        if len(set(active)) != len(active):
+            raise UnknownRobotError(f"active_joints has duplicates: {active}")
+        for n in actuated:  # actuated joints nobody mentioned are held at 0
+            if n not in active and n not in fixed:
+                fixed[n] = 0.0
+    if not active:
+        raise UnknownRobotError(f"robot {name!r} has no active joints")
+    by_name = {j.name: j for j in joints}
+    for n, v in fixed.items():
+        j = by_name[n]
+        if j.type == "continuous" or j.limit is None or j.limit.lower is None or j.limit.upper is None:
+            continue
+        lo, hi = float(j.limit.lower), float(j.limit.upper)
+        if not lo <= v <= hi:
+            raise JointLimitError(f"fixed joint {n!r} is held at {v:g}, outside its limits [{lo:g}, {hi:g}]")
+    return active
+
+
+def topological_order(joints, root: str) -> tuple[list[str], list]:
+    """Link names from ``root``, parents before children (breadth first), and the joints in
+    the same order (each joint where its child link is)."""
+    order: list[str] = [root]
+    by_parent: dict[str, list] = {}
+    for j in joints:
+        by_parent.setdefault(j.parent, []).append(j)
+    ordered_joints = []
+    frontier = [root]
+    while frontier:
+        parent = frontier.pop(0)
+        for j in by_parent.get(parent, []):
+            ordered_joints.append(j)
+            order.append(j.child)
+            frontier.append(j.child)
+    return order, ordered_joints

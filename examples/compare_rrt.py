@@ -1,7 +1,7 @@
 """The hybrid planner against the policy alone and pure OMPL RRTConnect and RRT, side by side.
 
     python examples/compare_rrt.py [--scenario simple hard] [--queries 200] [--split test] [--timeout 5]
-        [--handovers join start perturb perturb-join bridge] [--seed 0] [--out runs/compare_rrt] [--no-progress]
+        [--handovers join start perturb perturb-join bridge] [--alternates 2] [--seed 0] [--out runs/compare_rrt] [--no-progress]
     python examples/compare_rrt.py --scenario vision --policy RUN/best_policy.pt   # unseen workspaces
 
 On the first ``--queries`` shipped test (or ``--split validation``) queries of each scenario (``training/data``: drawn the
@@ -14,7 +14,10 @@ time limit, it runs for every query:
   certified. Its collision world is built once, outside the timing (``Planner.plan`` builds
   one per call, about a millisecond, inside its ``time_total``); no time limit (milliseconds).
 * ``hybrid-<handover>``: ``Planner(policy="auto", hybrid=HybridOptions(handover=...))`` for
-  each of ``--handovers`` (the rollout, then OMPL RRTConnect as the handover says).
+  each of ``--handovers`` (the rollout, second opinions from the other policies that know the
+  obstacles, then OMPL RRTConnect as the handover says); with ``--alternates``, also
+  ``hybrid-<handover>-a<k>`` rows with ``HybridOptions(alternates=k)`` (``a0``: the chosen
+  policy alone before OMPL). Their sources count ``nmp-alt`` for a second opinion's path.
 * ``rrtconnect`` and ``rrt``: ``Planner(policy=None)``, pure OMPL (IK, search, simplification).
 
 The methods are interleaved (query i: every method, in an order rotated by one each query;
@@ -136,17 +139,22 @@ class Planned:
                     motion_checks=res.motion_checks, state_checks=res.state_checks, ompl_calls=res.ompl_calls,
                     path=res.path if res.success else None, reason=res.reason, policy=x.get("policy"),
                     handover=x.get("handover"), nmp_steps=x.get("nmp_steps"), nmp_reached=x.get("nmp_reached"),
-                    ompl_status=x.get("ompl_status"), over_time=bool(x.get("over_time", False)))
+                    ompl_status=x.get("ompl_status"), over_time=bool(x.get("over_time", False)),
+                    policies_tried=x.get("policies_tried"))
 
 
 def make_methods(scenario: str, handovers: list[str], seed: int, policy_spec: str = "auto",
-                 obstacles=None) -> tuple[list, hm.Planner]:
+                 obstacles=None, alternates: list[int] | None = None) -> tuple[list, hm.Planner]:
     """The methods for one scenario and the plain planner; ``policy_spec``: the hybrids' and
     the policy-alone row's policy (``"auto"``: what the default Planner picks for the
-    scenario's ``obstacles``, one of its workspaces)."""
+    scenario's ``obstacles``, one of its workspaces); ``alternates``: the
+    :attr:`HybridOptions.alternates` values to run each handover with (the default's rows are
+    ``hybrid-<handover>``, the others ``hybrid-<handover>-a<k>``)."""
     base = hm.Planner(robot="widowx", policy=None, seed=seed)
-    hybrids = {h: hm.Planner(robot="widowx", policy=policy_spec, hybrid=HybridOptions(handover=h), seed=seed)
-               for h in handovers}
+    default = HybridOptions().alternates
+    hybrids = {f"{h}" + ("" if k == default else f"-a{k}"):
+               hm.Planner(robot="widowx", policy=policy_spec, hybrid=HybridOptions(handover=h, alternates=k), seed=seed)
+               for h in handovers for k in (alternates or [default])}
     if policy_spec == "auto":
         policy = choose(next(iter(hybrids.values())).policies if hybrids else
                         hm.Planner(robot="widowx", seed=seed).policies, obstacles)
@@ -215,7 +223,8 @@ def run_scenario(scenario: str, args) -> tuple[list[dict], list[str]]:
         query_obstacles = [family[int(w)].obstacles for w in test.workspace[:n]]
     else:
         query_obstacles = [fixed_workspace(scenario).obstacles] * n
-    methods, planner = make_methods(scenario, args.handovers, args.seed, args.policy, query_obstacles[0])
+    methods, planner = make_methods(scenario, args.handovers, args.seed, args.policy, query_obstacles[0],
+                                    args.alternates)
     worlds: dict = {}
     names = [m.name for m in methods]
     log.info("%s: %d queries x %d methods (%s), timeout %g s", scenario, n, len(methods), ", ".join(names),
@@ -265,7 +274,7 @@ def summarize(records: list[dict], scenarios: list[str], methods: dict[str, list
                        errors=sum(bool(r.get("error")) for r in rs),
                        over_time=sum(bool(r.get("over_time")) for r in rs))
             if m.startswith("hybrid-"):
-                row["sources"] = dict(Counter(r["source"] for r in rs).most_common())
+                row["sources"] = dict(Counter(_source(r) for r in rs).most_common())
                 for base in OMPL_METHODS:
                     if base in times:
                         row[f"speedup_{base}"] = dict(mean=float(times[base].mean() / t.mean()),
@@ -276,6 +285,13 @@ def summarize(records: list[dict], scenarios: list[str], methods: dict[str, list
                                                     max=float(np.max(ratios))) if ratios else None
             rows.append(row)
     return rows
+
+
+def _source(rec: dict) -> str:
+    """A hybrid record's source, ``"nmp-alt"`` for a path a second opinion found."""
+    if rec["source"] == "nmp" and len(rec.get("policies_tried") or ()) > 1:
+        return "nmp-alt"
+    return rec["source"]
 
 
 def _speed(row: dict, base: str) -> str:
@@ -407,6 +423,10 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--timeout", type=float, default=5.0, help="planning time limit per query and method (s)")
     ap.add_argument("--handovers", nargs="+", default=list(HANDOVERS), choices=HANDOVERS,
                     help="hybrid handover strategies to compare (HybridOptions.handover)")
+    ap.add_argument("--alternates", type=int, nargs="+", default=[HybridOptions().alternates],
+                    help="HybridOptions.alternates values to run each handover with (second opinions: other "
+                         "policies tried after the chosen one fails; 0: none); rows other than the default's "
+                         "are named hybrid-<handover>-a<k>")
     ap.add_argument("--seed", type=int, default=0, help="seed of every Planner (IK and OMPL)")
     ap.add_argument("--out", default="runs/compare_rrt/", help="folder for the table, the JSON records and the PNG")
     ap.add_argument("--no-progress", dest="progress", action="store_false",
@@ -416,6 +436,9 @@ def main(argv: list[str] | None = None) -> None:
         ap.error("--queries must be at least 1")
     if not args.timeout > 0:
         ap.error("--timeout must be positive")
+    if min(args.alternates) < 0:
+        ap.error("--alternates must be >= 0")
+    args.alternates = list(dict.fromkeys(args.alternates))
     args.scenario = list(dict.fromkeys(args.scenario))
     args.handovers = list(dict.fromkeys(args.handovers))
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s", datefmt="%H:%M:%S")
@@ -450,7 +473,7 @@ def main(argv: list[str] | None = None) -> None:
     meta = dict(command=command.strip(), started=started.isoformat(), elapsed_s=elapsed, commit=git_commit(),
                 machine=machine(), cpu_count=os.cpu_count(), load_start=args.load_start, load_end=load_end,
                 scenarios=args.scenario, queries=args.queries, split=args.split, timeout=args.timeout, seed=args.seed,
-                handovers=args.handovers, tolerance=TOLERANCE, methods=methods)
+                handovers=args.handovers, alternates=args.alternates, tolerance=TOLERANCE, methods=methods)
     with open(out / "compare_rrt.json", "w") as f:
         json.dump(dict(settings=meta, summary=rows, records=records), f, indent=1, default=_json_default)
     plot(records, args.scenario, methods, out / "compare_rrt.png", args)

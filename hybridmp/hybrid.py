@@ -83,11 +83,21 @@ class HybridOptions:
     max_bridges: int = 4
     """``"bridge"``: most bridges per query (a rollout that collides more often goes to OMPL
     from the start)."""
+    alternates: int = 2
+    """Second opinions: when the chosen policy's rollout fails, up to this many other
+    candidate policies that know these obstacles (:func:`hybridmp.policy.able`: trained on
+    exactly them, or image policies; with ``policy="auto"`` the shipped ``vision_alt*``
+    policies among a user's boxes) roll out in turn from the start, each certified as it goes,
+    and the first that succeeds is returned (``source="nmp"``, ``extra["policy"]`` its name,
+    ``extra["policies_tried"]`` all that rolled out). A failed rollout costs milliseconds,
+    an OMPL search tenths of seconds. When all fail, the handover goes on from the chosen
+    policy's attempt. 0: the chosen policy alone."""
 
     def __post_init__(self) -> None:
         if self.handover not in HANDOVERS:
             raise InvalidOptionError(f"unknown handover {self.handover!r}; choose one of {', '.join(HANDOVERS)}")
-        for name, lo in (("backoff", 0), ("perturbed_rollouts", 1), ("chunk", 1), ("max_bridges", 1)):
+        for name, lo in (("backoff", 0), ("perturbed_rollouts", 1), ("chunk", 1), ("max_bridges", 1),
+                         ("alternates", 0)):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lo:
                 raise InvalidOptionError(f"{name} must be an integer >= {lo}, got {v!r}")

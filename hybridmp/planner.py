@@ -17,7 +17,7 @@ from .hybrid import Handover, HybridOptions, neural_attempt, neural_attempts
 from .ik import IKOptions
 from .nmp import Attempt
 from .ompl_planner import OMPLOptions
-from .policy import AUTO, Policy, UnrenderableObstacles, choose, resolve_policy
+from .policy import AUTO, Policy, UnrenderableObstacles, able, choose, resolve_policy
 from .query import Query, check_configuration, check_query, check_timeout, indexed
 from .result import PlanResult, Run, share_counts
 from .robot import RobotModel, resolve_robot
@@ -164,8 +164,9 @@ class Planner:
 
         With a policy (see :class:`Planner`), the policy's rollout comes first: a path it
         reaches the goal with, every segment certified, is returned as ``source="nmp"``
-        without calling OMPL. Otherwise OMPL takes over as :attr:`HybridOptions.handover`
-        says, with the time left (``"ompl"`` or a joined ``"nmp+ompl"`` path). Joint goals:
+        without calling OMPL. When it fails, up to :attr:`HybridOptions.alternates` other
+        policies that know the obstacles roll out in turn (second opinions, milliseconds
+        each). When all fail, OMPL takes over as :attr:`HybridOptions.handover` says, with the time left (``"ompl"`` or a joined ``"nmp+ompl"`` path). Joint goals:
         the policy steers to the goal's end-effector point, then a certified straight segment
         (or OMPL) reaches the exact goal configuration.
 
@@ -212,6 +213,8 @@ class Planner:
             attempt = neural_attempt(policy, world, query.start, query.policy_goal, query.radius(policy), self.hybrid,
                                      emb)
             run.time_nmp += time.perf_counter() - t
+            if not attempt.success and self.hybrid.alternates:
+                policy, emb, attempt = self._second_opinions(run, query, policy, emb, attempt)
         return self._handover().complete(run, query, policy, emb, attempt, problem)
 
     def plan_many(
@@ -279,7 +282,9 @@ class Planner:
                                     np.array([queries[i].policy_goal for i in todo]),
                                     np.array([queries[i].radius(policy) for i in todo]), self.hybrid, emb)
             attempts = dict(zip(todo, found))
-        neural = time.perf_counter() - t + shared.time_nmp  # the rollout, its checks, the embedding
+        chosen, tried = self._second_opinions_many(shared, queries, policy, attempts) \
+            if attempts and self.hybrid.alternates else ({}, {})
+        neural = time.perf_counter() - t + shared.time_nmp  # the rollouts, their checks, the embeddings
         rolled = world.counter.since(before_rollout)
         out = []
         for i, q in enumerate(queries):
@@ -294,8 +299,13 @@ class Planner:
                 out.append(run.result(self.robot, True, q.start[None], "trivial"))
                 continue
             run.extra.update(shared.extra)
+            own_policy, own_emb = chosen.get(i, (policy, emb))
+            if i in chosen:
+                run.extra["policy"] = own_policy.name
+            if len(tried.get(i, ())) > 1:
+                run.extra["policies_tried"] = tried[i]
             try:
-                out.append(self._handover().complete(run, q, policy, emb, attempts.get(i), problem))
+                out.append(self._handover().complete(run, q, own_policy, own_emb, attempts.get(i), problem))
             except HybridMPError as exc:
                 raise indexed(exc, i) from exc
         return out
@@ -329,6 +339,69 @@ class Planner:
             return fallback, fallback.embedding(world.obstacles), ""
         run.time_nmp += time.perf_counter() - t
         return policy, emb, ""
+
+    def _alternates(self, world: CollisionWorld, policy: Policy) -> list[Policy]:
+        """The second opinions after ``policy`` (:attr:`HybridOptions.alternates`)."""
+        return [p for p in able(self._policies, world.obstacles) if p is not policy][: self.hybrid.alternates]
+
+    def _alternate_embedding(self, alt: Policy, world: CollisionWorld) -> tuple[bool, np.ndarray | None]:
+        try:
+            return True, alt.embedding(world.obstacles)
+        except UnrenderableObstacles:
+            return False, None
+
+    def _second_opinions(self, run: Run, query: Query, policy: Policy, emb, attempt: Attempt):
+        """After ``policy``'s rollout failed: the alternates' rollouts in turn; the first that
+        succeeds as ``(policy, embedding, attempt)``, else the chosen policy's own."""
+        world, tried = run.world, [policy.name]
+        for alt in self._alternates(world, policy):
+            t = time.perf_counter()
+            ok, alt_emb = self._alternate_embedding(alt, world)
+            run.time_nmp += time.perf_counter() - t
+            if not ok:
+                continue
+            self._set_policy_goal(run, query, alt)
+            t = time.perf_counter()
+            found = neural_attempt(alt, world, query.start, query.policy_goal, query.radius(alt), self.hybrid, alt_emb)
+            run.time_nmp += time.perf_counter() - t
+            tried.append(alt.name)
+            if found.success:
+                run.extra.update(policy=alt.name, policies_tried=tried)
+                return alt, alt_emb, found
+        if len(tried) > 1:
+            run.extra["policies_tried"] = tried
+        self._set_policy_goal(run, query, policy)
+        return policy, emb, attempt
+
+    def _second_opinions_many(self, shared: Run, queries: list[Query], policy: Policy, attempts: dict[int, Attempt]):
+        """:meth:`_second_opinions` for the failed rows of a batch, one batched rollout per
+        alternate; updates ``attempts`` and returns each rescued query's ``(policy,
+        embedding)`` and every failed query's list of policies tried."""
+        world = shared.world
+        failed = [i for i, a in attempts.items() if not a.success]
+        tried = {i: [policy.name] for i in failed}
+        chosen: dict[int, tuple[Policy, np.ndarray | None]] = {}
+        for alt in self._alternates(world, policy):
+            if not failed:
+                break
+            t = time.perf_counter()
+            ok, alt_emb = self._alternate_embedding(alt, world)
+            shared.time_nmp += time.perf_counter() - t
+            if not ok:
+                continue
+            for i in failed:
+                self._set_policy_goal(shared, queries[i], alt)
+            found = neural_attempts(alt, world, np.array([queries[i].start for i in failed]),
+                                    np.array([queries[i].policy_goal for i in failed]),
+                                    np.array([queries[i].radius(alt) for i in failed]), self.hybrid, alt_emb)
+            for i, a in zip(failed, found):
+                tried[i].append(alt.name)
+                if a.success:
+                    attempts[i], chosen[i] = a, (alt, alt_emb)
+            failed = [i for i in failed if i not in chosen]
+        for i in failed:
+            self._set_policy_goal(shared, queries[i], policy)
+        return chosen, tried
 
     def policy_goal(self, world: CollisionWorld, policy: Policy, goal: np.ndarray | EndEffectorGoal,
                     start: np.ndarray) -> np.ndarray:

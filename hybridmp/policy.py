@@ -232,14 +232,20 @@ def choose(candidates: list[Policy], obstacles: Sequence[Obstacle]) -> Policy | 
     else :data:`FALLBACK_POLICY` (else the first); None when there are no candidates."""
     if not candidates:
         return None
-    for p in candidates:
-        if p.workspace is not None and p.trained_for(obstacles):
-            return p
-    for p in candidates:
-        if p.image:
-            return p
+    fitting = able(candidates, obstacles)
+    if fitting:
+        return fitting[0]
     return next((p for p in candidates if p.name == FALLBACK_POLICY), candidates[0])
 
 
-__all__ = ["AUTO", "FALLBACK_POLICY", "Policy", "UnrenderableObstacles", "choose", "load", "resolve_policy",
+def able(candidates: list[Policy], obstacles: Sequence[Obstacle]) -> list[Policy]:
+    """The candidates that know these obstacles, best first: those trained on exactly them,
+    then the image policies (which see any obstacles they can render), each group in the
+    candidates' order. A fixed-workspace policy trained elsewhere is not among them (the
+    planner may still use one as :func:`choose`'s fallback)."""
+    exact = [p for p in candidates if p.workspace is not None and p.trained_for(obstacles)]
+    return exact + [p for p in candidates if p.image]
+
+
+__all__ = ["AUTO", "FALLBACK_POLICY", "Policy", "UnrenderableObstacles", "able", "choose", "load", "resolve_policy",
            "shipped_for", "unrenderable"]

@@ -435,3 +435,73 @@ def test_a_policy_file_whose_inputs_do_not_fit_is_refused(tmp_path):
     path = _save(tmp_path / "odd.pt", widowx, goal_joints=True, scaling_joints=False)
     with pytest.raises(PolicyFileError, match="reads 6 observation values.*have 10"):
         hm.Planner("widowx", policy=path)
+
+
+# ------------------------------------------------------------------------- second opinions
+@pytest.fixture(scope="module")
+def vision_rescues(planner):
+    """Vision validation queries whose shipped vision policy fails and a shipped alternate
+    (``vision_alt*``) solves: ``(start, goal point, workspace obstacles)``."""
+    from hybridmp.hybrid import neural_attempt
+    from hybridmp.scenarios import vision_workspaces
+
+    z = np.load(DATA / "queries-vision.npz", allow_pickle=False)
+    spaces = vision_workspaces()
+    primary = choose(planner.policies, spaces[800].obstacles)
+    alternates = [p for p in planner.policies if p.image and p is not primary]
+    assert primary.name == "vision" and alternates, "the package ships vision alternates"
+    found = []
+    for s, g, w in zip(z["validation__starts"][:200], z["validation__goals"][:200], z["validation__workspace"][:200]):
+        obstacles = spaces[int(w)].obstacles
+        world = planner.world(obstacles)
+        if neural_attempt(primary, world, s, g, 0.04, planner.hybrid, primary.embedding(obstacles)).success:
+            continue
+        if any(neural_attempt(a, world, s, g, 0.04, planner.hybrid, a.embedding(obstacles)).success
+               for a in alternates[: planner.hybrid.alternates]):
+            found.append((s, g, obstacles))
+        if len(found) == 3:
+            break
+    assert found, "the alternates should solve some of the queries the vision policy fails (union 0.83 vs 0.77)"
+    return found
+
+
+def test_a_second_opinion_rescues_a_failed_rollout(planner, vision_rescues):
+    alone = hm.Planner("widowx", seed=0, hybrid=HybridOptions(alternates=0))
+    for s, g, obstacles in vision_rescues:
+        goal = hm.EndEffectorGoal(tuple(g))
+        res = planner.plan(s, goal, obstacles, timeout=10.0)
+        assert res.source == "nmp" and res.ompl_calls == 0
+        tried = res.extra["policies_tried"]
+        assert tried[0] == "vision" and res.extra["policy"] == tried[-1] != "vision"
+        assert_valid(planner, res, s, goal, obstacles)
+        first = alone.plan(s, goal, obstacles, timeout=10.0)  # without second opinions: OMPL's turn
+        assert first.source != "nmp" and first.extra["policy"] == "vision" and "policies_tried" not in first.extra
+
+
+def test_plan_many_asks_the_same_second_opinions(planner, vision_rescues):
+    from hybridmp.scenarios import sample_queries
+
+    s0, g0, obstacles = vision_rescues[0]
+    world = planner.world(obstacles)
+    extra = sample_queries(world, 7, np.random.default_rng(3))
+    starts = np.vstack([s0] + [q.start for q in extra])
+    goals = [hm.EndEffectorGoal(tuple(g0))] + [hm.EndEffectorGoal(tuple(q.goal)) for q in extra]
+    many = planner.plan_many(starts, goals, obstacles, timeout=30.0)
+    assert many[0].source == "nmp" and len(many[0].extra["policies_tried"]) > 1
+    for s, goal, m in zip(starts, goals, many):
+        one = planner.plan(s, goal, obstacles, timeout=30.0)
+        assert (m.success, m.source, m.ompl_calls) == (one.success, one.source, one.ompl_calls)
+        np.testing.assert_array_equal(m.path, one.path)
+        assert m.extra == one.extra
+        assert_valid(planner, m, s, goal, obstacles)
+
+
+def test_second_opinions_come_from_policies_that_know_the_obstacles(planner):
+    from hybridmp.policy import able
+
+    names = [p.name for p in able(planner.policies, HARD)]
+    assert names[0] == "hard" and "simple" not in names  # exact first, then the image policies
+    assert all(p.image for p in able(planner.policies, HARD)[1:])
+    assert "simple" not in [p.name for p in able(planner.policies, [hm.Box((0.2, 0, 0.2), (0.05, 0.02, 0.05))])]
+    with pytest.raises(hm.InvalidOptionError, match="alternates"):
+        HybridOptions(alternates=-1)

@@ -7,7 +7,12 @@ exactly the environment's success (goal before any collision).
 
     python -m training.evaluate POLICY --scenario hard --split validation
 
-re-evaluates a policy file (e.g. a shipped one, ``hybridmp/weights/policy_hard.pt``).
+re-evaluates a policy file (e.g. a shipped one, ``hybridmp/weights/policy_hard.pt``);
+
+    python -m training.evaluate hybridmp/weights/policy_vision.pt hybridmp/weights/policy_vision_alt1.pt \
+        hybridmp/weights/policy_vision_alt2.pt --split validation
+
+evaluates each, then the share the first k solve together (the planner's second opinions).
 """
 
 from __future__ import annotations
@@ -124,17 +129,28 @@ def main(argv: list[str] | None = None) -> None:
     from hybridmp.networks import load_policy
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=HelpFormatter)
-    ap.add_argument("policy", help="policy file (hybridmp.policy format)")
+    ap.add_argument("policy", nargs="+",
+                    help="policy file(s) (hybridmp.policy format); with several, also the share of queries that "
+                         "the first k of them solve together, k = 2.. (a query counts when any one's rollout "
+                         "succeeds: the planner's second opinions, HybridOptions.alternates)")
     ap.add_argument("--scenario", choices=("simple", "hard", "vision"), default=None,
-                    help="scenario of the queries (default: the policy's own)")
+                    help="scenario of the queries (default: the first policy's own)")
     ap.add_argument("--split", choices=("test", "validation"), default="validation", help="query split")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s", datefmt="%H:%M:%S")
-    pol = load_policy(args.policy)
-    scenario = args.scenario or pol.scenario
-    ev = evaluate_policy(pol, args.split, scenario=scenario)
-    print(json.dumps({"policy": str(args.policy), "scenario": scenario, "split": args.split, **ev.summary()},
-                     indent=1))
+    solved, scenario = [], args.scenario
+    for path in args.policy:
+        pol = load_policy(path)
+        scenario = scenario or pol.scenario
+        ev = evaluate_policy(pol, args.split, scenario=scenario)
+        solved.append(ev.solved)
+        print(json.dumps({"policy": str(path), "scenario": scenario, "split": args.split, **ev.summary()},
+                         indent=1))
+    if len(solved) > 1:
+        together = np.cumsum(np.array(solved), axis=0) > 0
+        print(json.dumps({"together": [{"policies": [str(p) for p in args.policy[: k + 1]],
+                                        "success": float(together[k].mean())} for k in range(1, len(solved))]},
+                         indent=1))
 
 
 if __name__ == "__main__":

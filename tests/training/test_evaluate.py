@@ -1,0 +1,37 @@
+"""training.evaluate: a policy's success on a shipped query split, and several policies together."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from hybridmp.networks import load_policy
+from training.evaluate import evaluate_policy, main
+
+WEIGHTS = Path(__file__).resolve().parents[2] / "hybridmp" / "weights"
+
+
+def _objects(text: str) -> list[dict]:
+    dec, out, i = json.JSONDecoder(), [], 0
+    while i < len(text):
+        if text[i].isspace():
+            i += 1
+            continue
+        obj, i = dec.raw_decode(text, i)
+        out.append(obj)
+    return out
+
+
+def test_several_policies_report_what_they_solve_together(capsys):
+    files = [str(WEIGHTS / "policy_hard.pt"), str(WEIGHTS / "policy_simple.pt")]
+    main([*files, "--scenario", "simple", "--split", "test"])
+    first, second, together = _objects(capsys.readouterr().out)
+    assert first["policy"] == files[0] and second["policy"] == files[1] and first["n"] == 200
+    solved = [evaluate_policy(load_policy(f), "test", scenario="simple").solved for f in files]
+    assert np.isclose(first["success"], solved[0].mean()) and np.isclose(second["success"], solved[1].mean())
+    (row,) = together["together"]
+    assert row["policies"] == files
+    assert np.isclose(row["success"], (solved[0] | solved[1]).mean())
+    assert max(first["success"], second["success"]) <= row["success"] <= 1.0

@@ -368,12 +368,15 @@ class Trainer:
         actor.to(self.device).train()
         return ev
 
-    def write_config(self, *, resumed_at: int | None = None) -> None:
+    def write_config(self, *, resumed_at: int | None = None, previous: dict | None = None) -> None:
         """``run_dir/config.json``: the config and the command (and, for a run directory first made
-        by ``--resume`` from a copied checkpoint, the episode it resumed at)."""
+        by ``--resume`` from a copied checkpoint or resumed with changed settings, the episode it
+        resumed at; the record it replaces under ``"previous"``)."""
         record = {"config": self.config.to_json(), "command": " ".join(sys.argv)}
         if resumed_at is not None:
             record["resumed_at_episode"] = resumed_at
+        if previous is not None:
+            record["previous"] = previous
         (self.run_dir / "config.json").write_text(json.dumps(record, indent=1))
 
     # ------------------------------------------------------------------ the loop
@@ -383,8 +386,14 @@ class Trainer:
         c = self.config
         if c.resume:
             self.load_checkpoint()
-            if not (self.run_dir / "config.json").exists():  # e.g. a compact checkpoint copied to a new folder
+            recorded = self.run_dir / "config.json"
+            if not recorded.exists():  # e.g. a compact checkpoint copied to a new folder
                 self.write_config(resumed_at=self.counters.episodes)
+            else:  # resumed with changed settings (--demo-bc, --rescue, ...): the record says so
+                before = json.loads(recorded.read_text())
+                now = json.loads(json.dumps(self.config.to_json()))
+                if {**before.get("config", {}), "resume": True} != {**now, "resume": True}:
+                    self.write_config(resumed_at=self.counters.episodes, previous=before)
         else:
             self.run_dir.mkdir(parents=True, exist_ok=True)
             self.write_config()

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import json
 import time
 from pathlib import Path
 
@@ -477,6 +478,9 @@ def test_resumed_run_continues_where_the_checkpoint_left_off(tmp_path):
     Trainer(Config(**base, episodes=32, run_dir=tmp_path / "a")).run()
     resumed = Trainer(Config(**base, episodes=48, run_dir=tmp_path / "a", resume=True))
     r1 = resumed.run()
+    record = json.loads((tmp_path / "a" / "config.json").read_text())  # resumed with a changed budget: recorded
+    assert record["config"]["episodes"] == 48 and record["resumed_at_episode"] == 32
+    assert record["previous"]["config"]["episodes"] == 32 and "previous" not in record["previous"]
     straight = Trainer(Config(**base, episodes=48, run_dir=tmp_path / "b"))
     r2 = straight.run()
     assert r1["episodes"] == r2["episodes"] == 48 and r1["updates"] == r2["updates"]

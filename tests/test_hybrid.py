@@ -79,13 +79,19 @@ def test_a_query_the_policy_solves_never_calls_ompl(planner, simple_queries):
     assert_valid(planner, res, s, goal, SIMPLE)
 
 
+def _chosen(res) -> str:
+    """The policy the planner chose (the first to roll out; a second opinion may have found the path)."""
+    return res.extra.get("policies_tried", [res.extra["policy"]])[0]
+
+
 def test_the_policy_for_the_workspace_is_chosen(planner):
     start = np.zeros(4)
     goal = hm.EndEffectorGoal(tuple(planner.robot.task_position(np.array([0.3, 0.2, 0.1, 0.0]))))
-    assert planner.plan(start, goal, HARD).extra["policy"] == "hard"
-    assert planner.plan(start, goal, list(reversed(SIMPLE))).extra["policy"] == "simple"
+    assert _chosen(planner.plan(start, goal, HARD)) == "hard"
+    assert _chosen(planner.plan(start, goal, list(reversed(SIMPLE)))) == "simple"
     other = planner.plan(start, goal, [hm.Box((0.3, 0.0, 0.4), (0.05, 0.05, 0.05))])  # a user's own box
-    assert other.extra["policy"] == "vision" and "policy_note" not in other.extra  # the image policy sees it
+    assert _chosen(other) == "vision" and "policy_note" not in other.extra  # the image policy sees it
+    assert other.extra["policy"] in [p.name for p in planner.policies if p.image]
     unseen = planner.plan(start, goal, [hm.Box((0.0, 0.3, 0.3), (0.05, 0.05, 0.05))])  # off the arm's plane
     assert unseen.extra["policy"] == "simple" and "cannot see" in unseen.extra["policy_note"]
     assert hm.Planner("widowx", policy=None).plan(start, goal, HARD).extra["policy"] is None

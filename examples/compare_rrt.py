@@ -158,6 +158,9 @@ def make_methods(scenario: str, handovers: list[str], seed: int, policy_spec: st
     if policy_spec == "auto":
         policy = choose(next(iter(hybrids.values())).policies if hybrids else
                         hm.Planner(robot="widowx", seed=seed).policies, obstacles)
+        # its own copy: the policy-alone row embeds each workspace outside its timing, and a
+        # Policy shared with a hybrid would hand that hybrid the cached embedding for free
+        policy = load(policy.name, base.robot) if policy is not None else None
     else:
         policy = load(policy_spec, base.robot)
     for h, p in hybrids.items():  # the hybrid must roll out the same policy as "policy alone"
@@ -165,7 +168,8 @@ def make_methods(scenario: str, handovers: list[str], seed: int, policy_spec: st
         if picked is None or picked.name != policy.name:
             log.warning("%s: hybrid-%s uses policy %r, the policy-alone row %r", scenario, h,
                         getattr(picked, "name", None), policy.name)
-    methods = [PolicyAlone(base, policy)]
+    # (the policy-alone row's own checker: one shared with "rrtconnect" would hand it the world built untimed)
+    methods = [PolicyAlone(hm.Planner(robot="widowx", policy=None, seed=seed), policy)]
     methods += [Planned(f"hybrid-{h}", p) for h, p in hybrids.items()]
     methods.append(Planned("rrtconnect", base))
     methods.append(Planned("rrt", hm.Planner(robot="widowx", policy=None, ompl="rrt", seed=seed)))

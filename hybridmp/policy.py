@@ -117,19 +117,43 @@ class Policy:
     def _embed(self, obstacles: Sequence[Obstacle]) -> np.ndarray:
         import torch
 
-        from .scenarios import occupancy_image
-
         problem = unrenderable(obstacles)
         if problem:
             raise UnrenderableObstacles(problem)
-        from .networks import view_inputs
-
-        x = torch.as_tensor(view_inputs(self.network.config, occupancy_image(tuple(obstacles))[None]))
+        x = torch.tensor(_view_inputs(self.network.config, obstacles))  # (a copy: the views are shared)
         with torch.no_grad():
             return self.network.embed(x).double().numpy()
 
     def __repr__(self) -> str:
         return f"Policy({self.name!r}, scenario={self.scenario!r}, file={str(self.path)!r})"
+
+
+_VIEWS: dict = {}
+"""The last :data:`EMBEDDING_CACHE` view inputs computed, by (view settings, box obstacles), shared by
+every policy: image policies with the same view (the shipped vision policy and its second
+opinions) read the same occupancy image and distance field, computed once."""
+
+
+def _view_inputs(config, obstacles: Sequence[Obstacle]) -> np.ndarray:
+    """What ``config``'s network embeds for ``obstacles``: :func:`hybridmp.networks.view_inputs`
+    of their occupancy image ``(1, E)`` (or ``(1, H, W)``), from :data:`_VIEWS` for box sets."""
+    from .networks import view_inputs
+    from .scenarios import occupancy_image
+
+    key = None
+    if all(isinstance(o, Box) for o in obstacles):
+        key = (config.view, tuple(config.image_shape), tuple(config.view_grid), config.view_encoder_sha,
+               tuple(obstacles))
+        hit = _VIEWS.get(key)
+        if hit is not None:
+            return hit
+    views = view_inputs(config, occupancy_image(tuple(obstacles))[None])
+    if key is not None:
+        views.flags.writeable = False  # shared: nobody may change it in place
+        _VIEWS[key] = views
+        while len(_VIEWS) > EMBEDDING_CACHE:
+            _VIEWS.pop(next(iter(_VIEWS)), None)
+    return views
 
 
 class UnrenderableObstacles(Exception):

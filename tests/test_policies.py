@@ -95,3 +95,22 @@ def test_the_vision_policy_plans_among_unseen_boxes_from_hybridmp_alone(widowx):
     i = int(np.flatnonzero(solved)[0])
     res = Planner("widowx").plan(starts[i], EndEffectorGoal(tuple(goals[i])), family[int(ws[i])].obstacles)
     assert res.success and res.extra["policy"] == "vision" and res.source == "nmp"
+
+
+def test_image_policies_with_one_view_render_each_workspace_once(widowx, monkeypatch):
+    """The vision policy and its second opinions read the same view: the occupancy image (and
+    its distance field) is computed once for all of them, and each gets the same embedding."""
+    import hybridmp.scenarios as scenarios
+    from hybridmp.policy import load
+    from hybridmp.scenarios import vision_workspaces
+
+    monkeypatch.setattr("hybridmp.policy._VIEWS", {})  # (earlier tests may have seen this workspace)
+    images = []
+    render = scenarios.occupancy_image
+    monkeypatch.setattr(scenarios, "occupancy_image", lambda obs: images.append(obs) or render(obs))
+    pols = [load(n, widowx) for n in ("vision", "vision_alt1", "vision_alt2")]
+    boxes = vision_workspaces()[901].obstacles
+    embeddings = [p.embedding(boxes) for p in pols]
+    assert len(images) == 1
+    for e in embeddings[1:]:
+        np.testing.assert_array_equal(e, embeddings[0])

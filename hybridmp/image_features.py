@@ -62,22 +62,25 @@ SDF_GRID_CLIP = (-0.05, 0.25)
 """Signed distances (m) below and above which :func:`sdf_grid_view` saturates."""
 
 
-def sdf_grid_view(image: np.ndarray, *, grid: tuple[int, int] = SDF_GRID) -> np.ndarray:
+def sdf_grid_view(image: np.ndarray, *, grid: tuple[int, int] = SDF_GRID, sdf: np.ndarray | None = None) -> np.ndarray:
     """A fixed geometric view of an occupancy image (no learning): its signed distance field
     (:func:`signed_distance_field`), min-pooled over ``grid`` cells (each cell holds the
     smallest distance to an obstacle over its pixels), clipped to :data:`SDF_GRID_CLIP` and
     scaled to ``[-1, 1]``. ``image`` ``(H, W)`` -> float32 ``(grid[0] * grid[1],)``, row-major.
+    ``sdf``: the image's :func:`signed_distance_field` when the caller has it already.
 
     The planner computes it from the user's obstacles exactly as the trainer does from each
     workspace (both render :func:`hybridmp.scenarios.occupancy_image` first).
     """
-    sdf = signed_distance_field(image)
+    if sdf is None:
+        sdf = signed_distance_field(image)
     rows, cols = grid
     if not (1 <= rows <= sdf.shape[0] and 1 <= cols <= sdf.shape[1]):
         raise ValueError(f"grid {grid} does not fit an image of shape {sdf.shape}")
+    # cell edges: strictly increasing (rows <= H, so consecutive edges differ by >= 1 before rounding)
     r = np.linspace(0, sdf.shape[0], rows + 1).round().astype(int)
     c = np.linspace(0, sdf.shape[1], cols + 1).round().astype(int)
-    cells = np.array([[sdf[r[i]:r[i + 1], c[j]:c[j + 1]].min() for j in range(cols)] for i in range(rows)])
+    cells = np.minimum.reduceat(np.minimum.reduceat(sdf, r[:-1], axis=0), c[:-1], axis=1)
     lo, hi = SDF_GRID_CLIP
     return (2.0 * (np.clip(cells, lo, hi) - lo) / (hi - lo) - 1.0).astype(np.float32).reshape(-1)
 

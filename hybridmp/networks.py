@@ -222,9 +222,10 @@ def view_inputs(config: NetworkConfig, images: np.ndarray, *, encoder: str | os.
     from .image_features import sdf_grid_view, signed_distance_field
 
     def row(img: np.ndarray) -> np.ndarray:
-        grid = sdf_grid_view(img, grid=tuple(config.view_grid))
+        sdf = signed_distance_field(img)  # once: the grid view pools it, "sdf-local" appends it
+        grid = sdf_grid_view(img, grid=tuple(config.view_grid), sdf=sdf)
         if config.view == "sdf-local":
-            return np.concatenate([grid, signed_distance_field(img).ravel()]).astype(np.float32)
+            return np.concatenate([grid, sdf.ravel()]).astype(np.float32)
         return grid
 
     return np.stack([row(img) for img in images]) if len(images) else \

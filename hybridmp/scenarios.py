@@ -456,22 +456,34 @@ def occupancy_image(obstacles, *, supersample: int = 4, shape: tuple[int, int] =
     offs = (np.arange(supersample) + 0.5) / supersample
     xs = IMAGE_X[0] + (np.arange(cols)[:, None] + offs[None]).reshape(-1) * dx
     zs = IMAGE_Z[1] - (np.arange(rows)[:, None] + offs[None]).reshape(-1) * dz
-    X, Z = np.meshgrid(xs, zs)
-    pts = np.stack([X, np.zeros_like(X), Z], axis=-1)
-    inside = np.zeros(X.shape, bool)
+    inside = np.zeros((len(zs), len(xs)), bool)
+    blocks = []  # pixel ranges (r0, r1, c0, c1) whose coverage changed
+    full = None
     for o in obstacles:
         if isinstance(o, Box):
-            # Only the points within the box's x/z extent can be inside: test those (the same
-            # answer, a fraction of the work).
+            # Only the points within the box's x/z extent can be inside: build and test those
+            # (the same answer, a fraction of the work: the whole grid is ~100k points).
             c = o.corners()
             ci = np.flatnonzero((xs >= c[:, 0].min() - 1e-12) & (xs <= c[:, 0].max() + 1e-12))
             ri = np.flatnonzero((zs >= c[:, 2].min() - 1e-12) & (zs <= c[:, 2].max() + 1e-12))
             if len(ci) and len(ri):
                 r0, r1, c0, c1 = ri[0], ri[-1] + 1, ci[0], ci[-1] + 1
-                inside[r0:r1, c0:c1] |= o.contains(pts[r0:r1, c0:c1])
+                X, Z = np.meshgrid(xs[c0:c1], zs[r0:r1])
+                inside[r0:r1, c0:c1] |= o.contains(np.stack([X, np.zeros_like(X), Z], axis=-1))
+                blocks.append((r0 // supersample, -(-r1 // supersample), c0 // supersample, -(-c1 // supersample)))
         elif isinstance(o, MeshObstacle):
-            inside |= o.mesh.contains(pts.reshape(-1, 3)).reshape(X.shape)
-    img = inside.reshape(rows, supersample, cols, supersample).mean(axis=(1, 3))
+            if full is None:
+                X, Z = np.meshgrid(xs, zs)
+                full = np.stack([X, np.zeros_like(X), Z], axis=-1).reshape(-1, 3)
+            inside |= o.mesh.contains(full).reshape(inside.shape)
+            blocks.append((0, rows, 0, cols))
+    # A pixel's value is the mean of its supersample x supersample points (an exact count over a
+    # power of two or not: the sum of booleans is an integer, divided once), computed only where
+    # an obstacle reached; the rest stays 0.
+    img = np.zeros((rows, cols))
+    s = supersample
+    for r0, r1, c0, c1 in blocks:
+        img[r0:r1, c0:c1] = inside[r0 * s: r1 * s, c0 * s: c1 * s].reshape(r1 - r0, s, c1 - c0, s).mean(axis=(1, 3))
     return img.astype(np.float32)
 
 

@@ -148,6 +148,46 @@ def test_grey_image_and_orientation():
     assert img.sum() * (1.0 / 111) * (0.5 / 55) == pytest.approx(0.05 * 0.05, rel=0.05)
 
 
+def _reference_image(obstacles, supersample: int) -> np.ndarray:
+    """The occupancy image the slow way: every supersample point of the window tested."""
+    from hybridmp.scenarios import IMAGE_X, IMAGE_Z
+
+    rows, cols = IMAGE_SHAPE
+    offs = (np.arange(supersample) + 0.5) / supersample
+    xs = IMAGE_X[0] + (np.arange(cols)[:, None] + offs).reshape(-1) * (IMAGE_X[1] - IMAGE_X[0]) / cols
+    zs = IMAGE_Z[1] - (np.arange(rows)[:, None] + offs).reshape(-1) * (IMAGE_Z[1] - IMAGE_Z[0]) / rows
+    X, Z = np.meshgrid(xs, zs)
+    pts = np.stack([X, np.zeros_like(X), Z], axis=-1)
+    inside = np.zeros(X.shape, bool)
+    for o in obstacles:
+        inside |= (o.contains(pts) if isinstance(o, Box) else
+                   o.mesh.contains(pts.reshape(-1, 3)).reshape(X.shape))
+    return inside.reshape(rows, supersample, cols, supersample).mean(axis=(1, 3)).astype(np.float32)
+
+
+@pytest.mark.parametrize("supersample", [4, 3])
+def test_image_matches_every_point_tested(supersample):
+    # the image tests only the points near each obstacle: the same pixels, bit for bit, as
+    # testing every point, for rotated, overlapping and window-crossing boxes and a mesh
+    import trimesh
+
+    from hybridmp.geometry import MeshObstacle
+
+    rng = np.random.default_rng(7)
+    scenes = [vision_workspaces(seed=0)[i].obstacles for i in range(5)]
+    for _ in range(12):
+        scenes.append(tuple(Box(tuple(rng.uniform([-0.6, -0.05, -0.1], [0.6, 0.05, 0.6])),
+                                tuple(rng.uniform(0.005, 0.3, 3)), tuple(rng.uniform(-3, 3, 3)))
+                            for _ in range(int(rng.integers(1, 7)))))
+    mesh = trimesh.creation.icosphere(subdivisions=2, radius=0.06)
+    mesh.apply_translation((0.1, 0.0, 0.3))
+    scenes.append((MeshObstacle(mesh), scenes[-1][0]))
+    for obstacles in scenes:
+        img = occupancy_image(obstacles, supersample=supersample)
+        assert np.array_equal(img, _reference_image(obstacles, supersample))
+    assert img.sum() > 10  # the scene with the mesh covers pixels
+
+
 def test_reachable_queries_are_solvable(widowx):
     from hybridmp.ompl_planner import OMPLPlanner
     from hybridmp.scenarios import reachable_configurations

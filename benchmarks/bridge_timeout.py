@@ -1,0 +1,86 @@
+"""How long may each OMPL bridge of the ``"bridge"`` handover take? Values side by side.
+
+    python benchmarks/bridge_timeout.py [--scenario vision] [--queries 300] [--values 0.1 0.03]
+
+For each shipped validation query the default planner (``Planner(robot="widowx")``, policy
+``"auto"``, second opinions on) plans once per value of ``HybridOptions.bridge_timeout``, the
+values in a rotating order per query, so a noisy machine loads them alike. Printed per value:
+success, mean and total ``time_total`` and the sources of the paths.
+
+A bridge that succeeds mostly takes a few milliseconds (OMPL between two nearby waypoints of
+the rollout); one that fails uses up its whole allowance before the query goes to OMPL from
+the start, so a long allowance mostly buys wasted time. Measured 2026-12-24 on vision, 300
+validation queries, with two training runs on the machine (two runs): 0.1 s 14.02 / 12.61 s in
+all, 0.05 s 13.07 s, 0.03 s 12.59 / 11.60 s, 0.015 s 16.72 s (one query lost to the 5 s timeout);
+all others 100 %. On hard (100 queries, the policy solves 98 alone) 0.1 s and 0.03 s were level
+(1.03 / 1.11 s). The default became 0.03 s.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from pathlib import Path
+
+# benchmarks/ompl.py would shadow the ompl library: keep this folder off sys.path; the checkout on it
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import numpy as np  # noqa: E402
+
+import hybridmp as hm  # noqa: E402
+from hybridmp._cli import HelpFormatter  # noqa: E402
+from hybridmp.hybrid import HybridOptions  # noqa: E402
+from hybridmp.scenarios import fixed_workspace, vision_workspaces  # noqa: E402
+from training.queries import load_shipped  # noqa: E402
+
+log = logging.getLogger("bridge_timeout")
+TOLERANCE = 0.04  # m, the goal tolerance of the shipped queries (as examples/compare_rrt.py)
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0],
+                                 formatter_class=HelpFormatter)
+    ap.add_argument("--scenario", default="vision", choices=["simple", "hard", "vision"],
+                    help="whose shipped validation queries (and policy) to plan")
+    ap.add_argument("--queries", type=int, default=300, help="first N shipped validation queries")
+    ap.add_argument("--values", type=float, nargs="+", default=[0.1, 0.03], help="bridge_timeout values (s)")
+    ap.add_argument("--timeout", type=float, default=5.0, help="seconds per plan call")
+    args = ap.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s", datefmt="%H:%M:%S")
+    test = load_shipped(args.scenario, "validation")
+    n = min(args.queries, len(test))
+    if args.scenario == "vision":
+        family = vision_workspaces()
+        obstacles = [family[int(w)].obstacles for w in test.workspace[:n]]
+    else:
+        obstacles = [fixed_workspace(args.scenario).obstacles] * n
+    values = list(args.values)
+    planners = {v: hm.Planner(robot="widowx", hybrid=HybridOptions(bridge_timeout=v)) for v in values}
+    goal = [hm.EndEffectorGoal(tuple(g), TOLERANCE) for g in test.goals[:n]]
+    for p in planners.values():  # untimed warm-up: imports, compiled kernels, OMPL set-up
+        p.plan(test.starts[0], goal[0], obstacles[0], timeout=args.timeout)
+    times = {v: [] for v in values}
+    solved = {v: 0 for v in values}
+    sources: dict = {v: {} for v in values}
+    for i in range(n):
+        k = i % len(values)
+        for v in values[k:] + values[:k]:
+            r = planners[v].plan(test.starts[i], goal[i], obstacles[i], timeout=args.timeout)
+            times[v].append(r.time_total)
+            solved[v] += bool(r.success)
+            sources[v][r.source] = sources[v].get(r.source, 0) + 1
+        if (i + 1) % 50 == 0:
+            log.info("%d / %d queries", i + 1, n)
+    print(f"{args.scenario}, {n} validation queries, timeout {args.timeout:g} s")
+    print("| bridge_timeout s | success | mean s | total s | sources |")
+    print("|---:|---:|---:|---:|---|")
+    for v in values:
+        src = ", ".join(f"{s} {c}" for s, c in sorted(sources[v].items(), key=lambda x: -x[1]))
+        print(f"| {v:g} | {solved[v] / n:.1%} | {np.mean(times[v]):.4f} | {np.sum(times[v]):.2f} | {src} |")
+
+
+if __name__ == "__main__":
+    main()

@@ -83,7 +83,7 @@ class HybridOptions:
     bridges that succeed take under 30 ms, and a bridge that fails wastes its whole allowance:
     on 300 vision validation queries 0.03 s gave a 8-10 % lower mean than 0.1 s (0.015 s was
     worse again), with the same 100 % success; on hard the two were level
-    (``benchmarks/bridge_timeout.py``)."""
+    (``benchmarks/hybrid_options.py``)."""
     max_bridges: int = 4
     """``"bridge"``: most bridges per query (a rollout that collides more often goes to OMPL
     from the start)."""
@@ -96,12 +96,22 @@ class HybridOptions:
     ``extra["policies_tried"]`` all that rolled out). A failed rollout costs milliseconds,
     an OMPL search tenths of seconds. When all fail, the handover goes on from the chosen
     policy's attempt. 0: the chosen policy alone."""
+    roots: int = 8
+    """When the handover ends in an OMPL search from the start, that search's start tree also
+    grows from every ``roots``-th waypoint (and the last) of the certified prefix of each
+    rollout that failed (the chosen policy's and the second opinions'), each joined to the
+    start by certified segments. A path found from such a waypoint is returned as that
+    prefix (shortcut) joined to OMPL's path (``source="nmp+ompl"``, ``extra["ompl_root"]``
+    names the policy and step). The rollouts usually get most of the way before they collide:
+    on the vision validation queries whose rollouts failed, RRTConnect from the start and
+    these waypoints had a median of 15 ms against 92 ms from the start alone
+    (``benchmarks/hybrid_options.py --option roots``). 0: from the start alone."""
 
     def __post_init__(self) -> None:
         if self.handover not in HANDOVERS:
             raise InvalidOptionError(f"unknown handover {self.handover!r}; choose one of {', '.join(HANDOVERS)}")
         for name, lo in (("backoff", 0), ("perturbed_rollouts", 1), ("chunk", 1), ("max_bridges", 1),
-                         ("alternates", 0)):
+                         ("alternates", 0), ("roots", 0)):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lo:
                 raise InvalidOptionError(f"{name} must be an integer >= {lo}, got {v!r}")
@@ -280,10 +290,35 @@ class Handover:
             return run.result(robot, False, None, "none", reason=(
                 f"the {run.timeout:g} s timeout was used up by the neural rollout and checks "
                 f"({run.elapsed():.3g} s): no time left for OMPL"))
-        res = self.ompl(run, query, query.start, fraction=1.0)
+        roots, where = self.roots(run)
+        res = self.ompl(run, query, query.start, fraction=1.0, roots=roots)
         if res is None:
             return run.result(robot, False, None, "none", reason=run.failure)
-        return run.result(robot, True, res.path, "ompl")
+        r = res.extra.get("root", 0)
+        if r == 0:
+            return run.result(robot, True, res.path, "ompl")
+        name, prefix, step = where[r - 1]
+        run.extra["ompl_root"] = {"policy": name, "step": step}
+        t = time.perf_counter()
+        prefix = join_prefix(world, prefix[: step + 1], opts)
+        run.time_nmp += time.perf_counter() - t
+        return run.result(robot, True, finish_path(world, joined(prefix, res.path), opts), "nmp+ompl")
+
+    def roots(self, run: Run) -> tuple[np.ndarray | None, list[tuple[str, np.ndarray, int]]]:
+        """The extra roots ``(R, dof)`` of the from-start search (:attr:`HybridOptions.roots`)
+        from the failed rollouts' certified prefixes kept in ``run.prefixes``, and for each
+        root its ``(policy name, prefix, step)``; ``(None, [])`` when there are none."""
+        every = self.options.roots
+        where = []
+        for name, prefix in run.prefixes if every else ():
+            last = len(prefix) - 1
+            steps = list(range(every, last + 1, every))
+            if last >= 1 and (not steps or steps[-1] != last):
+                steps.append(last)
+            where.extend((name, prefix, k) for k in steps)
+        if not where:
+            return None, []
+        return np.array([p[k] for _, p, k in where]), where
 
     def join(self, run: Run, query: Query, attempt: Attempt) -> PlanResult | None:
         """``"join"``: OMPL from the certified neural waypoint nearest the goal (with
@@ -404,9 +439,11 @@ class Handover:
         run.time_validation += res.validate_time
         return res.path if res.success else None
 
-    def ompl(self, run: Run, query: Query, start: np.ndarray, *, fraction: float, cap: float | None = None):
-        """OMPL from ``start`` to the query's goal with ``fraction`` of the time left (at most
-        ``cap`` seconds): its result on success, else None (the failure is kept in ``run``)."""
+    def ompl(self, run: Run, query: Query, start: np.ndarray, *, fraction: float, cap: float | None = None,
+             roots: np.ndarray | None = None):
+        """OMPL from ``start`` (and ``roots``, see :meth:`OMPLPlanner.plan`) to the query's goal
+        with ``fraction`` of the time left (at most ``cap`` seconds): its result on success, else
+        None (the failure is kept in ``run``)."""
         t = time.perf_counter()
         goal_configs = None
         if query.goal_config is None:
@@ -421,7 +458,8 @@ class Handover:
             return None
         ompl = OMPLPlanner(run.world, options=self.ompl_options)
         goal = query.goal if query.goal_config is None else query.goal_config
-        res = ompl.plan(start, goal, timeout=remaining, goal_configs=goal_configs, seed=ompl_seed(self.seed))
+        res = ompl.plan(start, goal, timeout=remaining, goal_configs=goal_configs, seed=ompl_seed(self.seed),
+                        roots=roots)
         run.ompl_calls += 1
         run.time_ompl += res.solve_time + res.simplify_time
         run.time_validation += res.validate_time

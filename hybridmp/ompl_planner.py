@@ -284,6 +284,7 @@ class OMPLPlanner:
         timeout: float,
         goal_configs: np.ndarray | None = None,
         seed: int | None = None,
+        roots: np.ndarray | None = None,
     ) -> OMPLResult:
         """Plan from ``start`` ``(dof,)`` to a joint goal ``(dof,)`` or an end-effector goal.
 
@@ -309,6 +310,10 @@ class OMPLPlanner:
         si.setup()
         ss = og.SimpleSetup(si)
         ss.setStartState(self._state(si, start))
+        roots = np.zeros((0, dof)) if roots is None else np.asarray(roots, float).reshape(-1, dof)
+        for q in roots:  # more roots of the start tree (each connected to ``start`` by the caller)
+            ss.addStartState(self._state(si, q))
+        every_start = np.vstack([start[None], roots])
         if isinstance(goal, EndEffectorGoal):
             if goal_configs is None or len(goal_configs) == 0:
                 raise InvalidOptionError("an end-effector goal needs goal_configs (valid IK solutions)")
@@ -359,11 +364,12 @@ class OMPLPlanner:
                 simplifier.simplify(sol, budget, True)
             simplify_time = time.perf_counter() - ts
         path = np.array([_to_array(sol.getState(i), dof) for i in range(sol.getStateCount())])
-        path[0] = start  # OMPL copies the start state; make the first waypoint bit-identical
+        root = int(np.argmin(np.linalg.norm(every_start - path[0], axis=1)))
+        path[0] = every_start[root]  # OMPL copies the start state; make the first waypoint bit-identical
         end = np.argmin(np.linalg.norm(every_goal - path[-1], axis=1))
         path[-1] = every_goal[end]  # and the goal state it reached
         tv = time.perf_counter()
-        reason = self._revalidate(path, start, goal, every_goal)
+        reason = self._revalidate(path, every_start[root], goal, every_goal)
         validate_time = time.perf_counter() - tv
         del validator  # keep the Python-side validator alive until OMPL is done with it
         if reason:
@@ -371,7 +377,8 @@ class OMPLPlanner:
             return OMPLResult(False, np.empty((0, dof)), reason, solve_time, simplify_time, validate_time,
                               reason=f"the path OMPL found failed hybridmp's final check ({reason}); "
                                      "please report this as a bug")
-        return OMPLResult(True, path, str(status), solve_time, simplify_time, validate_time)
+        return OMPLResult(True, path, str(status), solve_time, simplify_time, validate_time,
+                          extra={"root": root} if len(roots) else {})
 
     def _goal_states(self, si, configs: np.ndarray):
         goal = ob.GoalStates(si)

@@ -213,6 +213,8 @@ class Planner:
             attempt = neural_attempt(policy, world, query.start, query.policy_goal, query.radius(policy), self.hybrid,
                                      emb)
             run.time_nmp += time.perf_counter() - t
+            if not attempt.success:
+                run.prefixes.append((policy.name, attempt.certified))
             if not attempt.success and self.hybrid.alternates:
                 policy, emb, attempt = self._second_opinions(run, query, policy, emb, attempt)
         return self._handover().complete(run, query, policy, emb, attempt, problem)
@@ -282,7 +284,8 @@ class Planner:
                                     np.array([queries[i].policy_goal for i in todo]),
                                     np.array([queries[i].radius(policy) for i in todo]), self.hybrid, emb)
             attempts = dict(zip(todo, found))
-        chosen, tried = self._second_opinions_many(shared, queries, policy, attempts) \
+        prefixes = {i: [(policy.name, a.certified)] for i, a in attempts.items() if not a.success}
+        chosen, tried = self._second_opinions_many(shared, queries, policy, attempts, prefixes) \
             if attempts and self.hybrid.alternates else ({}, {})
         neural = time.perf_counter() - t + shared.time_nmp  # the rollouts, their checks, the embeddings
         rolled = world.counter.since(before_rollout)
@@ -304,6 +307,8 @@ class Planner:
                 run.extra["policy"] = own_policy.name
             if len(tried.get(i, ())) > 1:
                 run.extra["policies_tried"] = tried[i]
+            if i not in chosen:
+                run.prefixes = prefixes.get(i, [])
             try:
                 out.append(self._handover().complete(run, q, own_policy, own_emb, attempts.get(i), problem))
             except HybridMPError as exc:
@@ -368,15 +373,18 @@ class Planner:
             if found.success:
                 run.extra.update(policy=alt.name, policies_tried=tried)
                 return alt, alt_emb, found
+            run.prefixes.append((alt.name, found.certified))
         if len(tried) > 1:
             run.extra["policies_tried"] = tried
         self._set_policy_goal(run, query, policy)
         return policy, emb, attempt
 
-    def _second_opinions_many(self, shared: Run, queries: list[Query], policy: Policy, attempts: dict[int, Attempt]):
+    def _second_opinions_many(self, shared: Run, queries: list[Query], policy: Policy, attempts: dict[int, Attempt],
+                              prefixes: dict[int, list]):
         """:meth:`_second_opinions` for the failed rows of a batch, one batched rollout per
-        alternate; updates ``attempts`` and returns each rescued query's ``(policy,
-        embedding)`` and every failed query's list of policies tried."""
+        alternate; updates ``attempts`` and ``prefixes`` (each failed rollout's certified
+        prefix, as :attr:`hybridmp.result.Run.prefixes`) and returns each rescued query's
+        ``(policy, embedding)`` and every failed query's list of policies tried."""
         world = shared.world
         failed = [i for i, a in attempts.items() if not a.success]
         tried = {i: [policy.name] for i in failed}
@@ -398,6 +406,8 @@ class Planner:
                 tried[i].append(alt.name)
                 if a.success:
                     attempts[i], chosen[i] = a, (alt, alt_emb)
+                else:
+                    prefixes[i].append((alt.name, a.certified))
             failed = [i for i in failed if i not in chosen]
         for i in failed:
             self._set_policy_goal(shared, queries[i], policy)

@@ -101,6 +101,8 @@ class Run:
         self.notes: list[str] = []
         self.failure = ""
         self.shared = (0, 0, 0)
+        self.prefixes: list[tuple[str, np.ndarray]] = []
+        """``(policy name, certified prefix (K, dof))`` of each rollout that failed, in the order tried."""
 
     def elapsed(self) -> float:
         return time.perf_counter() - self.t0

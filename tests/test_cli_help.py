@@ -39,7 +39,7 @@ def _parser(monkeypatch, target: str) -> argparse.ArgumentParser:
 
 @pytest.mark.parametrize("target", ["training.reward_model", "training.queries", "training.evaluate", "training.ship",
                                     "benchmarks/ompl.py", "benchmarks/collision.py", "benchmarks/env.py",
-                                    "benchmarks/ddpgmp.py", "benchmarks/bridge_timeout.py", "examples/quickstart.py", "examples/compare_rrt.py",
+                                    "benchmarks/ddpgmp.py", "benchmarks/hybrid_options.py", "examples/quickstart.py", "examples/compare_rrt.py",
                                     "examples/own_boxes.py",
                                     "training.ablations"])
 def test_help_names_every_option_and_its_default(monkeypatch, target):

@@ -511,3 +511,58 @@ def test_second_opinions_come_from_policies_that_know_the_obstacles(planner):
     assert "simple" not in [p.name for p in able(planner.policies, [hm.Box((0.2, 0, 0.2), (0.05, 0.02, 0.05))])]
     with pytest.raises(hm.InvalidOptionError, match="alternates"):
         HybridOptions(alternates=-1)
+
+
+# --------------------------------------------------------------- roots of the OMPL search
+@pytest.fixture(scope="module")
+def vision_failures(planner):
+    """Vision validation queries where the shipped vision policy and its alternates all fail:
+    ``(start, goal point, workspace obstacles)``."""
+    from hybridmp.hybrid import neural_attempt
+    from hybridmp.scenarios import vision_workspaces
+
+    z = np.load(DATA / "queries-vision.npz", allow_pickle=False)
+    spaces = vision_workspaces()
+    tried = [p for p in planner.policies if p.image][: 1 + planner.hybrid.alternates]
+    found = []
+    for s, g, w in zip(z["validation__starts"][:300], z["validation__goals"][:300], z["validation__workspace"][:300]):
+        obstacles = spaces[int(w)].obstacles
+        world = planner.world(obstacles)
+        if not any(neural_attempt(p, world, s, g, 0.04, planner.hybrid, p.embedding(obstacles)).success for p in tried):
+            found.append((s, g, obstacles))
+        if len(found) == 6:
+            break
+    assert len(found) == 6, "the vision policies fail some validation queries together (union ~0.87)"
+    return found
+
+
+def test_the_search_from_the_start_also_grows_from_the_failed_rollouts(vision_failures):
+    with_roots = hm.Planner("widowx", seed=0, hybrid=HybridOptions(handover="start"))
+    without = hm.Planner("widowx", seed=0, hybrid=HybridOptions(handover="start", roots=0))
+    rooted = 0
+    for s, g, obstacles in vision_failures:
+        goal = hm.EndEffectorGoal(tuple(g))
+        res = with_roots.plan(s, goal, obstacles, timeout=10.0)
+        assert_valid(with_roots, res, s, goal, obstacles)
+        plain = without.plan(s, goal, obstacles, timeout=10.0)
+        assert plain.source == "ompl" and "ompl_root" not in plain.extra
+        if res.source == "ompl":
+            assert "ompl_root" not in res.extra
+            continue
+        rooted += 1
+        root = res.extra["ompl_root"]
+        assert res.source == "nmp+ompl" and root["policy"] in res.extra["policies_tried"] and root["step"] > 0
+        # the seam: the rollout's waypoint at that step is on the path, bit for bit
+        policy = next(p for p in with_roots.policies if p.name == root["policy"])
+        from hybridmp.hybrid import neural_attempt
+
+        world = with_roots.world(obstacles)
+        attempt = neural_attempt(policy, world, s, g, 0.04, with_roots.hybrid, policy.embedding(obstacles))
+        assert root["step"] <= attempt.first_invalid or attempt.first_invalid < 0
+        assert (res.path == attempt.path[root["step"]]).all(axis=1).any()
+        many = with_roots.plan_many(s[None], [goal], obstacles, timeout=10.0)[0]
+        np.testing.assert_array_equal(many.path, res.path)
+        assert many.extra["ompl_root"] == root
+    assert rooted >= 2, "most of these searches should connect from a rollout's waypoint"
+    with pytest.raises(hm.InvalidOptionError, match="roots"):
+        HybridOptions(roots=-1)

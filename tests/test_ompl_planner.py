@@ -175,3 +175,19 @@ def test_seeded_plans_do_not_depend_on_the_machine_speed(hard_world):
     slow = OMPLPlanner(slow_world).plan(q.start, goal, timeout=60.0, goal_configs=configs, seed=11)
     assert slow.success and slow.solve_time > fast.solve_time
     np.testing.assert_array_equal(slow.path, fast.path)
+
+
+def test_extra_roots_grow_the_start_tree(hard_world):
+    # a root next to the goal (a waypoint of a path found before): the search connects from it,
+    # and the path starts bit for bit at that root
+    rng = np.random.default_rng(5)
+    q = sample_queries(hard_world, 1, rng, reachable=True)[0]
+    planner = OMPLPlanner(hard_world)
+    first = planner.plan(q.start, q.goal_config, timeout=5.0, seed=3)
+    assert first.success and "root" not in first.extra
+    roots = np.vstack([first.path[-2], first.path[len(first.path) // 2]])
+    res = planner.plan(q.start, q.goal_config, timeout=5.0, seed=3, roots=roots)
+    assert res.success, res.status
+    assert res.extra["root"] in (1, 2)
+    assert np.array_equal(res.path[0], roots[res.extra["root"] - 1]) and np.array_equal(res.path[-1], q.goal_config)
+    assert _dense_ok(hard_world, res.path)

@@ -1,24 +1,27 @@
-"""How long may each OMPL bridge of the ``"bridge"`` handover take? Values side by side.
+"""One :class:`hybridmp.hybrid.HybridOptions` field at several values, side by side.
 
-    python benchmarks/bridge_timeout.py [--scenario vision] [--queries 300] [--values 0.1 0.03]
+    python benchmarks/hybrid_options.py [--option bridge_timeout] [--values 0.1 0.03]
+                                        [--scenario vision] [--queries 300]
 
 For each shipped validation query the default planner (``Planner(robot="widowx")``, policy
-``"auto"``, second opinions on) plans once per value of ``HybridOptions.bridge_timeout``, the
-values in a rotating order per query, so a noisy machine loads them alike. Printed per value:
-success, mean and total ``time_total`` and the sources of the paths.
+``"auto"``, second opinions on) plans once per value of the option, the values in a rotating
+order per query, so a noisy machine loads them alike. Printed per value: success, mean and
+total ``time_total`` and the sources of the paths.
 
-A bridge that succeeds mostly takes a few milliseconds (OMPL between two nearby waypoints of
-the rollout); one that fails uses up its whole allowance before the query goes to OMPL from
-the start, so a long allowance mostly buys wasted time. Measured 2026-12-24 on vision, 300
-validation queries, with two training runs on the machine (two runs): 0.1 s 14.02 / 12.61 s in
-all, 0.05 s 13.07 s, 0.03 s 12.59 / 11.60 s, 0.015 s 16.72 s (one query lost to the 5 s timeout);
-all others 100 %. On hard (100 queries, the policy solves 98 alone) 0.1 s and 0.03 s were level
-(1.03 / 1.11 s). The default became 0.03 s.
+Measured 2026-12-24 on vision, 300 validation queries, with two training runs on the machine:
+
+- ``bridge_timeout`` (s each OMPL bridge may take). A bridge that succeeds mostly takes a few
+  milliseconds (OMPL between two nearby waypoints of the rollout); one that fails uses up its
+  whole allowance before the query goes on. Two runs: 0.1 s 14.02 / 12.61 s in all, 0.05 s
+  13.07 s, 0.03 s 12.59 / 11.60 s, 0.015 s 16.72 s (one query lost to the 5 s timeout); all
+  others 100 %. On hard (100 queries, the policy solves 98 alone) 0.1 s and 0.03 s were level
+  (1.03 / 1.11 s). The default became 0.03 s.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import logging
 import sys
 from pathlib import Path
@@ -36,8 +39,21 @@ from hybridmp.hybrid import HybridOptions  # noqa: E402
 from hybridmp.scenarios import fixed_workspace, vision_workspaces  # noqa: E402
 from training.queries import load_shipped  # noqa: E402
 
-log = logging.getLogger("bridge_timeout")
+log = logging.getLogger("hybrid_options")
 TOLERANCE = 0.04  # m, the goal tolerance of the shipped queries (as examples/compare_rrt.py)
+
+
+def parse(name: str, default, text: str):
+    """``text`` as a value of the field ``name`` whose default is ``default``."""
+    if isinstance(default, bool):
+        if text.lower() not in ("true", "false", "1", "0"):
+            raise SystemExit(f"{name}: expected true or false, got {text!r}")
+        return text.lower() in ("true", "1")
+    if isinstance(default, int):
+        return int(text)
+    if isinstance(default, float):
+        return float(text)
+    return text
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -46,7 +62,9 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--scenario", default="vision", choices=["simple", "hard", "vision"],
                     help="whose shipped validation queries (and policy) to plan")
     ap.add_argument("--queries", type=int, default=300, help="first N shipped validation queries")
-    ap.add_argument("--values", type=float, nargs="+", default=[0.1, 0.03], help="bridge_timeout values (s)")
+    ap.add_argument("--option", default="bridge_timeout", help="the HybridOptions field to vary")
+    ap.add_argument("--values", nargs="+", default=["0.1", "0.03"],
+                    help="its values (parsed as the field's default is: int, float, bool or str)")
     ap.add_argument("--timeout", type=float, default=5.0, help="seconds per plan call")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s", datefmt="%H:%M:%S")
@@ -57,8 +75,11 @@ def main(argv: list[str] | None = None) -> None:
         obstacles = [family[int(w)].obstacles for w in test.workspace[:n]]
     else:
         obstacles = [fixed_workspace(args.scenario).obstacles] * n
-    values = list(args.values)
-    planners = {v: hm.Planner(robot="widowx", hybrid=HybridOptions(bridge_timeout=v)) for v in values}
+    fields = {f.name: f for f in dataclasses.fields(HybridOptions)}
+    if args.option not in fields:
+        ap.error(f"--option: HybridOptions has no field {args.option!r} (it has {', '.join(fields)})")
+    values = [parse(args.option, getattr(HybridOptions(), args.option), v) for v in args.values]
+    planners = {v: hm.Planner(robot="widowx", hybrid=HybridOptions(**{args.option: v})) for v in values}
     goal = [hm.EndEffectorGoal(tuple(g), TOLERANCE) for g in test.goals[:n]]
     for p in planners.values():  # untimed warm-up: imports, compiled kernels, OMPL set-up
         p.plan(test.starts[0], goal[0], obstacles[0], timeout=args.timeout)
@@ -75,11 +96,11 @@ def main(argv: list[str] | None = None) -> None:
         if (i + 1) % 50 == 0:
             log.info("%d / %d queries", i + 1, n)
     print(f"{args.scenario}, {n} validation queries, timeout {args.timeout:g} s")
-    print("| bridge_timeout s | success | mean s | total s | sources |")
+    print(f"| {args.option} | success | mean s | total s | sources |")
     print("|---:|---:|---:|---:|---|")
     for v in values:
         src = ", ".join(f"{s} {c}" for s, c in sorted(sources[v].items(), key=lambda x: -x[1]))
-        print(f"| {v:g} | {solved[v] / n:.1%} | {np.mean(times[v]):.4f} | {np.sum(times[v]):.2f} | {src} |")
+        print(f"| {v} | {solved[v] / n:.1%} | {np.mean(times[v]):.4f} | {np.sum(times[v]):.2f} | {src} |")
 
 
 if __name__ == "__main__":

@@ -21,7 +21,7 @@ import numpy as np
 from .errors import InvalidOptionError
 from .goals import EndEffectorGoal
 from .ik import IKOptions
-from .nmp import Attempt, certify, rollout, rollout_one, shortcut
+from .nmp import Attempt, certify, extend, rollout, rollout_one, shortcut
 from .ompl_planner import OMPLOptions, OMPLPlanner, ompl_seed
 from .query import Query, valid_goal_configurations
 from .result import PlanResult, Run
@@ -354,11 +354,10 @@ class Handover:
         t = time.perf_counter()
         path, reached, cap = attempt.path, attempt.reached, step_cap(policy, opts)
         if not reached and len(path) - 1 < cap:  # the rest of the rollout (it is Markov in the joints)
-            e = None if emb is None else np.asarray(emb, float).reshape(1, -1)
-            rest = rollout(policy.actor, robot, path[-1][None], np.asarray(query.policy_goal, float)[None],
-                           mdp=policy.mdp, max_steps=cap - (len(path) - 1), embedding=e,
-                           tolerance=np.array([query.radius(policy)]))
-            path, reached = np.vstack([path, rest.path(0)[1:]]), bool(rest.reached[0])
+            rest, reached = extend(policy.actor, robot, path[-1], np.asarray(query.policy_goal, float),
+                                   tolerance=query.radius(policy), step_size=policy.mdp.step_size,
+                                   max_steps=cap - (len(path) - 1), embedding=emb)
+            path = np.vstack([path, rest[1:]])
         steps, done = len(path) - 1, len(attempt.certified) - 1
         seg_ok = np.ones(steps, bool)  # the attempt certified its first ``done`` segments; the rest is checked here
         state_ok = np.ones(steps + 1, bool)

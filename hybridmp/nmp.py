@@ -192,7 +192,23 @@ def rollout_one(actor, world, start: np.ndarray, goal: np.ndarray, *, tolerance:
     ``(obs (1, obs_dim), embedding) -> directions (1, dof)`` step by step. Both give the path of
     :func:`rollout` bit for bit.
     """
-    robot = world.robot
+    return _roll(actor, world.robot, world, start, goal, tolerance=tolerance, step_size=step_size,
+                 max_steps=max_steps, chunk=chunk, embedding=embedding)
+
+
+def extend(actor, robot, start: np.ndarray, goal: np.ndarray, *, tolerance: float, step_size: float = 0.025,
+           max_steps: int = 200, embedding: np.ndarray | None = None) -> tuple[np.ndarray, bool]:
+    """:func:`rollout_one` without the checks: the path ``(T + 1, dof)`` from ``start`` until
+    the goal is reached or ``max_steps`` are taken, and whether it reached the goal (the
+    ``"bridge"`` handover continues a rollout past its first collision with it). The same path
+    as :func:`rollout` for that row, bit for bit, compiled for a :class:`NumpyActor`."""
+    att = _roll(actor, robot, None, start, goal, tolerance=tolerance, step_size=step_size, max_steps=max_steps,
+                chunk=max(max_steps, 1), embedding=embedding)
+    return att.path, att.reached
+
+
+def _roll(actor, robot, world, start, goal, *, tolerance, step_size, max_steps, chunk, embedding) -> Attempt:
+    """The loop of :func:`rollout_one` (``world`` None: nothing is certified)."""
     if chunk < 1 or max_steps < 0:
         raise ValueError(f"chunk must be >= 1 and max_steps >= 0, got {chunk}, {max_steps}")
     path = np.empty((max_steps + 1, robot.dof))
@@ -217,7 +233,7 @@ def rollout_one(actor, world, start: np.ndarray, goal: np.ndarray, *, tolerance:
             skip = _steps_out_of_reach(dist, tolerance, speed)
         else:
             skip -= n
-        if reached or t == max_steps or t - checked == chunk:
+        if world is not None and (reached or t == max_steps or t - checked == chunk):
             ok = world.is_motion_valid_batch(path[checked:t], path[checked + 1: t + 1])
             if not ok.all():
                 return Attempt(path[: t + 1].copy(), reached, checked + int(np.argmin(ok)))
@@ -325,4 +341,4 @@ def certify(worlds, result: Rollout, *, world_index: np.ndarray | None = None) -
     return first
 
 
-__all__ = ["Attempt", "NumpyActor", "Rollout", "attempts", "certify", "rollout", "rollout_one", "shortcut"]
+__all__ = ["Attempt", "NumpyActor", "Rollout", "attempts", "certify", "extend", "rollout", "rollout_one", "shortcut"]

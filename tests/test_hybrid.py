@@ -566,3 +566,18 @@ def test_the_search_from_the_start_also_grows_from_the_failed_rollouts(vision_fa
     assert rooted >= 2, "most of these searches should connect from a rollout's waypoint"
     with pytest.raises(hm.InvalidOptionError, match="roots"):
         HybridOptions(roots=-1)
+
+
+def test_a_rollout_continued_past_its_collision_is_the_batched_one(planner, vision_failures):
+    # the "bridge" handover continues the vision policy's rollout compiled (nmp.extend)
+    from hybridmp.nmp import extend, rollout
+
+    policy = next(p for p in planner.policies if p.name == "vision")
+    for s, g, obstacles in vision_failures:
+        emb = policy.embedding(obstacles)
+        batch = rollout(policy.actor, planner.robot, s[None], g[None], mdp=policy.mdp, max_steps=400,
+                        embedding=emb, tolerance=np.array([0.04]))
+        path, reached = extend(policy.actor, planner.robot, s, g, tolerance=0.04, step_size=policy.mdp.step_size,
+                               max_steps=400, embedding=emb)
+        assert reached == bool(batch.reached[0])
+        np.testing.assert_array_equal(path, batch.path(0))

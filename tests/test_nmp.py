@@ -26,7 +26,7 @@ from hybridmp.networks import (
     observation_scaling,
     save_policy,
 )
-from hybridmp.nmp import NumpyActor, Rollout, attempts, certify, rollout, rollout_one, shortcut
+from hybridmp.nmp import NumpyActor, Rollout, attempts, certify, extend, rollout, rollout_one, shortcut
 
 SMALL = NetworkConfig(actor_hidden=(16, 16))
 
@@ -151,6 +151,9 @@ def _agree(actor, world, starts, goals, batch, tol):
             np.testing.assert_array_equal(one.certified, b.certified)
             if b.first_invalid < 0:
                 np.testing.assert_array_equal(one.path, b.path)
+        path, reached = extend(actor, world.robot, s, g, tolerance=tol, max_steps=120)  # no checks: all of it
+        assert reached == b.reached
+        np.testing.assert_array_equal(path, b.path)
 
 
 def test_task_point_and_speed_bound(widowx, planar2, rng):

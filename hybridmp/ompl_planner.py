@@ -294,7 +294,10 @@ class OMPLPlanner:
         states, the simplifier may move the end to any of them, and the path ends exactly at
         one of them. ``timeout`` (s) bounds solving plus simplification.
         ``seed`` (in ``[1, 2**32)``): reseed OMPL's process-wide generator first
-        (:func:`seed_ompl`); None leaves it as it is.
+        (:func:`seed_ompl`); None leaves it as it is. ``roots`` ``(R, dof)``: more start states
+        of the search (valid configurations the caller has already joined to ``start`` by
+        certified segments); the path then starts bit for bit at ``start`` or at one of them,
+        and ``extra["root"]`` says which (0: ``start``, ``k``: ``roots[k - 1]``).
         """
         world, robot, opt = self.world, self.world.robot, self.options
         dof = robot.dof

@@ -15,11 +15,11 @@ Measured 2026-12-24 on vision, 300 validation queries, with two training runs on
   whole allowance before the query goes on. Two runs: 0.1 s 14.02 / 12.61 s in all, 0.05 s
   13.07 s, 0.03 s 12.59 / 11.60 s, 0.015 s 16.72 s (one query lost to the 5 s timeout); all
   others 100 %. On hard (100 queries, the policy solves 98 alone) 0.1 s and 0.03 s were level
-  (1.03 / 1.11 s). The default became 0.03 s.
+  (1.03 / 1.11 s). The default became 0.03 s. Idle (13:52): 0.1 s 5.20 s, 0.03 s 4.68 s.
 - ``roots`` (the search from the start also grows from every ``roots``-th waypoint of each
   failed rollout's certified prefix; 0: from the start alone): 0 9.05 s in all, 4 8.31 s,
   8 7.76 / 8.34 s, 16 8.21 s, 32 8.34 s, all 100 %; searches from the start alone 15 -> 2-3.
-  The default became 8.
+  The default became 8. Idle (13:51): 0 6.07 s, 8 5.21 s.
 - ``handover`` with roots on: bridge 9.30 s, start 16.83 s.
 """
 

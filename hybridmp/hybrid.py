@@ -82,7 +82,8 @@ class HybridOptions:
     left); a bridge that fails hands the query to OMPL from the start with the rest. Most
     bridges that succeed take under 30 ms, and a bridge that fails wastes its whole allowance:
     on 300 vision validation queries 0.03 s gave a 8-10 % lower mean than 0.1 s (0.015 s was
-    worse again), with the same 100 % success; on hard the two were level
+    worse again), with the same 100 % success (idle: 4.68 s in all against 5.20 s); on hard
+    the two were level
     (``benchmarks/hybrid_options.py``)."""
     max_bridges: int = 4
     """``"bridge"``: most bridges per query (a rollout that collides more often goes to OMPL
@@ -104,8 +105,10 @@ class HybridOptions:
     prefix (shortcut) joined to OMPL's path (``source="nmp+ompl"``, ``extra["ompl_root"]``
     names the policy and step). The rollouts usually get most of the way before they collide:
     on the vision validation queries whose rollouts failed, RRTConnect from the start and
-    these waypoints had a median of 15 ms against 92 ms from the start alone
-    (``benchmarks/hybrid_options.py --option roots``). 0: from the start alone."""
+    these waypoints had a median of 15 ms against 92 ms from the start alone; behind the
+    bridges, the 300 first vision validation queries took 5.21 s in all against 6.07 s
+    without roots (idle, ``benchmarks/hybrid_options.py --option roots``). 0: from the start
+    alone."""
 
     def __post_init__(self) -> None:
         if self.handover not in HANDOVERS:

@@ -99,6 +99,9 @@ def _label(cfg: dict) -> str:
         label += ", imitation warm start"
     if cfg.get("demo_bc"):
         label += f", demo BC {cfg['demo_bc']:g}"
+    for key, name in (("actor_lr", "actor lr"), ("critic_lr", "critic lr")):
+        if key in cfg and cfg[key] != 1e-3:  # the paper's rate (Config's default)
+            label += f", {name} {cfg[key]:g}"
     return label
 
 

@@ -83,8 +83,7 @@ class HybridOptions:
     bridges that succeed take under 30 ms, and a bridge that fails wastes its whole allowance:
     on 300 vision validation queries 0.03 s gave a 8-10 % lower mean than 0.1 s (0.015 s was
     worse again), with the same 100 % success (idle: 4.68 s in all against 5.20 s); on hard
-    the two were level
-    (``benchmarks/hybrid_options.py``)."""
+    the two were level (``benchmarks/hybrid_options.py``)."""
     max_bridges: int = 4
     """``"bridge"``: most bridges per query (a rollout that collides more often goes to OMPL
     from the start)."""

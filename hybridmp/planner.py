@@ -215,8 +215,8 @@ class Planner:
             run.time_nmp += time.perf_counter() - t
             if not attempt.success:
                 run.prefixes.append((policy.name, attempt.certified))
-            if not attempt.success and self.hybrid.alternates:
-                policy, emb, attempt = self._second_opinions(run, query, policy, emb, attempt)
+                if self.hybrid.alternates:
+                    policy, emb, attempt = self._second_opinions(run, query, policy, emb, attempt)
         return self._handover().complete(run, query, policy, emb, attempt, problem)
 
     def plan_many(
@@ -307,8 +307,7 @@ class Planner:
                 run.extra["policy"] = own_policy.name
             if len(tried.get(i, ())) > 1:
                 run.extra["policies_tried"] = tried[i]
-            if i not in chosen:
-                run.prefixes = prefixes.get(i, [])
+            run.prefixes = prefixes.get(i, [])
             try:
                 out.append(self._handover().complete(run, q, own_policy, own_emb, attempts.get(i), problem))
             except HybridMPError as exc:

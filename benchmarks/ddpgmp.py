@@ -53,7 +53,7 @@ def main() -> None:
     ap.add_argument("--cycles", type=int, default=3, help="real training cycles to time (0: skip)")
     ap.add_argument("--transition-model", default="learned", choices=("learned", "exact"),
                     help="the model-based actor's p~ and r~ (see python -m training.ddpgmp --help)")
-    ap.add_argument("--view", default="encoder", choices=("encoder", "sdf-grid", "sdf-local", "frozen-encoder"),
+    ap.add_argument("--view", default="encoder", choices=("encoder", "sdf-grid", "sdf-local", "box-local", "frozen-encoder"),
                     help="vision: what actor and critic read of the image (see python -m training.ddpgmp --help)")
     ap.add_argument("--workspaces", type=int, default=0,
                     help="vision: spread the timed batch over this many distinct training workspaces (a long "

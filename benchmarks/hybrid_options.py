@@ -21,6 +21,9 @@ Measured 2026-12-24 on vision, 300 validation queries, with two training runs on
   8 7.76 / 8.34 s, 16 8.21 s, 32 8.34 s, all 100 %; searches from the start alone 15 -> 2-3.
   The default became 8. Idle (13:51): 0 6.07 s, 8 5.21 s.
 - ``handover`` with roots on: bridge 9.30 s, start 16.83 s.
+- ``leaves`` (2026-12-24 15:40, beside one training run; the search from the start also ends
+  on the failed rollouts' certified tails): 0 5.41 s in all, 8 5.02 s, both 100 %. The
+  default became 8.
 """
 
 from __future__ import annotations

@@ -89,7 +89,8 @@ def main(argv: list[str] | None = None) -> None:
     if pol.actor.config.image:
         uniq = np.unique(q.workspace)
         with torch.no_grad():
-            e = pol.actor.embed(torch.as_tensor(view_inputs(pol.actor.config, setup.images[uniq]),
+            e = pol.actor.embed(torch.as_tensor(view_inputs(pol.actor.config, setup.images[uniq],
+                                                            obstacles=[setup.worlds[i].obstacles for i in uniq]),
                                                 dtype=torch.float32)).double().numpy()
         embs = {w: e[i] for i, w in enumerate(uniq)}
     caps = step_caps(q.expert_steps, n, mdp)

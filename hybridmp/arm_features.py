@@ -28,7 +28,7 @@ from torch import nn
 
 from .collision_kernels import H_LINKS, H_PRIMS, primitive_poses_into
 from .image_features import arm_outline_points, sample_flat
-from .numba_mlp import _forward_row
+from .numba_mlp import _forward_row, folded_base
 from .robot import RobotModel
 from .scenarios import IMAGE_X, IMAGE_Z
 
@@ -135,7 +135,7 @@ def _minima_rows(Q, ft, it, links, local, starts, fields, H, W, ti, tj):  # prag
 
 @njit(cache=True)
 def _advance_local(path, t0, n, fixed, offset, scale, weights, biases, shapes, width, lower, upper, step_size,
-                   ft, it, links, local, starts, field, H, W, ti, tj):  # pragma: no cover - compiled
+                   ft, it, links, local, starts, field, H, W, ti, tj, base):  # pragma: no cover - compiled
     """:func:`hybridmp.numba_mlp.advance` for an ``"sdf-local"`` actor: the input row of each
     step is ``[scaled joints (float32-rounded), fixed (scaled goal, grid view), field minima]``."""
     dof = path.shape[1]
@@ -156,7 +156,7 @@ def _advance_local(path, t0, n, fixed, offset, scale, weights, biases, shapes, w
             q32[j] = np.float64(np.float32(path[s, j]))
             x[j] = (q32[j] - offset[j]) / scale[j]
         _minima_into(q32, ft, it, T, M, R, tt, links, local, starts, field, H, W, ti, tj, x[dof + nf:])
-        _forward_row(x, weights, biases, shapes, h0, h1, d)
+        _forward_row(x, weights, biases, shapes, h0, h1, d, dof, P, base)
         for j in range(dof):
             v = path[s, j] + step_size * d[j]
             path[s + 1, j] = min(max(v, lower[j]), upper[j])
@@ -190,15 +190,18 @@ class ArmFieldMinimaNumpy:
 
     def advance(self, mlp, path: np.ndarray, t: int, n: int, fixed: np.ndarray, field: np.ndarray,
                 field_shape: tuple[int, int], *, offset: np.ndarray, scale: np.ndarray, lower: np.ndarray,
-                upper: np.ndarray, step_size: float) -> int:
+                upper: np.ndarray, step_size: float, base: np.ndarray | None = None) -> int:
         """Roll ``n`` steps of an ``"sdf-local"`` actor (``mlp``: its
-        :class:`hybridmp.numba_mlp.PackedMLP`) on from ``path[t]`` in place; returns ``t + n``."""
+        :class:`hybridmp.numba_mlp.PackedMLP`, folded with ``lead`` the joints and ``tail`` the
+        minima) on from ``path[t]`` in place; returns ``t + n``. ``base``:
+        :func:`hybridmp.numba_mlp.first_base` of ``fixed`` (computed here when None)."""
         if not (0 <= t and t + n < len(path)):
             raise ValueError(f"steps {t + 1}..{t + n} do not fit a path of {len(path)} points")
         H, W = field_shape
+        base = folded_base(mlp, fixed, len(path[0]), self.n_primitives, base)
         return _advance_local(path, t, n, fixed, offset, scale, mlp.weights, mlp.biases, mlp.shapes, mlp.width,
                               lower, upper, float(step_size), self.ft, self.it, self.links, self.local, self.starts,
-                              np.ascontiguousarray(field, np.float64).ravel(), H, W, *self.task_axes)
+                              np.ascontiguousarray(field, np.float64).ravel(), H, W, *self.task_axes, base)
 
 
 def arm_field_minima(robot: RobotModel, joints: np.ndarray, field: np.ndarray) -> np.ndarray:

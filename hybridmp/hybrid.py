@@ -109,11 +109,22 @@ class HybridOptions:
     without roots (idle, ``benchmarks/hybrid_options.py --option roots``). 0: from the start
     alone."""
 
+    leaves: int = 8
+    """The same from-start search also ends at every ``leaves``-th waypoint (and the first)
+    of the certified tail of each failed rollout that reaches the goal once continued past its
+    collisions (the chosen policy's and the second opinions'): the stretch after the last
+    segment the motion check rejects, which the rollout itself joins to the goal. A path found
+    to such a waypoint is returned joined to that tail (shortcut) (``source="nmp+ompl"``,
+    ``extra["ompl_leaf"]`` names the policy and step). End-effector goals only. On 300 vision
+    validation queries behind the bridges and roots: 5.02 s in all against 5.41 s without
+    (beside a training run, ``benchmarks/hybrid_options.py --option leaves``). 0: the goal
+    configurations alone."""
+
     def __post_init__(self) -> None:
         if self.handover not in HANDOVERS:
             raise InvalidOptionError(f"unknown handover {self.handover!r}; choose one of {', '.join(HANDOVERS)}")
         for name, lo in (("backoff", 0), ("perturbed_rollouts", 1), ("chunk", 1), ("max_bridges", 1),
-                         ("alternates", 0), ("roots", 0)):
+                         ("alternates", 0), ("roots", 0), ("leaves", 0)):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lo:
                 raise InvalidOptionError(f"{name} must be an integer >= {lo}, got {v!r}")
@@ -293,26 +304,33 @@ class Handover:
                 f"the {run.timeout:g} s timeout was used up by the neural rollout and checks "
                 f"({run.elapsed():.3g} s): no time left for OMPL"))
         roots, where = self.roots(run)
-        res = self.ompl(run, query, query.start, fraction=1.0, roots=roots)
+        leaves, ends = self.leaves(run, query)
+        res = self.ompl(run, query, query.start, fraction=1.0, roots=roots, leaves=leaves)
         if res is None:
             return run.result(robot, False, None, "none", reason=run.failure)
-        r = res.extra.get("root", 0)
-        if r == 0:
+        r, g = res.extra.get("root", 0), res.extra.get("leaf", 0)
+        if r == 0 and g == 0:
             return run.result(robot, True, res.path, "ompl")
-        name, prefix, step = where[r - 1]
-        run.extra["ompl_root"] = {"policy": name, "step": step}
         t = time.perf_counter()
-        prefix = join_prefix(world, prefix[: step + 1], opts)
+        path = res.path
+        if r:
+            name, prefix, step = where[r - 1]
+            run.extra["ompl_root"] = {"policy": name, "step": step}
+            path = joined(join_prefix(world, prefix[: step + 1], opts), path)
+        if g:
+            name, tail, step = ends[g - 1]
+            run.extra["ompl_leaf"] = {"policy": name, "step": step}
+            path = joined(path, join_prefix(world, tail, opts))
         run.time_nmp += time.perf_counter() - t
-        return run.result(robot, True, finish_path(world, joined(prefix, res.path), opts), "nmp+ompl")
+        return run.result(robot, True, finish_path(world, path, opts), "nmp+ompl")
 
     def roots(self, run: Run) -> tuple[np.ndarray | None, list[tuple[str, np.ndarray, int]]]:
         """The extra roots ``(R, dof)`` of the from-start search (:attr:`HybridOptions.roots`)
-        from the failed rollouts' certified prefixes kept in ``run.prefixes``, and for each
-        root its ``(policy name, prefix, step)``; ``(None, [])`` when there are none."""
+        from the failed rollouts' certified prefixes (``run.failed``), and for each root its
+        ``(policy name, prefix, step)``; ``(None, [])`` when there are none."""
         every = self.options.roots
         where = []
-        for name, prefix in run.prefixes if every else ():
+        for name, prefix in ((f.name, f.certified) for f in run.failed) if every else ():
             last = len(prefix) - 1
             steps = list(range(every, last + 1, every))
             if last >= 1 and (not steps or steps[-1] != last):
@@ -321,6 +339,52 @@ class Handover:
         if not where:
             return None, []
         return np.array([p[k] for _, p, k in where]), where
+
+    def continued(self, run: Run, policy, emb, goal: np.ndarray, tolerance: float, attempt: Attempt):
+        """A failed rollout continued to the goal or its step cap past its collisions (the
+        rollout is Markov in the joints): ``(path (T + 1, dof), reached, seg_ok (T,), state_ok
+        (T + 1,))``, the checks of the segments and states past the attempt's certified prefix
+        done here (once per attempt and query: kept on ``run``)."""
+        cache = run.__dict__.setdefault("_continued", {})
+        hit = cache.get(id(attempt))
+        if hit is not None and hit[0] is attempt:
+            return hit[1]
+        t = time.perf_counter()
+        path, reached, cap = attempt.path, attempt.reached, step_cap(policy, self.options)
+        if not reached and len(path) - 1 < cap:
+            rest, reached = extend(policy.actor, self.robot, path[-1], np.asarray(goal, float), tolerance=tolerance,
+                                   step_size=policy.mdp.step_size, max_steps=cap - (len(path) - 1), embedding=emb)
+            path = np.vstack([path, rest[1:]])
+        steps, done = len(path) - 1, len(attempt.certified) - 1
+        seg_ok = np.ones(steps, bool)  # the attempt certified its first ``done`` segments; the rest is checked here
+        state_ok = np.ones(steps + 1, bool)
+        if done < steps:
+            seg_ok[done:] = run.world.is_motion_valid_batch(path[done:-1], path[done + 1:])
+            state_ok[done + 1:] = run.world.is_valid_batch(path[done + 1:])
+        run.time_nmp += time.perf_counter() - t
+        out = (path, bool(reached), seg_ok, state_ok)
+        cache[id(attempt)] = (attempt, out)
+        return out
+
+    def leaves(self, run: Run, query: Query) -> tuple[np.ndarray | None, list[tuple[str, np.ndarray, int]]]:
+        """The extra goal states ``(G, dof)`` of the from-start search (:attr:`HybridOptions.leaves`)
+        from the certified tails of the failed rollouts (``run.failed``) continued to the
+        goal, and for each its ``(policy name, tail from it to the goal, step)``;
+        ``(None, [])`` when there are none (or for a joint goal)."""
+        every = self.options.leaves
+        if not every or query.goal_config is not None:
+            return None, []
+        ends = []
+        for f in run.failed:
+            path, reached, seg_ok, _ = self.continued(run, f.policy, f.embedding, f.goal, f.tolerance, f.attempt)
+            bad = np.flatnonzero(~seg_ok)
+            if not reached or not len(bad) or bad[-1] >= len(seg_ok) - 1:
+                continue  # short of the goal, never rejected (then it succeeded), or rejected at its end
+            first = int(bad[-1]) + 1  # the tail: every segment from here to the goal is certified
+            ends.extend((f.name, path[k:], k) for k in range(first, len(path) - 1, every))
+        if not ends:
+            return None, []
+        return np.array([tail[0] for _, tail, _ in ends]), ends
 
     def join(self, run: Run, query: Query, attempt: Attempt) -> PlanResult | None:
         """``"join"``: OMPL from the certified neural waypoint nearest the goal (with
@@ -353,20 +417,9 @@ class Handover:
         caller then plans from the start)."""
         opts, world, robot = self.options, run.world, self.robot
         run.extra.update(handover="bridge", bridges=0)
-        t = time.perf_counter()
-        path, reached, cap = attempt.path, attempt.reached, step_cap(policy, opts)
-        if not reached and len(path) - 1 < cap:  # the rest of the rollout (it is Markov in the joints)
-            rest, reached = extend(policy.actor, robot, path[-1], np.asarray(query.policy_goal, float),
-                                   tolerance=query.radius(policy), step_size=policy.mdp.step_size,
-                                   max_steps=cap - (len(path) - 1), embedding=emb)
-            path = np.vstack([path, rest[1:]])
-        steps, done = len(path) - 1, len(attempt.certified) - 1
-        seg_ok = np.ones(steps, bool)  # the attempt certified its first ``done`` segments; the rest is checked here
-        state_ok = np.ones(steps + 1, bool)
-        if done < steps:
-            seg_ok[done:] = world.is_motion_valid_batch(path[done:-1], path[done + 1:])
-            state_ok[done + 1:] = world.is_valid_batch(path[done + 1:])
-        run.time_nmp += time.perf_counter() - t
+        path, reached, seg_ok, state_ok = self.continued(run, policy, emb, query.policy_goal, query.radius(policy),
+                                                         attempt)
+        steps = len(path) - 1
         out, k, at_goal = [path[0]], 0, False
         while not at_goal:
             if k < steps and seg_ok[k]:
@@ -441,8 +494,9 @@ class Handover:
         return res.path if res.success else None
 
     def ompl(self, run: Run, query: Query, start: np.ndarray, *, fraction: float, cap: float | None = None,
-             roots: np.ndarray | None = None):
+             roots: np.ndarray | None = None, leaves: np.ndarray | None = None):
         """OMPL from ``start`` (and ``roots``, see :meth:`OMPLPlanner.plan`) to the query's goal
+        (or one of ``leaves``)
         with ``fraction`` of the time left (at most ``cap`` seconds): its result on success, else
         None (the failure is kept in ``run``)."""
         t = time.perf_counter()
@@ -460,7 +514,7 @@ class Handover:
         ompl = OMPLPlanner(run.world, options=self.ompl_options)
         goal = query.goal if query.goal_config is None else query.goal_config
         res = ompl.plan(start, goal, timeout=remaining, goal_configs=goal_configs, seed=ompl_seed(self.seed),
-                        roots=roots)
+                        roots=roots, leaves=leaves)
         run.ompl_calls += 1
         run.time_ompl += res.solve_time + res.simplify_time
         run.time_validation += res.validate_time

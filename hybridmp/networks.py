@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
@@ -60,14 +61,18 @@ class NetworkConfig:
     to end), ``"sdf-grid"`` (:func:`hybridmp.image_features.sdf_grid_view`, a fixed vector of
     ``view_grid`` cells computed once per workspace; no learned encoder), ``"sdf-local"`` (the
     grid view plus the field's minimum over each moving link at the current joints,
-    :mod:`hybridmp.arm_features`) or ``"frozen-encoder"`` (the 512 features of an encoder
+    :mod:`hybridmp.arm_features`), ``"box-local"`` (the grid view plus each moving link's exact
+    signed distance to the nearest obstacle box in the plane, :mod:`hybridmp.arm_boxes`: boxes
+    only, at most ``local_boxes``) or ``"frozen-encoder"`` (the 512 features of an encoder
     pretrained once and frozen, :func:`frozen_encoder_view`)."""
     view_grid: tuple[int, int] = (11, 22)
     """Cells of the ``"sdf-grid"`` / ``"sdf-local"`` grid view (rows over z, columns over x)."""
     local_robot: str = ""
-    """``"sdf-local"``: the bundled robot whose links the local minima cover (its name)."""
+    """``"sdf-local"``, ``"box-local"``: the bundled robot whose links the local minima cover (its name)."""
     local_primitives: int = 0
-    """``"sdf-local"``: how many moving primitives (local minima) the networks read."""
+    """``"sdf-local"``, ``"box-local"``: how many moving primitives (local minima) the networks read."""
+    local_boxes: int = 0
+    """``"box-local"``: obstacle slots of the embedding (the most boxes the policy sees)."""
     view_encoder_sha: str = ""
     """``"frozen-encoder"``: sha256 of the pretrained encoder's weights the views come from
     (:func:`frozen_encoder_view`; another encoder is refused)."""
@@ -78,6 +83,8 @@ class NetworkConfig:
     def __post_init__(self) -> None:
         if self.view not in VIEWS:
             raise PolicyFileError(f"unknown image view {self.view!r}; known: {', '.join(VIEWS)}")
+        if self.image and self.view == "box-local" and self.local_boxes < 1:
+            raise PolicyFileError(f"a box-local network needs local_boxes >= 1, got {self.local_boxes}")
 
     @property
     def grid_width(self) -> int:
@@ -92,14 +99,25 @@ class NetworkConfig:
             return 0
         if self.view in ("encoder", "frozen-encoder"):
             return self.embed_dim
-        if self.view == "sdf-local":
-            return self.grid_width + int(self.image_shape[0] * self.image_shape[1])
+        if self.view in LOCAL_VIEWS:
+            return self.grid_width + int(np.prod(self.local_shape))
         return self.grid_width
+
+    @property
+    def local_shape(self) -> tuple[int, int]:
+        """The shape of what follows the grid view in a local view's embedding: the field
+        ``image_shape`` (``"sdf-local"``) or ``(local_boxes, SLOT)`` obstacle slots
+        (``"box-local"``)."""
+        if self.view == "box-local":
+            from .arm_boxes import SLOT
+
+            return (int(self.local_boxes), SLOT)
+        return tuple(int(v) for v in self.image_shape)
 
     @property
     def feature_width(self) -> int:
         """Width of what the networks' first layer reads besides the observation."""
-        if self.view == "sdf-local" and self.image:
+        if self.view in LOCAL_VIEWS and self.image:
             return self.grid_width + self.local_primitives
         return self.embedding_width
 
@@ -141,8 +159,11 @@ class ImageEncoder(nn.Module):
         return self.fc(self.conv(images[:, None]))
 
 
-VIEWS = ("encoder", "sdf-grid", "sdf-local", "frozen-encoder")
+VIEWS = ("encoder", "sdf-grid", "sdf-local", "box-local", "frozen-encoder")
 """The image views a network can read (:attr:`NetworkConfig.view`)."""
+
+LOCAL_VIEWS = ("sdf-local", "box-local")
+"""Views with per-link minima at the current joints after the grid view."""
 
 
 class FixedView(nn.Module):
@@ -201,13 +222,23 @@ def frozen_encoder_sha(path=None) -> str:
     return _frozen_encoder(str(path or FROZEN_ENCODER))[1]
 
 
-def view_inputs(config: NetworkConfig, images: np.ndarray, *, encoder: str | os.PathLike | None = None) -> np.ndarray:
+def view_inputs(config: NetworkConfig, images: np.ndarray, *, encoder: str | os.PathLike | None = None,
+                obstacles: Sequence[Sequence] | None = None) -> np.ndarray:
     """What :meth:`Actor.embed` takes for the workspaces of ``images`` ``(B, H, W)``: the images
     themselves (``view="encoder"``), or their precomputed views ``(B, E)`` (``"sdf-grid"``;
     ``"sdf-local"``: the grid view, then the flattened signed distance field, from which the
-    networks read the arm's local minima at each row's joints; ``"frozen-encoder"``: the frozen
-    pretrained encoder's features, from ``encoder``, default the shipped one)."""
+    networks read the arm's local minima at each row's joints; ``"box-local"``: the grid view,
+    then the obstacle slots of each workspace's boxes ``obstacles`` (``B`` lists of
+    :class:`hybridmp.geometry.Box`, required; :func:`hybridmp.arm_boxes.obstacle_rows`);
+    ``"frozen-encoder"``: the frozen pretrained encoder's features, from ``encoder``, default
+    the shipped one)."""
     images = np.asarray(images, np.float32)
+    if config.view == "box-local":
+        if obstacles is None:
+            raise ValueError("the box-local view needs each workspace's boxes (obstacles=)")
+        obstacles = list(obstacles)
+        if len(obstacles) != len(images):
+            raise ValueError(f"{len(images)} images but {len(obstacles)} obstacle lists")
     if config.view == "encoder":
         return images
     if config.view == "frozen-encoder":
@@ -221,14 +252,18 @@ def view_inputs(config: NetworkConfig, images: np.ndarray, *, encoder: str | os.
                          f"shape {images.shape}")
     from .image_features import sdf_grid_view, signed_distance_field
 
-    def row(img: np.ndarray) -> np.ndarray:
+    def row(k: int, img: np.ndarray) -> np.ndarray:
         sdf = signed_distance_field(img)  # once: the grid view pools it, "sdf-local" appends it
         grid = sdf_grid_view(img, grid=tuple(config.view_grid), sdf=sdf)
         if config.view == "sdf-local":
             return np.concatenate([grid, sdf.ravel()]).astype(np.float32)
+        if config.view == "box-local":
+            from .arm_boxes import obstacle_rows
+
+            return np.concatenate([grid, obstacle_rows(obstacles[k], config.local_boxes)]).astype(np.float32)
         return grid
 
-    return np.stack([row(img) for img in images]) if len(images) else \
+    return np.stack([row(k, img) for k, img in enumerate(images)]) if len(images) else \
         np.zeros((0, config.embedding_width), np.float32)
 
 
@@ -250,18 +285,24 @@ class _Normalised(nn.Module):
             self.encoder = FixedView(config.embedding_width)
         self.dof = dof
         self.local = None
-        if config.image and config.view == "sdf-local":
-            from .arm_features import ArmFieldMinima
+        if config.image and config.view in LOCAL_VIEWS:
             from .robot import resolve_robot
 
             if robot is None:
                 if not config.local_robot:
-                    raise PolicyFileError("an sdf-local network needs its robot (NetworkConfig.local_robot)")
+                    raise PolicyFileError(f"a {config.view} network needs its robot (NetworkConfig.local_robot)")
                 robot = resolve_robot(config.local_robot)
-            self.local = ArmFieldMinima(robot)
+            if config.view == "box-local":
+                from .arm_boxes import ArmBoxMinima
+
+                self.local = ArmBoxMinima(robot)
+            else:
+                from .arm_features import ArmFieldMinima
+
+                self.local = ArmFieldMinima(robot)
             if self.local.n_primitives != config.local_primitives:
-                raise PolicyFileError(f"the sdf-local network reads {config.local_primitives} link minima, but robot "
-                                      f"{robot.name!r} has {self.local.n_primitives} moving primitives")
+                raise PolicyFileError(f"the {config.view} network reads {config.local_primitives} link minima, but "
+                                      f"robot {robot.name!r} has {self.local.n_primitives} moving primitives")
 
     def embed(self, images: torch.Tensor) -> torch.Tensor:
         """Vision: ``(B, H, W)`` images (``view="encoder"``) or precomputed views ``(B, E)``
@@ -278,9 +319,9 @@ class _Normalised(nn.Module):
             if self.local is not None:
                 g = self.config.grid_width
                 if embedding.ndim != 2 or embedding.shape[1] != self.config.embedding_width:
-                    raise ValueError(f"an sdf-local network takes embeddings (B, {self.config.embedding_width}), got "
-                                     f"shape {tuple(embedding.shape)}")
-                minima = self.local(obs[:, : self.dof], embedding, shape=tuple(self.config.image_shape),
+                    raise ValueError(f"a {self.config.view} network takes embeddings (B, "
+                                     f"{self.config.embedding_width}), got shape {tuple(embedding.shape)}")
+                minima = self.local(obs[:, : self.dof], embedding, shape=self.config.local_shape,
                                     column=g).to(x.dtype)
                 embedding = torch.cat([embedding[:, :g], minima], dim=-1)
             x = torch.cat([x, embedding], dim=-1)

@@ -45,17 +45,26 @@ class NumpyActor:
         self.image = actor.encoder is not None
         self.dof = actor.dof
         self.local = None
-        """``"sdf-local"`` policies: the arm's field minima (compiled), computed at each row's
-        joints from the field in its embedding."""
+        """``"sdf-local"`` / ``"box-local"`` policies: the arm's field or box minima (compiled),
+        computed at each row's joints from the field or obstacle slots in its embedding."""
         if getattr(actor, "local", None) is not None:
-            from .arm_features import ArmFieldMinimaNumpy
+            if actor.config.view == "box-local":
+                from .arm_boxes import ArmBoxMinimaNumpy
 
-            self.local = ArmFieldMinimaNumpy(actor.local.robot)
+                self.local = ArmBoxMinimaNumpy(actor.local.robot)
+            else:
+                from .arm_features import ArmFieldMinimaNumpy
+
+                self.local = ArmFieldMinimaNumpy(actor.local.robot)
             self.grid_width = actor.config.grid_width
-            self.field_shape = tuple(actor.config.image_shape)
+            self.field_shape = tuple(actor.config.local_shape)
+            """What follows the grid view in an embedding: the field ``(H, W)`` or the
+            obstacle slots ``(K, SLOT)``."""
         self.unit = True  # its directions have unit norm: the rollout need not normalise them again
         if self.image:  # the embedding is not scaled: scale the observation part of each row
-            self.mlp = PackedMLP.pack(self.weights, self.biases)
+            # the first layer sums goal and view (fixed through a rollout) first, once per rollout
+            tail = self.local.n_primitives if self.local is not None else 0
+            self.mlp = PackedMLP.pack(self.weights, self.biases, lead=self.dof, tail=tail)
         else:  # ((x - offset) / scale) @ W0 + b0 = x @ W0' + b0'
             n = len(self.offset)
             w0 = self.weights[0][:n] / self.scale[:, None]
@@ -242,21 +251,22 @@ def _roll(actor, robot, world, start, goal, *, tolerance, step_size, max_steps, 
 
 
 def _compiled_steps(actor: NumpyActor, goal: np.ndarray, embedding, robot, step_size: float):
-    from .numba_mlp import advance
+    from .numba_mlp import advance, first_base
 
     fixed, offset, scale = actor.step_inputs(goal, embedding)
     lower, upper = np.asarray(robot.lower, float), np.asarray(robot.upper, float)
-    if actor.local is not None:  # "sdf-local": the field's minima at each step, compiled too
+    base = first_base(actor.mlp, fixed)  # goal and view through the first layer, once per rollout
+    if actor.local is not None:  # "sdf-local" / "box-local": the minima at each step, compiled too
         field = np.ascontiguousarray(np.asarray(embedding, float).ravel()[actor.grid_width:])
 
         def local_steps(path: np.ndarray, t: int, n: int) -> int:
             return actor.local.advance(actor.mlp, path, t, n, fixed, field, actor.field_shape, offset=offset,
-                                       scale=scale, lower=lower, upper=upper, step_size=step_size)
+                                       scale=scale, lower=lower, upper=upper, step_size=step_size, base=base)
         return local_steps
 
     def steps(path: np.ndarray, t: int, n: int) -> int:
         return advance(actor.mlp, path, t, n, fixed, offset=offset, scale=scale, lower=lower, upper=upper,
-                       step_size=step_size)
+                       step_size=step_size, base=base)
     return steps
 
 

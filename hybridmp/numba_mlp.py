@@ -39,19 +39,35 @@ class PackedMLP:
     """``(L, 2)`` int64: ``(in, out)`` of each layer."""
     width: int
     """Widest layer output (scratch size)."""
+    lead: int = 0
+    """First layer: how many leading inputs (a rollout's joints) are summed after the middle
+    ones (see :attr:`tail`)."""
+    tail: int = 0
+    """First layer: how many trailing inputs (per-step features) are summed last. The first
+    layer sums its bias, then inputs ``lead .. n_in - tail`` (what stays fixed through a
+    rollout: goal, image view), then ``0 .. lead``, then the last ``tail``; a rollout sums the
+    fixed part once (:func:`first_base`) instead of at every step. ``lead = tail = 0``: plain
+    input order."""
 
     @classmethod
-    def pack(cls, weights: list[np.ndarray], biases: list[np.ndarray]) -> PackedMLP:
-        """From weights ``[(in, out), ...]`` and biases ``[(out,), ...]``."""
+    def pack(cls, weights: list[np.ndarray], biases: list[np.ndarray], *, lead: int = 0, tail: int = 0) -> PackedMLP:
+        """From weights ``[(in, out), ...]`` and biases ``[(out,), ...]`` (see :attr:`lead`)."""
         if len(weights) != len(biases) or not weights:
             raise ValueError("need one bias per weight matrix, at least one layer")
         for i, (w, b) in enumerate(zip(weights, biases)):
             if w.ndim != 2 or b.shape != (w.shape[1],) or (i and w.shape[0] != weights[i - 1].shape[1]):
                 raise ValueError(f"layer {i}: weight {w.shape} and bias {b.shape} do not chain")
+        if lead < 0 or tail < 0 or lead + tail > weights[0].shape[0]:
+            raise ValueError(f"lead {lead} and tail {tail} do not fit {weights[0].shape[0]} inputs")
         return cls(np.concatenate([np.ascontiguousarray(w, np.float64).ravel() for w in weights]),
                    np.concatenate([np.asarray(b, np.float64) for b in biases]),
                    np.array([w.shape for w in weights], np.int64),
-                   int(max(w.shape[1] for w in weights)))
+                   int(max(w.shape[1] for w in weights)), int(lead), int(tail))
+
+    @property
+    def folded(self) -> bool:
+        """Whether the first layer sums a fixed middle part first (:attr:`lead`, :attr:`tail`)."""
+        return self.lead > 0 or self.tail > 0
 
     def layers(self) -> list[tuple[np.ndarray, np.ndarray]]:
         """The packed layers again: ``[(weight (in, out), bias (out,)), ...]`` (views)."""
@@ -89,21 +105,56 @@ def _layer(src, w, b, dst, elu):  # pragma: no cover - compiled
 
 
 @njit(cache=True)
-def _forward_row(x, weights, biases, shapes, h0, h1, out):  # pragma: no cover - compiled
+def _first_base(x, weights, biases, shapes, lead, tail, base):  # pragma: no cover - compiled
+    """``base`` ``(out,)``: the first layer's bias plus inputs ``x[lead : n_in - tail]`` times
+    their weights, summed in input order (see :attr:`PackedMLP.lead`)."""
+    n_in, n_out = shapes[0, 0], shapes[0, 1]
+    w = weights[: n_in * n_out].reshape((n_in, n_out))
+    for j in range(n_out):
+        base[j] = biases[j]
+    for i in range(lead, n_in - tail):
+        xi = x[i]
+        for j in range(n_out):
+            base[j] += xi * w[i, j]
+
+
+@njit(cache=True)
+def _forward_row(x, weights, biases, shapes, h0, h1, out, lead=0, tail=0, base=None):  # pragma: no cover
     """One row ``x`` ``(in,)`` through the layers into ``out`` ``(dof,)``: ELU between layers,
     tanh after the last, then unit L2 norm (at least 1e-6 before dividing). ``h0``, ``h1``:
-    scratch of the widest layer."""
-    w_at = 0
-    b_at = 0
+    scratch of the widest layer. The first layer starts from ``base`` (:func:`_first_base` of
+    this row's fixed inputs, ``lead`` and ``tail`` as :attr:`PackedMLP.lead`) and adds the
+    first ``lead`` and last ``tail`` inputs; without ``base``, it sums every input in order."""
     n_layers = shapes.shape[0]
-    for k in range(n_layers):
+    n_in0, n_out0 = shapes[0, 0], shapes[0, 1]
+    first = out if n_layers == 1 else h0[:n_out0]
+    if base is None:
+        _first_base(x, weights, biases, shapes, 0, 0, first)
+    else:
+        w0 = weights[: n_in0 * n_out0].reshape((n_in0, n_out0))
+        for j in range(n_out0):
+            first[j] = base[j]
+        for i in range(lead):
+            xi = x[i]
+            for j in range(n_out0):
+                first[j] += xi * w0[i, j]
+        for i in range(n_in0 - tail, n_in0):
+            xi = x[i]
+            for j in range(n_out0):
+                first[j] += xi * w0[i, j]
+    if n_layers > 1:
+        for j in range(n_out0):
+            v = first[j]
+            if v < 0.0:
+                first[j] = np.expm1(v)
+    w_at = n_in0 * n_out0
+    b_at = n_out0
+    for k in range(1, n_layers):
         n_in = shapes[k, 0]
         n_out = shapes[k, 1]
         w = weights[w_at: w_at + n_in * n_out].reshape((n_in, n_out))
         b = biases[b_at: b_at + n_out]
-        if k == 0:
-            src = x
-        elif k % 2 == 1:
+        if k % 2 == 1:
             src = h0[:n_in]
         else:
             src = h1[:n_in]
@@ -126,12 +177,19 @@ def _forward_row(x, weights, biases, shapes, h0, h1, out):  # pragma: no cover -
 
 
 @njit(cache=True)
-def _forward_rows(x, weights, biases, shapes, width, out):  # pragma: no cover - compiled
-    """:func:`_forward_row` for every row of ``x`` ``(N, in)`` into ``out`` ``(N, dof)``."""
+def _forward_rows(x, weights, biases, shapes, width, out, lead=0, tail=0):  # pragma: no cover - compiled
+    """:func:`_forward_row` for every row of ``x`` ``(N, in)`` into ``out`` ``(N, dof)``; with
+    ``lead`` or ``tail``, each row's first layer summed in the folded order (its own
+    :func:`_first_base`, then the rest), as a rollout of that row sums it."""
     h0 = np.empty(width)
     h1 = np.empty(width)
+    base = np.empty(shapes[0, 1])
     for r in range(x.shape[0]):
-        _forward_row(x[r], weights, biases, shapes, h0, h1, out[r])
+        if lead > 0 or tail > 0:
+            _first_base(x[r], weights, biases, shapes, lead, tail, base)
+            _forward_row(x[r], weights, biases, shapes, h0, h1, out[r], lead, tail, base)
+        else:
+            _forward_row(x[r], weights, biases, shapes, h0, h1, out[r])
 
 
 def forward_rows(mlp: PackedMLP, x: np.ndarray) -> np.ndarray:
@@ -140,20 +198,47 @@ def forward_rows(mlp: PackedMLP, x: np.ndarray) -> np.ndarray:
     if x.ndim != 2 or x.shape[1] != mlp.n_in:
         raise ValueError(f"expected input rows (N, {mlp.n_in}), got {x.shape}")
     out = np.empty((len(x), mlp.n_out))
-    _forward_rows(x, mlp.weights, mlp.biases, mlp.shapes, mlp.width, out)
+    _forward_rows(x, mlp.weights, mlp.biases, mlp.shapes, mlp.width, out, mlp.lead, mlp.tail)
     return out
+
+
+def first_base(mlp: PackedMLP, fixed: np.ndarray) -> np.ndarray:
+    """The first layer's bias plus the fixed inputs ``fixed`` (``n_in - lead - tail`` values,
+    the rollout's goal and view) times their weights: what every step of a folded rollout
+    starts from (:attr:`PackedMLP.lead`). Empty for a plain MLP (every step sums it all)."""
+    if not mlp.folded:
+        return np.zeros(0)
+    fixed = np.asarray(fixed, np.float64).ravel()
+    if len(fixed) != mlp.n_in - mlp.lead - mlp.tail:
+        raise ValueError(f"expected {mlp.n_in - mlp.lead - mlp.tail} fixed inputs, got {len(fixed)}")
+    x = np.zeros(mlp.n_in)
+    x[mlp.lead: mlp.n_in - mlp.tail] = fixed
+    base = np.empty(int(mlp.shapes[0, 1]))
+    _first_base(x, mlp.weights, mlp.biases, mlp.shapes, mlp.lead, mlp.tail, base)
+    return base
+
+
+def folded_base(mlp: PackedMLP, fixed: np.ndarray, lead: int, tail: int, base: np.ndarray | None) -> np.ndarray:
+    """``base`` (or :func:`first_base` of ``fixed`` when None) for a rollout whose rows are
+    ``lead`` joints, the fixed inputs, then ``tail`` per-step features; raises ValueError when
+    ``mlp`` is not folded that way (:attr:`PackedMLP.lead`)."""
+    if (mlp.lead, mlp.tail) != (lead, tail):
+        raise ValueError(f"this rollout needs an MLP packed with lead={lead} (the joints) and tail={tail} "
+                         f"(the per-step features), got lead={mlp.lead}, tail={mlp.tail}")
+    return first_base(mlp, fixed) if base is None else np.ascontiguousarray(base, np.float64)
 
 
 @njit(cache=True)
 def _advance(path, t, n, fixed, offset, scale, weights, biases, shapes, width, lower, upper,
-             step_size):  # pragma: no cover - compiled
+             step_size, lead, base):  # pragma: no cover - compiled
     """Steps ``t + 1 .. t + n`` of one rollout into ``path`` ``(T + 1, dof)``.
 
     Input row of step ``s``: the joints ``path[s - 1]`` rounded to float32 (as the observation
     is; then ``(x - offset) / scale`` when ``offset`` is not empty, else the scaling is folded
     into the first layer), followed by ``fixed`` (the rest of the row, ready). Then the joints
     move ``step_size`` along the unit direction and are clipped to ``[lower, upper]``
-    (:func:`hybridmp.mdp.next_joints`)."""
+    (:func:`hybridmp.mdp.next_joints`). A folded MLP (``base`` not empty, ``lead`` joints; see
+    :attr:`PackedMLP.lead`) starts each step's first layer from ``base``."""
     dof = path.shape[1]
     x = np.empty(dof + fixed.shape[0])
     for j in range(fixed.shape[0]):
@@ -166,7 +251,10 @@ def _advance(path, t, n, fixed, offset, scale, weights, biases, shapes, width, l
         for j in range(dof):
             v = np.float64(np.float32(path[s, j]))
             x[j] = (v - offset[j]) / scale[j] if scaled else v
-        _forward_row(x, weights, biases, shapes, h0, h1, d)
+        if base.shape[0] > 0:
+            _forward_row(x, weights, biases, shapes, h0, h1, d, lead, 0, base)
+        else:
+            _forward_row(x, weights, biases, shapes, h0, h1, d)
         for j in range(dof):
             v = path[s, j] + step_size * d[j]
             path[s + 1, j] = min(max(v, lower[j]), upper[j])
@@ -174,14 +262,21 @@ def _advance(path, t, n, fixed, offset, scale, weights, biases, shapes, width, l
 
 
 def advance(mlp: PackedMLP, path: np.ndarray, t: int, n: int, fixed: np.ndarray, *, offset: np.ndarray,
-            scale: np.ndarray, lower: np.ndarray, upper: np.ndarray, step_size: float) -> int:
+            scale: np.ndarray, lower: np.ndarray, upper: np.ndarray, step_size: float,
+            base: np.ndarray | None = None) -> int:
     """Roll ``n`` policy steps on from ``path[t]`` in place (see :func:`_advance`); returns
     ``t + n``. ``path`` ``(T + 1, dof)`` float64 C-contiguous with ``t + n <= T``; ``fixed``:
-    the input row after the joints; ``offset``, ``scale``: ``(dof,)`` joint scaling or empty."""
+    the input row after the joints; ``offset``, ``scale``: ``(dof,)`` joint scaling or empty;
+    ``base``: :func:`first_base` of ``fixed`` (computed here when None; a rollout computes it
+    once for all its calls)."""
     if not (0 <= t and t + n < len(path)):
         raise ValueError(f"steps {t + 1}..{t + n} do not fit a path of {len(path)} points")
+    if mlp.tail:
+        raise ValueError("this MLP reads per-step features after the fixed inputs: roll it out with its local view")
+    if base is None:
+        base = first_base(mlp, fixed)
     return _advance(path, t, n, fixed, offset, scale, mlp.weights, mlp.biases, mlp.shapes, mlp.width,
-                    lower, upper, float(step_size))
+                    lower, upper, float(step_size), mlp.lead, base)
 
 
-__all__ = ["PackedMLP", "advance", "forward_rows"]
+__all__ = ["PackedMLP", "advance", "first_base", "folded_base", "forward_rows"]

@@ -285,6 +285,7 @@ class OMPLPlanner:
         goal_configs: np.ndarray | None = None,
         seed: int | None = None,
         roots: np.ndarray | None = None,
+        leaves: np.ndarray | None = None,
     ) -> OMPLResult:
         """Plan from ``start`` ``(dof,)`` to a joint goal ``(dof,)`` or an end-effector goal.
 
@@ -297,7 +298,11 @@ class OMPLPlanner:
         (:func:`seed_ompl`); None leaves it as it is. ``roots`` ``(R, dof)``: more start states
         of the search (valid configurations the caller has already joined to ``start`` by
         certified segments); the path then starts bit for bit at ``start`` or at one of them,
-        and ``extra["root"]`` says which (0: ``start``, ``k``: ``roots[k - 1]``).
+        and ``extra["root"]`` says which (0: ``start``, ``k``: ``roots[k - 1]``). ``leaves``
+        ``(G, dof)``: more goal states (valid configurations the caller has already joined to
+        the goal by certified segments); a path may then end bit for bit at one of them
+        instead of at a goal configuration, and ``extra["leaf"]`` says which (0: none, ``k``:
+        ``leaves[k - 1]``).
         """
         world, robot, opt = self.world, self.world.robot, self.options
         dof = robot.dof
@@ -324,6 +329,10 @@ class OMPLPlanner:
         else:
             every_goal = np.asarray(goal, float).reshape(1, dof)
         targets = every_goal[: opt.search_goal_states]
+        leaves = np.zeros((0, dof)) if leaves is None else np.asarray(leaves, float).reshape(-1, dof)
+        if len(leaves):  # more goal states of the search (each joined to the goal by the caller)
+            targets = np.vstack([targets, leaves])
+            every_goal = np.vstack([every_goal, leaves])
         # GoalState(s) are C++ goals: checking them needs no Python (see the module docstring).
         if len(targets) == 1:
             ss.setGoalState(self._state(si, targets[0]), 1e-9)
@@ -369,10 +378,11 @@ class OMPLPlanner:
         path = np.array([_to_array(sol.getState(i), dof) for i in range(sol.getStateCount())])
         root = int(np.argmin(np.linalg.norm(every_start - path[0], axis=1)))
         path[0] = every_start[root]  # OMPL copies the start state; make the first waypoint bit-identical
-        end = np.argmin(np.linalg.norm(every_goal - path[-1], axis=1))
+        end = int(np.argmin(np.linalg.norm(every_goal - path[-1], axis=1)))
         path[-1] = every_goal[end]  # and the goal state it reached
+        leaf = end - (len(every_goal) - len(leaves)) + 1 if end >= len(every_goal) - len(leaves) else 0
         tv = time.perf_counter()
-        reason = self._revalidate(path, every_start[root], goal, every_goal)
+        reason = self._revalidate(path, every_start[root], None if leaf else goal, every_goal)
         validate_time = time.perf_counter() - tv
         del validator  # keep the Python-side validator alive until OMPL is done with it
         if reason:
@@ -380,8 +390,10 @@ class OMPLPlanner:
             return OMPLResult(False, np.empty((0, dof)), reason, solve_time, simplify_time, validate_time,
                               reason=f"the path OMPL found failed hybridmp's final check ({reason}); "
                                      "please report this as a bug")
-        return OMPLResult(True, path, str(status), solve_time, simplify_time, validate_time,
-                          extra={"root": root} if len(roots) else {})
+        extra = {"root": root} if len(roots) else {}
+        if len(leaves):
+            extra["leaf"] = leaf
+        return OMPLResult(True, path, str(status), solve_time, simplify_time, validate_time, extra=extra)
 
     def _goal_states(self, si, configs: np.ndarray):
         goal = ob.GoalStates(si)

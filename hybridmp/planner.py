@@ -19,7 +19,7 @@ from .nmp import Attempt
 from .ompl_planner import OMPLOptions
 from .policy import AUTO, Policy, UnrenderableObstacles, able, choose, resolve_policy
 from .query import Query, check_configuration, check_query, check_timeout, indexed
-from .result import PlanResult, Run, share_counts
+from .result import FailedRollout, PlanResult, Run, share_counts
 from .robot import RobotModel, resolve_robot
 
 log = logging.getLogger(__name__)
@@ -214,7 +214,8 @@ class Planner:
                                      emb)
             run.time_nmp += time.perf_counter() - t
             if not attempt.success:
-                run.prefixes.append((policy.name, attempt.certified))
+                run.failed.append(FailedRollout(policy, emb, np.array(query.policy_goal, float), query.radius(policy),
+                                                attempt))
                 if self.hybrid.alternates:
                     policy, emb, attempt = self._second_opinions(run, query, policy, emb, attempt)
         return self._handover().complete(run, query, policy, emb, attempt, problem)
@@ -284,8 +285,9 @@ class Planner:
                                     np.array([queries[i].policy_goal for i in todo]),
                                     np.array([queries[i].radius(policy) for i in todo]), self.hybrid, emb)
             attempts = dict(zip(todo, found))
-        prefixes = {i: [(policy.name, a.certified)] for i, a in attempts.items() if not a.success}
-        chosen, tried = self._second_opinions_many(shared, queries, policy, attempts, prefixes) \
+        failed = {i: [FailedRollout(policy, emb, np.array(queries[i].policy_goal, float), queries[i].radius(policy), a)]
+                  for i, a in attempts.items() if not a.success}
+        chosen, tried = self._second_opinions_many(shared, queries, policy, attempts, failed) \
             if attempts and self.hybrid.alternates else ({}, {})
         neural = time.perf_counter() - t + shared.time_nmp  # the rollouts, their checks, the embeddings
         rolled = world.counter.since(before_rollout)
@@ -307,7 +309,7 @@ class Planner:
                 run.extra["policy"] = own_policy.name
             if len(tried.get(i, ())) > 1:
                 run.extra["policies_tried"] = tried[i]
-            run.prefixes = prefixes.get(i, [])
+            run.failed = failed.get(i, [])
             try:
                 out.append(self._handover().complete(run, q, own_policy, own_emb, attempts.get(i), problem))
             except HybridMPError as exc:
@@ -372,17 +374,17 @@ class Planner:
             if found.success:
                 run.extra.update(policy=alt.name, policies_tried=tried)
                 return alt, alt_emb, found
-            run.prefixes.append((alt.name, found.certified))
+            run.failed.append(FailedRollout(alt, alt_emb, np.array(query.policy_goal, float), query.radius(alt), found))
         if len(tried) > 1:
             run.extra["policies_tried"] = tried
         self._set_policy_goal(run, query, policy)
         return policy, emb, attempt
 
     def _second_opinions_many(self, shared: Run, queries: list[Query], policy: Policy, attempts: dict[int, Attempt],
-                              prefixes: dict[int, list]):
+                              failed_rollouts: dict[int, list]):
         """:meth:`_second_opinions` for the failed rows of a batch, one batched rollout per
-        alternate; updates ``attempts`` and ``prefixes`` (each failed rollout's certified
-        prefix, as :attr:`hybridmp.result.Run.prefixes`) and returns each rescued query's
+        alternate; updates ``attempts`` and ``failed_rollouts`` (each failed rollout, as
+        :attr:`hybridmp.result.Run.failed`) and returns each rescued query's
         ``(policy, embedding)`` and every failed query's list of policies tried."""
         world = shared.world
         failed = [i for i, a in attempts.items() if not a.success]
@@ -406,7 +408,8 @@ class Planner:
                 if a.success:
                     attempts[i], chosen[i] = a, (alt, alt_emb)
                 else:
-                    prefixes[i].append((alt.name, a.certified))
+                    failed_rollouts[i].append(FailedRollout(alt, alt_emb, np.array(queries[i].policy_goal, float),
+                                                            queries[i].radius(alt), a))
             failed = [i for i in failed if i not in chosen]
         for i in failed:
             self._set_policy_goal(shared, queries[i], policy)

@@ -117,7 +117,7 @@ class Policy:
     def _embed(self, obstacles: Sequence[Obstacle]) -> np.ndarray:
         import torch
 
-        problem = unrenderable(obstacles)
+        problem = unrenderable(obstacles) or _unseen_by_view(self.network.config, obstacles)
         if problem:
             raise UnrenderableObstacles(problem)
         x = torch.tensor(_view_inputs(self.network.config, obstacles))  # (a copy: the views are shared)
@@ -143,11 +143,11 @@ def _view_inputs(config, obstacles: Sequence[Obstacle]) -> np.ndarray:
     key = None
     if all(isinstance(o, Box) for o in obstacles):
         key = (config.view, tuple(config.image_shape), tuple(config.view_grid), config.view_encoder_sha,
-               tuple(obstacles))
+               config.local_boxes, tuple(obstacles))
         hit = _VIEWS.get(key)
         if hit is not None:
             return hit
-    views = view_inputs(config, occupancy_image(tuple(obstacles))[None])
+    views = view_inputs(config, occupancy_image(tuple(obstacles))[None], obstacles=[list(obstacles)])
     if key is not None:
         views.flags.writeable = False  # shared: nobody may change it in place
         _VIEWS[key] = views
@@ -178,6 +178,19 @@ def unrenderable(obstacles: Sequence[Obstacle]) -> str:
         if lo[0] < IMAGE_X[0] or hi[0] > IMAGE_X[1] or lo[2] < IMAGE_Z[0] or hi[2] > IMAGE_Z[1]:
             return (f"obstacle {i} reaches outside the image window x in {list(IMAGE_X)}, z in {list(IMAGE_Z)} m "
                     f"(x [{lo[0]:.3g}, {hi[0]:.3g}], z [{lo[2]:.3g}, {hi[2]:.3g}])")
+    return ""
+
+
+def _unseen_by_view(config, obstacles: Sequence[Obstacle]) -> str:
+    """Why a ``"box-local"`` network cannot read ``obstacles`` (empty when it can): it reads
+    boxes only, at most :attr:`NetworkConfig.local_boxes` of them."""
+    if config.view != "box-local":
+        return ""
+    for i, o in enumerate(obstacles):
+        if not isinstance(o, Box):
+            return f"obstacle {i} is a {type(o).__name__}, and the box-local view reads boxes only"
+    if len(obstacles) > config.local_boxes:
+        return f"{len(obstacles)} boxes, and the box-local view reads at most {config.local_boxes}"
     return ""
 
 

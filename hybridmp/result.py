@@ -89,6 +89,31 @@ class PlanResult:
         return np.vstack(pieces + [self.path[-1:]])
 
 
+@dataclass(frozen=True, eq=False)
+class FailedRollout:
+    """A policy's rollout that failed, kept for the handover (internal to :class:`hybridmp.Planner`)."""
+
+    policy: object
+    """The :class:`hybridmp.policy.Policy` that rolled out."""
+    embedding: np.ndarray | None
+    """Its workspace embedding (image policies)."""
+    goal: np.ndarray
+    """The goal row it read (:meth:`hybridmp.Planner.policy_goal`)."""
+    tolerance: float
+    """Its goal radius (m)."""
+    attempt: object
+    """Its :class:`hybridmp.nmp.Attempt`."""
+
+    @property
+    def name(self) -> str:
+        return self.policy.name
+
+    @property
+    def certified(self) -> np.ndarray:
+        """The certified prefix ``(K, dof)``."""
+        return self.attempt.certified
+
+
 class Run:
     """Clock, counters and notes of one query being planned (internal to :class:`hybridmp.Planner`)."""
 
@@ -101,8 +126,8 @@ class Run:
         self.notes: list[str] = []
         self.failure = ""
         self.shared = (0, 0, 0)
-        self.prefixes: list[tuple[str, np.ndarray]] = []
-        """``(policy name, certified prefix (K, dof))`` of each rollout that failed, in the order tried."""
+        self.failed: list[FailedRollout] = []
+        """Each rollout that failed, in the order tried (the handover's roots and leaves)."""
 
     def elapsed(self) -> float:
         return time.perf_counter() - self.t0

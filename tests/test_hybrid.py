@@ -568,6 +568,55 @@ def test_the_search_from_the_start_also_grows_from_the_failed_rollouts(vision_fa
         HybridOptions(roots=-1)
 
 
+def test_the_search_from_the_start_may_end_on_a_rollouts_certified_tail(planner):
+    """leaves: the from-start search also ends at waypoints of the failed rollouts' certified
+    tails (continued past their collisions to the goal); such a path is joined to that tail,
+    certified and in the goal, and plan_many gives the same."""
+    from hybridmp.hybrid import Handover, neural_attempt
+    from hybridmp.result import Run
+    from hybridmp.scenarios import vision_workspaces
+
+    with_leaves = hm.Planner("widowx", seed=0, hybrid=HybridOptions(handover="start", roots=0))
+    without = hm.Planner("widowx", seed=0, hybrid=HybridOptions(handover="start", roots=0, leaves=0))
+    z = np.load(DATA / "queries-vision.npz", allow_pickle=False)
+    spaces = vision_workspaces()
+    tried = [p for p in planner.policies if p.image][: 1 + planner.hybrid.alternates]
+    leafed = handed = 0
+    for s, g, w in zip(z["validation__starts"][:300], z["validation__goals"][:300], z["validation__workspace"][:300]):
+        obstacles = spaces[int(w)].obstacles
+        world = with_leaves.world(obstacles)
+        if any(neural_attempt(p, world, s, g, 0.04, planner.hybrid, p.embedding(obstacles)).success for p in tried):
+            continue
+        handed += 1
+        goal = hm.EndEffectorGoal(tuple(g))
+        res = with_leaves.plan(s, goal, obstacles, timeout=10.0)
+        assert_valid(with_leaves, res, s, goal, obstacles)
+        if "ompl_leaf" not in res.extra:
+            assert res.source == "ompl"
+            continue
+        leafed += 1
+        leaf = res.extra["ompl_leaf"]
+        assert res.source == "nmp+ompl" and leaf["policy"] in res.extra["policies_tried"] and leaf["step"] > 0
+        assert "ompl_leaf" not in without.plan(s, goal, obstacles, timeout=10.0).extra
+        # the seam: the continued rollout's waypoint at that step is on the path, bit for bit, and
+        # every segment of that rollout after it is certified
+        policy = next(p for p in with_leaves.policies if p.name == leaf["policy"])
+        emb = policy.embedding(obstacles)
+        attempt = neural_attempt(policy, world, s, g, 0.04, with_leaves.hybrid, emb)
+        handover = Handover(with_leaves.robot, with_leaves.hybrid, with_leaves.ompl_options, with_leaves.ik_options, 0)
+        path, reached, seg_ok, _ = handover.continued(Run(world, 0.0, 10.0), policy, emb, g, 0.04, attempt)
+        assert reached and seg_ok[leaf["step"]:].all() and not seg_ok[: leaf["step"]].all()
+        assert (res.path == path[leaf["step"]]).all(axis=1).any()
+        many = with_leaves.plan_many(s[None], [goal], obstacles, timeout=10.0)[0]
+        np.testing.assert_array_equal(many.path, res.path)
+        assert many.extra["ompl_leaf"] == leaf
+        if leafed == 2:
+            break
+    assert leafed == 2, f"{handed} searches from the start and only {leafed} ended on a rollout's tail"
+    with pytest.raises(hm.InvalidOptionError, match="leaves"):
+        HybridOptions(leaves=-1)
+
+
 def test_a_rollout_continued_past_its_collision_is_the_batched_one(planner, vision_failures):
     # the "bridge" handover continues the vision policy's rollout compiled (nmp.extend)
     from hybridmp.nmp import extend, rollout

@@ -129,3 +129,47 @@ def test_pack_refuses_layers_that_do_not_chain():
     mlp = PackedMLP.pack([np.zeros((3, 4))], [np.zeros(4)])
     with pytest.raises(ValueError, match=r"\(N, 3\)"):
         forward_rows(mlp, np.zeros((2, 5)))
+
+
+def test_a_folded_first_layer_is_the_plain_one_summed_in_another_order(rng):
+    """``lead`` / ``tail``: the fixed middle inputs go through the first layer once
+    (``first_base``), each step adds the joints and the trailing features: the same function to
+    rounding, and the step path and the batched rows sum in the same order (bit for bit)."""
+    from hybridmp.numba_mlp import first_base
+
+    w = [rng.normal(size=(9, 16)), rng.normal(size=(16, 12)), rng.normal(size=(12, 3))]
+    b = [rng.normal(size=16), rng.normal(size=12), rng.normal(size=3)]
+    plain, folded = PackedMLP.pack(w, b), PackedMLP.pack(w, b, lead=3, tail=2)
+    assert not plain.folded and folded.folded and (folded.lead, folded.tail) == (3, 2)
+    x = rng.normal(size=(50, 9))
+    np.testing.assert_allclose(forward_rows(folded, x), forward_rows(plain, x), rtol=0, atol=1e-12)
+    assert first_base(plain, x[0, 3:7]).shape == (0,)  # a plain MLP sums everything at each step
+    np.testing.assert_allclose(first_base(folded, x[0, 3:7]), b[0] + x[0, 3:7] @ w[0][3:7], atol=1e-12)
+    one_layer = PackedMLP.pack(w[:1], b[:1], lead=3, tail=2)  # the first layer is also the last
+    np.testing.assert_allclose(forward_rows(one_layer, x), forward_rows(PackedMLP.pack(w[:1], b[:1]), x), atol=1e-12)
+    with pytest.raises(ValueError, match="expected 4 fixed inputs, got 3"):
+        first_base(folded, x[0, :3])
+    with pytest.raises(ValueError, match="lead 7 and tail 3 do not fit 9 inputs"):
+        PackedMLP.pack(w, b, lead=7, tail=3)
+    with pytest.raises(ValueError, match="per-step features"):
+        advance(folded, np.zeros((5, 3)), 0, 2, np.zeros(4), offset=np.zeros(3), scale=np.ones(3),
+                lower=-np.ones(3), upper=np.ones(3), step_size=0.025)
+
+
+def test_an_image_policy_is_folded_and_its_steps_are_its_rows(widowx, rng):
+    """An image actor sums goal and view once per rollout: each compiled step is the MDP step of
+    the batched forward pass of that step's row (bit for bit through ``rollout``, see
+    test_image_policy_steps_scale_the_observation_not_the_embedding; here to an ulp of numpy's
+    step)."""
+    config = NetworkConfig(actor_hidden=(16, 16), image=True, embed_dim=8)
+    actor = NumpyActor(_actor(widowx, seed=6, config=config))
+    assert (actor.mlp.lead, actor.mlp.tail) == (widowx.dof, 0)
+    goal, emb = np.array([0.2, 0.3]), rng.normal(size=8)
+    path = np.zeros((11, widowx.dof))
+    path[0] = widowx.random_configurations(1, rng)[0]
+    fixed, off, scale = actor.step_inputs(goal, emb)
+    advance(actor.mlp, path, 0, 10, fixed, offset=off, scale=scale, lower=widowx.lower, upper=widowx.upper,
+            step_size=0.025)
+    d = actor(observation(path[:-1], np.repeat(goal[None], 10, 0)), np.repeat(emb[None], 10, 0))
+    np.testing.assert_allclose(path[1:], np.clip(path[:-1] + 0.025 * d, widowx.lower, widowx.upper), rtol=0,
+                               atol=1e-12)

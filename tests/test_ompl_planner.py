@@ -191,3 +191,20 @@ def test_extra_roots_grow_the_start_tree(hard_world):
     assert res.extra["root"] in (1, 2)
     assert np.array_equal(res.path[0], roots[res.extra["root"] - 1]) and np.array_equal(res.path[-1], q.goal_config)
     assert _dense_ok(hard_world, res.path)
+
+
+def test_extra_leaves_end_the_search_early(hard_world):
+    # a leaf next to the start (a waypoint of a path found before, which that path joins to the
+    # goal): the search may end there instead, and the path ends bit for bit at that leaf
+    rng = np.random.default_rng(5)
+    q = sample_queries(hard_world, 1, rng, reachable=True)[0]
+    planner = OMPLPlanner(hard_world)
+    first = planner.plan(q.start, q.goal_config, timeout=5.0, seed=3)
+    leaves = np.vstack([first.path[1], first.path[len(first.path) // 2]])
+    res = planner.plan(q.start, q.goal_config, timeout=5.0, seed=3, leaves=leaves)
+    assert res.success, res.status
+    assert res.extra["leaf"] in (0, 1, 2)
+    end = q.goal_config if res.extra["leaf"] == 0 else leaves[res.extra["leaf"] - 1]
+    assert np.array_equal(res.path[-1], end) and np.array_equal(res.path[0], q.start)
+    assert _dense_ok(hard_world, res.path)
+    assert "leaf" not in first.extra

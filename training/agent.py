@@ -254,7 +254,7 @@ class Agent:
 
 def network_config(robot: RobotModel, config) -> NetworkConfig:
     """The networks' settings of a run (``config``: a DDPG-MP or imitation config): an image
-    view only for vision, with what that view needs recorded (the sdf-local robot and its
+    view only for vision, with what that view needs recorded (the local views' robot and its
     primitive count, the frozen encoder's sha256)."""
     vision = config.scenario == "vision"  # (the view means nothing without an image)
     extra = {}
@@ -262,6 +262,11 @@ def network_config(robot: RobotModel, config) -> NetworkConfig:
         from hybridmp.arm_features import ArmFieldMinimaNumpy
 
         extra = {"local_robot": robot.name, "local_primitives": ArmFieldMinimaNumpy(robot).n_primitives}
+    elif vision and config.view == "box-local":
+        from hybridmp.arm_boxes import DEFAULT_SLOTS, ArmBoxMinimaNumpy
+
+        extra = {"local_robot": robot.name, "local_primitives": ArmBoxMinimaNumpy(robot).n_primitives,
+                 "local_boxes": DEFAULT_SLOTS}
     elif vision and config.view == "frozen-encoder":
         from hybridmp.networks import frozen_encoder_sha
 

@@ -30,13 +30,14 @@ the actor update uses it; the planner never does (a policy reads its image view 
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 import torch
 from numba import njit
 from torch import nn
 
+from hybridmp.arm_boxes import in_plane_axis as _in_plane_axis
+from hybridmp.arm_boxes import plane_rectangles, rectangle_distance
+from hybridmp.arm_boxes import rect_distance_scalar as _rect_distance_scalar
 from hybridmp.collision import CollisionWorld
 from hybridmp.geometry import Box
 from hybridmp.image_features import primitive_sections
@@ -46,85 +47,6 @@ from hybridmp.torch_kinematics import TorchKinematics
 
 from .env import COLLISION, FREE, GOAL
 
-_PLANE_EPS = 1e-12
-
-
-def plane_rectangles(R: torch.Tensor, center: torch.Tensor, half: torch.Tensor, axis: torch.Tensor,
-                     task_axes: list[int]) -> tuple[torch.Tensor, ...]:
-    """Rectangles in the task plane of boxes with world rotations ``R`` ``(..., 3, 3)``, centres
-    ``(..., 3)`` and half sizes ``(..., 3)``: centre ``(cx, cz)``, unit axis ``(ux, uz)`` (the
-    projection of local axis ``axis`` ``(...)`` long) and half extents ``hu``, ``hw`` along it
-    and its perpendicular ``w = (-uz, ux)``, each ``(...)``: the bounding rectangle of the box's
-    projection."""
-    i, j = task_axes
-    ex, ez = R[..., i, :], R[..., j, :]  # (..., 3): the plane components of the three local axes
-    ux = torch.gather(ex, -1, axis[..., None]).squeeze(-1)
-    uz = torch.gather(ez, -1, axis[..., None]).squeeze(-1)
-    norm = torch.sqrt(ux * ux + uz * uz + _PLANE_EPS)
-    ux, uz = ux / norm, uz / norm
-    hu = (half * (ex * ux[..., None] + ez * uz[..., None]).abs()).sum(-1)
-    hw = (half * (ez * ux[..., None] - ex * uz[..., None]).abs()).sum(-1)
-    return center[..., i], center[..., j], ux, uz, hu, hw
-
-
-def rectangle_distance(a: tuple[torch.Tensor, ...], b: tuple[torch.Tensor, ...]) -> torch.Tensor:
-    """Signed distance (m) of rectangles ``a`` and ``b``, each ``(cx, cz, ux, uz, hu, hw)``
-    (broadcast shapes; see :func:`plane_rectangles`): the exact distance when they are apart,
-    minus the smallest translation that separates them when they overlap (the best of the four
-    separating axes)."""
-    cax, caz, uax, uaz, hua, hwa = a
-    cbx, cbz, ubx, ubz, hub, hwb = b
-    dx, dz = cbx - cax, cbz - caz
-    C = uax * ubx + uaz * ubz  # ua.ub = wa.wb
-    S = uax * ubz - uaz * ubx  # wa.ub = -(ua.wb)
-    aC, aS = C.abs(), S.abs()
-    d_ua, d_wa = dx * uax + dz * uaz, dz * uax - dx * uaz  # d in A's frame
-    d_ub, d_wb = dx * ubx + dz * ubz, dz * ubx - dx * ubz  # d in B's frame
-    gap = torch.stack([d_ua.abs() - hua - hub * aC - hwb * aS, d_wa.abs() - hwa - hub * aS - hwb * aC,
-                       d_ub.abs() - hub - hua * aC - hwa * aS, d_wb.abs() - hwb - hua * aS - hwa * aC]).amax(0)
-
-    def corners_to(px, pz, hu, hw, cu, sw_, _unused, hu2, hw2):
-        # corners p +- hu (cu) +- hw (sw_) of one rectangle in the other's frame, to that one
-        best = None
-        for su in (-1.0, 1.0):
-            for sw in (-1.0, 1.0):
-                x = (px + su * hu * cu[0] + sw * hw * sw_[0]).abs() - hu2
-                z = (pz + su * hu * cu[1] + sw * hw * sw_[1]).abs() - hw2
-                dist = torch.sqrt(x.clamp_min(0.0) ** 2 + z.clamp_min(0.0) ** 2 + 1e-18)
-                best = dist if best is None else torch.minimum(best, dist)
-        return best
-
-    # A's corners in B's frame: centre -d, ua = (C, -S), wa = (S, C); B's in A's: d, ub = (C, S), wb = (-S, C)
-    apart = torch.minimum(corners_to(-d_ub, -d_wb, hua, hwa, (C, -S), (S, C), None, hub, hwb),
-                          corners_to(d_ua, d_wa, hub, hwb, (C, S), (-S, C), None, hua, hwa))
-    return torch.where(gap > 0, apart, gap)
-
-
-@njit(cache=True, error_model="numpy")
-def _rect_distance_scalar(a, b):  # pragma: no cover - compiled
-    """:func:`rectangle_distance` of two rectangles ``[cx, cz, ux, uz, hu, hw]`` (float64)."""
-    dx, dz = b[0] - a[0], b[1] - a[1]
-    C = a[2] * b[2] + a[3] * b[3]
-    S = a[2] * b[3] - a[3] * b[2]
-    aC, aS = abs(C), abs(S)
-    d_ua, d_wa = dx * a[2] + dz * a[3], dz * a[2] - dx * a[3]
-    d_ub, d_wb = dx * b[2] + dz * b[3], dz * b[2] - dx * b[3]
-    gap = max(abs(d_ua) - a[4] - b[4] * aC - b[5] * aS, abs(d_wa) - a[5] - b[4] * aS - b[5] * aC,
-              abs(d_ub) - b[4] - a[4] * aC - a[5] * aS, abs(d_wb) - b[5] - a[4] * aS - a[5] * aC)
-    if gap <= 0.0:
-        return gap
-    best = np.inf
-    for su in (-1.0, 1.0):  # A's corners in B's frame
-        for sw in (-1.0, 1.0):
-            x = abs(-d_ub + su * a[4] * C + sw * a[5] * S) - b[4]
-            z = abs(-d_wb - su * a[4] * S + sw * a[5] * C) - b[5]
-            best = min(best, math.sqrt(max(x, 0.0) ** 2 + max(z, 0.0) ** 2 + 1e-18))
-    for su in (-1.0, 1.0):  # B's corners in A's frame
-        for sw in (-1.0, 1.0):
-            x = abs(d_ua + su * b[4] * C - sw * b[5] * S) - a[4]
-            z = abs(d_wa + su * b[4] * S + sw * b[5] * C) - a[5]
-            best = min(best, math.sqrt(max(x, 0.0) ** 2 + max(z, 0.0) ** 2 + 1e-18))
-    return best
 
 
 @njit(cache=True, error_model="numpy")
@@ -149,19 +71,6 @@ def nearest_pairs(arm, ob, mask, moving, pair_a, pair_b):  # pragma: no cover - 
                 low, arg = d, P * M + k
         best[i] = arg
     return best
-
-
-def _in_plane_axis(robot: RobotModel, sections: list[dict]) -> np.ndarray:
-    """Per section, the local axis that stays in the task plane in every configuration."""
-    probe = robot.random_configurations(256, np.random.default_rng(0))
-    R = robot.link_matrices(probe)[..., :3, :3]
-    axes = []
-    for s in sections:
-        world = R[:, s["link"]] @ s["axes3"].T  # (256, 3, 3): local axes as columns
-        norms = np.linalg.norm(world[:, list(robot.task_axes), :], axis=1)  # (256, 3)
-        score = norms.min(axis=0) * (s["half3"] > 0)
-        axes.append(int(np.argmax(score)))
-    return np.array(axes)
 
 
 def obstacle_tensor(workspaces: list[list[Box]], task_axes: list[int]) -> tuple[torch.Tensor, torch.Tensor]:

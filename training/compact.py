@@ -3,6 +3,7 @@ optimisers, counters, RNG states, config) without the replay buffer, or with a u
 it (``--keep-replay``).
 
     python -m training.compact RUN_DIR [--out FILE] [--keep-replay 50000] [--seed 0]
+    python -m training.compact --fork CHECKPOINT --view box-local --out RUN_DIR/compact.pt
 
 Reads ``RUN_DIR/checkpoint.pt`` and writes ``--out`` (default ``RUN_DIR/compact.pt``; written to a
 temporary file, then renamed). ``python -m training.ddpgmp ... --run-dir DIR --resume`` resumes
@@ -59,14 +60,58 @@ def compact(checkpoint: str | Path, out: str | Path, *, keep_replay: int = 50_00
     return out
 
 
+FORKABLE_VIEWS = ("sdf-local", "box-local")
+"""Views whose networks have the same shapes (grid view plus one minimum per moving link):
+a checkpoint of one can be forked into the other (:func:`fork_view`)."""
+
+
+def fork_view(checkpoint: str | Path, out: str | Path, view: str) -> Path:
+    """Write a copy of ``checkpoint`` (full or compact) whose run reads ``view`` instead of its
+    own local view: the same networks, optimisers, counters, RNG and replay rows, the config's
+    ``view`` changed and the best test success forgotten (the fork keeps its own best). Resume
+    it with ``--view VIEW --resume`` in the directory of ``out``. Returns ``out``."""
+    checkpoint, out = Path(checkpoint), Path(out)
+    if view not in FORKABLE_VIEWS:
+        raise ValueError(f"--view must be one of {', '.join(FORKABLE_VIEWS)}, got {view!r}")
+    if not checkpoint.is_file():
+        raise FileNotFoundError(f"no checkpoint at {checkpoint}")
+    if checkpoint.resolve() == out.resolve():
+        raise ValueError(f"--out {out} would overwrite the checkpoint it is made from")
+    blob = torch.load(checkpoint, map_location="cpu", weights_only=False)
+    if not isinstance(blob, dict) or not {"config", "agent", "counters", "rng"} <= set(blob):
+        raise ValueError(f"{checkpoint} is not a DDPG-MP trainer checkpoint")
+    before = blob["config"].get("view")
+    if before not in FORKABLE_VIEWS:
+        raise ValueError(f"{checkpoint} reads view {before!r}; only {', '.join(FORKABLE_VIEWS)} can be forked")
+    counters = {**blob["counters"], "best_test": -1.0, "best_episode": 0}
+    blob = {**blob, "config": {**blob["config"], "view": view}, "counters": counters,
+            "forked": {"from": str(checkpoint), "view": before, "episodes": int(counters.get("episodes", 0))}}
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(out.name + ".tmp")
+    torch.save(blob, tmp)
+    os.replace(tmp, out)
+    log.info("%s (view %s, %d episodes) -> %s (view %s)", checkpoint, before, counters.get("episodes", 0), out, view)
+    return out
+
+
 def main(argv: list[str] | None = None) -> Path:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=HelpFormatter)
-    ap.add_argument("run_dir", type=Path, help="run directory holding checkpoint.pt")
+    ap.add_argument("run_dir", type=Path, nargs="?", help="run directory holding checkpoint.pt")
+    ap.add_argument("--fork", type=Path, default=None, metavar="CHECKPOINT",
+                    help="instead: copy this checkpoint (full or compact) to --out with its local view changed "
+                         "to --view (see fork_view)")
+    ap.add_argument("--view", default="box-local", choices=FORKABLE_VIEWS, help="--fork: the view of the copy")
     ap.add_argument("--out", type=Path, default=None, help="output file (default RUN_DIR/compact.pt)")
     ap.add_argument("--keep-replay", type=int, default=50_000, help="replay rows kept, drawn uniformly (0: none)")
     ap.add_argument("--seed", type=int, default=0, help="seed of the rows' draw")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s", datefmt="%H:%M:%S")
+    if args.fork is not None:
+        if args.out is None:
+            ap.error("--fork needs --out (e.g. RUN_DIR/compact.pt)")
+        return fork_view(args.fork, args.out, args.view)
+    if args.run_dir is None:
+        ap.error("give a run directory (or --fork CHECKPOINT --out FILE)")
     return compact(args.run_dir / "checkpoint.pt", args.out or args.run_dir / "compact.pt",
                    keep_replay=args.keep_replay, seed=args.seed)
 

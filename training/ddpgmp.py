@@ -134,7 +134,8 @@ class Trainer:
         self.counters = Counters()
         # What the networks' embed() takes per workspace: the images, or their fixed views
         # (computed once here; the replay buffer stores workspace indices, never images).
-        self.net_images = view_inputs(self.agent.actor.config, self.setup.images, encoder=frozen_encoder_path(config)) \
+        self.net_images = view_inputs(self.agent.actor.config, self.setup.images, encoder=frozen_encoder_path(config),
+                                      obstacles=[w.obstacles for w in self.setup.worlds]) \
             if config.scenario == "vision" else None
         self.images_t = torch.as_tensor(self.net_images, device=self.device) if self.net_images is not None else None
         self.model = self.fields = None

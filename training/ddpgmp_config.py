@@ -123,8 +123,8 @@ class Config:
     """Validation queries for the best test policy at the end."""
     target_success: float = 1.0
     """Stop early once the test success reaches this."""
-    view: Literal["encoder", "sdf-grid", "sdf-local", "frozen-encoder"] | None = None
-    """Vision (None: ``sdf-local``, the representation study's choice; simple and hard read no image): what actor and critic read of the workspace's occupancy image: the paper's conv encoder trained end to end (``encoder``), or a fixed vector computed once per workspace, the signed distance field min-pooled over an 11 x 22 grid (``sdf-grid``: no learned encoder, about 5x cheaper updates; the planner computes the same vector from a user's boxes), or that grid plus the field's minimum over each moving link at the current joints (``sdf-local``, differentiable in the joints), or the 512 features of an encoder pretrained once on other workspaces and frozen (``frozen-encoder``, see ``view_encoder``)."""
+    view: Literal["encoder", "sdf-grid", "sdf-local", "box-local", "frozen-encoder"] | None = None
+    """Vision (None: ``sdf-local``, the representation study's choice; simple and hard read no image): what actor and critic read of the workspace's occupancy image: the paper's conv encoder trained end to end (``encoder``), or a fixed vector computed once per workspace, the signed distance field min-pooled over an 11 x 22 grid (``sdf-grid``: no learned encoder, about 5x cheaper updates; the planner computes the same vector from a user's boxes), or that grid plus the field's minimum over each moving link at the current joints (``sdf-local``, differentiable in the joints), or that grid plus each moving link's exact signed distance to the nearest box (``box-local``: boxes only, at most 8; hybridmp.arm_boxes), or the 512 features of an encoder pretrained once on other workspaces and frozen (``frozen-encoder``, see ``view_encoder``)."""
     view_encoder: Path | None = None
     """``--view frozen-encoder``: the pretrained encoder file (default ``training/weights/view_encoder.pt``, made by ``python -m training.view_pretrain``)."""
     warm_start: Path | None = None

@@ -120,7 +120,8 @@ def evaluate_policy(pol, split: str, *, scenario: str | None = None) -> Evaluati
     q = setup.queries(split)
     return evaluate_actor(pol.actor, setup.worlds, q.starts, q.goals, workspace=q.workspace,
                           expert_steps=q.expert_steps, mdp=MDPConfig(**pol.mdp),
-                          images=view_inputs(pol.actor.config, setup.images) if pol.actor.config.image else None,
+                          images=view_inputs(pol.actor.config, setup.images, obstacles=[w.obstacles for w in setup.worlds])
+                          if pol.actor.config.image else None,
                           goal_configs=q.goal_configs)
 
 

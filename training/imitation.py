@@ -105,7 +105,7 @@ class ImitationConfig:
     """DAgger ``failed-last``: states labelled per failed episode (the paper: 5)."""
     dagger_labels: int = 500
     """DAgger: at most this many expert labels (plans) per round."""
-    view: Literal["encoder", "sdf-grid", "sdf-local", "frozen-encoder"] | None = None
+    view: Literal["encoder", "sdf-grid", "sdf-local", "box-local", "frozen-encoder"] | None = None
     """Vision: what the actor reads of the workspace image (as ``training.ddpgmp --view``; None: ``sdf-local``, DDPG-MP's choice on vision)."""
     view_encoder: Path | None = None
     """``--view frozen-encoder``: the pretrained encoder file (as ``training.ddpgmp --view-encoder``)."""
@@ -268,7 +268,8 @@ class ImitationTrainer:
         self.opt = torch.optim.Adam(self.actor.parameters(), lr=config.lr)
         seeds = np.random.SeedSequence([config.seed, 0x1A]).spawn(2)
         self.rng_batch, self.rng_dagger = (np.random.default_rng(s) for s in seeds)
-        self.net_images = view_inputs(net, self.setup.images, encoder=frozen_encoder_path(config)) \
+        self.net_images = view_inputs(net, self.setup.images, encoder=frozen_encoder_path(config),
+                                      obstacles=[w.obstacles for w in self.setup.worlds]) \
             if config.scenario == "vision" else None
         self.images_t = torch.as_tensor(self.net_images) if self.net_images is not None else None
         self.corpus_config = CorpusConfig(scenario=config.scenario, robot=config.robot, seed=config.seed,

@@ -168,7 +168,8 @@ def measure(policy_path: str | Path, config: OODConfig | None = None, *, out: st
             raise RuntimeError(f"variant {name!r}: no plannable query in {int(q['drawn'])} draws")
         ev = evaluate_actor(pol.actor, worlds, q["starts"], q["goals"], workspace=q["workspace"],
                             expert_steps=q["expert_steps"], mdp=mdp,
-                            images=view_inputs(pol.actor.config, images), goal_configs=q["goal_configs"])
+                            images=view_inputs(pol.actor.config, images, obstacles=[w.obstacles for w in worlds]),
+                            goal_configs=q["goal_configs"])
         n, drawn = len(q["starts"]), int(q["drawn"])
         row = {"variant": name, "options": {k: v for k, v in VARIANTS[name].items()}, "workspaces": len(ws),
                "boxes_mean": float(np.mean([len(w.obstacles) for w in ws])), "workspaces_redrawn": redrawn,

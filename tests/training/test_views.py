@@ -1,4 +1,4 @@
-"""The vision views (``--view sdf-grid``, ``sdf-local``): the rows the planner computes from a
+"""The vision views (``--view sdf-grid``, ``sdf-local``, ``box-local``): the rows the planner computes from a
 user's boxes are the ones the trainer computed for the same workspace, and a trained view policy
 plans from hybridmp alone."""
 
@@ -9,6 +9,7 @@ import pytest
 import torch
 
 import hybridmp as hm
+from hybridmp.arm_boxes import obstacle_rows
 from hybridmp.image_features import sdf_grid_view, signed_distance_field
 from hybridmp.networks import Actor, NetworkConfig, PolicyFileError, load_policy, view_inputs
 from hybridmp.policy import load as load_policy_for_planning
@@ -17,7 +18,7 @@ from hybridmp.scenarios import occupancy_image
 from training.ddpgmp import Config, Trainer
 
 
-@pytest.fixture(scope="module", params=["sdf-grid", "sdf-local"])
+@pytest.fixture(scope="module", params=["sdf-grid", "sdf-local", "box-local"])
 def view_run(request, tmp_path_factory):
     d = tmp_path_factory.mktemp("view") / "run"
     trainer = Trainer(Config(scenario="vision", smoke=True, view=request.param, run_dir=d, progress=False,
@@ -29,7 +30,7 @@ def view_run(request, tmp_path_factory):
 def test_the_planner_computes_the_trainers_view_from_the_boxes(view_run):
     trainer, d = view_run
     view = trainer.agent.actor.config.view
-    width = 11 * 22 + (55 * 111 if view == "sdf-local" else 0)
+    width = 11 * 22 + {"sdf-local": 55 * 111, "box-local": 8 * 7}.get(view, 0)
     assert trainer.images_t.shape == (20, width)
     ws = trainer.setup.worlds
     policy = load_policy_for_planning(d / "best_policy.pt", resolve_robot("widowx"))
@@ -42,6 +43,8 @@ def test_the_planner_computes_the_trainers_view_from_the_boxes(view_run):
         if view == "sdf-local":
             np.testing.assert_array_equal(trainer.net_images[w][242:],
                                           signed_distance_field(occupancy_image(ws[w].obstacles)).ravel())
+        if view == "box-local":
+            np.testing.assert_array_equal(trainer.net_images[w][242:], obstacle_rows(ws[w].obstacles, 8))
 
 
 def test_a_view_policy_plans_from_hybridmp_alone(view_run):
@@ -52,6 +55,29 @@ def test_a_view_policy_plans_from_hybridmp_alone(view_run):
     boxes = [hm.Box((0.3, 0.0, 0.12), (0.05, 0.02, 0.08)), hm.Box((-0.25, 0.0, 0.2), (0.06, 0.02, 0.06))]
     res = planner.plan(np.zeros(4), hm.EndEffectorGoal((0.2, 0.3)), boxes, timeout=5.0)
     assert res.success and "nmp_steps" in res.extra  # the policy ran (OMPL may finish the path)
+
+
+def test_a_box_local_policy_says_which_obstacles_it_cannot_read(view_run):
+    trainer, d = view_run
+    if trainer.config.view != "box-local":
+        pytest.skip("the box-local view only")
+    import trimesh
+
+    from hybridmp.policy import UnrenderableObstacles
+
+    policy = load_policy_for_planning(d / "best_policy.pt", resolve_robot("widowx"))
+    nine = [hm.Box((-0.4 + 0.09 * i, 0.0, 0.45), (0.02, 0.02, 0.02)) for i in range(9)]
+    with pytest.raises(UnrenderableObstacles, match="9 boxes, and the box-local view reads at most 8"):
+        policy.embedding(nine)
+    box = trimesh.creation.box((0.05, 0.02, 0.05))
+    box.apply_translation((0.3, 0.0, 0.15))
+    mesh = hm.MeshObstacle(box)
+    with pytest.raises(UnrenderableObstacles, match="obstacle 0 is a MeshObstacle"):
+        policy.embedding([mesh])
+    # the planner says why and plans with OMPL alone (no other policy that can read them)
+    planner = hm.Planner("widowx", policy=d / "best_policy.pt")
+    res = planner.plan(np.zeros(4), hm.EndEffectorGoal((0.2, 0.3)), nine, timeout=5.0)
+    assert res.success and res.source == "ompl" and "reads at most 8" in res.extra["policy_note"]
 
 
 def test_the_view_has_the_documented_range_and_rejects_bad_input():

@@ -33,7 +33,7 @@ import torch
 from numba import njit
 from torch import nn
 
-from .arm_features import LOCAL_CLIP
+from .arm_features import LOCAL_CLIP, _near_goal, goal_candidates
 from .collision_kernels import H_LINKS, H_PRIMS, primitive_poses_into
 from .geometry import Box, rpy_to_matrix
 from .image_features import primitive_sections
@@ -147,11 +147,20 @@ def in_plane_axis(robot: RobotModel, sections: list[dict]) -> np.ndarray:
 
 def box_rectangle(box: Box, task_axes: Sequence[int] = PLANE_AXES) -> np.ndarray:
     """The task-plane rectangle ``[cx, cz, ux, uz, hu, hw]`` (float64, m) of one box, its local
-    x axis projected as ``u`` (:func:`plane_rectangles`)."""
-    R = torch.as_tensor(rpy_to_matrix(box.rpy), dtype=torch.float64)
-    half = torch.as_tensor(np.asarray(box.size, float) / 2)
-    rect = plane_rectangles(R, torch.as_tensor(np.asarray(box.center, float)), half, torch.tensor(0), task_axes)
-    return torch.stack(rect).numpy()
+    x axis projected as ``u``: :func:`plane_rectangles` in numpy (the same numbers, without
+    torch's per-call cost)."""
+    i, j = task_axes
+    R = rpy_to_matrix(box.rpy)
+    half = np.asarray(box.size, float) / 2
+    ex, ez = R[i], R[j]
+    ux, uz = ex[0], ez[0]
+    norm = math.sqrt(ux * ux + uz * uz + _PLANE_EPS)
+    ux, uz = ux / norm, uz / norm
+    hu = hw = 0.0
+    for k in range(3):  # in axis order, as torch sums three terms
+        hu += half[k] * abs(ex[k] * ux + ez[k] * uz)
+        hw += half[k] * abs(ez[k] * ux - ex[k] * uz)
+    return np.array([box.center[i], box.center[j], ux, uz, hu, hw])
 
 
 def obstacle_rows(obstacles: Sequence[Box], slots: int) -> np.ndarray:
@@ -291,9 +300,10 @@ def _box_minima_rows(Q, ft, it, links, sec_t, sec_axes, sec_half, sec_axis, rows
 @njit(cache=True)
 def _advance_boxes(path, t0, n, fixed, offset, scale, weights, biases, shapes, width, lower, upper, step_size,
                    ft, it, links, sec_t, sec_axes, sec_half, sec_axis, slots, K, ti, tj, lo,
-                   hi, base):  # pragma: no cover - compiled
+                   hi, base, ee, ee_off, goal, reach2):  # pragma: no cover - compiled
     """:func:`hybridmp.numba_mlp.advance` for a ``"box-local"`` actor: the input row of each
-    step is ``[scaled joints (float32-rounded), fixed (scaled goal, grid view), box minima]``."""
+    step is ``[scaled joints (float32-rounded), fixed (scaled goal, grid view), box minima]``;
+    stops early at goal candidates as :func:`hybridmp.arm_features._advance_local`."""
     dof = path.shape[1]
     nf = fixed.shape[0]
     P = links.shape[0]
@@ -314,6 +324,8 @@ def _advance_boxes(path, t0, n, fixed, offset, scale, weights, biases, shapes, w
             x[j] = (q32[j] - offset[j]) / scale[j]
         _box_minima_into(q32, ft, it, T, M, R, tt, links, sec_t, sec_axes, sec_half, sec_axis, slots, K, ti, tj,
                          lo, hi, rect, x[dof + nf:])
+        if s > t0 and _near_goal(T, ee, ee_off, goal, ti, tj, reach2):
+            return s
         _forward_row(x, weights, biases, shapes, h0, h1, d, dof, P, base)
         for j in range(dof):
             v = path[s, j] + step_size * d[j]
@@ -353,11 +365,12 @@ class ArmBoxMinimaNumpy:
 
     def advance(self, mlp, path: np.ndarray, t: int, n: int, fixed: np.ndarray, rows: np.ndarray,
                 shape: tuple[int, int], *, offset: np.ndarray, scale: np.ndarray, lower: np.ndarray,
-                upper: np.ndarray, step_size: float, base: np.ndarray | None = None) -> int:
+                upper: np.ndarray, step_size: float, base: np.ndarray | None = None,
+                stop_near: tuple[np.ndarray, float] | None = None) -> int:
         """Roll ``n`` steps of a ``"box-local"`` actor (``mlp``: its
-        :class:`hybridmp.numba_mlp.PackedMLP`, folded as for
-        :meth:`hybridmp.arm_features.ArmFieldMinimaNumpy.advance`) on from ``path[t]`` in place;
-        returns ``t + n``."""
+        :class:`hybridmp.numba_mlp.PackedMLP`) on from ``path[t]`` in place, folded and stopping
+        near the goal as :meth:`hybridmp.arm_features.ArmFieldMinimaNumpy.advance`; returns
+        the last state's index."""
         if not (0 <= t and t + n < len(path)):
             raise ValueError(f"steps {t + 1}..{t + n} do not fit a path of {len(path)} points")
         K, _ = shape
@@ -365,7 +378,7 @@ class ArmBoxMinimaNumpy:
         base = folded_base(mlp, fixed, len(path[0]), self.n_primitives, base)
         return _advance_boxes(path, t, n, fixed, offset, scale, mlp.weights, mlp.biases, mlp.shapes, mlp.width,
                               lower, upper, float(step_size), *self._geometry(), slots, K, *PLANE_AXES, *LOCAL_CLIP,
-                              base)
+                              base, *goal_candidates(self.robot, stop_near))
 
 
 __all__ = ["DEFAULT_SLOTS", "SLOT", "ArmBoxMinima", "ArmBoxMinimaNumpy", "box_rectangle", "in_plane_axis",

@@ -134,10 +134,26 @@ def _minima_rows(Q, ft, it, links, local, starts, fields, H, W, ti, tj):  # prag
 
 
 @njit(cache=True)
+def _near_goal(T, ee, ee_off, goal, ti, tj, reach2):  # pragma: no cover - compiled
+    """Whether the end-effector point of link frames ``T`` lies within ``sqrt(reach2)`` of ``goal``."""
+    if reach2 < 0.0:
+        return False
+    Te = T[ee]
+    px = Te[ti, 0] * ee_off[0] + Te[ti, 1] * ee_off[1] + Te[ti, 2] * ee_off[2] + Te[ti, 3] - goal[0]
+    pz = Te[tj, 0] * ee_off[0] + Te[tj, 1] * ee_off[1] + Te[tj, 2] * ee_off[2] + Te[tj, 3] - goal[1]
+    return px * px + pz * pz <= reach2
+
+
+@njit(cache=True)
 def _advance_local(path, t0, n, fixed, offset, scale, weights, biases, shapes, width, lower, upper, step_size,
-                   ft, it, links, local, starts, field, H, W, ti, tj, base):  # pragma: no cover - compiled
+                   ft, it, links, local, starts, field, H, W, ti, tj, base, ee, ee_off, goal,
+                   reach2):  # pragma: no cover - compiled
     """:func:`hybridmp.numba_mlp.advance` for an ``"sdf-local"`` actor: the input row of each
-    step is ``[scaled joints (float32-rounded), fixed (scaled goal, grid view), field minima]``."""
+    step is ``[scaled joints (float32-rounded), fixed (scaled goal, grid view), field minima]``.
+    Stops early (returns ``s < t0 + n``) at the first state ``path[s]``, ``s > t0``, whose
+    end-effector point (link ``ee``, offset ``ee_off``, from the forward kinematics the minima
+    use) lies within ``sqrt(reach2)`` of the task-plane ``goal``: a candidate the caller tests
+    exactly (``reach2 < 0``: never)."""
     dof = path.shape[1]
     nf = fixed.shape[0]
     P = starts.shape[0] - 1
@@ -156,6 +172,8 @@ def _advance_local(path, t0, n, fixed, offset, scale, weights, biases, shapes, w
             q32[j] = np.float64(np.float32(path[s, j]))
             x[j] = (q32[j] - offset[j]) / scale[j]
         _minima_into(q32, ft, it, T, M, R, tt, links, local, starts, field, H, W, ti, tj, x[dof + nf:])
+        if s > t0 and _near_goal(T, ee, ee_off, goal, ti, tj, reach2):
+            return s
         _forward_row(x, weights, biases, shapes, h0, h1, d, dof, P, base)
         for j in range(dof):
             v = path[s, j] + step_size * d[j]
@@ -190,10 +208,14 @@ class ArmFieldMinimaNumpy:
 
     def advance(self, mlp, path: np.ndarray, t: int, n: int, fixed: np.ndarray, field: np.ndarray,
                 field_shape: tuple[int, int], *, offset: np.ndarray, scale: np.ndarray, lower: np.ndarray,
-                upper: np.ndarray, step_size: float, base: np.ndarray | None = None) -> int:
+                upper: np.ndarray, step_size: float, base: np.ndarray | None = None,
+                stop_near: tuple[np.ndarray, float] | None = None) -> int:
         """Roll ``n`` steps of an ``"sdf-local"`` actor (``mlp``: its
         :class:`hybridmp.numba_mlp.PackedMLP`, folded with ``lead`` the joints and ``tail`` the
-        minima) on from ``path[t]`` in place; returns ``t + n``. ``base``:
+        minima) on from ``path[t]`` in place; returns ``t + n``, or with ``stop_near`` =
+        ``(goal point (task_dim,), radius)`` the first ``s`` in ``t + 1 .. t + n - 1`` whose
+        end-effector point may be within ``radius`` (m) of the goal (the joints rounded to
+        float32, as the actor reads them: the caller tests ``path[s]`` exactly). ``base``:
         :func:`hybridmp.numba_mlp.first_base` of ``fixed`` (computed here when None)."""
         if not (0 <= t and t + n < len(path)):
             raise ValueError(f"steps {t + 1}..{t + n} do not fit a path of {len(path)} points")
@@ -201,7 +223,25 @@ class ArmFieldMinimaNumpy:
         base = folded_base(mlp, fixed, len(path[0]), self.n_primitives, base)
         return _advance_local(path, t, n, fixed, offset, scale, mlp.weights, mlp.biases, mlp.shapes, mlp.width,
                               lower, upper, float(step_size), self.ft, self.it, self.links, self.local, self.starts,
-                              np.ascontiguousarray(field, np.float64).ravel(), H, W, *self.task_axes, base)
+                              np.ascontiguousarray(field, np.float64).ravel(), H, W, *self.task_axes, base,
+                              *goal_candidates(self.robot, stop_near))
+
+
+GOAL_MARGIN = 1e-6
+"""Metres added to the goal radius of the compiled rollouts' early stop: more than the
+end-effector error of the float32-rounded joints the kernels' forward kinematics reads, so
+every state within the radius is a candidate (each candidate is then tested exactly)."""
+
+
+def goal_candidates(robot: RobotModel, stop_near) -> tuple:
+    """The goal arguments of the compiled local rollouts: ``(ee link, ee offset (3,), goal
+    (2,), squared radius)``, the radius grown by :data:`GOAL_MARGIN` (-1: never stop)."""
+    if stop_near is None:
+        return (0, np.zeros(3), np.zeros(2), -1.0)
+    point, radius = stop_near
+    reach = float(radius) + GOAL_MARGIN
+    return (robot.link_index(robot.ee_link), np.asarray(robot.ee_offset, np.float64),
+            np.ascontiguousarray(np.asarray(point, np.float64)[:2]), reach * reach)
 
 
 def arm_field_minima(robot: RobotModel, joints: np.ndarray, field: np.ndarray) -> np.ndarray:

@@ -230,18 +230,27 @@ def _roll(actor, robot, world, start, goal, *, tolerance, step_size, max_steps, 
     dist = float(np.linalg.norm(robot.task_point(path[0]) - point))
     reached = dist <= tolerance
     skip = _steps_out_of_reach(dist, tolerance, speed)
-    steps = _compiled_steps(actor, goal, embedding, robot, step_size) if isinstance(actor, NumpyActor) else \
-        _python_steps(actor, goal, embedding, robot, step_size)
+    # A local-view actor's compiled steps compute the forward kinematics anyway: they stop at
+    # each state that may be within reach (a candidate), and only candidates and chunk ends are
+    # tested here. The same states are tested either way where they matter: the first one
+    # within reach ends the rollout.
+    near = isinstance(actor, NumpyActor) and actor.local is not None
+    steps = _compiled_steps(actor, goal, embedding, robot, step_size, (point, tolerance) if near else None) \
+        if isinstance(actor, NumpyActor) else _python_steps(actor, goal, embedding, robot, step_size)
     t = checked = 0
     while not reached and t < max_steps:
-        n = min(skip + 1, max_steps - t, chunk - (t - checked))
-        t = steps(path, t, n)
-        if n == skip + 1:  # the last new point may be within reach: test it
-            dist = float(np.linalg.norm(robot.task_point(path[t]) - point))
-            reached = dist <= tolerance
-            skip = _steps_out_of_reach(dist, tolerance, speed)
+        if near:
+            t = steps(path, t, min(max_steps - t, chunk - (t - checked)))
+            reached = float(np.linalg.norm(robot.task_point(path[t]) - point)) <= tolerance
         else:
-            skip -= n
+            n = min(skip + 1, max_steps - t, chunk - (t - checked))
+            t = steps(path, t, n)
+            if n == skip + 1:  # the last new point may be within reach: test it
+                dist = float(np.linalg.norm(robot.task_point(path[t]) - point))
+                reached = dist <= tolerance
+                skip = _steps_out_of_reach(dist, tolerance, speed)
+            else:
+                skip -= n
         if world is not None and (reached or t == max_steps or t - checked == chunk):
             ok = world.is_motion_valid_batch(path[checked:t], path[checked + 1: t + 1])
             if not ok.all():
@@ -250,7 +259,7 @@ def _roll(actor, robot, world, start, goal, *, tolerance, step_size, max_steps, 
     return Attempt(path[: t + 1].copy(), reached, -1)
 
 
-def _compiled_steps(actor: NumpyActor, goal: np.ndarray, embedding, robot, step_size: float):
+def _compiled_steps(actor: NumpyActor, goal: np.ndarray, embedding, robot, step_size: float, stop_near=None):
     from .numba_mlp import advance, first_base
 
     fixed, offset, scale = actor.step_inputs(goal, embedding)
@@ -261,7 +270,8 @@ def _compiled_steps(actor: NumpyActor, goal: np.ndarray, embedding, robot, step_
 
         def local_steps(path: np.ndarray, t: int, n: int) -> int:
             return actor.local.advance(actor.mlp, path, t, n, fixed, field, actor.field_shape, offset=offset,
-                                       scale=scale, lower=lower, upper=upper, step_size=step_size, base=base)
+                                       scale=scale, lower=lower, upper=upper, step_size=step_size, base=base,
+                                       stop_near=stop_near)
         return local_steps
 
     def steps(path: np.ndarray, t: int, n: int) -> int:

@@ -630,3 +630,43 @@ def test_a_rollout_continued_past_its_collision_is_the_batched_one(planner, visi
                                max_steps=400, embedding=emb)
         assert reached == bool(batch.reached[0])
         np.testing.assert_array_equal(path, batch.path(0))
+
+
+def test_a_local_view_rollout_stops_at_the_same_step_as_the_batched_one(planner):
+    """The compiled local-view steps stop at goal candidates (their own forward kinematics,
+    with a margin) and only candidates are tested exactly: the single rollout ends at the same
+    first step within the goal as the batched one, which tests every step, for solved and
+    failed queries, in both local views."""
+    from hybridmp.nmp import extend, rollout
+    from hybridmp.policy import load
+    from hybridmp.scenarios import vision_workspaces
+
+    policy = next(p for p in planner.policies if p.name == "vision")
+    z = np.load(DATA / "queries-vision.npz", allow_pickle=False)
+    spaces = vision_workspaces()
+    reached = 0
+    for pol in (policy, _box_view_copy(policy, planner.robot, load)):
+        for s, g, w in zip(z["validation__starts"][:25], z["validation__goals"][:25], z["validation__workspace"][:25]):
+            emb = pol.embedding(spaces[int(w)].obstacles)
+            batch = rollout(pol.actor, planner.robot, s[None], g[None], mdp=pol.mdp, max_steps=400, embedding=emb,
+                            tolerance=np.array([0.04]))
+            path, hit = extend(pol.actor, planner.robot, s, g, tolerance=0.04, step_size=pol.mdp.step_size,
+                               max_steps=400, embedding=emb)
+            assert hit == bool(batch.reached[0])
+            np.testing.assert_array_equal(path, batch.path(0))
+            reached += hit
+    assert reached >= 30  # most of the 50 rollouts reach the goal
+
+
+def _box_view_copy(policy, robot, load):
+    """The shipped vision policy's weights read through the box-local view (a policy file in a
+    temporary folder: the same networks, the view changed)."""
+    import tempfile
+
+    blob = torch.load(policy.path, map_location="cpu", weights_only=True)
+    if blob["network"]["view"] == "box-local":
+        return policy
+    blob["network"] = {**blob["network"], "view": "box-local", "local_boxes": 8}
+    path = Path(tempfile.mkdtemp()) / "vision_box.pt"
+    torch.save(blob, path)
+    return load(str(path), robot)

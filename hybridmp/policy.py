@@ -277,11 +277,12 @@ def choose(candidates: list[Policy], obstacles: Sequence[Obstacle]) -> Policy | 
 
 def able(candidates: list[Policy], obstacles: Sequence[Obstacle]) -> list[Policy]:
     """The candidates that know these obstacles, best first: those trained on exactly them,
-    then the image policies (which see any obstacles they can render), each group in the
-    candidates' order. A fixed-workspace policy trained elsewhere is not among them (the
-    planner may still use one as :func:`choose`'s fallback)."""
+    then the image policies (which see any obstacles they can render; a ``"box-local"`` one
+    only boxes, at most its slots), each group in the candidates' order. A fixed-workspace
+    policy trained elsewhere is not among them (the planner may still use one as
+    :func:`choose`'s fallback)."""
     exact = [p for p in candidates if p.workspace is not None and p.trained_for(obstacles)]
-    return exact + [p for p in candidates if p.image]
+    return exact + [p for p in candidates if p.image and not _unseen_by_view(p.network.config, obstacles)]
 
 
 __all__ = ["AUTO", "FALLBACK_POLICY", "Policy", "UnrenderableObstacles", "able", "choose", "load", "resolve_policy",

@@ -114,3 +114,32 @@ def test_image_policies_with_one_view_render_each_workspace_once(widowx, monkeyp
     assert len(images) == 1
     for e in embeddings[1:]:
         np.testing.assert_array_equal(e, embeddings[0])
+
+
+def test_a_box_local_policy_is_not_able_for_meshes_and_another_image_policy_is(tmp_path):
+    """able(): an image policy that reads boxes only is left out for a mesh (or too many boxes),
+    so the next image policy (one that renders the mesh into its image) is chosen."""
+    import torch
+    import trimesh
+
+    import hybridmp as hm
+    from hybridmp.policy import able, choose, load
+    from hybridmp.robot import resolve_robot
+
+    robot = resolve_robot("widowx")
+    vision = load("vision", robot)
+    blob = torch.load(vision.path, map_location="cpu", weights_only=True)
+    view = blob["network"]["view"]
+    blob["network"] = {**blob["network"], "view": "sdf-local" if view == "box-local" else "box-local",
+                       "local_boxes": 0 if view == "box-local" else 8}
+    torch.save(blob, tmp_path / "other.pt")
+    other = load(str(tmp_path / "other.pt"), robot)
+    box_policy, field_policy = (vision, other) if view == "box-local" else (other, vision)
+    boxes = [hm.Box((0.3, 0.0, 0.15), (0.05, 0.02, 0.05))]
+    mesh = trimesh.creation.box((0.05, 0.02, 0.05))
+    mesh.apply_translation((0.3, 0.0, 0.15))
+    assert [p.name for p in able([box_policy, field_policy], boxes)] == [box_policy.name, field_policy.name]
+    assert able([box_policy, field_policy], [hm.MeshObstacle(mesh)]) == [field_policy]
+    assert choose([box_policy, field_policy], [hm.MeshObstacle(mesh)]) is field_policy
+    nine = [hm.Box((-0.4 + 0.09 * i, 0.0, 0.45), (0.02, 0.02, 0.02)) for i in range(9)]
+    assert able([box_policy, field_policy], nine) == [field_policy]

@@ -67,7 +67,12 @@ def model_card(name: str, info: dict, scenario: str) -> str:
         f"| validation success | {val.get('success', 'not validated')} on {val.get('n', '?')} unseen queries |",
         *([f"| validation: reached / collided | {val['reached']:.3f} / {val['collided']:.3f} (stuck: "
            f"{max(1 - val['success'] - val['collided'], 0):.3f}) |"] if "reached" in val and "collided" in val else []),
-        *([f"| view of the image | `{cfg.get('view')}`"
+        *([f"| view swapped | trained reading `{info['view_swap']['trained_view']}`, shipped reading "
+           f"`{info['view_swap']['shipped_view']}` (the same networks; with its own view: test "
+           f"{info['view_swap'].get('test_success')}, validation "
+           f"{(info['view_swap'].get('validation') or {}).get('success', '?')}; from `{info['view_swap']['source']}`) |"]
+          if "view_swap" in info else []),
+        *([f"| view of the image{' in training' if 'view_swap' in info else ''} | `{cfg.get('view')}`"
            + (f"; imitation ({cfg['method']})" if "method" in cfg else
               f"; transition model `{cfg.get('transition_model', 'learned')}`"
               f"{'; planned training queries' if cfg.get('planned_queries') else ''}"
@@ -145,11 +150,64 @@ def policy_from_checkpoint(run_dir: Path, weights: str) -> Path:
     return out
 
 
-def ship(run_dir: Path, name: str, *, dest: Path = PACKAGE_WEIGHTS, from_checkpoint: str | None = None) -> Path:
+SWAPPABLE_VIEWS = ("sdf-local", "box-local")
+"""Local views whose networks have the same shapes: a policy trained with one can be shipped
+reading the other (:func:`with_view`)."""
+
+
+def with_view(src: Path, view: str, out: Path) -> Path:
+    """Write policy file ``src`` as ``out`` with its local view swapped to ``view`` (the same
+    networks: the grid view plus one minimum per moving link, read from the field or from the
+    exact box distances), its test success measured again with the new view and the original
+    figures kept under ``info["view_swap"]``.
+
+    Raises:
+        ValueError: ``src`` does not read a local view, or ``view`` is not one.
+    """
+    import dataclasses
+
+    from hybridmp.arm_boxes import DEFAULT_SLOTS
+    from hybridmp.networks import Actor
+
+    from .evaluate import evaluate_policy
+
+    if view not in SWAPPABLE_VIEWS:
+        raise ValueError(f"view must be one of {', '.join(SWAPPABLE_VIEWS)}, got {view!r}")
+    pol = load_policy(src)
+    before = pol.actor.config
+    if before.view not in SWAPPABLE_VIEWS or not before.image:
+        raise ValueError(f"{src} reads view {before.view!r}: only {', '.join(SWAPPABLE_VIEWS)} policies can swap views")
+    config = dataclasses.replace(before, view=view, local_boxes=DEFAULT_SLOTS if view == "box-local" else 0)
+    actor = Actor(pol.actor.obs_offset.numpy(), pol.actor.obs_scale.numpy(), pol.actor.dof, config,
+                  robot=pol.actor.local.robot)
+    actor.load_state_dict(pol.actor.state_dict())
+    pol.actor = actor.eval()
+    ev = evaluate_policy(pol, "test")
+    swap = {"trained_view": before.view, "shipped_view": view, "test_success": pol.info.get("test_success"),
+            "validation": pol.info.get("validation"), "source": str(src)}
+    info = {k: v for k, v in pol.info.items() if k != "validation"}
+    info.update(view_swap=swap, test_success=ev.success, test_queries=ev.n)
+    return save_policy(out, actor, mdp=pol.mdp, robot=pol.robot, scenario=pol.scenario, workspace=pol.workspace,
+                       info=info)
+
+
+def ship(run_dir: Path, name: str, *, dest: Path = PACKAGE_WEIGHTS, from_checkpoint: str | None = None,
+         view: str | None = None) -> Path:
     """Copy ``run_dir/best_policy.pt`` (with ``from_checkpoint``: that network of the run's last
-    checkpoint, :func:`policy_from_checkpoint`) to ``dest/policy_<name>.pt`` with its model card
-    (validating it first on the 1000 validation queries if the run did not)."""
-    src = Path(run_dir) / "best_policy.pt" if from_checkpoint is None else policy_from_checkpoint(run_dir, from_checkpoint)
+    checkpoint, :func:`policy_from_checkpoint`; ``run_dir`` may also be a policy file) to
+    ``dest/policy_<name>.pt`` with its model card (validating it first on the 1000 validation
+    queries if the run did not); with ``view``, reading that local view instead of its own
+    (:func:`with_view`, written first beside the source as ``<stem>_<view>.pt``)."""
+    run_dir = Path(run_dir)
+    if run_dir.is_file() and from_checkpoint is None:
+        src = run_dir
+    else:
+        src = run_dir / "best_policy.pt" if from_checkpoint is None else policy_from_checkpoint(run_dir, from_checkpoint)
+    if view is not None:
+        swapped = src.with_name(f"{src.stem}_{view}.pt")
+        if swapped.parent.resolve() == Path(dest).resolve():
+            raise ValueError(f"--view would write {swapped} into the package's weights: ship from a run directory")
+        src = with_view(src, view, swapped)
     pol = load_policy(src)
     if "validation" not in pol.info:
         validate(src)
@@ -166,12 +224,15 @@ def main(argv: list[str] | None = None) -> None:
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                  formatter_class=HelpFormatter)
-    ap.add_argument("run_dir", type=Path, help="run directory holding best_policy.pt")
+    ap.add_argument("run_dir", type=Path, help="run directory holding best_policy.pt (or a policy file)")
     ap.add_argument("--name", required=True, help="shipped name: hybridmp/weights/policy_<name>.pt")
     ap.add_argument("--from-checkpoint", choices=sorted(CHECKPOINT_WEIGHTS), default=None,
                     help="ship this network of the run's last checkpoint instead of best_policy.pt")
+    ap.add_argument("--view", choices=SWAPPABLE_VIEWS, default=None,
+                    help="ship it reading this local view instead of its own (the same networks; test and "
+                         "validation measured again)")
     args = ap.parse_args(argv)
-    print(ship(args.run_dir, args.name, from_checkpoint=args.from_checkpoint))
+    print(ship(args.run_dir, args.name, from_checkpoint=args.from_checkpoint, view=args.view))
 
 
 if __name__ == "__main__":

@@ -134,6 +134,11 @@ every policy: image policies with the same view (the shipped vision policy and i
 opinions) read the same occupancy image and distance field, computed once."""
 
 
+_IMAGES: dict = {}
+"""The occupancy images of the last :data:`EMBEDDING_CACHE` box obstacle sets, shared by every
+view (a ``"box-local"`` primary and ``"sdf-local"`` second opinions render the boxes once)."""
+
+
 def _view_inputs(config, obstacles: Sequence[Obstacle]) -> np.ndarray:
     """What ``config``'s network embeds for ``obstacles``: :func:`hybridmp.networks.view_inputs`
     of their occupancy image ``(1, E)`` (or ``(1, H, W)``), from :data:`_VIEWS` for box sets."""
@@ -147,7 +152,15 @@ def _view_inputs(config, obstacles: Sequence[Obstacle]) -> np.ndarray:
         hit = _VIEWS.get(key)
         if hit is not None:
             return hit
-    views = view_inputs(config, occupancy_image(tuple(obstacles))[None], obstacles=[list(obstacles)])
+    image = _IMAGES.get(key[-1]) if key is not None else None
+    if image is None:
+        image = occupancy_image(tuple(obstacles))
+        if key is not None:  # one rendering for every view of these boxes (the second opinions may read another)
+            image.flags.writeable = False
+            _IMAGES[key[-1]] = image
+            while len(_IMAGES) > EMBEDDING_CACHE:
+                _IMAGES.pop(next(iter(_IMAGES)), None)
+    views = view_inputs(config, image[None], obstacles=[list(obstacles)])
     if key is not None:
         views.flags.writeable = False  # shared: nobody may change it in place
         _VIEWS[key] = views

@@ -97,14 +97,16 @@ def test_the_vision_policy_plans_among_unseen_boxes_from_hybridmp_alone(widowx):
     assert res.success and res.extra["policy"] == "vision" and res.source == "nmp"
 
 
-def test_image_policies_with_one_view_render_each_workspace_once(widowx, monkeypatch):
-    """The vision policy and its second opinions read the same view: the occupancy image (and
-    its distance field) is computed once for all of them, and each gets the same embedding."""
+def test_image_policies_render_each_workspace_once(widowx, monkeypatch):
+    """The vision policy and its second opinions render the boxes' occupancy image once for all
+    of them (whatever view each reads); policies with the same view get the same embedding, and
+    every local view starts with the same grid view."""
     import hybridmp.scenarios as scenarios
     from hybridmp.policy import load
     from hybridmp.scenarios import vision_workspaces
 
     monkeypatch.setattr("hybridmp.policy._VIEWS", {})  # (earlier tests may have seen this workspace)
+    monkeypatch.setattr("hybridmp.policy._IMAGES", {})
     images = []
     render = scenarios.occupancy_image
     monkeypatch.setattr(scenarios, "occupancy_image", lambda obs: images.append(obs) or render(obs))
@@ -112,8 +114,12 @@ def test_image_policies_with_one_view_render_each_workspace_once(widowx, monkeyp
     boxes = vision_workspaces()[901].obstacles
     embeddings = [p.embedding(boxes) for p in pols]
     assert len(images) == 1
-    for e in embeddings[1:]:
-        np.testing.assert_array_equal(e, embeddings[0])
+    views = [p.network.config.view for p in pols]
+    for p, e in zip(pols[1:], embeddings[1:]):
+        if p.network.config.view == views[0]:
+            np.testing.assert_array_equal(e, embeddings[0])
+        np.testing.assert_array_equal(e[0, :242], embeddings[0][0, :242])
+    np.testing.assert_array_equal(embeddings[2], embeddings[1])  # the two second opinions: one view
 
 
 def test_a_box_local_policy_is_not_able_for_meshes_and_another_image_policy_is(tmp_path):

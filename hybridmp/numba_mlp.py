@@ -15,6 +15,15 @@ forward pass of two rows ~130-240 us, a certified 0.025-rad segment ~110-120 us;
 certified checks). Nothing is compiled with ``fastmath`` (no reassociation, no fused
 multiply-add), so the float64 arithmetic is exactly what the loops say.
 
+An image policy's first layer reads mostly what stays fixed through a rollout (the goal and
+the workspace's view: 244 of the vision actor's 255 inputs): its MLP is packed *folded*
+(:attr:`PackedMLP.lead`, :attr:`PackedMLP.tail`), the fixed part summed into the bias once
+per rollout (:func:`first_base`) and each step adding only the joints and the per-step link
+minima. The sum is the same function in another order (the batched rows sum in that order
+too, so single and batched rollouts still agree bit for bit); on the vision policy a step
+went from ~21 to ~15 us (2026-12-24, beside a training run) and its validation success was
+unchanged (0.779).
+
 Layers travel as one flat weight array, one flat bias array and a ``(L, 2)`` table of their
 shapes: any depth and width, no Python lists inside compiled code.
 """

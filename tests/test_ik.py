@@ -29,3 +29,24 @@ def test_ik_solutions_are_distinct(widowx, rng):
     assert len(sols) >= 2
     gaps = np.linalg.norm(sols[:, None] - sols[None], axis=-1) + np.eye(len(sols))
     assert gaps.min() > 1e-3
+
+
+def test_the_compiled_iterations_take_the_numpy_steps(widowx, planar2):
+    """The compiled damped least squares (revolute chains) finds the same solutions as the
+    batched numpy iterations from the same seeds, to rounding."""
+    import numpy as np
+
+    from hybridmp.ik import _compiled_chain, solve_ik
+
+    for robot in (widowx, planar2):
+        assert _compiled_chain(robot) is not None
+        targets = robot.task_position(robot.random_configurations(8, np.random.default_rng(1)))
+        for t in targets:
+            compiled = solve_ik(robot, t, np.random.default_rng(5))
+            robot._ik_chain = None  # the numpy iterations
+            try:
+                plain = solve_ik(robot, t, np.random.default_rng(5))
+            finally:
+                del robot.__dict__["_ik_chain"]
+            assert len(compiled) == len(plain) > 0
+            np.testing.assert_allclose(compiled, plain, rtol=0, atol=1e-9)

@@ -74,21 +74,25 @@ def test_a_run_stopped_while_refilling_goes_on_refilling_after_resume(run, tmp_p
 
 
 def test_a_local_view_checkpoint_forks_into_the_other_local_view(run, tmp_path):
-    """The shipped sdf-local checkpoint becomes a box-local run: same networks and counters, the
-    view changed, its own best test forgotten; other views cannot be forked."""
+    """The kept vision checkpoint (a local view) becomes a run of the other local view: same
+    networks and counters, the view changed, its own best test forgotten; other views cannot
+    be forked."""
     from pathlib import Path
 
     from training.compact import fork_view
 
-    src = Path(__file__).resolve().parents[2] / "training" / "checkpoints" / "vision-ddpgmp-sdf-local-s0.pt"
-    out = main(["--fork", str(src), "--view", "box-local", "--out", str(tmp_path / "box" / "compact.pt")])
-    blob, parent = torch.load(out, weights_only=False), torch.load(src, weights_only=False)
-    assert blob["config"]["view"] == "box-local" and blob["forked"]["view"] == "sdf-local"
+    src = next((Path(__file__).resolve().parents[2] / "training" / "checkpoints").glob("vision-ddpgmp-*-local-s0.pt"))
+    parent = torch.load(src, weights_only=False)
+    before = parent["config"]["view"]
+    other = "box-local" if before == "sdf-local" else "sdf-local"
+    out = main(["--fork", str(src), "--view", other, "--out", str(tmp_path / "fork" / "compact.pt")])
+    blob = torch.load(out, weights_only=False)
+    assert blob["config"]["view"] == other and blob["forked"]["view"] == before
     assert blob["counters"]["best_test"] == -1.0 and blob["counters"]["episodes"] == parent["counters"]["episodes"]
-    trainer = Trainer(Config(scenario="vision", view="box-local", run_dir=tmp_path / "box", progress=False,
+    trainer = Trainer(Config(scenario="vision", view=other, run_dir=tmp_path / "fork", progress=False,
                              expert_workers=0, resume=True))
     trainer.load_checkpoint()
-    assert trainer.agent.actor.config.view == "box-local" and trainer.counters.episodes == blob["counters"]["episodes"]
+    assert trainer.agent.actor.config.view == other and trainer.counters.episodes == blob["counters"]["episodes"]
     for a, b in zip(trainer.agent.actor.state_dict().values(), parent["agent"]["actor"].values()):
         torch.testing.assert_close(a, b)
     with pytest.raises(ValueError, match="reads view 'encoder'"):

@@ -102,12 +102,29 @@ def solve_ik(
 
 
 def _distinct(sol: np.ndarray) -> np.ndarray:
-    """``sol`` without near-duplicates: a solution within 1e-3 rad of an earlier one (seeds that
-    converged to the same solution)."""
+    """``sol`` without near-duplicates: a solution within 1e-3 rad (joint-space L2) of an earlier
+    one, kept or not (seeds that converged to the same solution)."""
     if len(sol) == 0:
         return sol
-    close = np.linalg.norm(sol[:, None, :] - sol[None, :, :], axis=-1) <= 1e-3
-    return sol[~np.tril(close, -1).any(axis=1)]
+    return sol[_first_of_kind(np.ascontiguousarray(sol, np.float64), 1e-3)]
+
+
+@njit(cache=True)
+def _first_of_kind(sol, radius):  # pragma: no cover - compiled
+    """Per row, whether no earlier row lies within ``radius`` (the L2 norm summed in axis order,
+    as numpy's ``norm`` of a short row)."""
+    n, d = sol.shape
+    keep = np.ones(n, np.bool_)
+    for i in range(1, n):
+        for j in range(i):
+            acc = 0.0
+            for k in range(d):
+                x = sol[i, k] - sol[j, k]
+                acc += x * x
+            if np.sqrt(acc) <= radius:
+                keep[i] = False
+                break
+    return keep
 
 
 def _compiled_chain(robot: RobotModel):

@@ -24,6 +24,11 @@ Measured 2026-12-24 on vision, 300 validation queries, with two training runs on
 - ``leaves`` (2026-12-24 15:40, beside one training run; the search from the start also ends
   on the failed rollouts' certified tails): 0 5.41 s in all, 8 5.02 s, both 100 %. The
   default became 8.
+- ``bridge_timeout`` again, with roots and leaves (16:35-16:45, beside one training run):
+  300 queries 0.03 4.90 / 4.08 s against 0.015 4.46 / 3.82 s, 0.01 3.61 / 4.04 s, 0.005
+  3.99 s, 0.003 3.84 s; all 1000 queries (``--queries 1000``) 0.03 29.10 s against 0.01
+  28.00 s (99.8 % each, the same 2 out of time); hard (300) 1.24 / 1.25 s. The default
+  became 0.01.
 """
 
 from __future__ import annotations

@@ -46,7 +46,7 @@ class HybridOptions:
     """What to do when the policy's path fails: one of :data:`HANDOVERS` (measured side by side
     by ``examples/compare_rrt.py``; results in the README). ``"bridge"`` by default: short OMPL
     bridges around where the rollout collides (at most ``max_bridges`` x ``bridge_timeout``,
-    0.12 s), then OMPL from the start with all the time left, so the hybrid solves whatever
+    0.04 s), then OMPL from the start with all the time left, so the hybrid solves whatever
     OMPL alone would solve in that time less those bridges (on vision it saved 40 of 47 failed
     rollouts a search from the start); ``"start"`` gives OMPL the whole remaining time from
     the start at once; ``"join"`` splits the time between two searches and can miss a query
@@ -77,13 +77,17 @@ class HybridOptions:
     400 and with 600 (the shipped simple policy: 97.3 %, 98.6 %, 98.6 %)."""
     chunk: int = 128
     """Steps rolled out between two batched certifications of a single query."""
-    bridge_timeout: float = 0.03
+    bridge_timeout: float = 0.01
     """``"bridge"``: seconds each OMPL bridge may take (at most ``join_fraction`` of the time
     left); a bridge that fails hands the query to OMPL from the start with the rest. Most
-    bridges that succeed take under 30 ms, and a bridge that fails wastes its whole allowance:
-    on 300 vision validation queries 0.03 s gave a 8-10 % lower mean than 0.1 s (0.015 s was
-    worse again), with the same 100 % success (idle: 4.68 s in all against 5.20 s); on hard
-    the two were level (``benchmarks/hybrid_options.py``)."""
+    bridges that succeed take a few milliseconds, and a bridge that fails wastes its whole
+    allowance: on 300 vision validation queries 0.03 s gave a 8-10 % lower mean than 0.1 s,
+    with the same 100 % success (idle: 4.68 s in all against 5.20 s); since the search from
+    the start also grows from the rollouts' prefixes and ends on their tails
+    (:attr:`roots`, :attr:`leaves`), shorter bridges do better still: on all 1000 vision
+    validation queries 28.00 s in all with 0.01 s against 29.10 s with 0.03 s (both 99.8 %,
+    the same two queries out of time), on the first 300 3.61-4.04 s against 4.08-4.90 s in
+    three runs; on hard level (1.25 / 1.24 s, ``benchmarks/hybrid_options.py``)."""
     max_bridges: int = 4
     """``"bridge"``: most bridges per query (a rollout that collides more often goes to OMPL
     from the start)."""

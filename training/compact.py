@@ -33,12 +33,9 @@ from .replay import sample_state
 log = logging.getLogger("training.compact")
 
 
-def compact(checkpoint: str | Path, out: str | Path, *, keep_replay: int = 50_000, seed: int = 0) -> Path:
-    """Write the compact form of ``checkpoint`` (a trainer's ``checkpoint.pt``) to ``out``, keeping
-    ``keep_replay`` replay rows drawn uniformly with ``seed`` (0: none). Returns ``out``."""
-    checkpoint, out = Path(checkpoint), Path(out)
-    if keep_replay < 0:
-        raise ValueError(f"keep_replay must be >= 0, got {keep_replay}")
+def _load(checkpoint: Path, out: Path) -> dict:
+    """A trainer checkpoint's contents, refusing a missing file, another kind of file and an
+    ``out`` that would overwrite it."""
     if not checkpoint.is_file():
         raise FileNotFoundError(f"no checkpoint at {checkpoint}")
     if checkpoint.resolve() == out.resolve():
@@ -46,15 +43,29 @@ def compact(checkpoint: str | Path, out: str | Path, *, keep_replay: int = 50_00
     blob = torch.load(checkpoint, map_location="cpu", weights_only=False)
     if not isinstance(blob, dict) or not {"config", "agent", "counters", "rng"} <= set(blob):
         raise ValueError(f"{checkpoint} is not a DDPG-MP trainer checkpoint")
-    replay = blob.get("replay")
-    if replay is None:
-        raise ValueError(f"{checkpoint} has no replay buffer (already compact?)")
-    sample = sample_state(replay, keep_replay, np.random.default_rng(seed)) if keep_replay else None
-    blob = {**blob, "replay": None, "replay_sample": sample}
+    return blob
+
+
+def _save(blob: dict, out: Path) -> None:
+    """Write ``blob`` to ``out`` atomically (a temporary file, then renamed)."""
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(out.name + ".tmp")
     torch.save(blob, tmp)
     os.replace(tmp, out)
+
+
+def compact(checkpoint: str | Path, out: str | Path, *, keep_replay: int = 50_000, seed: int = 0) -> Path:
+    """Write the compact form of ``checkpoint`` (a trainer's ``checkpoint.pt``) to ``out``, keeping
+    ``keep_replay`` replay rows drawn uniformly with ``seed`` (0: none). Returns ``out``."""
+    checkpoint, out = Path(checkpoint), Path(out)
+    if keep_replay < 0:
+        raise ValueError(f"keep_replay must be >= 0, got {keep_replay}")
+    blob = _load(checkpoint, out)
+    replay = blob.get("replay")
+    if replay is None:
+        raise ValueError(f"{checkpoint} has no replay buffer (already compact?)")
+    sample = sample_state(replay, keep_replay, np.random.default_rng(seed)) if keep_replay else None
+    _save({**blob, "replay": None, "replay_sample": sample}, out)
     log.info("%s -> %s (%.1f MB, %d of %d replay rows kept)", checkpoint, out, out.stat().st_size / 1e6,
              0 if sample is None else len(sample["rewards"]), len(replay["rewards"]))
     return out
@@ -73,23 +84,14 @@ def fork_view(checkpoint: str | Path, out: str | Path, view: str) -> Path:
     checkpoint, out = Path(checkpoint), Path(out)
     if view not in FORKABLE_VIEWS:
         raise ValueError(f"--view must be one of {', '.join(FORKABLE_VIEWS)}, got {view!r}")
-    if not checkpoint.is_file():
-        raise FileNotFoundError(f"no checkpoint at {checkpoint}")
-    if checkpoint.resolve() == out.resolve():
-        raise ValueError(f"--out {out} would overwrite the checkpoint it is made from")
-    blob = torch.load(checkpoint, map_location="cpu", weights_only=False)
-    if not isinstance(blob, dict) or not {"config", "agent", "counters", "rng"} <= set(blob):
-        raise ValueError(f"{checkpoint} is not a DDPG-MP trainer checkpoint")
+    blob = _load(checkpoint, out)
     before = blob["config"].get("view")
     if before not in FORKABLE_VIEWS:
         raise ValueError(f"{checkpoint} reads view {before!r}; only {', '.join(FORKABLE_VIEWS)} can be forked")
     counters = {**blob["counters"], "best_test": -1.0, "best_episode": 0}
     blob = {**blob, "config": {**blob["config"], "view": view}, "counters": counters,
             "forked": {"from": str(checkpoint), "view": before, "episodes": int(counters.get("episodes", 0))}}
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(out.name + ".tmp")
-    torch.save(blob, tmp)
-    os.replace(tmp, out)
+    _save(blob, out)
     log.info("%s (view %s, %d episodes) -> %s (view %s)", checkpoint, before, counters.get("episodes", 0), out, view)
     return out
 

@@ -91,7 +91,7 @@ class HybridOptions:
     max_bridges: int = 4
     """``"bridge"``: most bridges per query (a rollout that collides more often goes to OMPL
     from the start)."""
-    alternates: int = 2
+    alternates: int = 3
     """Second opinions: when the chosen policy's rollout fails, up to this many other
     candidate policies that know these obstacles (:func:`hybridmp.policy.able`: trained on
     exactly them, or image policies; with ``policy="auto"`` the shipped ``vision_alt*``
@@ -99,7 +99,8 @@ class HybridOptions:
     and the first that succeeds is returned (``source="nmp"``, ``extra["policy"]`` its name,
     ``extra["policies_tried"]`` all that rolled out). A failed rollout costs milliseconds,
     an OMPL search tenths of seconds. When all fail, the handover goes on from the chosen
-    policy's attempt. 0: the chosen policy alone."""
+    policy's attempt. 0: the chosen policy alone. 3 since ``vision_alt3`` shipped: on all 1000
+    vision validation queries 17.39 s in all against 24.14 s with 2 (one more query solved)."""
     roots: int = 8
     """When the handover ends in an OMPL search from the start, that search's start tree also
     grows from every ``roots``-th waypoint (and the last) of the certified prefix of each

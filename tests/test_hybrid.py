@@ -485,13 +485,23 @@ def test_a_second_opinion_rescues_a_failed_rollout(planner, vision_rescues):
 
 
 def test_plan_many_asks_the_same_second_opinions(planner, vision_rescues):
-    from hybridmp.scenarios import sample_queries
+    # the rescued query among the other shipped (planned, so plannable) queries of its workspace,
+    # and that workspace's test queries
+    from hybridmp.scenarios import vision_workspaces
 
     s0, g0, obstacles = vision_rescues[0]
-    world = planner.world(obstacles)
-    extra = sample_queries(world, 7, np.random.default_rng(3))
-    starts = np.vstack([s0] + [q.start for q in extra])
-    goals = [hm.EndEffectorGoal(tuple(g0))] + [hm.EndEffectorGoal(tuple(q.goal)) for q in extra]
+    z = np.load(DATA / "queries-vision.npz", allow_pickle=False)
+    spaces = vision_workspaces()
+    w0 = next(int(w) for w in np.unique(z["validation__workspace"]) if spaces[int(w)].obstacles == obstacles)
+    starts, goal_points = [s0], [g0]
+    for split in ("validation", "test"):
+        for s, g, w in zip(z[f"{split}__starts"], z[f"{split}__goals"], z[f"{split}__workspace"]):
+            if int(w) == w0 and not np.array_equal(s, s0) and len(starts) < 8:
+                starts.append(s)
+                goal_points.append(g)
+    assert len(starts) >= 2
+    starts = np.vstack(starts)
+    goals = [hm.EndEffectorGoal(tuple(g)) for g in goal_points]
     many = planner.plan_many(starts, goals, obstacles, timeout=30.0)
     assert many[0].source == "nmp" and len(many[0].extra["policies_tried"]) > 1
     for s, goal, m in zip(starts, goals, many):
@@ -537,8 +547,8 @@ def vision_failures(planner):
 
 
 def test_the_search_from_the_start_also_grows_from_the_failed_rollouts(vision_failures):
-    with_roots = hm.Planner("widowx", seed=0, hybrid=HybridOptions(handover="start"))
-    without = hm.Planner("widowx", seed=0, hybrid=HybridOptions(handover="start", roots=0))
+    with_roots = hm.Planner("widowx", seed=0, hybrid=HybridOptions(handover="start", leaves=0))
+    without = hm.Planner("widowx", seed=0, hybrid=HybridOptions(handover="start", roots=0, leaves=0))
     rooted = 0
     for s, g, obstacles in vision_failures:
         goal = hm.EndEffectorGoal(tuple(g))

@@ -163,17 +163,28 @@ def box_rectangle(box: Box, task_axes: Sequence[int] = PLANE_AXES) -> np.ndarray
     return np.array([box.center[i], box.center[j], ux, uz, hu, hw])
 
 
+def unreadable(obstacles: Sequence, slots: int) -> str:
+    """Why a ``"box-local"`` view of ``slots`` slots cannot hold ``obstacles`` (empty when it
+    can): it reads boxes only, at most ``slots`` of them."""
+    for i, o in enumerate(obstacles):
+        if not isinstance(o, Box):
+            return f"obstacle {i} is a {type(o).__name__}, and the box-local view reads boxes only"
+    if len(obstacles) > slots:
+        return f"{len(obstacles)} boxes, and the box-local view reads at most {slots}"
+    return ""
+
+
 def obstacle_rows(obstacles: Sequence[Box], slots: int) -> np.ndarray:
     """The ``(slots * SLOT,)`` float32 obstacle part of a ``"box-local"`` embedding: each box's
-    rectangle (:func:`box_rectangle`) and 1.0, then zeros. Raises ValueError for an obstacle
-    that is not a :class:`Box` or for more than ``slots`` boxes."""
+    rectangle (:func:`box_rectangle`) and 1.0, then zeros. Raises ValueError (the reason of
+    :func:`unreadable`) for an obstacle that is not a :class:`Box` or for more than ``slots``
+    boxes."""
     obstacles = list(obstacles)
-    if len(obstacles) > slots:
-        raise ValueError(f"a box-local policy sees at most {slots} boxes, got {len(obstacles)}")
+    problem = unreadable(obstacles, slots)
+    if problem:
+        raise ValueError(problem)
     out = np.zeros((slots, SLOT), np.float32)
     for m, b in enumerate(obstacles):
-        if not isinstance(b, Box):
-            raise ValueError(f"a box-local policy sees boxes only; obstacle {m} is a {type(b).__name__}")
         out[m, :6] = box_rectangle(b)
         out[m, 6] = 1.0
     return out.ravel()
@@ -274,10 +285,10 @@ def _box_minima_into(q, ft, it, T, M, R, t, links, sec_t, sec_axes, sec_half, se
             hu += sec_half[p, k] * abs(ex * ux + ez * uz)
             hw += sec_half[p, k] * abs(ez * ux - ex * uz)
         rect[0], rect[1], rect[2], rect[3], rect[4], rect[5] = cx, cz, ux, uz, hu, hw
-        best = 1.0e3
+        best = _ABSENT
         for m in range(K):
-            if slots[m * 7 + 6] > 0.5:
-                d = rect_distance_scalar(rect, slots[m * 7: m * 7 + 6])
+            if slots[m * SLOT + 6] > 0.5:
+                d = rect_distance_scalar(rect, slots[m * SLOT: m * SLOT + 6])
                 if d < best:
                     best = d
         out[p] = 2.0 * (min(max(best, lo), hi) - lo) / (hi - lo) - 1.0
@@ -382,4 +393,4 @@ class ArmBoxMinimaNumpy:
 
 
 __all__ = ["DEFAULT_SLOTS", "SLOT", "ArmBoxMinima", "ArmBoxMinimaNumpy", "box_rectangle", "in_plane_axis",
-           "obstacle_rows", "plane_rectangles", "rect_distance_scalar", "rectangle_distance"]
+           "obstacle_rows", "plane_rectangles", "rect_distance_scalar", "rectangle_distance", "unreadable"]

@@ -350,7 +350,7 @@ class Handover:
         rollout is Markov in the joints): ``(path (T + 1, dof), reached, seg_ok (T,), state_ok
         (T + 1,))``, the checks of the segments and states past the attempt's certified prefix
         done here (once per attempt and query: kept on ``run``)."""
-        cache = run.__dict__.setdefault("_continued", {})
+        cache = run.continued
         hit = cache.get(id(attempt))
         if hit is not None and hit[0] is attempt:
             return hit[1]

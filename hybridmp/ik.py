@@ -4,7 +4,8 @@ Damped least squares on the task-space point (``robot.task_position``), run from
 seeds at once, with the exact Jacobian of the forward kinematics; seeds that have converged
 (or stalled) drop out of the iterations. For chains of revolute and fixed joints (the bundled
 robots) the iterations run compiled, one seed at a time (:func:`_dls_seeds`, numba: about a
-tenth of the numpy version's time, the IK behind every end-effector goal that OMPL plans to);
+quarter of the numpy version's time, ~4 against ~17 ms a goal on the 2-core machine; the IK
+behind every end-effector goal that OMPL plans to);
 otherwise in batched numpy (``robot.task_jacobian``). Both take the same steps to rounding.
 """
 

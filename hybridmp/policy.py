@@ -199,12 +199,9 @@ def _unseen_by_view(config, obstacles: Sequence[Obstacle]) -> str:
     boxes only, at most :attr:`NetworkConfig.local_boxes` of them."""
     if config.view != "box-local":
         return ""
-    for i, o in enumerate(obstacles):
-        if not isinstance(o, Box):
-            return f"obstacle {i} is a {type(o).__name__}, and the box-local view reads boxes only"
-    if len(obstacles) > config.local_boxes:
-        return f"{len(obstacles)} boxes, and the box-local view reads at most {config.local_boxes}"
-    return ""
+    from .arm_boxes import unreadable
+
+    return unreadable(list(obstacles), config.local_boxes)
 
 
 def _same_box(a: Box, b: Box) -> bool:

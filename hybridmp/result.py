@@ -128,6 +128,9 @@ class Run:
         self.shared = (0, 0, 0)
         self.failed: list[FailedRollout] = []
         """Each rollout that failed, in the order tried (the handover's roots and leaves)."""
+        self.continued: dict = {}
+        """Failed rollouts continued past their collisions, by ``id`` of their attempt
+        (:meth:`hybridmp.hybrid.Handover.continued`: the bridge and the leaves share them)."""
 
     def elapsed(self) -> float:
         return time.perf_counter() - self.t0

@@ -47,9 +47,9 @@ def test_obstacle_rows_hold_each_boxs_rectangle_then_empty_slots():
     np.testing.assert_allclose(np.hypot(rows[1, 2], rows[1, 3]), 1.0, atol=1e-6)
     np.testing.assert_allclose(rows[1, 4:6], [0.025, 0.015], atol=1e-7)
     np.testing.assert_allclose(box_rectangle(b)[:2], [-0.2, 0.3])
-    with pytest.raises(ValueError, match="at most 1 boxes, got 2"):
+    with pytest.raises(ValueError, match="2 boxes, and the box-local view reads at most 1"):
         obstacle_rows([a, b], 1)
-    with pytest.raises(ValueError, match="boxes only; obstacle 0 is a str"):
+    with pytest.raises(ValueError, match="obstacle 0 is a str, and the box-local view reads boxes only"):
         obstacle_rows(["box"], 2)
 
 

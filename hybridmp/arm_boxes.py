@@ -34,14 +34,14 @@ from numba import njit
 from torch import nn
 
 from .arm_features import LOCAL_CLIP, _near_goal, goal_candidates
-from .collision_kernels import H_LINKS, H_PRIMS, primitive_poses_into
+from .box_kernels import (ABSENT, NO_SHIELD, SLOT, box_distances_into, rect_distance_scalar, shield_into,
+                          shield_scratch)
+from .collision_kernels import H_LINKS, H_PRIMS
 from .geometry import Box, rpy_to_matrix
 from .image_features import primitive_sections
 from .numba_mlp import _forward_row, folded_base
 from .robot import RobotModel
 
-SLOT = 7
-"""Numbers per obstacle slot of a ``"box-local"`` embedding: ``[cx, cz, ux, uz, hu, hw, present]``."""
 
 DEFAULT_SLOTS = 8
 """Obstacle slots of a ``"box-local"`` network (the vision workspaces have 2-5 boxes)."""
@@ -50,7 +50,6 @@ PLANE_AXES = (0, 2)
 """The world axes of the image's plane (x, z): the plane the rectangles live in."""
 
 _PLANE_EPS = 1e-12
-_ABSENT = 1.0e3  # metres: the distance of an empty slot (beyond any clip)
 
 
 # ---------------------------------------------------------------------------------- rectangles
@@ -103,33 +102,6 @@ def rectangle_distance(a: tuple[torch.Tensor, ...], b: tuple[torch.Tensor, ...])
     apart = torch.minimum(corners_to(-d_ub, -d_wb, hua, hwa, (C, -S), (S, C), hub, hwb),
                           corners_to(d_ua, d_wa, hub, hwb, (C, S), (-S, C), hua, hwa))
     return torch.where(gap > 0, apart, gap)
-
-
-@njit(cache=True, error_model="numpy")
-def rect_distance_scalar(a, b):  # pragma: no cover - compiled
-    """:func:`rectangle_distance` of two rectangles ``[cx, cz, ux, uz, hu, hw]`` (float64)."""
-    dx, dz = b[0] - a[0], b[1] - a[1]
-    C = a[2] * b[2] + a[3] * b[3]
-    S = a[2] * b[3] - a[3] * b[2]
-    aC, aS = abs(C), abs(S)
-    d_ua, d_wa = dx * a[2] + dz * a[3], dz * a[2] - dx * a[3]
-    d_ub, d_wb = dx * b[2] + dz * b[3], dz * b[2] - dx * b[3]
-    gap = max(abs(d_ua) - a[4] - b[4] * aC - b[5] * aS, abs(d_wa) - a[5] - b[4] * aS - b[5] * aC,
-              abs(d_ub) - b[4] - a[4] * aC - a[5] * aS, abs(d_wb) - b[5] - a[4] * aS - a[5] * aC)
-    if gap <= 0.0:
-        return gap
-    best = np.inf
-    for su in (-1.0, 1.0):  # A's corners in B's frame
-        for sw in (-1.0, 1.0):
-            x = abs(-d_ub + su * a[4] * C + sw * a[5] * S) - b[4]
-            z = abs(-d_wb - su * a[4] * S + sw * a[5] * C) - b[5]
-            best = min(best, math.sqrt(max(x, 0.0) ** 2 + max(z, 0.0) ** 2 + 1e-18))
-    for su in (-1.0, 1.0):  # B's corners in A's frame
-        for sw in (-1.0, 1.0):
-            x = abs(d_ua + su * b[4] * C - sw * b[5] * S) - a[4]
-            z = abs(d_wa + su * b[4] * S + sw * b[5] * C) - a[5]
-            best = min(best, math.sqrt(max(x, 0.0) ** 2 + max(z, 0.0) ** 2 + 1e-18))
-    return best
 
 
 def in_plane_axis(robot: RobotModel, sections: list[dict]) -> np.ndarray:
@@ -240,14 +212,14 @@ class ArmBoxMinima(nn.Module):
 
     def distances(self, joints: torch.Tensor, slots: torch.Tensor) -> torch.Tensor:
         """Signed distances (m) ``(N, P)``: each primitive to its nearest box of ``slots``
-        ``(N, K, SLOT)`` (:data:`_ABSENT` without boxes)."""
+        ``(N, K, SLOT)`` (:data:`ABSENT` without boxes)."""
         arm = tuple(x[:, :, None] for x in self.rectangles(joints))  # (N, P, 1)
         s = slots.to(joints.dtype)
         boxes = tuple(s[:, None, :, k] for k in range(6))  # (N, 1, K)
         d = rectangle_distance(arm, boxes)  # (N, P, K)
         present = (s[:, None, :, 6] > 0.5).expand_as(d)
-        d = torch.where(present, d, torch.full_like(d, _ABSENT))
-        return d.amin(-1) if d.shape[-1] else torch.full(d.shape[:2], _ABSENT, dtype=d.dtype, device=d.device)
+        d = torch.where(present, d, torch.full_like(d, ABSENT))
+        return d.amin(-1) if d.shape[-1] else torch.full(d.shape[:2], ABSENT, dtype=d.dtype, device=d.device)
 
     def forward(self, joints: torch.Tensor, rows: torch.Tensor, *, shape: tuple[int, int],
                 column: int = 0) -> torch.Tensor:
@@ -262,35 +234,12 @@ class ArmBoxMinima(nn.Module):
 @njit(cache=True, error_model="numpy")
 def _box_minima_into(q, ft, it, T, M, R, t, links, sec_t, sec_axes, sec_half, sec_axis, slots, K, ti, tj, lo, hi,
                      rect, out):  # pragma: no cover - compiled
-    """The scaled box minima ``out`` ``(P,)`` at joints ``q``: the collision core's link frames
-    (:func:`hybridmp.collision_kernels.primitive_poses_into`, into ``T``), each primitive's
-    rectangle as :meth:`ArmBoxMinima.rectangles`, its distance to each present slot
-    (:func:`rect_distance_scalar`), the minimum, clipped and scaled."""
-    primitive_poses_into(q, ft, it, T, M, R, t)
+    """The scaled box minima ``out`` ``(P,)`` at joints ``q``: each primitive's distance to its
+    nearest present slot (:func:`hybridmp.box_kernels.box_distances_into`, the link frames into
+    ``T``), clipped and scaled."""
+    box_distances_into(q, ft, it, T, M, R, t, links, sec_t, sec_axes, sec_half, sec_axis, slots, K, ti, tj, rect, out)
     for p in range(links.shape[0]):
-        Tl = T[links[p]]
-        # world rotation of the box (columns: its local axes) and its centre
-        cx = Tl[ti, 0] * sec_t[p, 0] + Tl[ti, 1] * sec_t[p, 1] + Tl[ti, 2] * sec_t[p, 2] + Tl[ti, 3]
-        cz = Tl[tj, 0] * sec_t[p, 0] + Tl[tj, 1] * sec_t[p, 1] + Tl[tj, 2] * sec_t[p, 2] + Tl[tj, 3]
-        a = sec_axis[p]
-        ux = Tl[ti, 0] * sec_axes[p, a, 0] + Tl[ti, 1] * sec_axes[p, a, 1] + Tl[ti, 2] * sec_axes[p, a, 2]
-        uz = Tl[tj, 0] * sec_axes[p, a, 0] + Tl[tj, 1] * sec_axes[p, a, 1] + Tl[tj, 2] * sec_axes[p, a, 2]
-        norm = math.sqrt(ux * ux + uz * uz + 1e-12)
-        ux, uz = ux / norm, uz / norm
-        hu = 0.0
-        hw = 0.0
-        for k in range(3):
-            ex = Tl[ti, 0] * sec_axes[p, k, 0] + Tl[ti, 1] * sec_axes[p, k, 1] + Tl[ti, 2] * sec_axes[p, k, 2]
-            ez = Tl[tj, 0] * sec_axes[p, k, 0] + Tl[tj, 1] * sec_axes[p, k, 1] + Tl[tj, 2] * sec_axes[p, k, 2]
-            hu += sec_half[p, k] * abs(ex * ux + ez * uz)
-            hw += sec_half[p, k] * abs(ez * ux - ex * uz)
-        rect[0], rect[1], rect[2], rect[3], rect[4], rect[5] = cx, cz, ux, uz, hu, hw
-        best = _ABSENT
-        for m in range(K):
-            if slots[m * SLOT + 6] > 0.5:
-                d = rect_distance_scalar(rect, slots[m * SLOT: m * SLOT + 6])
-                if d < best:
-                    best = d
+        best = out[p]
         out[p] = 2.0 * (min(max(best, lo), hi) - lo) / (hi - lo) - 1.0
 
 
@@ -311,7 +260,7 @@ def _box_minima_rows(Q, ft, it, links, sec_t, sec_axes, sec_half, sec_axis, rows
 @njit(cache=True)
 def _advance_boxes(path, t0, n, fixed, offset, scale, weights, biases, shapes, width, lower, upper, step_size,
                    ft, it, links, sec_t, sec_axes, sec_half, sec_axis, slots, K, ti, tj, lo,
-                   hi, base, ee, ee_off, goal, reach2):  # pragma: no cover - compiled
+                   hi, base, ee, ee_off, goal, reach2, shield):  # pragma: no cover - compiled
     """:func:`hybridmp.numba_mlp.advance` for a ``"box-local"`` actor: the input row of each
     step is ``[scaled joints (float32-rounded), fixed (scaled goal, grid view), box minima]``;
     stops early at goal candidates as :func:`hybridmp.arm_features._advance_local`."""
@@ -329,6 +278,7 @@ def _advance_boxes(path, t0, n, fixed, offset, scale, weights, biases, shapes, w
     d = np.empty(dof)
     h0 = np.empty(width)
     h1 = np.empty(width)
+    work = shield_scratch(shield, dof)
     for s in range(t0, t0 + n):
         for j in range(dof):
             q32[j] = np.float64(np.float32(path[s, j]))
@@ -338,6 +288,7 @@ def _advance_boxes(path, t0, n, fixed, offset, scale, weights, biases, shapes, w
         if s > t0 and _near_goal(T, ee, ee_off, goal, ti, tj, reach2):
             return s
         _forward_row(x, weights, biases, shapes, h0, h1, d, dof, P, base)
+        shield_into(path[s], d, step_size, lower, upper, shield, work)
         for j in range(dof):
             v = path[s, j] + step_size * d[j]
             path[s + 1, j] = min(max(v, lower[j]), upper[j])
@@ -377,7 +328,7 @@ class ArmBoxMinimaNumpy:
     def advance(self, mlp, path: np.ndarray, t: int, n: int, fixed: np.ndarray, rows: np.ndarray,
                 shape: tuple[int, int], *, offset: np.ndarray, scale: np.ndarray, lower: np.ndarray,
                 upper: np.ndarray, step_size: float, base: np.ndarray | None = None,
-                stop_near: tuple[np.ndarray, float] | None = None) -> int:
+                stop_near: tuple[np.ndarray, float] | None = None, shield: tuple | None = None) -> int:
         """Roll ``n`` steps of a ``"box-local"`` actor (``mlp``: its
         :class:`hybridmp.numba_mlp.PackedMLP`) on from ``path[t]`` in place, folded and stopping
         near the goal as :meth:`hybridmp.arm_features.ArmFieldMinimaNumpy.advance`; returns
@@ -389,7 +340,7 @@ class ArmBoxMinimaNumpy:
         base = folded_base(mlp, fixed, len(path[0]), self.n_primitives, base)
         return _advance_boxes(path, t, n, fixed, offset, scale, mlp.weights, mlp.biases, mlp.shapes, mlp.width,
                               lower, upper, float(step_size), *self._geometry(), slots, K, *PLANE_AXES, *LOCAL_CLIP,
-                              base, *goal_candidates(self.robot, stop_near))
+                              base, *goal_candidates(self.robot, stop_near), NO_SHIELD if shield is None else shield)
 
 
 __all__ = ["DEFAULT_SLOTS", "SLOT", "ArmBoxMinima", "ArmBoxMinimaNumpy", "box_rectangle", "in_plane_axis",

@@ -26,6 +26,7 @@ import torch
 from numba import njit
 from torch import nn
 
+from .box_kernels import NO_SHIELD, shield_into, shield_scratch
 from .collision_kernels import H_LINKS, H_PRIMS, primitive_poses_into
 from .image_features import arm_outline_points, sample_flat
 from .numba_mlp import _forward_row, folded_base
@@ -147,7 +148,7 @@ def _near_goal(T, ee, ee_off, goal, ti, tj, reach2):  # pragma: no cover - compi
 @njit(cache=True)
 def _advance_local(path, t0, n, fixed, offset, scale, weights, biases, shapes, width, lower, upper, step_size,
                    ft, it, links, local, starts, field, H, W, ti, tj, base, ee, ee_off, goal,
-                   reach2):  # pragma: no cover - compiled
+                   reach2, shield):  # pragma: no cover - compiled
     """:func:`hybridmp.numba_mlp.advance` for an ``"sdf-local"`` actor: the input row of each
     step is ``[scaled joints (float32-rounded), fixed (scaled goal, grid view), field minima]``.
     Stops early (returns ``s < t0 + n``) at the first state ``path[s]``, ``s > t0``, whose
@@ -167,6 +168,7 @@ def _advance_local(path, t0, n, fixed, offset, scale, weights, biases, shapes, w
     d = np.empty(dof)
     h0 = np.empty(width)
     h1 = np.empty(width)
+    work = shield_scratch(shield, dof)
     for s in range(t0, t0 + n):
         for j in range(dof):
             q32[j] = np.float64(np.float32(path[s, j]))
@@ -175,6 +177,7 @@ def _advance_local(path, t0, n, fixed, offset, scale, weights, biases, shapes, w
         if s > t0 and _near_goal(T, ee, ee_off, goal, ti, tj, reach2):
             return s
         _forward_row(x, weights, biases, shapes, h0, h1, d, dof, P, base)
+        shield_into(path[s], d, step_size, lower, upper, shield, work)
         for j in range(dof):
             v = path[s, j] + step_size * d[j]
             path[s + 1, j] = min(max(v, lower[j]), upper[j])
@@ -209,7 +212,7 @@ class ArmFieldMinimaNumpy:
     def advance(self, mlp, path: np.ndarray, t: int, n: int, fixed: np.ndarray, field: np.ndarray,
                 field_shape: tuple[int, int], *, offset: np.ndarray, scale: np.ndarray, lower: np.ndarray,
                 upper: np.ndarray, step_size: float, base: np.ndarray | None = None,
-                stop_near: tuple[np.ndarray, float] | None = None) -> int:
+                stop_near: tuple[np.ndarray, float] | None = None, shield: tuple | None = None) -> int:
         """Roll ``n`` steps of an ``"sdf-local"`` actor (``mlp``: its
         :class:`hybridmp.numba_mlp.PackedMLP`, folded with ``lead`` the joints and ``tail`` the
         minima) on from ``path[t]`` in place; returns ``t + n``, or with ``stop_near`` =
@@ -224,7 +227,7 @@ class ArmFieldMinimaNumpy:
         return _advance_local(path, t, n, fixed, offset, scale, mlp.weights, mlp.biases, mlp.shapes, mlp.width,
                               lower, upper, float(step_size), self.ft, self.it, self.links, self.local, self.starts,
                               np.ascontiguousarray(field, np.float64).ravel(), H, W, *self.task_axes, base,
-                              *goal_candidates(self.robot, stop_near))
+                              *goal_candidates(self.robot, stop_near), NO_SHIELD if shield is None else shield)
 
 
 GOAL_MARGIN = 1e-6

@@ -22,6 +22,7 @@ from .errors import InvalidOptionError
 from .goals import EndEffectorGoal
 from .ik import IKOptions
 from .nmp import Attempt, certify, extend, rollout, rollout_one, shortcut
+from .shield import shield_for
 from .ompl_planner import OMPLOptions, OMPLPlanner, ompl_seed
 from .query import Query, valid_goal_configurations
 from .result import PlanResult, Run
@@ -125,6 +126,17 @@ class HybridOptions:
     (beside a training run, ``benchmarks/hybrid_options.py --option leaves``). 0: the goal
     configurations alone."""
 
+    shield: bool = True
+    """Roll every policy out through the clearance shield (:mod:`hybridmp.shield`): where a
+    step would bring the arm within :attr:`shield_margin` of a box, its direction is turned
+    along the clearance gradient, so the arm slides along the obstacle instead of into it. The
+    path is certified as any rollout. On the 1000 vision validation queries the shipped
+    ``"vision"`` policy solves 0.894 with it against 0.786 without (collisions 0.168 -> 0.019),
+    and the four vision policies together 0.96 against 0.90. False: the policies' own
+    directions (what ``training.evaluate`` reports by default)."""
+    shield_margin: float = 1e-3
+    """Metres: the clearance each shielded step keeps from the boxes at its end and midpoint."""
+
     def __post_init__(self) -> None:
         if self.handover not in HANDOVERS:
             raise InvalidOptionError(f"unknown handover {self.handover!r}; choose one of {', '.join(HANDOVERS)}")
@@ -138,11 +150,11 @@ class HybridOptions:
             raise InvalidOptionError(f"max_steps must be None or a positive integer, got {self.max_steps!r}")
         if not (isinstance(self.join_fraction, (int, float)) and 0.0 < self.join_fraction <= 1.0):
             raise InvalidOptionError(f"join_fraction must be in (0, 1], got {self.join_fraction!r}")
-        for name in ("perturbation", "bridge_timeout"):
+        for name in ("perturbation", "bridge_timeout", "shield_margin"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v > 0):
                 raise InvalidOptionError(f"{name} must be a positive number, got {v!r}")
-        for name in ("shortcut", "shortcut_prefix"):
+        for name in ("shortcut", "shortcut_prefix", "shield"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise InvalidOptionError(f"{name} must be True or False, got {getattr(self, name)!r}")
 
@@ -151,13 +163,20 @@ def step_cap(policy, options: HybridOptions) -> int:
     return int(options.max_steps or policy.mdp.max_steps)
 
 
+def shield_of(world, options: HybridOptions):
+    """The :class:`hybridmp.shield.Shield` the rollouts in ``world`` use (None: off, or no
+    shield for this robot)."""
+    return shield_for(world, options.shield_margin) if options.shield else None
+
+
 def neural_attempt(policy, world, start: np.ndarray, target: np.ndarray, tolerance: float,
                    options: HybridOptions, embedding: np.ndarray | None) -> Attempt:
     """The policy's rollout from ``start`` toward the end-effector point ``target`` (m; a
-    goal-joints policy: the point, then the goal's joints), certified chunk by chunk
-    (:func:`hybridmp.nmp.rollout_one`)."""
+    goal-joints policy: the point, then the goal's joints), through the shield of
+    :func:`shield_of`, certified chunk by chunk (:func:`hybridmp.nmp.rollout_one`)."""
     return rollout_one(policy.actor, world, start, target, tolerance=tolerance, step_size=policy.mdp.step_size,
-                       max_steps=step_cap(policy, options), chunk=options.chunk, embedding=embedding)
+                       max_steps=step_cap(policy, options), chunk=options.chunk, embedding=embedding,
+                       shield=shield_of(world, options))
 
 
 def neural_attempts(policy, world, starts: np.ndarray, targets: np.ndarray, tolerances: np.ndarray,
@@ -167,7 +186,7 @@ def neural_attempts(policy, world, starts: np.ndarray, targets: np.ndarray, tole
     n = len(starts)
     emb = None if embedding is None else np.repeat(embedding, n, axis=0)
     res = rollout(policy.actor, world.robot, starts, targets, mdp=policy.mdp, max_steps=step_cap(policy, options),
-                  embedding=emb, tolerance=tolerances)
+                  embedding=emb, tolerance=tolerances, shield=shield_of(world, options))
     first = certify(world, res)
     return [_as_chunked(res.path(i), bool(res.reached[i]), int(first[i]), options.chunk) for i in range(n)]
 
@@ -200,7 +219,8 @@ def perturbed_attempt(policy, world, start: np.ndarray, target: np.ndarray, tole
     noisy = _Noisy(policy.actor, options.perturbation, np.random.default_rng([seed, 104729]))
     for i in range(options.perturbed_rollouts):
         att = rollout_one(noisy, world, start, target, tolerance=tolerance, step_size=policy.mdp.step_size,
-                          max_steps=step_cap(policy, options), chunk=options.chunk, embedding=embedding)
+                          max_steps=step_cap(policy, options), chunk=options.chunk, embedding=embedding,
+                          shield=shield_of(world, options))
         if att.success:
             return att, i
     return None, -1
@@ -358,7 +378,8 @@ class Handover:
         path, reached, cap = attempt.path, attempt.reached, step_cap(policy, self.options)
         if not reached and len(path) - 1 < cap:
             rest, reached = extend(policy.actor, self.robot, path[-1], np.asarray(goal, float), tolerance=tolerance,
-                                   step_size=policy.mdp.step_size, max_steps=cap - (len(path) - 1), embedding=emb)
+                                   step_size=policy.mdp.step_size, max_steps=cap - (len(path) - 1), embedding=emb,
+                                   shield=shield_of(run.world, self.options))
             path = np.vstack([path, rest[1:]])
         steps, done = len(path) - 1, len(attempt.certified) - 1
         seg_ok = np.ones(steps, bool)  # the attempt certified its first ``done`` segments; the rest is checked here
@@ -532,4 +553,4 @@ class Handover:
 
 
 __all__ = ["HANDOVERS", "Handover", "HybridOptions", "finish_path", "join_point", "join_prefix", "joined", "neural_attempt",
-           "neural_attempts", "perturbed_attempt"]
+           "neural_attempts", "perturbed_attempt", "shield_of"]

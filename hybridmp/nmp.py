@@ -124,15 +124,17 @@ class Rollout:
 
 def rollout(actor, robot, starts: np.ndarray, goals: np.ndarray, *, mdp: MDPConfig | None = None,
             max_steps: int | np.ndarray = 200, embedding: np.ndarray | None = None,
-            tolerance: float | np.ndarray | None = None) -> Rollout:
+            tolerance: float | np.ndarray | None = None, shield=None) -> Rollout:
     """Roll the actor out from ``starts`` ``(N, dof)`` toward end-effector goals ``goals``
     ``(N, task_dim)`` (m) (for a goal-joints policy, goal rows ``(N, task_dim + dof)``: the
     point, then the goal's joints; the goal test reads the point).
 
     ``actor``: a :class:`NumpyActor` or any callable ``(obs, embedding) -> directions``;
     ``max_steps``: one cap or ``(N,)`` caps; ``embedding``: ``(N, E)`` image embeddings for image
-    policies; ``tolerance``: one goal radius or ``(N,)`` radii (m; default the MDP's). A start
-    already within the tolerance takes no step.
+    policies; ``tolerance``: one goal radius or ``(N,)`` radii (m; default the MDP's);
+    ``shield``: a :class:`hybridmp.shield.Shield` that corrects each direction before its step
+    (None: the policy's directions as they are). A start already within the tolerance takes no
+    step.
     """
     mdp = mdp or MDPConfig()
     q = np.array(starts, float, ndmin=2)
@@ -154,7 +156,12 @@ def rollout(actor, robot, starts: np.ndarray, goals: np.ndarray, *, mdp: MDPConf
             break
         emb = embedding[rows] if embedding is not None else None
         d = actor(observation(q[rows], goals[rows]), emb)
-        q_new = _step(q[rows], d, robot.lower, robot.upper, mdp.step_size, getattr(actor, "unit", False))
+        unit = getattr(actor, "unit", False)
+        if shield is not None:
+            d = np.ascontiguousarray(d if unit else normalize(d), np.float64)
+            shield.apply(q[rows], d, step_size=mdp.step_size)
+            unit = True
+        q_new = _step(q[rows], d, robot.lower, robot.upper, mdp.step_size, unit)
         q[rows] = q_new
         paths[:, t + 1] = q
         steps[rows] += 1
@@ -189,7 +196,8 @@ class Attempt:
 
 
 def rollout_one(actor, world, start: np.ndarray, goal: np.ndarray, *, tolerance: float, step_size: float = 0.025,
-                max_steps: int = 200, chunk: int = 64, embedding: np.ndarray | None = None) -> Attempt:
+                max_steps: int = 200, chunk: int = 64, embedding: np.ndarray | None = None,
+                shield=None) -> Attempt:
     """Roll the actor out for one query and certify it as it goes.
 
     Every ``chunk`` steps the new segments are checked in one batch (certified motion check of
@@ -199,24 +207,24 @@ def rollout_one(actor, world, start: np.ndarray, goal: np.ndarray, *, tolerance:
     the goal's joints), ``tolerance`` its radius (m). A :class:`NumpyActor` runs its steps
     compiled (:func:`hybridmp.numba_mlp.advance`); any other callable
     ``(obs (1, obs_dim), embedding) -> directions (1, dof)`` step by step. Both give the path of
-    :func:`rollout` bit for bit.
+    :func:`rollout` bit for bit (with the same ``shield``: a :class:`hybridmp.shield.Shield`).
     """
     return _roll(actor, world.robot, world, start, goal, tolerance=tolerance, step_size=step_size,
-                 max_steps=max_steps, chunk=chunk, embedding=embedding)
+                 max_steps=max_steps, chunk=chunk, embedding=embedding, shield=shield)
 
 
 def extend(actor, robot, start: np.ndarray, goal: np.ndarray, *, tolerance: float, step_size: float = 0.025,
-           max_steps: int = 200, embedding: np.ndarray | None = None) -> tuple[np.ndarray, bool]:
+           max_steps: int = 200, embedding: np.ndarray | None = None, shield=None) -> tuple[np.ndarray, bool]:
     """:func:`rollout_one` without the checks: the path ``(T + 1, dof)`` from ``start`` until
     the goal is reached or ``max_steps`` are taken, and whether it reached the goal (the
     ``"bridge"`` handover continues a rollout past its first collision with it). The same path
     as :func:`rollout` for that row, bit for bit, compiled for a :class:`NumpyActor`."""
     att = _roll(actor, robot, None, start, goal, tolerance=tolerance, step_size=step_size, max_steps=max_steps,
-                chunk=max(max_steps, 1), embedding=embedding)
+                chunk=max(max_steps, 1), embedding=embedding, shield=shield)
     return att.path, att.reached
 
 
-def _roll(actor, robot, world, start, goal, *, tolerance, step_size, max_steps, chunk, embedding) -> Attempt:
+def _roll(actor, robot, world, start, goal, *, tolerance, step_size, max_steps, chunk, embedding, shield) -> Attempt:
     """The loop of :func:`rollout_one` (``world`` None: nothing is certified)."""
     if chunk < 1 or max_steps < 0:
         raise ValueError(f"chunk must be >= 1 and max_steps >= 0, got {chunk}, {max_steps}")
@@ -235,8 +243,8 @@ def _roll(actor, robot, world, start, goal, *, tolerance, step_size, max_steps, 
     # tested here. The same states are tested either way where they matter: the first one
     # within reach ends the rollout.
     near = isinstance(actor, NumpyActor) and actor.local is not None
-    steps = _compiled_steps(actor, goal, embedding, robot, step_size, (point, tolerance) if near else None) \
-        if isinstance(actor, NumpyActor) else _python_steps(actor, goal, embedding, robot, step_size)
+    steps = _compiled_steps(actor, goal, embedding, robot, step_size, (point, tolerance) if near else None, shield) \
+        if isinstance(actor, NumpyActor) else _python_steps(actor, goal, embedding, robot, step_size, shield)
     t = checked = 0
     while not reached and t < max_steps:
         if near:
@@ -259,9 +267,11 @@ def _roll(actor, robot, world, start, goal, *, tolerance, step_size, max_steps, 
     return Attempt(path[: t + 1].copy(), reached, -1)
 
 
-def _compiled_steps(actor: NumpyActor, goal: np.ndarray, embedding, robot, step_size: float, stop_near=None):
+def _compiled_steps(actor: NumpyActor, goal: np.ndarray, embedding, robot, step_size: float, stop_near=None,
+                    shield=None):
     from .numba_mlp import advance, first_base
 
+    sh = None if shield is None else shield.kernel_args
     fixed, offset, scale = actor.step_inputs(goal, embedding)
     lower, upper = np.asarray(robot.lower, float), np.asarray(robot.upper, float)
     base = first_base(actor.mlp, fixed)  # goal and view through the first layer, once per rollout
@@ -271,16 +281,16 @@ def _compiled_steps(actor: NumpyActor, goal: np.ndarray, embedding, robot, step_
         def local_steps(path: np.ndarray, t: int, n: int) -> int:
             return actor.local.advance(actor.mlp, path, t, n, fixed, field, actor.field_shape, offset=offset,
                                        scale=scale, lower=lower, upper=upper, step_size=step_size, base=base,
-                                       stop_near=stop_near)
+                                       stop_near=stop_near, shield=sh)
         return local_steps
 
     def steps(path: np.ndarray, t: int, n: int) -> int:
         return advance(actor.mlp, path, t, n, fixed, offset=offset, scale=scale, lower=lower, upper=upper,
-                       step_size=step_size, base=base)
+                       step_size=step_size, base=base, shield=sh)
     return steps
 
 
-def _python_steps(actor, goal: np.ndarray, embedding, robot, step_size: float):
+def _python_steps(actor, goal: np.ndarray, embedding, robot, step_size: float, shield=None):
     obs = np.empty((1, robot.dof + len(goal)), np.float32)  # as :func:`observation`
     obs[0, robot.dof:] = goal
     emb = None if embedding is None else np.asarray(embedding, float).reshape(1, -1)
@@ -289,7 +299,11 @@ def _python_steps(actor, goal: np.ndarray, embedding, robot, step_size: float):
     def steps(path: np.ndarray, t: int, n: int) -> int:
         for s in range(t, t + n):
             obs[0, : robot.dof] = path[s]
-            path[s + 1] = _step(path[s: s + 1], actor(obs, emb)[:1], robot.lower, robot.upper, step_size, unit)[0]
+            d = actor(obs, emb)[:1]
+            if shield is not None:
+                d = np.ascontiguousarray(d if unit else normalize(d), np.float64)
+                shield.apply(path[s: s + 1], d, step_size=step_size)
+            path[s + 1] = _step(path[s: s + 1], d, robot.lower, robot.upper, step_size, unit or shield is not None)[0]
         return t + n
     return steps
 

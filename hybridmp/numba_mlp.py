@@ -35,6 +35,8 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from .box_kernels import NO_SHIELD, shield_into, shield_scratch
+
 
 @dataclass(frozen=True)
 class PackedMLP:
@@ -239,7 +241,7 @@ def folded_base(mlp: PackedMLP, fixed: np.ndarray, lead: int, tail: int, base: n
 
 @njit(cache=True)
 def _advance(path, t, n, fixed, offset, scale, weights, biases, shapes, width, lower, upper,
-             step_size, lead, base):  # pragma: no cover - compiled
+             step_size, lead, base, shield):  # pragma: no cover - compiled
     """Steps ``t + 1 .. t + n`` of one rollout into ``path`` ``(T + 1, dof)``.
 
     Input row of step ``s``: the joints ``path[s - 1]`` rounded to float32 (as the observation
@@ -247,8 +249,11 @@ def _advance(path, t, n, fixed, offset, scale, weights, biases, shapes, width, l
     into the first layer), followed by ``fixed`` (the rest of the row, ready). Then the joints
     move ``step_size`` along the unit direction and are clipped to ``[lower, upper]``
     (:func:`hybridmp.mdp.next_joints`). A folded MLP (``base`` not empty, ``lead`` joints; see
-    :attr:`PackedMLP.lead`) starts each step's first layer from ``base``."""
+    :attr:`PackedMLP.lead`) starts each step's first layer from ``base``. ``shield``: the tuple of
+    :meth:`hybridmp.shield.Shield.kernel_args` (or :data:`hybridmp.box_kernels.NO_SHIELD`), which
+    corrects each direction before the step (:func:`hybridmp.box_kernels.shield_into`)."""
     dof = path.shape[1]
+    work = shield_scratch(shield, dof)
     x = np.empty(dof + fixed.shape[0])
     for j in range(fixed.shape[0]):
         x[dof + j] = fixed[j]
@@ -264,6 +269,7 @@ def _advance(path, t, n, fixed, offset, scale, weights, biases, shapes, width, l
             _forward_row(x, weights, biases, shapes, h0, h1, d, lead, 0, base)
         else:
             _forward_row(x, weights, biases, shapes, h0, h1, d)
+        shield_into(path[s], d, step_size, lower, upper, shield, work)
         for j in range(dof):
             v = path[s, j] + step_size * d[j]
             path[s + 1, j] = min(max(v, lower[j]), upper[j])
@@ -272,12 +278,13 @@ def _advance(path, t, n, fixed, offset, scale, weights, biases, shapes, width, l
 
 def advance(mlp: PackedMLP, path: np.ndarray, t: int, n: int, fixed: np.ndarray, *, offset: np.ndarray,
             scale: np.ndarray, lower: np.ndarray, upper: np.ndarray, step_size: float,
-            base: np.ndarray | None = None) -> int:
+            base: np.ndarray | None = None, shield: tuple | None = None) -> int:
     """Roll ``n`` policy steps on from ``path[t]`` in place (see :func:`_advance`); returns
     ``t + n``. ``path`` ``(T + 1, dof)`` float64 C-contiguous with ``t + n <= T``; ``fixed``:
     the input row after the joints; ``offset``, ``scale``: ``(dof,)`` joint scaling or empty;
     ``base``: :func:`first_base` of ``fixed`` (computed here when None; a rollout computes it
-    once for all its calls)."""
+    once for all its calls); ``shield``: :attr:`hybridmp.shield.Shield.kernel_args` (None: no
+    shield)."""
     if not (0 <= t and t + n < len(path)):
         raise ValueError(f"steps {t + 1}..{t + n} do not fit a path of {len(path)} points")
     if mlp.tail:
@@ -285,7 +292,7 @@ def advance(mlp: PackedMLP, path: np.ndarray, t: int, n: int, fixed: np.ndarray,
     if base is None:
         base = first_base(mlp, fixed)
     return _advance(path, t, n, fixed, offset, scale, mlp.weights, mlp.biases, mlp.shapes, mlp.width,
-                    lower, upper, float(step_size), mlp.lead, base)
+                    lower, upper, float(step_size), mlp.lead, base, NO_SHIELD if shield is None else shield)
 
 
 __all__ = ["PackedMLP", "advance", "first_base", "folded_base", "forward_rows"]

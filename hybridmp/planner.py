@@ -13,7 +13,7 @@ from .collision import DEFAULT_TOLERANCE, CollisionWorld
 from .errors import HybridMPError, InvalidConfigurationError, InvalidOptionError
 from .geometry import Box, Obstacle, as_obstacles
 from .goals import EndEffectorGoal
-from .hybrid import Handover, HybridOptions, neural_attempt, neural_attempts
+from .hybrid import Handover, HybridOptions, neural_attempt, neural_attempts, shield_of
 from .ik import IKOptions
 from .nmp import Attempt
 from .ompl_planner import OMPLOptions
@@ -327,6 +327,7 @@ class Planner:
             return None, None, ""
         policy = choose(self._policies, world.obstacles)
         run.extra["policy"] = policy.name
+        run.extra["shield"] = shield_of(world, self.hybrid) is not None  # the rollouts' clearance shield
         if not policy.trained_for(world.obstacles):
             run.extra["policy_note"] = (f"policy {policy.name!r} was trained for another workspace (its "
                                         f"{len(policy.workspace)} obstacle(s)); its path is certified all the same")

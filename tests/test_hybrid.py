@@ -134,7 +134,7 @@ def test_a_blocked_policy_path_gives_a_valid_ompl_or_joined_path(planner, simple
     s, g, _ = simple_queries[0][2]
     obstacles = _blocked(planner, s, g)
     goal = hm.EndEffectorGoal(tuple(g))
-    hp = hm.Planner("widowx", policy="simple", hybrid=HybridOptions(handover=handover))
+    hp = hm.Planner("widowx", policy="simple", hybrid=HybridOptions(handover=handover, shield=False))
     res = hp.plan(s, goal, obstacles, timeout=20.0)
     assert res.extra["nmp_first_invalid"] >= 0 and res.extra["handover"] == handover
     assert res.source in ("ompl", "nmp+ompl", "nmp")
@@ -147,7 +147,7 @@ def test_joined_paths_are_continuous_and_certified_at_the_seam(planner, simple_q
     s, g, _ = simple_queries[0][2]
     obstacles = _blocked(planner, s, g)
     goal = hm.EndEffectorGoal(tuple(g))
-    dense = hm.Planner("widowx", policy="simple", hybrid=HybridOptions(handover="join", shortcut_prefix=False))
+    dense = hm.Planner("widowx", policy="simple", hybrid=HybridOptions(handover="join", shortcut_prefix=False, shield=False))
     res = dense.plan(s, goal, obstacles, timeout=20.0)
     assert res.source == "nmp+ompl", res.source
     k = res.extra["join_step"]
@@ -160,7 +160,7 @@ def test_joined_paths_are_continuous_and_certified_at_the_seam(planner, simple_q
     assert np.all(world.is_motion_valid_batch(seam[:-1], seam[1:]))
     assert_valid(dense, res, s, goal, obstacles)
     # the same policy (auto would pick the image policy, which may plan around the box itself)
-    joining = hm.Planner("widowx", seed=0, policy="simple", hybrid=HybridOptions(handover="join"))
+    joining = hm.Planner("widowx", seed=0, policy="simple", hybrid=HybridOptions(handover="join", shield=False))
     short = joining.plan(s, goal, obstacles, timeout=20.0)  # by default with the prefix shortcut
     assert short.source == "nmp+ompl" and len(short.path) < len(res.path)
     assert_valid(joining, short, s, goal, obstacles)
@@ -172,7 +172,7 @@ def test_bridges_go_around_where_the_rollout_collides(planner, simple_queries):
     s, g, _ = simple_queries[0][2]
     obstacles = _blocked(planner, s, g)
     goal = hm.EndEffectorGoal(tuple(g))
-    opts = HybridOptions(handover="bridge", shortcut_prefix=False)
+    opts = HybridOptions(handover="bridge", shortcut_prefix=False, shield=False)
     bridging = hm.Planner("widowx", seed=0, policy="simple", hybrid=opts)
     res = bridging.plan(s, goal, obstacles, timeout=20.0)
     assert res.source == "nmp+ompl", (res.source, res.reason)
@@ -586,8 +586,8 @@ def test_the_search_from_the_start_may_end_on_a_rollouts_certified_tail(planner)
     from hybridmp.result import Run
     from hybridmp.scenarios import vision_workspaces
 
-    with_leaves = hm.Planner("widowx", seed=0, hybrid=HybridOptions(handover="start", roots=0))
-    without = hm.Planner("widowx", seed=0, hybrid=HybridOptions(handover="start", roots=0, leaves=0))
+    with_leaves = hm.Planner("widowx", seed=0, hybrid=HybridOptions(handover="start", roots=0, shield=False))
+    without = hm.Planner("widowx", seed=0, hybrid=HybridOptions(handover="start", roots=0, leaves=0, shield=False))
     z = np.load(DATA / "queries-vision.npz", allow_pickle=False)
     spaces = vision_workspaces()
     tried = [p for p in planner.policies if p.image][: 1 + planner.hybrid.alternates]
@@ -595,7 +595,7 @@ def test_the_search_from_the_start_may_end_on_a_rollouts_certified_tail(planner)
     for s, g, w in zip(z["validation__starts"][:300], z["validation__goals"][:300], z["validation__workspace"][:300]):
         obstacles = spaces[int(w)].obstacles
         world = with_leaves.world(obstacles)
-        if any(neural_attempt(p, world, s, g, 0.04, planner.hybrid, p.embedding(obstacles)).success for p in tried):
+        if any(neural_attempt(p, world, s, g, 0.04, with_leaves.hybrid, p.embedding(obstacles)).success for p in tried):
             continue
         handed += 1
         goal = hm.EndEffectorGoal(tuple(g))

@@ -178,6 +178,8 @@ class Trainer:
                 o = torch.as_tensor(observation(obs["joints"], goals), device=self.device)
                 d, _ = self.agent.actor(o, emb)
             actions = explore(d.cpu().double().numpy(), c.random_action_prob, c.noise_std, self.rng_env)
+            if c.shield > 0:
+                self._shield(obs["joints"], actions, q.workspace, ~env.done)
             before = obs["joints"]
             obs, rew, _term, _trunc, info = env.step(actions)
             for i in np.flatnonzero(info["active"]):
@@ -185,6 +187,19 @@ class Trainer:
         episodes = [self._transitions(r, goals[i], q.workspace[i]) for i, r in enumerate(rows)]
         success = np.array([len(e) > 0 and e.classes[-1] == GOAL for e in episodes])
         return episodes, q, success
+
+    def _shield(self, joints: np.ndarray, actions: np.ndarray, workspace: np.ndarray, active: np.ndarray) -> None:
+        """``--shield``: the unit ``actions`` ``(N, dof)`` of the ``active`` rows through each row's
+        workspace's clearance shield (:func:`hybridmp.shield.shield_for`), in place."""
+        from hybridmp.shield import shield_for
+
+        for w in np.unique(workspace[active]):
+            rows = np.flatnonzero(active & (workspace == w))
+            shield = shield_for(self.setup.worlds[int(w)], self.config.shield)
+            if shield is not None:
+                a = np.ascontiguousarray(actions[rows], np.float64)
+                shield.apply(joints[rows], a, step_size=self.mdp.step_size)
+                actions[rows] = a
 
     def _transitions(self, rows: list[tuple], goal: np.ndarray, w: int) -> Transitions:
         if not rows:
@@ -365,7 +380,8 @@ class Trainer:
         actor.eval()
         ev = evaluate_actor(actor.to("cpu") if self.device.type != "cpu" else actor, self.setup.worlds, split.starts,
                             split.goals, workspace=split.workspace, expert_steps=split.expert_steps, mdp=self.mdp,
-                            images=self.net_images, goal_configs=split.goal_configs)
+                            images=self.net_images, goal_configs=split.goal_configs,
+                            shield=self.config.shield or None)
         actor.to(self.device).train()
         return ev
 

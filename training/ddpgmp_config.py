@@ -22,7 +22,7 @@ _VARIANT = {"ddpgmp": (True, True, False), "ddpgmp-noexpert": (True, False, Fals
 _RESUMABLE = {"refill", "episodes", "max_wall_time", "resume", "threads", "device", "progress", "target_success", "test_queries",
               "validation_queries", "expert_workers", "expert_timeout", "run_dir", "reward_model", "policy_average", "slow_average", "max_steps",
               "actor_lr", "critic_lr", "hindsight", "risk_focus", "risk_scan", "risk_keep",
-              "rescue", "rescue_back", "demo_bc", "demo_bc_batch", "demo_bc_filter", "checkpoint_every", "transition_model", "demo_cache", "planned_queries", "planned_timeout", "planned_max_draws"}
+              "rescue", "rescue_back", "shield", "demo_bc", "demo_bc_batch", "demo_bc_filter", "checkpoint_every", "transition_model", "demo_cache", "planned_queries", "planned_timeout", "planned_max_draws"}
 
 
 @dataclass(frozen=True)
@@ -107,6 +107,8 @@ class Config:
     """Also plan a *rescue* demonstration for each failed episode, from where it went wrong to its goal: its last state when it ran out of steps, ``rescue_back`` steps before the step that collided otherwise (the states the policy itself reaches, with the expert's way on from there; the paper plans from the start only). Within ``expert_limit``, after the demonstrations from the start. May change on ``--resume``."""
     rescue_back: int = 5
     """Steps before a collision that a rescue demonstration starts from."""
+    shield: float = 0.0
+    """Metres: explore through the planner's clearance shield with this margin (hybridmp.shield, on by default in the planner: where a step would bring the arm within the margin of a box, its direction turns along the clearance gradient); the replay stores the shielded steps, and tests and validation roll out through the shield too, as the planner does (0: off, the paper's: the policy's own directions). May change on ``--resume``."""
     demo_bc: float = 0.0
     """Weight of a behavioural-cloning term on expert demonstrations added to the actor loss, with the Q-filter of Nair et al. (2018): each update also draws ``demo_bc_batch`` rows of the demonstrations in the replay buffer and pulls the actor's direction towards the demonstrated one where the critic rates the expert's above the actor's (training.agent.demo_bc_loss; 0: off, the paper's). May change on ``--resume``."""
     demo_bc_batch: int = 128

@@ -13,6 +13,8 @@ re-evaluates a policy file (e.g. a shipped one, ``hybridmp/weights/policy_hard.p
         hybridmp/weights/policy_vision_alt2.pt --split validation
 
 evaluates each, then the share the first k solve together (the planner's second opinions).
+``--shield`` rolls out through the planner's clearance shield (:mod:`hybridmp.shield`, on by
+default in :class:`hybridmp.HybridOptions`) instead of the policy's own directions.
 """
 
 from __future__ import annotations
@@ -27,7 +29,8 @@ import numpy as np
 import torch
 
 from hybridmp.mdp import MDPConfig
-from hybridmp.nmp import NumpyActor, certify, rollout
+from hybridmp.nmp import NumpyActor, Rollout, certify, rollout
+from hybridmp.shield import DEFAULT_MARGIN
 
 log = logging.getLogger("training.evaluate")
 
@@ -65,13 +68,16 @@ def step_caps(expert_steps: np.ndarray | None, n: int, mdp: MDPConfig) -> np.nda
 
 def evaluate_actor(actor, worlds, starts: np.ndarray, goals: np.ndarray, *, workspace: np.ndarray | None = None,
                    expert_steps: np.ndarray | None = None, mdp: MDPConfig | None = None,
-                   images: np.ndarray | None = None, goal_configs: np.ndarray | None = None) -> Evaluation:
+                   images: np.ndarray | None = None, goal_configs: np.ndarray | None = None,
+                   shield: float | None = None) -> Evaluation:
     """Roll ``actor`` (a :class:`hybridmp.networks.Actor`) out on the queries and certify.
 
     ``worlds``: the collision worlds indexed by ``workspace`` ``(n,)``; ``images``: for an image
     policy, what its ``embed`` takes per workspace (:func:`hybridmp.networks.view_inputs`: the
     occupancy images ``(W, H, W')``, or their fixed views ``(W, E)``); ``goal_configs`` ``(n, dof)``: the
-    queries' goal configurations, needed by a goal-joints actor (``config.goal_joints``)."""
+    queries' goal configurations, needed by a goal-joints actor (``config.goal_joints``);
+    ``shield``: roll out through the planner's clearance shield with this margin (m;
+    :mod:`hybridmp.shield`, one workspace at a time), None: the policy's own directions."""
     goals = goal_rows(actor, goals, goal_configs)
     t0 = time.perf_counter()
     mdp = mdp or MDPConfig()
@@ -87,7 +93,10 @@ def evaluate_actor(actor, worlds, starts: np.ndarray, goals: np.ndarray, *, work
             emb = actor.embed(torch.as_tensor(images[uniq], dtype=torch.float32, device=dev)).cpu().double().numpy()
         embedding = emb[inv]
     caps = step_caps(expert_steps, n, mdp)
-    result = rollout(NumpyActor(actor), robot, starts, goals, mdp=mdp, max_steps=caps, embedding=embedding)
+    if shield is None:
+        result = rollout(NumpyActor(actor), robot, starts, goals, mdp=mdp, max_steps=caps, embedding=embedding)
+    else:
+        result = _shielded_rollout(NumpyActor(actor), worlds, ws, starts, goals, mdp, caps, embedding, shield)
     first = certify(worlds, result, world_index=ws)
     # the env ends an episode at its first collision: a path that collides anywhere up to its last step failed
     collided = first >= 0
@@ -96,6 +105,24 @@ def evaluate_actor(actor, worlds, starts: np.ndarray, goals: np.ndarray, *, work
     return Evaluation(n, float(solved.mean()) if n else 0.0, float(result.reached.mean()) if n else 0.0,
                       float(collided.mean()) if n else 0.0, float(steps.mean()) if len(steps) else float("nan"),
                       time.perf_counter() - t0, solved)
+
+
+def _shielded_rollout(actor, worlds, ws, starts, goals, mdp, caps, embedding, margin) -> Rollout:
+    """:func:`hybridmp.nmp.rollout` through each row's world's shield, one workspace at a time."""
+    from hybridmp.shield import shield_for
+
+    robot = worlds[0].robot
+    n, horizon = len(starts), int(caps.max()) if len(caps) else 0
+    paths = np.empty((n, horizon + 1, robot.dof))
+    steps, reached = np.zeros(n, int), np.zeros(n, bool)
+    for w in np.unique(ws):
+        rows = np.flatnonzero(ws == w)
+        part = rollout(actor, robot, starts[rows], goals[rows], mdp=mdp, max_steps=caps[rows],
+                       embedding=None if embedding is None else embedding[rows], shield=shield_for(worlds[w], margin))
+        paths[rows] = part.paths[:, -1:].repeat(horizon + 1, 1)
+        paths[rows, : part.paths.shape[1]] = part.paths
+        steps[rows], reached[rows] = part.steps, part.reached
+    return Rollout(paths, steps, reached)
 
 
 def goal_rows(actor, goals: np.ndarray, goal_configs: np.ndarray | None) -> np.ndarray:
@@ -109,9 +136,10 @@ def goal_rows(actor, goals: np.ndarray, goal_configs: np.ndarray | None) -> np.n
     return np.concatenate([goals, np.asarray(goal_configs, float).reshape(len(goals), -1)], axis=1)
 
 
-def evaluate_policy(pol, split: str, *, scenario: str | None = None) -> Evaluation:
+def evaluate_policy(pol, split: str, *, scenario: str | None = None, shield: float | None = None) -> Evaluation:
     """A loaded policy file (:class:`hybridmp.networks.PolicyFile`) on the fixed ``test`` or
-    ``validation`` queries of ``scenario`` (default: the policy's own)."""
+    ``validation`` queries of ``scenario`` (default: the policy's own); ``shield``: as
+    :func:`evaluate_actor`."""
     from hybridmp.networks import view_inputs
 
     from .scenario import Setup
@@ -122,7 +150,7 @@ def evaluate_policy(pol, split: str, *, scenario: str | None = None) -> Evaluati
                           expert_steps=q.expert_steps, mdp=MDPConfig(**pol.mdp),
                           images=view_inputs(pol.actor.config, setup.images, obstacles=[w.obstacles for w in setup.worlds])
                           if pol.actor.config.image else None,
-                          goal_configs=q.goal_configs)
+                          goal_configs=q.goal_configs, shield=shield)
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -137,16 +165,20 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--scenario", choices=("simple", "hard", "vision"), default=None,
                     help="scenario of the queries (default: the first policy's own)")
     ap.add_argument("--split", choices=("test", "validation"), default="validation", help="query split")
+    ap.add_argument("--shield", nargs="?", type=float, const=DEFAULT_MARGIN, default=None, metavar="MARGIN",
+                    help="roll out through the planner's clearance shield (hybridmp.shield; the planner's default, "
+                         "HybridOptions.shield), keeping MARGIN metres from the boxes (default "
+                         f"{DEFAULT_MARGIN}); without it: the policy's own directions")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s", datefmt="%H:%M:%S")
     solved, scenario = [], args.scenario
     for path in args.policy:
         pol = load_policy(path)
         scenario = scenario or pol.scenario
-        ev = evaluate_policy(pol, args.split, scenario=scenario)
+        ev = evaluate_policy(pol, args.split, scenario=scenario, shield=args.shield)
         solved.append(ev.solved)
-        print(json.dumps({"policy": str(path), "scenario": scenario, "split": args.split, **ev.summary()},
-                         indent=1))
+        print(json.dumps({"policy": str(path), "scenario": scenario, "split": args.split, "shield": args.shield,
+                          **ev.summary()}, indent=1))
     if len(solved) > 1:
         together = np.cumsum(np.array(solved), axis=0) > 0
         print(json.dumps({"together": [{"policies": [str(p) for p in args.policy[: k + 1]],

@@ -3,6 +3,10 @@
 A neural motion planner proposes a path, FCL certifies it, OMPL takes over when it fails.
 """
 
+from ._numba_cache import refresh_hybridmp as _refresh_numba_cache
+
+_refresh_numba_cache()  # before any compiled kernel loads (see hybridmp._numba_cache)
+
 from .errors import (
     CollisionError,
     HybridMPError,

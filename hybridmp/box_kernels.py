@@ -31,8 +31,8 @@ FD_STEP = 1e-5
 """Radians: the finite-difference step of the shield's clearance gradient."""
 
 _F, _I = np.zeros(0), np.zeros(0, np.int64)
-NO_SHIELD = (_F, _I, _I, np.zeros((0, 3)), np.zeros((0, 3, 3)), np.zeros((0, 3)), _I, _I, _I, _I, np.zeros(SLOT), 0, 0,
-             2, 1.0, 0.0, 0)
+NO_SHIELD = (_F, _I, _I, np.zeros((0, 3)), np.zeros((0, 3, 3)), np.zeros((0, 3)), _I, _I, _I, _I, np.zeros((0, 0)),
+             np.zeros(SLOT), 0, 0, 2, 1.0, 0.0, 0)
 """The compiled rollouts' shield argument for "no shield": no geometry and no iterations (the
 same types as :attr:`hybridmp.shield.Shield.kernel_args`)."""
 
@@ -41,6 +41,14 @@ same types as :attr:`hybridmp.shield.Shield.kernel_args`)."""
 def rect_distance_scalar(a, b):  # pragma: no cover - compiled
     """:func:`hybridmp.arm_boxes.rectangle_distance` of two rectangles ``[cx, cz, ux, uz, hu, hw]``
     (float64)."""
+    return rect_distance_below(a, b, np.inf)
+
+
+@njit(cache=True, error_model="numpy")
+def rect_distance_below(a, b, cutoff):  # pragma: no cover - compiled
+    """:func:`rect_distance_scalar` where it is at most ``cutoff`` (m); above, possibly only a
+    lower bound above ``cutoff`` (the largest gap along the four separating axes, which the
+    distance is at least)."""
     dx, dz = b[0] - a[0], b[1] - a[1]
     C = a[2] * b[2] + a[3] * b[3]
     S = a[2] * b[3] - a[3] * b[2]
@@ -49,7 +57,7 @@ def rect_distance_scalar(a, b):  # pragma: no cover - compiled
     d_ub, d_wb = dx * b[2] + dz * b[3], dz * b[2] - dx * b[3]
     gap = max(abs(d_ua) - a[4] - b[4] * aC - b[5] * aS, abs(d_wa) - a[5] - b[4] * aS - b[5] * aC,
               abs(d_ub) - b[4] - a[4] * aC - a[5] * aS, abs(d_wb) - b[5] - a[4] * aS - a[5] * aC)
-    if gap <= 0.0:
+    if gap <= 0.0 or gap > cutoff:
         return gap
     best = np.inf
     for su in (-1.0, 1.0):  # A's corners in B's frame
@@ -109,11 +117,12 @@ def box_distances_into(q, ft, it, T, M, R, t, links, sec_t, sec_axes, sec_half, 
 
 @njit(cache=True, error_model="numpy")
 def arm_distances_into(q, ft, it, T, M, R, t, links, sec_t, sec_axes, sec_half, sec_axis, moving, pair_a, pair_b,
-                       slots, K, ti, tj, rects, out):  # pragma: no cover - compiled
+                       slots, K, ti, tj, cutoff, rects, out):  # pragma: no cover - compiled
     """The shield's clearances (m) at joints ``q``, into ``out`` ``(P + pairs,)``: each moving
     section ``moving[p]`` to its nearest box (:data:`ABSENT` without boxes), then each self pair
     ``(pair_a[k], pair_b[k])`` of sections, all as task-plane rectangles (``rects`` ``(S, 6)``:
-    every section's, the arm's base included)."""
+    every section's, the arm's base included). Exact up to ``cutoff``; a clearance above it may
+    be reported as a lower bound above it (:func:`rect_distance_below`)."""
     primitive_poses_into(q, ft, it, T, M, R, t)
     for s in range(links.shape[0]):
         section_rectangle_into(T[links[s]], sec_t[s], sec_axes[s], sec_half[s], sec_axis[s], ti, tj, rects[s])
@@ -122,12 +131,12 @@ def arm_distances_into(q, ft, it, T, M, R, t, links, sec_t, sec_axes, sec_half, 
         best = ABSENT
         for m in range(K):
             if slots[m * SLOT + 6] > 0.5:
-                d = rect_distance_scalar(rects[moving[p]], slots[m * SLOT: m * SLOT + 6])
+                d = rect_distance_below(rects[moving[p]], slots[m * SLOT: m * SLOT + 6], cutoff)
                 if d < best:
                     best = d
         out[p] = best
     for k in range(pair_a.shape[0]):
-        out[P + k] = rect_distance_scalar(rects[pair_a[k]], rects[pair_b[k]])
+        out[P + k] = rect_distance_below(rects[pair_a[k]], rects[pair_b[k]], cutoff)
 
 
 @njit(cache=True)
@@ -135,12 +144,13 @@ def shield_scratch(shield, dof):  # pragma: no cover - compiled
     """Work arrays of :func:`shield_into` for ``shield`` (the tuple of
     :attr:`hybridmp.shield.Shield.kernel_args`) and ``dof`` joints."""
     L = NP = S = H = 0
-    if shield[16] > 0:  # "no shield" carries no geometry
+    if shield[17] > 0:  # "no shield" carries no geometry
         it = shield[1]
         L, NP, S = it[H_LINKS], it[H_PRIMS], shield[2].shape[0]
         H = shield[7].shape[0] + shield[8].shape[0]
     return (np.empty((L, 4, 4)), np.empty((4, 4)), np.empty((NP, 3, 3)), np.empty((NP, 3)), np.empty((S, 6)),
-            np.empty(H), np.empty(H), np.empty(H), np.empty((H, dof)), np.empty(dof), np.empty(dof), np.empty(dof))
+            np.empty(H), np.empty(H), np.empty(H), np.empty((H, dof)), np.empty(dof), np.empty(dof), np.empty(dof),
+            np.empty(dof), np.empty(H), np.zeros(1, np.int64))
 
 
 @njit(cache=True, error_model="numpy")
@@ -149,24 +159,53 @@ def shield_into(q, d, step_size, lower, upper, shield, work):  # pragma: no cove
     from joints ``q`` (``q + step_size d``, clipped to ``[lower, upper]``) keeps every clearance
     of :func:`arm_distances_into` (each moving primitive to the boxes, each self pair) at least
     ``margin`` at its end and its midpoint, as far as ``iterations`` corrections can. Where every
-    clearance at ``q`` exceeds ``activation`` it does nothing. Each correction adds, for each
+    clearance at ``q`` exceeds ``activation``, or exceeds the margin by more than the step can
+    shrink it (``rates`` ``(H, dof)``: m per radian of each joint, the certified motion check's
+    bounds), it does nothing; the clearances need not even be evaluated when the last ones this
+    ``work`` evaluated (at another state of the same rollout) bound them well enough. Each correction adds, for each
     clearance short of the margin, the multiple of its gradient (finite differences at ``q``,
     joints at a limit held) that a linear model says lifts it to twice the margin, then
     renormalises ``d``. Returns whether ``d`` changed. ``shield``: the tuple of
     :attr:`hybridmp.shield.Shield.kernel_args`; ``work``: :func:`shield_scratch`."""
-    (ft, it, links, sec_t, sec_axes, sec_half, sec_axis, moving, pair_a, pair_b, slots, K, ti, tj, margin, activation,
-     iterations) = shield
+    (ft, it, links, sec_t, sec_axes, sec_half, sec_axis, moving, pair_a, pair_b, rates, slots, K, ti, tj, margin,
+     activation, iterations) = shield
     if iterations == 0:
         return False
-    T, M, R, t, rects, h, hh, hm, J, qn, qm, g = work
+    T, M, R, t, rects, h, hh, hm, J, qn, qm, g, q_ref, h_ref, have_ref = work
     dof = q.shape[0]
     H = h.shape[0]
+    if have_ref[0]:
+        # The clearances are Lipschitz in the joints (``rates``): from the last exact ones at
+        # ``q_ref``, each is at least h_ref - rates |q - q_ref| now, and the step takes off at
+        # most step_size rates |d|. If that keeps them all above the margin, so would the
+        # exact ones, and nothing changes: skip the evaluation.
+        safe = True
+        for p in range(H):
+            reach = 0.0
+            for j in range(dof):
+                reach += rates[p, j] * (abs(q[j] - q_ref[j]) + step_size * abs(d[j]))
+            if h_ref[p] - reach <= margin:
+                safe = False
+                break
+        if safe:
+            return False
     arm_distances_into(q, ft, it, T, M, R, t, links, sec_t, sec_axes, sec_half, sec_axis, moving, pair_a, pair_b,
-                       slots, K, ti, tj, rects, h)
+                       slots, K, ti, tj, activation, rects, h)
+    for j in range(dof):
+        q_ref[j] = q[j]
+    for p in range(H):
+        h_ref[p] = h[p]
+    have_ref[0] = 1
     lowest = ABSENT
+    safe = True  # no clearance can shrink below the margin in this step (each moves at most its rate)
     for p in range(H):
         lowest = min(lowest, h[p])
-    if lowest > activation:
+        if safe:
+            reach = 0.0
+            for j in range(dof):
+                reach += rates[p, j] * abs(d[j])
+            safe = h[p] - step_size * reach > margin
+    if lowest > activation or safe:
         return False
     gradient = False
     changed = False
@@ -175,22 +214,24 @@ def shield_into(q, d, step_size, lower, upper, shield, work):  # pragma: no cove
             qn[j] = min(max(q[j] + step_size * d[j], lower[j]), upper[j])
             qm[j] = 0.5 * (q[j] + qn[j])
         arm_distances_into(qn, ft, it, T, M, R, t, links, sec_t, sec_axes, sec_half, sec_axis, moving, pair_a,
-                           pair_b, slots, K, ti, tj, rects, hh)
+                           pair_b, slots, K, ti, tj, activation, rects, hh)
         arm_distances_into(qm, ft, it, T, M, R, t, links, sec_t, sec_axes, sec_half, sec_axis, moving, pair_a,
-                           pair_b, slots, K, ti, tj, rects, hm)
+                           pair_b, slots, K, ti, tj, activation, rects, hm)
         short = False
         for p in range(H):
             hh[p] = min(hh[p], hm[p])
             short = short or hh[p] < margin
         if not short:
             break
-        if not gradient:
+        if not gradient:  # exact clearances at q and its neighbours (no circle bounds)
+            arm_distances_into(q, ft, it, T, M, R, t, links, sec_t, sec_axes, sec_half, sec_axis, moving, pair_a,
+                               pair_b, slots, K, ti, tj, ABSENT, rects, h)
             for j in range(dof):
                 for k in range(dof):
                     qm[k] = q[k]
                 qm[j] += FD_STEP
                 arm_distances_into(qm, ft, it, T, M, R, t, links, sec_t, sec_axes, sec_half, sec_axis, moving, pair_a,
-                                   pair_b, slots, K, ti, tj, rects, hm)
+                                   pair_b, slots, K, ti, tj, ABSENT, rects, hm)
                 for p in range(H):
                     J[p, j] = (hm[p] - h[p]) / FD_STEP
             gradient = True

@@ -27,6 +27,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from .box_kernels import SLOT, shield_rows
+from .collision_geometry import build_robot_primitives
+from .collision_tables import _per_entry, _self_pair_rates, joint_contributions
 from .geometry import Box, rpy_to_matrix
 from .robot import RobotModel
 
@@ -59,6 +61,24 @@ class _ArmGeometry:
     """The interval (m) along the plane's normal that the moving primitives span."""
     section_of: dict
     """Primitive index (:meth:`hybridmp.collision.CollisionWorld.primitive_geometry`) -> section."""
+    primitive: np.ndarray
+    """Section -> primitive index."""
+    contrib: np.ndarray
+    """``(primitives, joints)``: :func:`hybridmp.collision_tables.joint_contributions`."""
+    entry: np.ndarray
+    """``(joints,)``: the configuration entry of each joint (-1: none)."""
+
+    def rates(self, dof: int, pairs: list[tuple[int, int]]) -> np.ndarray:
+        """``(P + len(pairs), dof)`` m/rad: how fast each clearance of
+        :func:`hybridmp.box_kernels.arm_distances_into` can shrink per unit of each joint: each
+        moving section's primitive's motion rate, then each self pair's (of sections) relative
+        rate (the certified motion check's bounds, :mod:`hybridmp.collision_tables`)."""
+        moving = self.primitive[self.arrays[7]]
+        a = self.primitive[np.array([p for p, _ in pairs], np.int64)]
+        b = self.primitive[np.array([q for _, q in pairs], np.int64)]
+        out = np.concatenate([_per_entry(self.contrib[moving], self.entry, dof),
+                              _self_pair_rates(self.contrib, self.entry, dof, a, b)])
+        return np.ascontiguousarray(out, np.float64)
 
 
 _geometry_cache: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
@@ -103,7 +123,16 @@ def _build_geometry(robot: RobotModel) -> _ArmGeometry | None:
     table = CollisionWorld(robot, backend="compiled").pair_table
     arrays = (table.ft, table.it, links, sec_t, sec_axes, sec_half, f(in_plane_axis(robot, sections), np.int64),
               f(moving, np.int64))
-    return _ArmGeometry(arrays, (lo, hi), {sec["index"]: k for k, sec in enumerate(sections)})
+    prims = build_robot_primitives(robot)
+    contrib, entry = joint_contributions(robot, prims)
+    # A section is the primitive's bounding box: its corners lie up to the box's half diagonal from
+    # the centre, beyond the primitive's bounding radius for a cylinder. Lengthen the lever arms.
+    for sec in sections:
+        extra = max(float(np.linalg.norm(sec["half3"])) - prims[sec["index"]].radius, 0.0)
+        on = contrib[sec["index"]] > 0
+        contrib[sec["index"], on] += extra
+    return _ArmGeometry(arrays, (lo, hi), {sec["index"]: k for k, sec in enumerate(sections)},
+                        f([sec["index"] for sec in sections], np.int64), contrib, entry)
 
 
 class Shield:
@@ -145,8 +174,8 @@ class Shield:
             slots[m * SLOT + 6] = 1.0
         pair_a = np.array([a for a, _ in self.self_pairs], np.int64)
         pair_b = np.array([b for _, b in self.self_pairs], np.int64)
-        self.kernel_args = (*geo.arrays, pair_a, pair_b, slots, len(self.boxes), *PLANE_AXES, self.margin, ACTIVATION,
-                            ITERATIONS)
+        self.kernel_args = (*geo.arrays, pair_a, pair_b, geo.rates(robot.dof, self.self_pairs), slots,
+                            len(self.boxes), *PLANE_AXES, self.margin, ACTIVATION, ITERATIONS)
         """The tuple :func:`hybridmp.box_kernels.shield_into` reads."""
 
     def apply(self, joints: np.ndarray, directions: np.ndarray, *, step_size: float) -> int:

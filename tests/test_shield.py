@@ -197,3 +197,31 @@ def test_the_planner_says_whether_its_rollouts_were_shielded(planner, queries, s
     for bad in ({"shield": 1}, {"shield_margin": 0.0}, {"shield_margin": float("nan")}):
         with pytest.raises(hm.InvalidOptionError):
             HybridOptions(**bad)
+
+
+def test_each_clearance_moves_no_faster_than_its_rate(planner, spaces):
+    """The shield skips evaluations on the clearances' Lipschitz bounds (Shield.kernel_args'
+    rates): over random joint steps every exact clearance changes by at most its bound."""
+    from hybridmp.box_kernels import ABSENT, arm_distances_into, shield_scratch
+
+    robot = planner.robot
+    rng = np.random.default_rng(11)
+    worst = 0.0
+    for w in (800, 850, 900):
+        args = shield_for(planner.world(spaces[w].obstacles)).kernel_args
+        T, M, R, t, rects, h, *_ = shield_scratch(args, robot.dof)
+
+        def clearances(q):
+            out = np.empty(len(h))
+            arm_distances_into(np.ascontiguousarray(q), args[0], args[1], T, M, R, t, *args[2:10], *args[11:15],
+                               ABSENT, rects, out)
+            return out
+
+        q = robot.random_configurations(300, rng)
+        dq = rng.normal(scale=0.05, size=q.shape)
+        for a, b in zip(q, np.clip(q + dq, robot.lower, robot.upper)):
+            ha, hb = clearances(a), clearances(b)
+            bound = args[10] @ np.abs(b - a)
+            present = ha < ABSENT
+            worst = max(worst, float((np.abs(hb - ha)[present] - bound[present]).max()))
+    assert worst <= 1e-12, worst

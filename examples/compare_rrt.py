@@ -10,8 +10,8 @@ authors' way, i.e. uniform starts and goals, challenging, each solved by the OMP
 time limit, it runs for every query:
 
 * ``policy``: the shipped policy's rollout alone (or ``--policy``'s), no OMPL (start check + certified rollout,
-  ``hybridmp.hybrid.neural_attempt``); solved when it reaches the goal with every segment
-  certified. Its collision world is built once, outside the timing (``Planner.plan`` builds
+  ``hybridmp.hybrid.neural_attempt``, through the planner's default clearance shield,
+  ``HybridOptions.shield``); solved when it reaches the goal with every segment certified. Its collision world is built once, outside the timing (``Planner.plan`` builds
   one per call, about a millisecond, inside its ``time_total``); no time limit (milliseconds).
 * ``hybrid-<handover>``: ``Planner(policy="auto", hybrid=HybridOptions(handover=...))`` for
   each of ``--handovers`` (the rollout, second opinions from the other policies that know the

@@ -128,12 +128,14 @@ class HybridOptions:
 
     shield: bool = True
     """Roll every policy out through the clearance shield (:mod:`hybridmp.shield`): where a
-    step would bring the arm within :attr:`shield_margin` of a box, its direction is turned
-    along the clearance gradient, so the arm slides along the obstacle instead of into it. The
+    step would bring the arm within :attr:`shield_margin` of a box or of its own links, its
+    direction is turned along the clearance gradient, so the arm slides along the obstacle
+    instead of into it. The
     path is certified as any rollout. On the 1000 vision validation queries the shipped
-    ``"vision"`` policy solves 0.894 with it against 0.786 without (collisions 0.168 -> 0.019),
-    and the four vision policies together 0.96 against 0.90. False: the policies' own
-    directions (what ``training.evaluate`` reports by default)."""
+    ``"vision"`` policy solves 0.908 with it against 0.786 without (collisions 0.168 -> 0.007),
+    and the four vision policies together 0.971 against 0.902; simple 0.993 -> 0.996, hard
+    0.975 -> 0.980 (``python -m training.evaluate POLICY --split validation --shield``). False:
+    the policies' own directions (what ``training.evaluate`` reports without ``--shield``)."""
     shield_margin: float = 1e-3
     """Metres: the clearance each shielded step keeps from the boxes at its end and midpoint."""
 

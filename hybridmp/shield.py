@@ -4,11 +4,14 @@ A trained policy's failures on unseen workspaces are mostly collisions: on the 1
 validation queries the shipped ``"vision"`` policy collides in 168 and runs out of steps in 46.
 At planning time the obstacles are known exactly, so each step of a rollout can be checked
 before it is taken. The shield does that with the arm's task-plane rectangles (the geometry of
-the ``"box-local"`` view, :mod:`hybridmp.arm_boxes`): where some moving primitive is within
-:data:`ACTIVATION` of a box, the step's end and midpoint are measured, and a direction that
-would bring a primitive within ``margin`` of a box is corrected along that primitive's clearance
-gradient (:func:`hybridmp.box_kernels.shield_into`): the arm slides along the obstacle instead
-of into it. Far from every box the policy's direction is used unchanged.
+the ``"box-local"`` view, :mod:`hybridmp.arm_boxes`): where some clearance (a moving primitive
+to a box, or two of the arm's links) is within :data:`ACTIVATION`, the step's end and midpoint
+are measured, and a direction that would bring a clearance under ``margin`` is corrected along
+that clearance's gradient (:func:`hybridmp.box_kernels.shield_into`): the arm slides along the
+obstacle instead of into it. Far from everything the policy's direction is used unchanged, and
+the evaluations themselves are skipped where the clearances' Lipschitz bounds (the certified
+motion check's rates) show the step cannot come near. With it the shipped ``"vision"`` policy
+solves 0.908 of those queries (collided 0.007), the four vision policies together 0.971.
 
 The shield is a filter on the policy's directions, not a certificate: the path it produces is
 certified segment by segment against the full collision geometry like any rollout
@@ -35,7 +38,8 @@ from .robot import RobotModel
 log = logging.getLogger(__name__)
 
 ACTIVATION = 0.03
-"""Metres: the shield acts at a state where some moving primitive is at most this close to a box."""
+"""Metres: the shield acts only at a state where some clearance (a moving primitive to a box, or a
+self pair) is at most this."""
 
 ITERATIONS = 10
 """Corrections at most per step."""

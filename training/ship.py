@@ -67,6 +67,9 @@ def model_card(name: str, info: dict, scenario: str) -> str:
         f"| validation success | {val.get('success', 'not validated')} on {val.get('n', '?')} unseen queries |",
         *([f"| validation: reached / collided | {val['reached']:.3f} / {val['collided']:.3f} (stuck: "
            f"{max(1 - val['success'] - val['collided'], 0):.3f}) |"] if "reached" in val and "collided" in val else []),
+        *([f"| validation with the planner's clearance shield | {info['validation_shield']['success']} (reached / "
+           f"collided {info['validation_shield']['reached']:.3f} / {info['validation_shield']['collided']:.3f}; "
+           "`HybridOptions.shield`, the planner's default) |"] if "validation_shield" in info else []),
         *([f"| view swapped | trained reading `{info['view_swap']['trained_view']}`, shipped reading "
            f"`{info['view_swap']['shipped_view']}` (the same networks; with its own view: test "
            f"{info['view_swap'].get('test_success')}, validation "
@@ -84,7 +87,8 @@ def model_card(name: str, info: dict, scenario: str) -> str:
            "every path it returns is certified, and OMPL takes over where it fails. Where it stops working "
            "(more, larger or off-centre boxes): `python -m training.ood` and the table in training/README.md.", ""]
           if scenario == "vision" else []),
-        f"Re-evaluate: `python -m training.evaluate hybridmp/weights/policy_{name}.pt --split validation`.",
+        f"Re-evaluate: `python -m training.evaluate hybridmp/weights/policy_{name}.pt --split validation` "
+        "(`--shield`: through the planner's clearance shield).",
         "",
         "Full config:",
         "",
@@ -97,14 +101,19 @@ def model_card(name: str, info: dict, scenario: str) -> str:
 
 
 def validate(policy_path: Path) -> dict:
-    """Success of a policy file on its scenario's validation queries (and write it into the
-    file's ``info``, as the trainer does at the end of a run)."""
+    """Success of a policy file on its scenario's validation queries, its own directions and
+    through the planner's clearance shield (and write both into the file's ``info``: the
+    trainer writes the first at the end of a run)."""
+    from hybridmp.shield import DEFAULT_MARGIN
+
     from .evaluate import evaluate_policy
 
     pol = load_policy(policy_path)
     ev = evaluate_policy(pol, "validation")
+    shielded = evaluate_policy(pol, "validation", shield=DEFAULT_MARGIN)
     save_policy(policy_path, pol.actor, mdp=pol.mdp, robot=pol.robot, scenario=pol.scenario,
-                workspace=pol.workspace, info=dict(pol.info, validation=ev.summary()))
+                workspace=pol.workspace, info=dict(pol.info, validation=ev.summary(),
+                                                   validation_shield=shielded.summary()))
     return ev.summary()
 
 
@@ -209,7 +218,7 @@ def ship(run_dir: Path, name: str, *, dest: Path = PACKAGE_WEIGHTS, from_checkpo
             raise ValueError(f"--view would write {swapped} into the package's weights: ship from a run directory")
         src = with_view(src, view, swapped)
     pol = load_policy(src)
-    if "validation" not in pol.info:
+    if "validation" not in pol.info or "validation_shield" not in pol.info:
         validate(src)
         pol = load_policy(src)
     dest.mkdir(parents=True, exist_ok=True)

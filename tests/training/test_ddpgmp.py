@@ -247,6 +247,30 @@ def test_demo_bc_run_flags_the_demonstrations_and_clones_them(tmp_path, widowx):
         Config(variant="ddpg", demo_bc=1.0)
 
 
+def test_a_shielded_run_explores_through_the_planners_shield(tmp_path, widowx):
+    """``--shield``: the stored exploration steps are the shielded ones (shielding them again
+    changes next to nothing), and the run's tests roll out through the shield too."""
+    from hybridmp.shield import shield_for
+
+    trainer = Trainer(Config(scenario="hard", smoke=True, shield=1e-3, run_dir=tmp_path / "run", progress=False,
+                             expert_workers=0))
+    episodes, q, _ = trainer.collect()
+    world = trainer.setup.worlds[0]
+    shield = shield_for(world, 1e-3)
+    joints = np.concatenate([e.joints for e in episodes])
+    actions = np.ascontiguousarray(np.concatenate([e.actions for e in episodes]), np.float64)
+    again = actions / np.linalg.norm(actions, axis=1, keepdims=True)
+    changed = shield.apply(joints, again, step_size=trainer.mdp.step_size)
+    assert len(joints) > 50 and changed <= 0.05 * len(joints)
+    assert " --shield 0.001" in Config.command_of(trainer.config.to_json())
+    from training.evaluate import evaluate_actor
+
+    ev, split = trainer.test(trainer.test_set), trainer.test_set
+    ref = evaluate_actor(trainer.agent.actor, trainer.setup.worlds, split.starts, split.goals, workspace=split.workspace,
+                         expert_steps=split.expert_steps, mdp=trainer.mdp, shield=1e-3)
+    np.testing.assert_array_equal(ev.solved, ref.solved)
+
+
 def test_plain_actor_and_critic_losses(widowx):
     actor, critic = _nets(widowx)
     t_actor, t_critic = copy.deepcopy(actor), copy.deepcopy(critic)

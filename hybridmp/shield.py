@@ -23,6 +23,7 @@ axis), get no shield (:func:`shield_for` returns None; :data:`PLANAR_TOLERANCE`)
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import weakref
 from dataclasses import dataclass
@@ -72,17 +73,26 @@ class _ArmGeometry:
     entry: np.ndarray
     """``(joints,)``: the configuration entry of each joint (-1: none)."""
 
+    _rates: dict = dataclasses.field(default_factory=dict, compare=False, repr=False)
+
     def rates(self, dof: int, pairs: list[tuple[int, int]]) -> np.ndarray:
         """``(P + len(pairs), dof)`` m/rad: how fast each clearance of
         :func:`hybridmp.box_kernels.arm_distances_into` can shrink per unit of each joint: each
         moving section's primitive's motion rate, then each self pair's (of sections) relative
-        rate (the certified motion check's bounds, :mod:`hybridmp.collision_tables`)."""
+        rate (the certified motion check's bounds, :mod:`hybridmp.collision_tables`); computed
+        once per pair list (read-only)."""
+        key = (dof, tuple(pairs))
+        hit = self._rates.get(key)
+        if hit is not None:
+            return hit
         moving = self.primitive[self.arrays[7]]
         a = self.primitive[np.array([p for p, _ in pairs], np.int64)]
         b = self.primitive[np.array([q for _, q in pairs], np.int64)]
-        out = np.concatenate([_per_entry(self.contrib[moving], self.entry, dof),
-                              _self_pair_rates(self.contrib, self.entry, dof, a, b)])
-        return np.ascontiguousarray(out, np.float64)
+        out = np.ascontiguousarray(np.concatenate([_per_entry(self.contrib[moving], self.entry, dof),
+                                                   _self_pair_rates(self.contrib, self.entry, dof, a, b)]), np.float64)
+        out.flags.writeable = False
+        self._rates[key] = out
+        return out
 
 
 _geometry_cache: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()

@@ -29,6 +29,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit
 
 from .collision import CollisionWorld
 from .errors import InvalidOptionError
@@ -441,6 +442,25 @@ def reachable_configurations(
     return tree[1:] if len(tree) > 1 else tree
 
 
+@njit(cache=True)
+def _mark_inside(inside, xs, zs, r0, r1, c0, c1, center, R, half):  # pragma: no cover - compiled
+    """Set ``inside[r, c]`` for the points ``(xs[c], 0, zs[r])``, ``r0 <= r < r1``, ``c0 <= c < c1``,
+    that lie inside or on the box of ``center``, rotation ``R`` and half sizes ``half``: the test
+    of :meth:`hybridmp.geometry.Box.contains` (``|(p - c) R| <= half``, the same products and sums
+    in the same order), without building the points."""
+    for r in range(r0, r1):
+        pz = zs[r] - center[2]
+        for c in range(c0, c1):
+            px, py = xs[c] - center[0], 0.0 - center[1]
+            ok = True
+            for k in range(3):
+                if abs(px * R[0, k] + py * R[1, k] + pz * R[2, k]) > half[k]:
+                    ok = False
+                    break
+            if ok:
+                inside[r, c] = True
+
+
 def occupancy_image(obstacles, *, supersample: int = 4, shape: tuple[int, int] = IMAGE_SHAPE) -> np.ndarray:
     """Grey-scale occupancy image of the XZ section (y = 0) of ``obstacles``.
 
@@ -468,8 +488,8 @@ def occupancy_image(obstacles, *, supersample: int = 4, shape: tuple[int, int] =
             ri = np.flatnonzero((zs >= c[:, 2].min() - 1e-12) & (zs <= c[:, 2].max() + 1e-12))
             if len(ci) and len(ri):
                 r0, r1, c0, c1 = ri[0], ri[-1] + 1, ci[0], ci[-1] + 1
-                X, Z = np.meshgrid(xs[c0:c1], zs[r0:r1])
-                inside[r0:r1, c0:c1] |= o.contains(np.stack([X, np.zeros_like(X), Z], axis=-1))
+                _mark_inside(inside, xs, zs, r0, r1, c0, c1, np.asarray(o.center, float), o.rotation,
+                             o.half_extents)
                 blocks.append((r0 // supersample, -(-r1 // supersample), c0 // supersample, -(-c1 // supersample)))
         elif isinstance(o, MeshObstacle):
             if full is None:

@@ -151,10 +151,10 @@ def resample_path(path: np.ndarray, step: float = 0.025) -> np.ndarray:
         cq = float(r @ r) - step2
         disc = bq * bq - dd * cq
         s = (-bq + math.sqrt(max(disc, 0.0))) / dd
-        if s <= 1.0 and s >= t - 1e-12:
-            q = a + s * d
+        if s <= 1.0 + 1e-12 and s >= t - 1e-12:  # (a point on the segment's end up to rounding is its end)
+            q = a + s * d if s < 1.0 else b.copy()
             out.append(q)
-            p, t = q, s
+            p, t = q, min(s, 1.0)
         else:
             seg, t = seg + 1, 0.0
     end = path[-1]

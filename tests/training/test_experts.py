@@ -9,7 +9,7 @@ import itertools
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from hybridmp.collision import CollisionWorld
@@ -101,6 +101,7 @@ def test_resample_corners_duplicates_and_single_point():
 @settings(max_examples=60, deadline=None)
 @given(st.lists(st.lists(st.floats(-2, 2), min_size=4, max_size=4), min_size=2, max_size=7),
        st.sampled_from([0.025, 0.05, 0.2]))
+@example([[0.0, 0.25, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0], [0.0, 0.015625, 0.0, 0.0]], 0.025)  # a retraced corner
 def test_resample_property(points, step):
     path = np.asarray(points, float)
     _check_resampled(path, step)

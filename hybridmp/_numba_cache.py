@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import hashlib
 import logging
+import os
 from collections.abc import Iterable
 from pathlib import Path
 
@@ -38,7 +39,9 @@ def fingerprint(sources: Iterable[Path]) -> str:
 def refresh(package_dir: Path, sources: Iterable[Path]) -> bool:
     """Empty ``package_dir/__pycache__`` of numba's files (``*.nbi``, ``*.nbc``) when the
     fingerprint of ``sources`` differs from the stamp there; returns whether it did. Never
-    raises on a read-only or vanished cache (numba then compiles in memory or tolerates it)."""
+    raises: where the package directory is read-only numba caches in a user-wide directory
+    instead, and with ``NUMBA_CACHE_DIR`` set in that directory; neither is refreshed here (a
+    warning says so when the kernels changed: delete that cache after editing them)."""
     cache = Path(package_dir) / "__pycache__"
     try:
         stamp = fingerprint(sources)
@@ -50,13 +53,16 @@ def refresh(package_dir: Path, sources: Iterable[Path]) -> bool:
             f.unlink(missing_ok=True)
             removed += 1
         cache.mkdir(exist_ok=True)
-        tmp = cache / f"{STAMP}.{id(stamp)}.tmp"
+        tmp = cache / f"{STAMP}.{os.getpid()}.tmp"
         tmp.write_text(stamp)
         tmp.replace(cache / STAMP)
         if removed:
             log.info("numba cache of %s emptied (%d files): its kernel sources changed", package_dir.name, removed)
+        if os.environ.get("NUMBA_CACHE_DIR") and old:
+            log.warning("the kernel sources of %s changed and NUMBA_CACHE_DIR is set: delete %s so that no "
+                        "stale kernel is loaded", package_dir.name, os.environ["NUMBA_CACHE_DIR"])
         return True
-    except OSError as exc:  # read-only install, concurrent cleanup: leave it to numba
+    except (OSError, ValueError) as exc:  # read-only install, concurrent cleanup, a corrupt stamp
         log.debug("numba cache of %s not refreshed: %s", package_dir, exc)
         return False
 

@@ -30,8 +30,9 @@ ABSENT = 1.0e3
 FD_STEP = 1e-5
 """Radians: the finite-difference step of the shield's clearance gradient."""
 
-_F, _I = np.zeros(0), np.zeros(0, np.int64)
-NO_SHIELD = (_F, _I, _I, np.zeros((0, 3)), np.zeros((0, 3, 3)), np.zeros((0, 3)), _I, _I, _I, _I, np.zeros((0, 0)),
+_F, _I, _RATES = np.zeros(0), np.zeros(0, np.int64), np.zeros((0, 0))
+_RATES.flags.writeable = False  # as a shield's (read-only, cached) rates: the same numba type, one compilation
+NO_SHIELD = (_F, _I, _I, np.zeros((0, 3)), np.zeros((0, 3, 3)), np.zeros((0, 3)), _I, _I, _I, _I, _RATES,
              np.zeros(SLOT), 0, 0, 2, 1.0, 0.0, 0)
 """The compiled rollouts' shield argument for "no shield": no geometry and no iterations (the
 same types as :attr:`hybridmp.shield.Shield.kernel_args`)."""

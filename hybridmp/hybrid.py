@@ -137,7 +137,8 @@ class HybridOptions:
     0.975 -> 0.980 (``python -m training.evaluate POLICY --split validation --shield``). False:
     the policies' own directions (what ``training.evaluate`` reports without ``--shield``)."""
     shield_margin: float = 1e-3
-    """Metres: the clearance each shielded step keeps from the boxes at its end and midpoint."""
+    """Metres: the clearance each shielded step keeps from the boxes and between the arm's links
+    at its end and midpoint; at most ``hybridmp.shield.MAX_MARGIN`` (0.01)."""
 
     def __post_init__(self) -> None:
         if self.handover not in HANDOVERS:
@@ -156,6 +157,11 @@ class HybridOptions:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v > 0):
                 raise InvalidOptionError(f"{name} must be a positive number, got {v!r}")
+        from .shield import MAX_MARGIN
+
+        if not self.shield_margin <= MAX_MARGIN:
+            raise InvalidOptionError(f"shield_margin must be at most {MAX_MARGIN} m (the shield looks only within "
+                                     f"a few centimetres of the obstacles), got {self.shield_margin!r}")
         for name in ("shortcut", "shortcut_prefix", "shield"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise InvalidOptionError(f"{name} must be True or False, got {getattr(self, name)!r}")

@@ -137,6 +137,8 @@ def rollout(actor, robot, starts: np.ndarray, goals: np.ndarray, *, mdp: MDPConf
     step.
     """
     mdp = mdp or MDPConfig()
+    if shield is not None:
+        shield.check_robot(robot)
     q = np.array(starts, float, ndmin=2)
     goals = np.array(goals, float, ndmin=2)
     n = len(q)
@@ -228,6 +230,8 @@ def _roll(actor, robot, world, start, goal, *, tolerance, step_size, max_steps, 
     """The loop of :func:`rollout_one` (``world`` None: nothing is certified)."""
     if chunk < 1 or max_steps < 0:
         raise ValueError(f"chunk must be >= 1 and max_steps >= 0, got {chunk}, {max_steps}")
+    if shield is not None:
+        shield.check_robot(robot)
     path = np.empty((max_steps + 1, robot.dof))
     path[0] = start
     goal = np.asarray(goal, float).ravel()

@@ -53,6 +53,11 @@ joint that turns the arm out of the plane does not)."""
 DEFAULT_MARGIN = 1e-3
 """Metres: the clearance a shielded step keeps at its end and midpoint (``HybridOptions.shield_margin``)."""
 
+MAX_MARGIN = 0.01
+"""Metres: the largest margin a shield takes. The shield looks only where some clearance is within
+:data:`ACTIVATION`, and a 0.025-rad step can take up to about 2.5 cm off a clearance, so a margin
+must stay well below :data:`ACTIVATION` (above it the shield would silently do nothing)."""
+
 
 @dataclass(frozen=True)
 class _ArmGeometry:
@@ -166,8 +171,8 @@ class Shield:
                  margin: float = DEFAULT_MARGIN) -> None:
         from .arm_boxes import PLANE_AXES, box_rectangle
 
-        if not margin > 0:
-            raise ValueError(f"the shield's margin must be positive, got {margin}")
+        if not 0 < margin <= MAX_MARGIN:
+            raise ValueError(f"the shield's margin must be in (0, {MAX_MARGIN}] m, got {margin}")
         geo = _arm_geometry(robot)
         if geo is None:
             raise ValueError(f"robot {robot.name!r} has no clearance shield (it does not plan in the x-z plane, "
@@ -198,8 +203,19 @@ class Shield:
         if directions.dtype != np.float64 or not directions.flags.c_contiguous:
             raise ValueError("the shield corrects float64 C-contiguous direction rows in place")
         q = np.ascontiguousarray(joints, np.float64)
+        dof = self.robot.dof
+        if q.ndim != 2 or q.shape[1] != dof or directions.shape != q.shape:
+            raise ValueError(f"the shield of {self.robot.name!r} takes joints and directions of shape (N, {dof}), "
+                             f"got {q.shape} and {directions.shape}")
         return int(shield_rows(q, directions, float(step_size), np.asarray(self.robot.lower, float),
                                np.asarray(self.robot.upper, float), self.kernel_args))
+
+    def check_robot(self, robot: RobotModel) -> None:
+        """Raise ValueError unless ``robot`` is this shield's robot (the same joints)."""
+        if robot is not self.robot and (robot.name, tuple(robot.joint_names)) != (
+                self.robot.name, tuple(self.robot.joint_names)):
+            raise ValueError(f"this shield is for robot {self.robot.name!r} (joints {list(self.robot.joint_names)}), "
+                             f"not {robot.name!r} (joints {list(robot.joint_names)})")
 
     def __repr__(self) -> str:
         return (f"Shield({self.robot.name!r}, {len(self.boxes)} boxes, {len(self.self_pairs)} self pairs, "
@@ -234,4 +250,4 @@ def shield_for(world, margin: float = DEFAULT_MARGIN) -> Shield | None:
     return shield
 
 
-__all__ = ["ACTIVATION", "DEFAULT_MARGIN", "ITERATIONS", "PLANAR_TOLERANCE", "Shield", "reaches_slab", "shield_for"]
+__all__ = ["ACTIVATION", "DEFAULT_MARGIN", "ITERATIONS", "MAX_MARGIN", "PLANAR_TOLERANCE", "Shield", "reaches_slab", "shield_for"]

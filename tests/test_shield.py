@@ -172,7 +172,7 @@ def test_the_shield_reads_the_boxes_that_reach_the_arms_plane(planner):
     world = planner.world([near])
     assert shield_for(world) is shield_for(world)
     assert shield_for(world, 2e-3).margin == 2e-3
-    with pytest.raises(ValueError, match="margin must be positive"):
+    with pytest.raises(ValueError, match=r"margin must be in \(0, 0.01\]"):
         Shield(planner.robot, [near], margin=0.0)
     out = np.zeros((1, 4), np.float32)
     with pytest.raises(ValueError, match="float64 C-contiguous"):
@@ -180,7 +180,45 @@ def test_the_shield_reads_the_boxes_that_reach_the_arms_plane(planner):
     five = hm.Planner("widowx", active_joints=["joint_1", "joint_2", "joint_3", "joint_4", "joint_5"],
                       fixed_joints={})  # the base joint turns the arm out of the x-z plane
     assert shield_for(five.world([near])) is None
-    assert NO_SHIELD[-1] == 0  # no iterations: the kernels leave every direction alone
+    with pytest.raises(ValueError, match=r"margin must be in \(0, 0.01\]"):
+        Shield(planner.robot, [near], margin=0.05)  # beyond what the shield looks at: refused, not ignored
+    with pytest.raises(ValueError, match=r"shape \(N, 4\)"):
+        shield.apply(np.zeros((3, 4)), np.zeros((1, 4)), step_size=0.025)
+    with pytest.raises(ValueError, match="this shield is for robot 'widowx'"):
+        rollout(lambda o, e: np.ones((len(o), 2)), hm.Planner("planar2").robot, np.zeros((1, 2)),
+                np.array([[0.1, 0.1]]), shield=shield)
+
+
+def test_no_shield_has_the_shields_numba_types(planner, spaces):
+    """One compiled signature per loop whether or not a rollout is shielded."""
+    import numba
+
+    args = shield_for(planner.world(spaces[800].obstacles)).kernel_args
+    assert len(NO_SHIELD) == len(args)
+    assert [numba.typeof(x) for x in NO_SHIELD] == [numba.typeof(x) for x in args]
+
+
+def test_the_skips_change_no_direction(planner, spaces):
+    """The Lipschitz-bound skip and the separating-axis cutoff only save work: with both
+    disabled (rates that never rule anything out, every clearance exact) the shield turns every
+    direction the same, bit for bit, on states near and far from the boxes."""
+    from hybridmp.box_kernels import shield_rows
+
+    robot = planner.robot
+    rng = np.random.default_rng(2)
+    for w in (805, 870, 930):
+        args = shield_for(planner.world(spaces[w].obstacles)).kernel_args
+        exact = list(args)
+        exact[10] = np.full_like(args[10], 1e9)  # no step is ever known to be safe
+        exact[16] = 1e3  # evaluate everywhere, every clearance exactly
+        q = robot.random_configurations(3000, rng)
+        d = rng.standard_normal(q.shape)
+        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        a, b = d.copy(), d.copy()
+        shield_rows(q, a, 0.025, robot.lower, robot.upper, args)
+        shield_rows(q, b, 0.025, robot.lower, robot.upper, tuple(exact))
+        np.testing.assert_array_equal(a, b)
+        assert (a != d).any(axis=1).sum() > 100
 
 
 def test_the_planner_says_whether_its_rollouts_were_shielded(planner, queries, spaces):
@@ -194,7 +232,7 @@ def test_the_planner_says_whether_its_rollouts_were_shielded(planner, queries, s
     assert on.success and np.array_equal(on.path[0], starts[0]) and planner.robot.within_limits(on.path).all()
     assert world.is_motion_valid_batch(on.path[:-1], on.path[1:]).all()
     assert goal.distance(planner.robot.task_position(on.path[-1])) <= goal.tolerance
-    for bad in ({"shield": 1}, {"shield_margin": 0.0}, {"shield_margin": float("nan")}):
+    for bad in ({"shield": 1}, {"shield_margin": 0.0}, {"shield_margin": float("nan")}, {"shield_margin": 0.02}):
         with pytest.raises(hm.InvalidOptionError):
             HybridOptions(**bad)
 

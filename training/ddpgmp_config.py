@@ -177,6 +177,8 @@ class Config:
                              f"and {self.max_wall_time}")
         if self.rescue_back < 0:
             raise ValueError(f"rescue_back must be >= 0, got {self.rescue_back}")
+        if not 0 <= self.shield <= 0.01:
+            raise ValueError(f"shield must be 0 (off) or a margin in (0, 0.01] m, got {self.shield}")
         if not self.planned_timeout > 0 or self.planned_max_draws < 1:
             raise ValueError(f"planned_timeout must be > 0 and planned_max_draws >= 1, got {self.planned_timeout} "
                              f"and {self.planned_max_draws}")

@@ -269,6 +269,9 @@ def test_a_shielded_run_explores_through_the_planners_shield(tmp_path, widowx):
     ref = evaluate_actor(trainer.agent.actor, trainer.setup.worlds, split.starts, split.goals, workspace=split.workspace,
                          expert_steps=split.expert_steps, mdp=trainer.mdp, shield=1e-3)
     np.testing.assert_array_equal(ev.solved, ref.solved)
+    for bad in (-0.001, 0.05):
+        with pytest.raises(ValueError, match="shield must be 0"):
+            Config(scenario="hard", shield=bad)
 
 
 def test_plain_actor_and_critic_losses(widowx):

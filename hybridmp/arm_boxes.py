@@ -166,6 +166,24 @@ def _scale(d, lo: float, hi: float):
     return 2.0 * (d.clip(lo, hi) - lo) / (hi - lo) - 1.0
 
 
+def section_arrays(robot: RobotModel, sections: list[dict]) -> tuple[np.ndarray, ...]:
+    """The compiled kernels' view of ``sections`` (:func:`hybridmp.image_features.primitive_sections`):
+    ``(links (S,) int64, sec_t (S, 3), sec_axes (S, 3, 3), sec_half (S, 3), sec_axis (S,) int64)``
+    (float64, C-contiguous; ``sec_axis``: :func:`in_plane_axis`)."""
+    f = lambda x, dt=np.float64: np.ascontiguousarray(np.array(x), dt)  # noqa: E731
+    return (f([s["link"] for s in sections], np.int64), f(np.stack([s["t"] for s in sections])),
+            f(np.stack([s["axes3"] for s in sections])), f(np.stack([s["half3"] for s in sections])),
+            f(in_plane_axis(robot, sections), np.int64))
+
+
+def section_pairs(sections: list[dict], self_pairs) -> list[tuple[int, int]]:
+    """The primitive index pairs ``self_pairs`` (:attr:`hybridmp.collision.CollisionWorld.self_pairs`)
+    as index pairs into ``sections``, leaving out pairs with a primitive that has no section
+    (a mesh)."""
+    by_index = {s["index"]: k for k, s in enumerate(sections)}
+    return [(by_index[a], by_index[b]) for a, b in self_pairs if a in by_index and b in by_index]
+
+
 def _sections(robot: RobotModel) -> tuple[list[dict], np.ndarray]:
     if tuple(robot.task_axes) != PLANE_AXES:
         raise ValueError(f"the box-local view lives in the image's x-z plane; robot {robot.name!r} plans in "
@@ -303,13 +321,9 @@ class ArmBoxMinimaNumpy:
     def __init__(self, robot: RobotModel) -> None:
         from .collision import CollisionWorld
 
-        sections, axis = _sections(robot)
+        sections, _ = _sections(robot)
         self.robot = robot
-        self.links = np.array([s["link"] for s in sections], np.int64)
-        self.sec_t = np.ascontiguousarray(np.stack([s["t"] for s in sections]), np.float64)
-        self.sec_axes = np.ascontiguousarray(np.stack([s["axes3"] for s in sections]), np.float64)
-        self.sec_half = np.ascontiguousarray(np.stack([s["half3"] for s in sections]), np.float64)
-        self.sec_axis = np.asarray(axis, np.int64)
+        self.links, self.sec_t, self.sec_axes, self.sec_half, self.sec_axis = section_arrays(robot, sections)
         self.n_primitives = len(sections)
         table = CollisionWorld(robot, backend="compiled").pair_table
         self.ft, self.it = table.ft, table.it
@@ -344,4 +358,5 @@ class ArmBoxMinimaNumpy:
 
 
 __all__ = ["DEFAULT_SLOTS", "SLOT", "ArmBoxMinima", "ArmBoxMinimaNumpy", "box_rectangle", "in_plane_axis",
-           "obstacle_rows", "plane_rectangles", "rect_distance_scalar", "rectangle_distance", "unreadable"]
+           "obstacle_rows", "plane_rectangles", "rect_distance_scalar", "rectangle_distance", "section_arrays",
+           "section_pairs", "unreadable"]

@@ -97,6 +97,19 @@ def section_rectangle_into(Tl, sec_t, sec_axes, sec_half, a, ti, tj, rect):  # p
 
 
 @njit(cache=True, error_model="numpy")
+def _nearest_box(rect, slots, K, cutoff):  # pragma: no cover - compiled
+    """The smallest :func:`rect_distance_below` of ``rect`` to the present boxes of ``slots``
+    (``(K * SLOT,)``; :data:`ABSENT` without any)."""
+    best = ABSENT
+    for m in range(K):
+        if slots[m * SLOT + 6] > 0.5:
+            d = rect_distance_below(rect, slots[m * SLOT: m * SLOT + 6], cutoff)
+            if d < best:
+                best = d
+    return best
+
+
+@njit(cache=True, error_model="numpy")
 def box_distances_into(q, ft, it, T, M, R, t, links, sec_t, sec_axes, sec_half, sec_axis, slots, K, ti, tj,
                        rect, out):  # pragma: no cover - compiled
     """Each moving primitive's signed distance (m) to its nearest present box of ``slots``
@@ -107,13 +120,7 @@ def box_distances_into(q, ft, it, T, M, R, t, links, sec_t, sec_axes, sec_half, 
     primitive_poses_into(q, ft, it, T, M, R, t)
     for p in range(links.shape[0]):
         section_rectangle_into(T[links[p]], sec_t[p], sec_axes[p], sec_half[p], sec_axis[p], ti, tj, rect)
-        best = ABSENT
-        for m in range(K):
-            if slots[m * SLOT + 6] > 0.5:
-                d = rect_distance_scalar(rect, slots[m * SLOT: m * SLOT + 6])
-                if d < best:
-                    best = d
-        out[p] = best
+        out[p] = _nearest_box(rect, slots, K, np.inf)
 
 
 @njit(cache=True, error_model="numpy")
@@ -129,13 +136,7 @@ def arm_distances_into(q, ft, it, T, M, R, t, links, sec_t, sec_axes, sec_half, 
         section_rectangle_into(T[links[s]], sec_t[s], sec_axes[s], sec_half[s], sec_axis[s], ti, tj, rects[s])
     P = moving.shape[0]
     for p in range(P):
-        best = ABSENT
-        for m in range(K):
-            if slots[m * SLOT + 6] > 0.5:
-                d = rect_distance_below(rects[moving[p]], slots[m * SLOT: m * SLOT + 6], cutoff)
-                if d < best:
-                    best = d
-        out[p] = best
+        out[p] = _nearest_box(rects[moving[p]], slots, K, cutoff)
     for k in range(pair_a.shape[0]):
         out[P + k] = rect_distance_below(rects[pair_a[k]], rects[pair_b[k]], cutoff)
 

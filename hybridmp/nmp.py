@@ -157,12 +157,8 @@ def rollout(actor, robot, starts: np.ndarray, goals: np.ndarray, *, mdp: MDPConf
             paths[:, t + 1:] = paths[:, t: t + 1]
             break
         emb = embedding[rows] if embedding is not None else None
-        d = actor(observation(q[rows], goals[rows]), emb)
-        unit = getattr(actor, "unit", False)
-        if shield is not None:
-            d = np.ascontiguousarray(d if unit else normalize(d), np.float64)
-            shield.apply(q[rows], d, step_size=mdp.step_size)
-            unit = True
+        d, unit = _shielded(shield, q[rows], actor(observation(q[rows], goals[rows]), emb),
+                            getattr(actor, "unit", False), mdp.step_size)
         q_new = _step(q[rows], d, robot.lower, robot.upper, mdp.step_size, unit)
         q[rows] = q_new
         paths[:, t + 1] = q
@@ -303,13 +299,20 @@ def _python_steps(actor, goal: np.ndarray, embedding, robot, step_size: float, s
     def steps(path: np.ndarray, t: int, n: int) -> int:
         for s in range(t, t + n):
             obs[0, : robot.dof] = path[s]
-            d = actor(obs, emb)[:1]
-            if shield is not None:
-                d = np.ascontiguousarray(d if unit else normalize(d), np.float64)
-                shield.apply(path[s: s + 1], d, step_size=step_size)
-            path[s + 1] = _step(path[s: s + 1], d, robot.lower, robot.upper, step_size, unit or shield is not None)[0]
+            d, is_unit = _shielded(shield, path[s: s + 1], actor(obs, emb)[:1], unit, step_size)
+            path[s + 1] = _step(path[s: s + 1], d, robot.lower, robot.upper, step_size, is_unit)[0]
         return t + n
     return steps
+
+
+def _shielded(shield, q: np.ndarray, d: np.ndarray, unit: bool, step_size: float) -> tuple[np.ndarray, bool]:
+    """Directions ``d`` ``(N, dof)`` at joints ``q`` through ``shield`` (normalised first unless
+    ``unit``; returned as new unit rows), or as they are without one; and whether they are unit."""
+    if shield is None:
+        return d, unit
+    d = np.ascontiguousarray(d if unit else normalize(d), np.float64)
+    shield.apply(q, d, step_size=step_size)
+    return d, True
 
 
 def _step(q: np.ndarray, d: np.ndarray, lower: np.ndarray, upper: np.ndarray, step_size: float,

@@ -33,7 +33,7 @@ import numpy as np
 from .box_kernels import SLOT, shield_rows
 from .collision_geometry import build_robot_primitives
 from .collision_tables import _per_entry, _self_pair_rates, joint_contributions
-from .geometry import Box, rpy_to_matrix
+from .geometry import Box
 from .robot import RobotModel
 
 log = logging.getLogger(__name__)
@@ -69,8 +69,8 @@ class _ArmGeometry:
     them move."""
     slab: tuple[float, float]
     """The interval (m) along the plane's normal that the moving primitives span."""
-    section_of: dict
-    """Primitive index (:meth:`hybridmp.collision.CollisionWorld.primitive_geometry`) -> section."""
+    sections: list
+    """The sections themselves (:func:`hybridmp.image_features.primitive_sections`, moving or not)."""
     primitive: np.ndarray
     """Section -> primitive index."""
     contrib: np.ndarray
@@ -112,7 +112,7 @@ def _arm_geometry(robot: RobotModel) -> _ArmGeometry | None:
 
 
 def _build_geometry(robot: RobotModel) -> _ArmGeometry | None:
-    from .arm_boxes import PLANE_AXES, in_plane_axis
+    from .arm_boxes import PLANE_AXES, section_arrays
     from .collision import CollisionWorld
     from .image_features import primitive_sections
 
@@ -123,10 +123,7 @@ def _build_geometry(robot: RobotModel) -> _ArmGeometry | None:
     moving = [k for k, sec in enumerate(sections) if robot.link_ancestor_joints(sec["link"])]
     if not moving:
         return None
-    f = lambda x, dt=np.float64: np.ascontiguousarray(np.array(x), dt)  # noqa: E731
-    links = f([sec["link"] for sec in sections], np.int64)
-    sec_t, sec_axes = f(np.stack([sec["t"] for sec in sections])), f(np.stack([sec["axes3"] for sec in sections]))
-    sec_half = f(np.stack([sec["half3"] for sec in sections]))
+    links, sec_t, sec_axes, sec_half, sec_axis = section_arrays(robot, sections)
     normal = [a for a in range(3) if a not in robot.task_axes][0]
     frames = robot.link_matrices(robot.random_configurations(64, np.random.default_rng(0)))  # (64, L, 4, 4)
     base = float(frames[0, 0, normal, 3])
@@ -140,8 +137,7 @@ def _build_geometry(robot: RobotModel) -> _ArmGeometry | None:
         reach = np.abs(R[:, normal, :]) @ sec_half[k]
         lo, hi = min(lo, float((c - reach).min())), max(hi, float((c + reach).max()))
     table = CollisionWorld(robot, backend="compiled").pair_table
-    arrays = (table.ft, table.it, links, sec_t, sec_axes, sec_half, f(in_plane_axis(robot, sections), np.int64),
-              f(moving, np.int64))
+    arrays = (table.ft, table.it, links, sec_t, sec_axes, sec_half, sec_axis, np.array(moving, np.int64))
     prims = build_robot_primitives(robot)
     contrib, entry = joint_contributions(robot, prims)
     # A section is the primitive's bounding box: its corners lie up to the box's half diagonal from
@@ -150,8 +146,8 @@ def _build_geometry(robot: RobotModel) -> _ArmGeometry | None:
         extra = max(float(np.linalg.norm(sec["half3"])) - prims[sec["index"]].radius, 0.0)
         on = contrib[sec["index"]] > 0
         contrib[sec["index"], on] += extra
-    return _ArmGeometry(arrays, (lo, hi), {sec["index"]: k for k, sec in enumerate(sections)},
-                        f([sec["index"] for sec in sections], np.int64), contrib, entry)
+    return _ArmGeometry(arrays, (lo, hi), sections, np.array([sec["index"] for sec in sections], np.int64), contrib,
+                        entry)
 
 
 class Shield:
@@ -169,7 +165,7 @@ class Shield:
 
     def __init__(self, robot: RobotModel, boxes: list[Box], *, self_pairs: list[tuple[int, int]] | None = None,
                  margin: float = DEFAULT_MARGIN) -> None:
-        from .arm_boxes import PLANE_AXES, box_rectangle
+        from .arm_boxes import PLANE_AXES, box_rectangle, section_pairs
 
         if not 0 < margin <= MAX_MARGIN:
             raise ValueError(f"the shield's margin must be in (0, {MAX_MARGIN}] m, got {margin}")
@@ -184,9 +180,9 @@ class Shield:
         self.robot = robot
         self.boxes = list(boxes)
         self.margin = float(margin)
-        sec = geo.section_of
-        self.self_pairs = [(sec[a], sec[b]) for a, b in self_pairs if a in sec and b in sec]
+        self.self_pairs = section_pairs(geo.sections, self_pairs)
         """The self pairs it reads, as section index pairs."""
+        self._lower, self._upper = np.asarray(robot.lower, float), np.asarray(robot.upper, float)
         slots = np.zeros(max(len(self.boxes), 1) * SLOT)
         for m, b in enumerate(self.boxes):
             slots[m * SLOT: m * SLOT + 6] = box_rectangle(b)
@@ -207,8 +203,7 @@ class Shield:
         if q.ndim != 2 or q.shape[1] != dof or directions.shape != q.shape:
             raise ValueError(f"the shield of {self.robot.name!r} takes joints and directions of shape (N, {dof}), "
                              f"got {q.shape} and {directions.shape}")
-        return int(shield_rows(q, directions, float(step_size), np.asarray(self.robot.lower, float),
-                               np.asarray(self.robot.upper, float), self.kernel_args))
+        return int(shield_rows(q, directions, float(step_size), self._lower, self._upper, self.kernel_args))
 
     def check_robot(self, robot: RobotModel) -> None:
         """Raise ValueError unless ``robot`` is this shield's robot (the same joints)."""
@@ -224,8 +219,7 @@ class Shield:
 
 def reaches_slab(box: Box, slab: tuple[float, float], normal: int = 1) -> bool:
     """Whether ``box`` overlaps the interval ``slab`` (m) along world axis ``normal``."""
-    R = rpy_to_matrix(box.rpy)
-    reach = float(np.abs(R[normal]) @ (0.5 * np.asarray(box.size, float)))
+    reach = float(np.abs(box.rotation[normal]) @ box.half_extents)
     return box.center[normal] - reach <= slab[1] and box.center[normal] + reach >= slab[0]
 
 

@@ -38,6 +38,7 @@ from torch import nn
 from hybridmp.arm_boxes import in_plane_axis as _in_plane_axis
 from hybridmp.arm_boxes import plane_rectangles, rectangle_distance
 from hybridmp.arm_boxes import rect_distance_scalar as _rect_distance_scalar
+from hybridmp.arm_boxes import section_pairs
 from hybridmp.collision import CollisionWorld
 from hybridmp.geometry import Box
 from hybridmp.image_features import primitive_sections
@@ -114,9 +115,7 @@ class BoxGeometryModel(nn.Module):
         if not moving:
             raise ValueError(f"robot {robot.name!r} has no collision primitive that its joints move: "
                              "the exact-geometry model has nothing to measure")
-        by_index = {s["index"]: j for j, s in enumerate(sections)}
-        pairs = [(by_index[a], by_index[b]) for a, b in CollisionWorld(robot).self_pairs
-                 if a in by_index and b in by_index]
+        pairs = section_pairs(sections, CollisionWorld(robot).self_pairs)
         f = lambda x, dt=torch.float32: torch.as_tensor(np.array(x), dtype=dt)
         self.register_buffer("sec_link", f([s["link"] for s in sections], torch.long), persistent=False)
         self.register_buffer("sec_t", f(np.stack([s["t"] for s in sections])), persistent=False)

@@ -43,7 +43,11 @@ class PackedMLP:
     """The layers of an ELU MLP with a tanh output normalised to unit L2 norm (the actor)."""
 
     weights: np.ndarray
-    """All weight matrices, each ``(in, out)`` row-major, one after the other (float64)."""
+    """All weight matrices, each ``(in, out)`` row-major, one after the other: float32 when
+    every weight is a float32 value (a torch actor's, unless a scaling was folded into it), else
+    float64. The arithmetic is float64 either way (each float32 weight widens exactly), so the
+    results are the same bit for bit; float32 halves the memory every step streams (a 4x200
+    actor: 0.5 instead of 1 MB, which then fits the core's cache: a vision step ~18 -> ~15 us)."""
     biases: np.ndarray
     """All bias vectors, one after the other (float64)."""
     shapes: np.ndarray
@@ -70,7 +74,11 @@ class PackedMLP:
                 raise ValueError(f"layer {i}: weight {w.shape} and bias {b.shape} do not chain")
         if lead < 0 or tail < 0 or lead + tail > weights[0].shape[0]:
             raise ValueError(f"lead {lead} and tail {tail} do not fit {weights[0].shape[0]} inputs")
-        return cls(np.concatenate([np.ascontiguousarray(w, np.float64).ravel() for w in weights]),
+        flat = np.concatenate([np.ascontiguousarray(w, np.float64).ravel() for w in weights])
+        narrow = flat.astype(np.float32)
+        if np.array_equal(narrow, flat):  # exact: the same float64 products, half the bytes
+            flat = narrow
+        return cls(flat,
                    np.concatenate([np.asarray(b, np.float64) for b in biases]),
                    np.array([w.shape for w in weights], np.int64),
                    int(max(w.shape[1] for w in weights)), int(lead), int(tail))

@@ -53,6 +53,34 @@ def test_field_matches_exact_distances(workspaces, rng):
     assert worst_in < PIXEL  # inside an obstacle the field never reads clear by a pixel
 
 
+def _scipy_field(image: np.ndarray) -> np.ndarray:
+    """The field as it was first written: scipy's exact Euclidean distance transform."""
+    from scipy.ndimage import distance_transform_edt
+
+    dz, dx = 0.5 / image.shape[0], 1.0 / image.shape[1]
+    occupied = image > 0.5
+    half = 0.5 * min(dz, dx)
+    outside = distance_transform_edt(~occupied, sampling=(dz, dx)) - half
+    inside = distance_transform_edt(occupied, sampling=(dz, dx)) - half
+    return np.where(occupied, -inside, outside).astype(np.float32)
+
+
+def test_the_compiled_field_is_scipys_bit_for_bit(rng):
+    """Training computed every shipped vision policy's view with scipy's transform: the
+    compiled one must give the same float32 values (the family's images, sparse to dense random
+    ones, other shapes and thin strips)."""
+    images = [w.image() for w in vision_workspaces(40, seed=11)]
+    images += [(rng.random(IMAGE_SHAPE) < p).astype(float) for p in (0.001, 0.01, 0.1, 0.5, 0.9, 0.995) for _ in range(5)]
+    images += [(rng.random(shape) < 0.15).astype(float) for shape in ((7, 9), (30, 17), (1, 40), (40, 1), (2, 2))
+               for _ in range(6)]
+    checked = 0
+    for image in images:
+        if (image > 0.5).any() and not (image > 0.5).all():
+            np.testing.assert_array_equal(signed_distance_field(image), _scipy_field(image))
+            checked += 1
+    assert checked > 90
+
+
 def test_field_of_empty_and_full_images():
     assert (signed_distance_field(np.zeros(IMAGE_SHAPE)) > 1.0).all()
     assert (signed_distance_field(np.ones(IMAGE_SHAPE)) < -1.0).all()

@@ -173,3 +173,28 @@ def test_an_image_policy_is_folded_and_its_steps_are_its_rows(widowx, rng):
     d = actor(observation(path[:-1], np.repeat(goal[None], 10, 0)), np.repeat(emb[None], 10, 0))
     np.testing.assert_allclose(path[1:], np.clip(path[:-1] + 0.025 * d, widowx.lower, widowx.upper), rtol=0,
                                atol=1e-12)
+
+
+def test_float32_weights_are_packed_narrow_and_give_the_same_bits(widowx, rng):
+    """A torch actor's weights are float32 values: packed as float32 (half the bytes a step
+    streams) they give the float64 packing's directions and paths bit for bit; weights that
+    are not (the joint scaling folded into a plain actor's first layer) stay float64."""
+    config = NetworkConfig(actor_hidden=(16, 16), image=True, embed_dim=8)
+    actor = NumpyActor(_actor(widowx, seed=7, config=config))
+    assert actor.mlp.weights.dtype == np.float32
+    wide = PackedMLP(actor.mlp.weights.astype(np.float64), actor.mlp.biases, actor.mlp.shapes, actor.mlp.width,
+                     actor.mlp.lead, actor.mlp.tail)
+    x = rng.normal(size=(20, actor.mlp.n_in))
+    np.testing.assert_array_equal(forward_rows(actor.mlp, x), forward_rows(wide, x))
+    goal, emb = np.array([0.2, 0.3]), rng.normal(size=8)
+    fixed, off, scale = actor.step_inputs(goal, emb)
+    paths = []
+    for mlp in (actor.mlp, wide):
+        path = np.zeros((31, widowx.dof))
+        path[0] = widowx.random_configurations(1, np.random.default_rng(3))[0]
+        advance(mlp, path, 0, 30, fixed, offset=off, scale=scale, lower=widowx.lower, upper=widowx.upper,
+                step_size=0.025)
+        paths.append(path)
+    np.testing.assert_array_equal(paths[0], paths[1])
+    plain = NumpyActor(_actor(widowx, seed=7))
+    assert plain.mlp.weights.dtype == np.float64  # w / scale is no float32 value

@@ -96,7 +96,8 @@ class HybridOptions:
     """Second opinions: when the chosen policy's rollout fails, up to this many other
     candidate policies that know these obstacles (:func:`hybridmp.policy.able`: trained on
     exactly them, or image policies; with ``policy="auto"`` the shipped ``vision_alt*``
-    policies among a user's boxes) roll out in turn from the start, each certified as it goes,
+    policies among a user's boxes, best recorded validation success first) roll out in turn from
+    the start, each certified as it goes,
     and the first that succeeds is returned (``source="nmp"``, ``extra["policy"]`` its name,
     ``extra["policies_tried"]`` all that rolled out). A failed rollout costs milliseconds,
     an OMPL search tenths of seconds. When all fail, the handover goes on from the chosen

@@ -149,3 +149,18 @@ def test_a_box_local_policy_is_not_able_for_meshes_and_another_image_policy_is(t
     assert choose([box_policy, field_policy], [hm.MeshObstacle(mesh)]) is field_policy
     nine = [hm.Box((-0.4 + 0.09 * i, 0.0, 0.45), (0.02, 0.02, 0.02)) for i in range(9)]
     assert able([box_policy, field_policy], nine) == [field_policy]
+
+
+def test_auto_ranks_the_image_policies_by_their_measured_success(widowx):
+    """``"auto"``'s candidates: the fixed-workspace policies, then the image policies best first
+    by the validation success their files record, so the best one is chosen among a user's boxes
+    and the second opinions roll out in that order."""
+    from hybridmp.policy import choose, measured_success, shipped_for
+
+    pols = shipped_for(widowx)
+    image = [p for p in pols if p.image]
+    assert len(image) >= 2 and all(not p.image for p in pols[: len(pols) - len(image)])
+    scores = [measured_success(p) for p in image]
+    assert scores == sorted(scores, reverse=True) and scores[0] > scores[-1] > 0.5
+    assert choose(pols, fixed_workspace("hard").obstacles).name == "hard"
+    assert choose(pols, [b for b in fixed_workspace("hard").obstacles][:2]) is image[0]

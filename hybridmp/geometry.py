@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Union
 
 import numpy as np
@@ -36,6 +37,14 @@ def _vector3(value, what: str) -> tuple[float, float, float]:
     return (float(arr[0]), float(arr[1]), float(arr[2]))
 
 
+_CORNER_SIGNS = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], float)
+
+
+def _frozen(a: np.ndarray) -> np.ndarray:
+    a.flags.writeable = False
+    return a
+
+
 @dataclass(frozen=True)
 class Box:
     """An oriented box obstacle.
@@ -58,20 +67,25 @@ class Box:
         if min(self.size) <= 0.0:
             raise InvalidObstacleError(f"Box.size must be positive along every axis, got {self.size}")
 
-    @property
+    # The derived arrays are computed once per box (a planner reads them for every view, shield
+    # and image of the same obstacles) and read-only, so no caller can change a box through them.
+    @cached_property
     def rotation(self) -> np.ndarray:
-        """``(3, 3)`` rotation of the box frame in the world."""
-        return rpy_to_matrix(self.rpy)
+        """``(3, 3)`` rotation of the box frame in the world (read-only)."""
+        return _frozen(rpy_to_matrix(self.rpy))
 
-    @property
+    @cached_property
     def half_extents(self) -> np.ndarray:
-        """``(3,)`` half side lengths, metres."""
-        return 0.5 * np.asarray(self.size)
+        """``(3,)`` half side lengths, metres (read-only)."""
+        return _frozen(0.5 * np.asarray(self.size))
 
     def corners(self) -> np.ndarray:
-        """``(8, 3)`` world coordinates of the corners."""
-        signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], float)
-        return np.asarray(self.center) + (signs * self.half_extents) @ self.rotation.T
+        """``(8, 3)`` world coordinates of the corners (read-only)."""
+        return self._corners
+
+    @cached_property
+    def _corners(self) -> np.ndarray:
+        return _frozen(np.asarray(self.center) + (_CORNER_SIGNS * self.half_extents) @ self.rotation.T)
 
     def contains(self, points: np.ndarray) -> np.ndarray:
         """Boolean mask of which ``(..., 3)`` world points lie inside or on the box."""

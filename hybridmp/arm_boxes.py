@@ -37,9 +37,9 @@ from .arm_features import LOCAL_CLIP, _near_goal, goal_candidates
 from .box_kernels import (ABSENT, NO_SHIELD, SLOT, box_distances_into, rect_distance_scalar, shield_into,
                           shield_scratch)
 from .collision_kernels import H_LINKS, H_PRIMS
-from .geometry import Box, rpy_to_matrix
+from .geometry import Box
 from .image_features import primitive_sections
-from .numba_mlp import _forward_row, folded_base
+from .numba_mlp import _forward_row, blend_into, folded_base, remember_into, smoothing_memory
 from .robot import RobotModel
 
 
@@ -122,7 +122,7 @@ def box_rectangle(box: Box, task_axes: Sequence[int] = PLANE_AXES) -> np.ndarray
     x axis projected as ``u``: :func:`plane_rectangles` in numpy (the same numbers, without
     torch's per-call cost)."""
     i, j = task_axes
-    R = rpy_to_matrix(box.rpy)
+    R = box.rotation  # rpy_to_matrix(box.rpy), computed once per box
     half = np.asarray(box.size, float) / 2
     ex, ez = R[i], R[j]
     ux, uz = ex[0], ez[0]
@@ -278,7 +278,7 @@ def _box_minima_rows(Q, ft, it, links, sec_t, sec_axes, sec_half, sec_axis, rows
 @njit(cache=True)
 def _advance_boxes(path, t0, n, fixed, offset, scale, weights, biases, shapes, width, lower, upper, step_size,
                    ft, it, links, sec_t, sec_axes, sec_half, sec_axis, slots, K, ti, tj, lo,
-                   hi, base, ee, ee_off, goal, reach2, shield):  # pragma: no cover - compiled
+                   hi, base, ee, ee_off, goal, reach2, shield, memory):  # pragma: no cover - compiled
     """:func:`hybridmp.numba_mlp.advance` for a ``"box-local"`` actor: the input row of each
     step is ``[scaled joints (float32-rounded), fixed (scaled goal, grid view), box minima]``;
     stops early at goal candidates as :func:`hybridmp.arm_features._advance_local`."""
@@ -306,7 +306,9 @@ def _advance_boxes(path, t0, n, fixed, offset, scale, weights, biases, shapes, w
         if s > t0 and _near_goal(T, ee, ee_off, goal, ti, tj, reach2):
             return s
         _forward_row(x, weights, biases, shapes, h0, h1, d, dof, P, base)
+        blend_into(d, memory)
         shield_into(path[s], d, step_size, lower, upper, shield, work)
+        remember_into(d, memory)
         for j in range(dof):
             v = path[s, j] + step_size * d[j]
             path[s + 1, j] = min(max(v, lower[j]), upper[j])
@@ -342,11 +344,12 @@ class ArmBoxMinimaNumpy:
     def advance(self, mlp, path: np.ndarray, t: int, n: int, fixed: np.ndarray, rows: np.ndarray,
                 shape: tuple[int, int], *, offset: np.ndarray, scale: np.ndarray, lower: np.ndarray,
                 upper: np.ndarray, step_size: float, base: np.ndarray | None = None,
-                stop_near: tuple[np.ndarray, float] | None = None, shield: tuple | None = None) -> int:
+                stop_near: tuple[np.ndarray, float] | None = None, shield: tuple | None = None,
+                memory: np.ndarray | None = None) -> int:
         """Roll ``n`` steps of a ``"box-local"`` actor (``mlp``: its
         :class:`hybridmp.numba_mlp.PackedMLP`) on from ``path[t]`` in place, folded and stopping
-        near the goal as :meth:`hybridmp.arm_features.ArmFieldMinimaNumpy.advance`; returns
-        the last state's index."""
+        near the goal as :meth:`hybridmp.arm_features.ArmFieldMinimaNumpy.advance` (``shield``,
+        ``memory`` too); returns the last state's index."""
         if not (0 <= t and t + n < len(path)):
             raise ValueError(f"steps {t + 1}..{t + n} do not fit a path of {len(path)} points")
         K, _ = shape
@@ -354,7 +357,8 @@ class ArmBoxMinimaNumpy:
         base = folded_base(mlp, fixed, len(path[0]), self.n_primitives, base)
         return _advance_boxes(path, t, n, fixed, offset, scale, mlp.weights, mlp.biases, mlp.shapes, mlp.width,
                               lower, upper, float(step_size), *self._geometry(), slots, K, *PLANE_AXES, *LOCAL_CLIP,
-                              base, *goal_candidates(self.robot, stop_near), NO_SHIELD if shield is None else shield)
+                              base, *goal_candidates(self.robot, stop_near), NO_SHIELD if shield is None else shield,
+                              smoothing_memory(len(path[0])) if memory is None else memory)
 
 
 __all__ = ["DEFAULT_SLOTS", "SLOT", "ArmBoxMinima", "ArmBoxMinimaNumpy", "box_rectangle", "in_plane_axis",

@@ -29,7 +29,7 @@ from torch import nn
 from .box_kernels import NO_SHIELD, shield_into, shield_scratch
 from .collision_kernels import H_LINKS, H_PRIMS, primitive_poses_into
 from .image_features import arm_outline_points, sample_flat
-from .numba_mlp import _forward_row, folded_base
+from .numba_mlp import _forward_row, blend_into, folded_base, remember_into, smoothing_memory
 from .robot import RobotModel
 from .scenarios import IMAGE_X, IMAGE_Z
 
@@ -148,7 +148,7 @@ def _near_goal(T, ee, ee_off, goal, ti, tj, reach2):  # pragma: no cover - compi
 @njit(cache=True)
 def _advance_local(path, t0, n, fixed, offset, scale, weights, biases, shapes, width, lower, upper, step_size,
                    ft, it, links, local, starts, field, H, W, ti, tj, base, ee, ee_off, goal,
-                   reach2, shield):  # pragma: no cover - compiled
+                   reach2, shield, memory):  # pragma: no cover - compiled
     """:func:`hybridmp.numba_mlp.advance` for an ``"sdf-local"`` actor: the input row of each
     step is ``[scaled joints (float32-rounded), fixed (scaled goal, grid view), field minima]``.
     Stops early (returns ``s < t0 + n``) at the first state ``path[s]``, ``s > t0``, whose
@@ -177,7 +177,9 @@ def _advance_local(path, t0, n, fixed, offset, scale, weights, biases, shapes, w
         if s > t0 and _near_goal(T, ee, ee_off, goal, ti, tj, reach2):
             return s
         _forward_row(x, weights, biases, shapes, h0, h1, d, dof, P, base)
+        blend_into(d, memory)
         shield_into(path[s], d, step_size, lower, upper, shield, work)
+        remember_into(d, memory)
         for j in range(dof):
             v = path[s, j] + step_size * d[j]
             path[s + 1, j] = min(max(v, lower[j]), upper[j])
@@ -212,14 +214,16 @@ class ArmFieldMinimaNumpy:
     def advance(self, mlp, path: np.ndarray, t: int, n: int, fixed: np.ndarray, field: np.ndarray,
                 field_shape: tuple[int, int], *, offset: np.ndarray, scale: np.ndarray, lower: np.ndarray,
                 upper: np.ndarray, step_size: float, base: np.ndarray | None = None,
-                stop_near: tuple[np.ndarray, float] | None = None, shield: tuple | None = None) -> int:
+                stop_near: tuple[np.ndarray, float] | None = None, shield: tuple | None = None,
+                memory: np.ndarray | None = None) -> int:
         """Roll ``n`` steps of an ``"sdf-local"`` actor (``mlp``: its
         :class:`hybridmp.numba_mlp.PackedMLP`, folded with ``lead`` the joints and ``tail`` the
         minima) on from ``path[t]`` in place; returns ``t + n``, or with ``stop_near`` =
         ``(goal point (task_dim,), radius)`` the first ``s`` in ``t + 1 .. t + n - 1`` whose
         end-effector point may be within ``radius`` (m) of the goal (the joints rounded to
         float32, as the actor reads them: the caller tests ``path[s]`` exactly). ``base``:
-        :func:`hybridmp.numba_mlp.first_base` of ``fixed`` (computed here when None)."""
+        :func:`hybridmp.numba_mlp.first_base` of ``fixed`` (computed here when None);
+        ``shield``, ``memory``: as :func:`hybridmp.numba_mlp.advance`."""
         if not (0 <= t and t + n < len(path)):
             raise ValueError(f"steps {t + 1}..{t + n} do not fit a path of {len(path)} points")
         H, W = field_shape
@@ -227,7 +231,8 @@ class ArmFieldMinimaNumpy:
         return _advance_local(path, t, n, fixed, offset, scale, mlp.weights, mlp.biases, mlp.shapes, mlp.width,
                               lower, upper, float(step_size), self.ft, self.it, self.links, self.local, self.starts,
                               np.ascontiguousarray(field, np.float64).ravel(), H, W, *self.task_axes, base,
-                              *goal_candidates(self.robot, stop_near), NO_SHIELD if shield is None else shield)
+                              *goal_candidates(self.robot, stop_near), NO_SHIELD if shield is None else shield,
+                              smoothing_memory(len(path[0])) if memory is None else memory)
 
 
 GOAL_MARGIN = 1e-6

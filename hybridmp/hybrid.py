@@ -140,6 +140,19 @@ class HybridOptions:
     shield_margin: float = 1e-3
     """Metres: the clearance each shielded step keeps from the boxes and between the arm's links
     at its end and midpoint; at most ``hybridmp.shield.MAX_MARGIN`` (0.01)."""
+    smoothing: float = 0.8
+    """Direction smoothing of every rollout, in ``[0, 1)``: each step's direction is
+    ``normalize((1 - smoothing) pi(s) + smoothing d_prev)``, ``d_prev`` the direction the
+    previous step took (after the shield, which then corrects the blend): it damps the policies'
+    dithering in free space, their commonest failure. Chosen on 1500 queries drawn in the
+    vision *training* workspaces (the ``"vision"`` policy at the 400-step cap solved 0.579 /
+    0.586 / 0.591 / 0.589 / 0.594 / 0.597 of them at 0 / 0.5 / 0.65 / 0.75 / 0.8 / 0.9). On the
+    1000 vision validation queries, through the shield: ``"vision"`` 0.908 -> 0.918 at the
+    authors' step cap, 0.923 -> 0.944 at the planner's 400 steps (``vision_alt3`` 0.901 ->
+    0.926 and 0.920 -> 0.948), the four vision policies together 0.971 -> 0.972 and 0.973 ->
+    0.977 (so 77 -> 56 queries need a second opinion, 27 -> 23 go to OMPL); simple 0.996 ->
+    0.996, hard 0.980 -> 0.981 (``python -m training.evaluate POLICY --split validation
+    --shield --smoothing [--planner-cap]``). 0: the policies' own directions."""
 
     def __post_init__(self) -> None:
         if self.handover not in HANDOVERS:
@@ -163,6 +176,9 @@ class HybridOptions:
         if not self.shield_margin <= MAX_MARGIN:
             raise InvalidOptionError(f"shield_margin must be at most {MAX_MARGIN} m (the shield looks only within "
                                      f"a few centimetres of the obstacles), got {self.shield_margin!r}")
+        if not (isinstance(self.smoothing, (int, float)) and not isinstance(self.smoothing, bool)
+                and 0.0 <= self.smoothing < 1.0):
+            raise InvalidOptionError(f"smoothing must be a number in [0, 1), got {self.smoothing!r}")
         for name in ("shortcut", "shortcut_prefix", "shield"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise InvalidOptionError(f"{name} must be True or False, got {getattr(self, name)!r}")
@@ -185,7 +201,7 @@ def neural_attempt(policy, world, start: np.ndarray, target: np.ndarray, toleran
     :func:`shield_of`, certified chunk by chunk (:func:`hybridmp.nmp.rollout_one`)."""
     return rollout_one(policy.actor, world, start, target, tolerance=tolerance, step_size=policy.mdp.step_size,
                        max_steps=step_cap(policy, options), chunk=options.chunk, embedding=embedding,
-                       shield=shield_of(world, options))
+                       shield=shield_of(world, options), smoothing=float(options.smoothing))
 
 
 def neural_attempts(policy, world, starts: np.ndarray, targets: np.ndarray, tolerances: np.ndarray,
@@ -195,7 +211,8 @@ def neural_attempts(policy, world, starts: np.ndarray, targets: np.ndarray, tole
     n = len(starts)
     emb = None if embedding is None else np.repeat(embedding, n, axis=0)
     res = rollout(policy.actor, world.robot, starts, targets, mdp=policy.mdp, max_steps=step_cap(policy, options),
-                  embedding=emb, tolerance=tolerances, shield=shield_of(world, options))
+                  embedding=emb, tolerance=tolerances, shield=shield_of(world, options),
+                  smoothing=float(options.smoothing))
     first = certify(world, res)
     return [_as_chunked(res.path(i), bool(res.reached[i]), int(first[i]), options.chunk) for i in range(n)]
 
@@ -229,7 +246,7 @@ def perturbed_attempt(policy, world, start: np.ndarray, target: np.ndarray, tole
     for i in range(options.perturbed_rollouts):
         att = rollout_one(noisy, world, start, target, tolerance=tolerance, step_size=policy.mdp.step_size,
                           max_steps=step_cap(policy, options), chunk=options.chunk, embedding=embedding,
-                          shield=shield_of(world, options))
+                          shield=shield_of(world, options), smoothing=float(options.smoothing))
         if att.success:
             return att, i
     return None, -1
@@ -388,7 +405,8 @@ class Handover:
         if not reached and len(path) - 1 < cap:
             rest, reached = extend(policy.actor, self.robot, path[-1], np.asarray(goal, float), tolerance=tolerance,
                                    step_size=policy.mdp.step_size, max_steps=cap - (len(path) - 1), embedding=emb,
-                                   shield=shield_of(run.world, self.options))
+                                   shield=shield_of(run.world, self.options),
+                                   smoothing=float(self.options.smoothing))
             path = np.vstack([path, rest[1:]])
         steps, done = len(path) - 1, len(attempt.certified) - 1
         seg_ok = np.ones(steps, bool)  # the attempt certified its first ``done`` segments; the rest is checked here

@@ -124,7 +124,7 @@ class Rollout:
 
 def rollout(actor, robot, starts: np.ndarray, goals: np.ndarray, *, mdp: MDPConfig | None = None,
             max_steps: int | np.ndarray = 200, embedding: np.ndarray | None = None,
-            tolerance: float | np.ndarray | None = None, shield=None) -> Rollout:
+            tolerance: float | np.ndarray | None = None, shield=None, smoothing: float = 0.0) -> Rollout:
     """Roll the actor out from ``starts`` ``(N, dof)`` toward end-effector goals ``goals``
     ``(N, task_dim)`` (m) (for a goal-joints policy, goal rows ``(N, task_dim + dof)``: the
     point, then the goal's joints; the goal test reads the point).
@@ -133,9 +133,13 @@ def rollout(actor, robot, starts: np.ndarray, goals: np.ndarray, *, mdp: MDPConf
     ``max_steps``: one cap or ``(N,)`` caps; ``embedding``: ``(N, E)`` image embeddings for image
     policies; ``tolerance``: one goal radius or ``(N,)`` radii (m; default the MDP's);
     ``shield``: a :class:`hybridmp.shield.Shield` that corrects each direction before its step
-    (None: the policy's directions as they are). A start already within the tolerance takes no
-    step.
+    (None: the policy's directions as they are); ``smoothing``: blend each direction with the
+    one the row's previous step took, ``normalize((1 - smoothing) d + smoothing d_prev)``,
+    before the shield (:func:`hybridmp.numba_mlp.blend_into`; 0: none). A start already within
+    the tolerance takes no step.
     """
+    from .numba_mlp import smoothing_memory
+
     mdp = mdp or MDPConfig()
     if shield is not None:
         shield.check_robot(robot)
@@ -151,14 +155,17 @@ def rollout(actor, robot, starts: np.ndarray, goals: np.ndarray, *, mdp: MDPConf
     points = goals[:, : robot.task_dim]
     reached = goal_reached(robot.task_position(q), points, tol) if n else np.zeros(0, bool)
     active = ~reached & (caps > 0)
+    memory = np.repeat(smoothing_memory(robot.dof, smoothing)[None], n, axis=0)
     for t in range(horizon):
         rows = np.flatnonzero(active)
         if len(rows) == 0:
             paths[:, t + 1:] = paths[:, t: t + 1]
             break
         emb = embedding[rows] if embedding is not None else None
+        mem = memory[rows]
         d, unit = _shielded(shield, q[rows], actor(observation(q[rows], goals[rows]), emb),
-                            getattr(actor, "unit", False), mdp.step_size)
+                            getattr(actor, "unit", False), mdp.step_size, mem)
+        memory[rows] = mem
         q_new = _step(q[rows], d, robot.lower, robot.upper, mdp.step_size, unit)
         q[rows] = q_new
         paths[:, t + 1] = q
@@ -195,7 +202,7 @@ class Attempt:
 
 def rollout_one(actor, world, start: np.ndarray, goal: np.ndarray, *, tolerance: float, step_size: float = 0.025,
                 max_steps: int = 200, chunk: int = 64, embedding: np.ndarray | None = None,
-                shield=None) -> Attempt:
+                shield=None, smoothing: float = 0.0) -> Attempt:
     """Roll the actor out for one query and certify it as it goes.
 
     Every ``chunk`` steps the new segments are checked in one batch (certified motion check of
@@ -205,24 +212,27 @@ def rollout_one(actor, world, start: np.ndarray, goal: np.ndarray, *, tolerance:
     the goal's joints), ``tolerance`` its radius (m). A :class:`NumpyActor` runs its steps
     compiled (:func:`hybridmp.numba_mlp.advance`); any other callable
     ``(obs (1, obs_dim), embedding) -> directions (1, dof)`` step by step. Both give the path of
-    :func:`rollout` bit for bit (with the same ``shield``: a :class:`hybridmp.shield.Shield`).
+    :func:`rollout` bit for bit (with the same ``shield``: a :class:`hybridmp.shield.Shield`,
+    and ``smoothing``).
     """
     return _roll(actor, world.robot, world, start, goal, tolerance=tolerance, step_size=step_size,
-                 max_steps=max_steps, chunk=chunk, embedding=embedding, shield=shield)
+                 max_steps=max_steps, chunk=chunk, embedding=embedding, shield=shield, smoothing=smoothing)
 
 
 def extend(actor, robot, start: np.ndarray, goal: np.ndarray, *, tolerance: float, step_size: float = 0.025,
-           max_steps: int = 200, embedding: np.ndarray | None = None, shield=None) -> tuple[np.ndarray, bool]:
+           max_steps: int = 200, embedding: np.ndarray | None = None, shield=None,
+           smoothing: float = 0.0) -> tuple[np.ndarray, bool]:
     """:func:`rollout_one` without the checks: the path ``(T + 1, dof)`` from ``start`` until
     the goal is reached or ``max_steps`` are taken, and whether it reached the goal (the
     ``"bridge"`` handover continues a rollout past its first collision with it). The same path
     as :func:`rollout` for that row, bit for bit, compiled for a :class:`NumpyActor`."""
     att = _roll(actor, robot, None, start, goal, tolerance=tolerance, step_size=step_size, max_steps=max_steps,
-                chunk=max(max_steps, 1), embedding=embedding, shield=shield)
+                chunk=max(max_steps, 1), embedding=embedding, shield=shield, smoothing=smoothing)
     return att.path, att.reached
 
 
-def _roll(actor, robot, world, start, goal, *, tolerance, step_size, max_steps, chunk, embedding, shield) -> Attempt:
+def _roll(actor, robot, world, start, goal, *, tolerance, step_size, max_steps, chunk, embedding, shield,
+          smoothing=0.0) -> Attempt:
     """The loop of :func:`rollout_one` (``world`` None: nothing is certified)."""
     if chunk < 1 or max_steps < 0:
         raise ValueError(f"chunk must be >= 1 and max_steps >= 0, got {chunk}, {max_steps}")
@@ -243,8 +253,12 @@ def _roll(actor, robot, world, start, goal, *, tolerance, step_size, max_steps, 
     # tested here. The same states are tested either way where they matter: the first one
     # within reach ends the rollout.
     near = isinstance(actor, NumpyActor) and actor.local is not None
-    steps = _compiled_steps(actor, goal, embedding, robot, step_size, (point, tolerance) if near else None, shield) \
-        if isinstance(actor, NumpyActor) else _python_steps(actor, goal, embedding, robot, step_size, shield)
+    from .numba_mlp import smoothing_memory
+
+    memory = smoothing_memory(robot.dof, smoothing)  # carried across the chunks
+    steps = _compiled_steps(actor, goal, embedding, robot, step_size, (point, tolerance) if near else None, shield,
+                            memory) \
+        if isinstance(actor, NumpyActor) else _python_steps(actor, goal, embedding, robot, step_size, shield, memory)
     t = checked = 0
     while not reached and t < max_steps:
         if near:
@@ -268,7 +282,7 @@ def _roll(actor, robot, world, start, goal, *, tolerance, step_size, max_steps, 
 
 
 def _compiled_steps(actor: NumpyActor, goal: np.ndarray, embedding, robot, step_size: float, stop_near=None,
-                    shield=None):
+                    shield=None, memory=None):
     from .numba_mlp import advance, first_base
 
     sh = None if shield is None else shield.kernel_args
@@ -281,16 +295,16 @@ def _compiled_steps(actor: NumpyActor, goal: np.ndarray, embedding, robot, step_
         def local_steps(path: np.ndarray, t: int, n: int) -> int:
             return actor.local.advance(actor.mlp, path, t, n, fixed, field, actor.field_shape, offset=offset,
                                        scale=scale, lower=lower, upper=upper, step_size=step_size, base=base,
-                                       stop_near=stop_near, shield=sh)
+                                       stop_near=stop_near, shield=sh, memory=memory)
         return local_steps
 
     def steps(path: np.ndarray, t: int, n: int) -> int:
         return advance(actor.mlp, path, t, n, fixed, offset=offset, scale=scale, lower=lower, upper=upper,
-                       step_size=step_size, base=base, shield=sh)
+                       step_size=step_size, base=base, shield=sh, memory=memory)
     return steps
 
 
-def _python_steps(actor, goal: np.ndarray, embedding, robot, step_size: float, shield=None):
+def _python_steps(actor, goal: np.ndarray, embedding, robot, step_size: float, shield=None, memory=None):
     obs = np.empty((1, robot.dof + len(goal)), np.float32)  # as :func:`observation`
     obs[0, robot.dof:] = goal
     emb = None if embedding is None else np.asarray(embedding, float).reshape(1, -1)
@@ -299,19 +313,31 @@ def _python_steps(actor, goal: np.ndarray, embedding, robot, step_size: float, s
     def steps(path: np.ndarray, t: int, n: int) -> int:
         for s in range(t, t + n):
             obs[0, : robot.dof] = path[s]
-            d, is_unit = _shielded(shield, path[s: s + 1], actor(obs, emb)[:1], unit, step_size)
+            d, is_unit = _shielded(shield, path[s: s + 1], actor(obs, emb)[:1], unit, step_size,
+                                   None if memory is None else memory[None])
             path[s + 1] = _step(path[s: s + 1], d, robot.lower, robot.upper, step_size, is_unit)[0]
         return t + n
     return steps
 
 
-def _shielded(shield, q: np.ndarray, d: np.ndarray, unit: bool, step_size: float) -> tuple[np.ndarray, bool]:
-    """Directions ``d`` ``(N, dof)`` at joints ``q`` through ``shield`` (normalised first unless
-    ``unit``; returned as new unit rows), or as they are without one; and whether they are unit."""
-    if shield is None:
+def _shielded(shield, q: np.ndarray, d: np.ndarray, unit: bool, step_size: float,
+              memory: np.ndarray | None = None) -> tuple[np.ndarray, bool]:
+    """Directions ``d`` ``(N, dof)`` at joints ``q`` smoothed with the rows' ``memory``
+    ``(N, dof + 2)`` (:func:`hybridmp.numba_mlp.smoothing_memory`, updated in place; None or
+    smoothing 0: not) and then through ``shield`` (normalised first unless ``unit``; returned as
+    new unit rows), or as they are with neither; and whether they are unit."""
+    smooth = memory is not None and len(memory) and memory[0, 0] > 0
+    if shield is None and not smooth:
         return d, unit
-    d = np.ascontiguousarray(d if unit else normalize(d), np.float64)
-    shield.apply(q, d, step_size=step_size)
+    from .numba_mlp import blend_rows, remember_rows
+
+    d = np.array(d if unit else normalize(d), np.float64, order="C")
+    if smooth:
+        blend_rows(d, memory)
+    if shield is not None:
+        shield.apply(q, d, step_size=step_size)
+    if smooth:
+        remember_rows(d, memory)
     return d, True
 
 

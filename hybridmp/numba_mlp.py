@@ -247,9 +247,63 @@ def folded_base(mlp: PackedMLP, fixed: np.ndarray, lead: int, tail: int, base: n
     return first_base(mlp, fixed) if base is None else np.ascontiguousarray(base, np.float64)
 
 
+def smoothing_memory(dof: int, smoothing: float = 0.0) -> np.ndarray:
+    """The state a rollout's direction smoothing carries from step to step (and across the
+    chunks of one rollout): ``[smoothing, have a previous direction, previous direction (dof)]``
+    (float64). ``smoothing`` 0: the policy's directions as they are."""
+    if not 0.0 <= smoothing < 1.0:
+        raise ValueError(f"smoothing must be in [0, 1), got {smoothing}")
+    memory = np.zeros(dof + 2)
+    memory[0] = smoothing
+    return memory
+
+
+@njit(cache=True)
+def blend_into(d, memory):  # pragma: no cover - compiled
+    """Direction smoothing: the unit direction ``d`` ``(dof,)`` becomes, in place,
+    ``normalize((1 - b) d + b d_prev)`` with ``b = memory[0]`` and ``d_prev`` the direction the
+    rollout's previous step took (:func:`remember_into`); the first step, or ``b = 0``, keeps
+    ``d``. ``normalize`` as :func:`hybridmp.mdp.normalize` (a row of norm <= 1e-12 becomes 0)."""
+    b = memory[0]
+    if b <= 0.0 or memory[1] == 0.0:
+        return
+    s = 0.0
+    for j in range(d.shape[0]):
+        v = (1.0 - b) * d[j] + b * memory[2 + j]
+        d[j] = v
+        s += v * v
+    norm = np.sqrt(s)
+    for j in range(d.shape[0]):
+        d[j] = d[j] / max(norm, 1e-12) if norm > 1e-12 else 0.0
+
+
+@njit(cache=True)
+def remember_into(d, memory):  # pragma: no cover - compiled
+    """Keep the direction ``d`` a step took (after the shield) for the next step's blend."""
+    if memory[0] <= 0.0:
+        return
+    memory[1] = 1.0
+    for j in range(d.shape[0]):
+        memory[2 + j] = d[j]
+
+
+@njit(cache=True)
+def blend_rows(d, memory):  # pragma: no cover - compiled
+    """:func:`blend_into` for each row of ``d`` ``(N, dof)`` with its memory row ``(N, dof + 2)``."""
+    for r in range(d.shape[0]):
+        blend_into(d[r], memory[r])
+
+
+@njit(cache=True)
+def remember_rows(d, memory):  # pragma: no cover - compiled
+    """:func:`remember_into` for each row."""
+    for r in range(d.shape[0]):
+        remember_into(d[r], memory[r])
+
+
 @njit(cache=True)
 def _advance(path, t, n, fixed, offset, scale, weights, biases, shapes, width, lower, upper,
-             step_size, lead, base, shield):  # pragma: no cover - compiled
+             step_size, lead, base, shield, memory):  # pragma: no cover - compiled
     """Steps ``t + 1 .. t + n`` of one rollout into ``path`` ``(T + 1, dof)``.
 
     Input row of step ``s``: the joints ``path[s - 1]`` rounded to float32 (as the observation
@@ -259,7 +313,8 @@ def _advance(path, t, n, fixed, offset, scale, weights, biases, shapes, width, l
     (:func:`hybridmp.mdp.next_joints`). A folded MLP (``base`` not empty, ``lead`` joints; see
     :attr:`PackedMLP.lead`) starts each step's first layer from ``base``. ``shield``: the tuple of
     :meth:`hybridmp.shield.Shield.kernel_args` (or :data:`hybridmp.box_kernels.NO_SHIELD`), which
-    corrects each direction before the step (:func:`hybridmp.box_kernels.shield_into`)."""
+    corrects each direction before the step (:func:`hybridmp.box_kernels.shield_into`), after
+    the direction smoothing of ``memory`` (:func:`smoothing_memory`, :func:`blend_into`)."""
     dof = path.shape[1]
     work = shield_scratch(shield, dof)
     x = np.empty(dof + fixed.shape[0])
@@ -277,7 +332,9 @@ def _advance(path, t, n, fixed, offset, scale, weights, biases, shapes, width, l
             _forward_row(x, weights, biases, shapes, h0, h1, d, lead, 0, base)
         else:
             _forward_row(x, weights, biases, shapes, h0, h1, d)
+        blend_into(d, memory)
         shield_into(path[s], d, step_size, lower, upper, shield, work)
+        remember_into(d, memory)
         for j in range(dof):
             v = path[s, j] + step_size * d[j]
             path[s + 1, j] = min(max(v, lower[j]), upper[j])
@@ -286,13 +343,14 @@ def _advance(path, t, n, fixed, offset, scale, weights, biases, shapes, width, l
 
 def advance(mlp: PackedMLP, path: np.ndarray, t: int, n: int, fixed: np.ndarray, *, offset: np.ndarray,
             scale: np.ndarray, lower: np.ndarray, upper: np.ndarray, step_size: float,
-            base: np.ndarray | None = None, shield: tuple | None = None) -> int:
+            base: np.ndarray | None = None, shield: tuple | None = None, memory: np.ndarray | None = None) -> int:
     """Roll ``n`` policy steps on from ``path[t]`` in place (see :func:`_advance`); returns
     ``t + n``. ``path`` ``(T + 1, dof)`` float64 C-contiguous with ``t + n <= T``; ``fixed``:
     the input row after the joints; ``offset``, ``scale``: ``(dof,)`` joint scaling or empty;
     ``base``: :func:`first_base` of ``fixed`` (computed here when None; a rollout computes it
     once for all its calls); ``shield``: :attr:`hybridmp.shield.Shield.kernel_args` (None: no
-    shield)."""
+    shield); ``memory``: the rollout's :func:`smoothing_memory` (None: no smoothing), updated
+    in place."""
     if not (0 <= t and t + n < len(path)):
         raise ValueError(f"steps {t + 1}..{t + n} do not fit a path of {len(path)} points")
     if mlp.tail:
@@ -300,7 +358,9 @@ def advance(mlp: PackedMLP, path: np.ndarray, t: int, n: int, fixed: np.ndarray,
     if base is None:
         base = first_base(mlp, fixed)
     return _advance(path, t, n, fixed, offset, scale, mlp.weights, mlp.biases, mlp.shapes, mlp.width,
-                    lower, upper, float(step_size), mlp.lead, base, NO_SHIELD if shield is None else shield)
+                    lower, upper, float(step_size), mlp.lead, base, NO_SHIELD if shield is None else shield,
+                    smoothing_memory(len(path[0])) if memory is None else memory)
 
 
-__all__ = ["PackedMLP", "advance", "first_base", "folded_base", "forward_rows"]
+__all__ = ["PackedMLP", "advance", "blend_rows", "first_base", "folded_base", "forward_rows", "remember_rows",
+           "smoothing_memory"]

@@ -29,9 +29,9 @@ SIMPLE = fixed_workspace("simple").obstacles
 HARD = fixed_workspace("hard").obstacles
 
 
-def _test_queries(scenario: str, n: int):
+def _test_queries(scenario: str, n: int, split: str = "test"):
     z = np.load(DATA / f"queries-{scenario}.npz", allow_pickle=False)
-    return z["test__starts"][:n], z["test__goals"][:n], z["test__goal_configs"][:n]
+    return z[f"{split}__starts"][:n], z[f"{split}__goals"][:n], z[f"{split}__goal_configs"][:n]
 
 
 @pytest.fixture(scope="module")
@@ -205,14 +205,15 @@ def test_plan_many_agrees_with_plan(scenario):
     # milliseconds then finishes whatever the machine's load, so plan and plan_many take the same
     # branch (with 0.1 s, one loaded CI run saw plan_many's bridge succeed and plan's time out).
     planner = hm.Planner("widowx", seed=0, hybrid=HybridOptions(bridge_timeout=2.0))
-    starts, points, configs = _test_queries(scenario, 200 if scenario == "hard" else 60)
+    starts, points, configs = _test_queries(scenario, 1000, "validation") if scenario == "hard" else \
+        _test_queries(scenario, 60)
     obstacles = fixed_workspace(scenario).obstacles
     if scenario == "hard":  # 3 queries the policy fails (OMPL takes over) and 3 it solves
         world = planner.world(obstacles)
         policy = choose(planner.policies, obstacles)
         att = neural_attempts(policy, world, starts, points, np.full(len(starts), 0.04), planner.hybrid, None)
         failed = [i for i, a in enumerate(att) if not a.success][:3]
-        assert len(failed) == 3, "the hard policy (test success 0.975) should fail some of the 200 test queries"
+        assert len(failed) == 3, "the hard policy (validation success 0.98) should fail some of the 1000 queries"
         keep = failed + [i for i, a in enumerate(att) if a.success][:3]
     else:
         keep = list(range(6))
@@ -346,7 +347,8 @@ def test_a_timeout_shorter_than_the_rollout_gives_an_honest_result(planner, simp
     assert solved.success and solved.source == "nmp" and solved.extra["over_time"]
     assert_valid(planner, solved, s, goal, SIMPLE)
     obstacles = _blocked(planner, s, g)  # blocks the simple policy's path
-    failed = hm.Planner("widowx", policy="simple", seed=0).plan(s, goal, obstacles, timeout=1e-6)
+    failed = hm.Planner("widowx", policy="simple", seed=0, hybrid=HybridOptions(shield=False)).plan(
+        s, goal, obstacles, timeout=1e-6)  # (the shield would steer the rollout around the box)
     assert not failed.success and failed.source == "none" and "no time left" in failed.reason
     assert failed.ompl_calls == 0 and failed.extra["nmp_first_invalid"] >= 0
 

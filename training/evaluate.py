@@ -14,12 +14,16 @@ re-evaluates a policy file (e.g. a shipped one, ``hybridmp/weights/policy_hard.p
 
 evaluates each, then the share the first k solve together (the planner's second opinions).
 ``--shield`` rolls out through the planner's clearance shield (:mod:`hybridmp.shield`, on by
-default in :class:`hybridmp.HybridOptions`) instead of the policy's own directions.
+default in :class:`hybridmp.HybridOptions`) instead of the policy's own directions, and
+``--smoothing`` with the planner's direction smoothing (``HybridOptions.smoothing``); the two
+together are how the planner rolls a policy out. ``--planner-cap`` caps every rollout at the
+planner's step cap (``HybridOptions.max_steps``) instead of the authors' rule.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import logging
 import time
@@ -28,9 +32,13 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from hybridmp.hybrid import HybridOptions
 from hybridmp.mdp import MDPConfig
 from hybridmp.nmp import NumpyActor, Rollout, certify, rollout
 from hybridmp.shield import DEFAULT_MARGIN
+
+SMOOTHING = HybridOptions().smoothing
+"""The planner's default direction smoothing (``hybridmp.HybridOptions.smoothing``)."""
 
 log = logging.getLogger("training.evaluate")
 
@@ -69,7 +77,7 @@ def step_caps(expert_steps: np.ndarray | None, n: int, mdp: MDPConfig) -> np.nda
 def evaluate_actor(actor, worlds, starts: np.ndarray, goals: np.ndarray, *, workspace: np.ndarray | None = None,
                    expert_steps: np.ndarray | None = None, mdp: MDPConfig | None = None,
                    images: np.ndarray | None = None, goal_configs: np.ndarray | None = None,
-                   shield: float | None = None) -> Evaluation:
+                   shield: float | None = None, smoothing: float = 0.0) -> Evaluation:
     """Roll ``actor`` (a :class:`hybridmp.networks.Actor`) out on the queries and certify.
 
     ``worlds``: the collision worlds indexed by ``workspace`` ``(n,)``; ``images``: for an image
@@ -77,7 +85,8 @@ def evaluate_actor(actor, worlds, starts: np.ndarray, goals: np.ndarray, *, work
     occupancy images ``(W, H, W')``, or their fixed views ``(W, E)``); ``goal_configs`` ``(n, dof)``: the
     queries' goal configurations, needed by a goal-joints actor (``config.goal_joints``);
     ``shield``: roll out through the planner's clearance shield with this margin (m;
-    :mod:`hybridmp.shield`, one workspace at a time), None: the policy's own directions."""
+    :mod:`hybridmp.shield`, one workspace at a time), None: the policy's own directions;
+    ``smoothing``: the planner's direction smoothing (``HybridOptions.smoothing``; 0: none)."""
     goals = goal_rows(actor, goals, goal_configs)
     t0 = time.perf_counter()
     mdp = mdp or MDPConfig()
@@ -94,9 +103,11 @@ def evaluate_actor(actor, worlds, starts: np.ndarray, goals: np.ndarray, *, work
         embedding = emb[inv]
     caps = step_caps(expert_steps, n, mdp)
     if shield is None:
-        result = rollout(NumpyActor(actor), robot, starts, goals, mdp=mdp, max_steps=caps, embedding=embedding)
+        result = rollout(NumpyActor(actor), robot, starts, goals, mdp=mdp, max_steps=caps, embedding=embedding,
+                         smoothing=smoothing)
     else:
-        result = _shielded_rollout(NumpyActor(actor), worlds, ws, starts, goals, mdp, caps, embedding, shield)
+        result = _shielded_rollout(NumpyActor(actor), worlds, ws, starts, goals, mdp, caps, embedding, shield,
+                                   smoothing)
     first = certify(worlds, result, world_index=ws)
     # the env ends an episode at its first collision: a path that collides anywhere up to its last step failed
     collided = first >= 0
@@ -107,7 +118,7 @@ def evaluate_actor(actor, worlds, starts: np.ndarray, goals: np.ndarray, *, work
                       time.perf_counter() - t0, solved)
 
 
-def _shielded_rollout(actor, worlds, ws, starts, goals, mdp, caps, embedding, margin) -> Rollout:
+def _shielded_rollout(actor, worlds, ws, starts, goals, mdp, caps, embedding, margin, smoothing=0.0) -> Rollout:
     """:func:`hybridmp.nmp.rollout` through each row's world's shield, one workspace at a time."""
     from hybridmp.shield import shield_for
 
@@ -118,7 +129,8 @@ def _shielded_rollout(actor, worlds, ws, starts, goals, mdp, caps, embedding, ma
     for w in np.unique(ws):
         rows = np.flatnonzero(ws == w)
         part = rollout(actor, robot, starts[rows], goals[rows], mdp=mdp, max_steps=caps[rows],
-                       embedding=None if embedding is None else embedding[rows], shield=shield_for(worlds[w], margin))
+                       embedding=None if embedding is None else embedding[rows], shield=shield_for(worlds[w], margin),
+                       smoothing=smoothing)
         paths[rows] = part.paths[:, -1:].repeat(horizon + 1, 1)
         paths[rows, : part.paths.shape[1]] = part.paths
         steps[rows], reached[rows] = part.steps, part.reached
@@ -136,21 +148,27 @@ def goal_rows(actor, goals: np.ndarray, goal_configs: np.ndarray | None) -> np.n
     return np.concatenate([goals, np.asarray(goal_configs, float).reshape(len(goals), -1)], axis=1)
 
 
-def evaluate_policy(pol, split: str, *, scenario: str | None = None, shield: float | None = None) -> Evaluation:
+def evaluate_policy(pol, split: str, *, scenario: str | None = None, shield: float | None = None,
+                    smoothing: float = 0.0, planner_cap: bool = False) -> Evaluation:
     """A loaded policy file (:class:`hybridmp.networks.PolicyFile`) on the fixed ``test`` or
-    ``validation`` queries of ``scenario`` (default: the policy's own); ``shield``: as
-    :func:`evaluate_actor`."""
+    ``validation`` queries of ``scenario`` (default: the policy's own); ``shield``,
+    ``smoothing``: as :func:`evaluate_actor`; ``planner_cap``: every rollout capped at the
+    planner's step cap (``HybridOptions.max_steps``, 400) instead of the authors' 1.5x the
+    expert's steps."""
     from hybridmp.networks import view_inputs
 
     from .scenario import Setup
 
     setup = Setup.create(scenario or pol.scenario, robot=pol.robot.get("name", "widowx"))
     q = setup.queries(split)
+    mdp = MDPConfig(**pol.mdp)
+    if planner_cap:
+        mdp = dataclasses.replace(mdp, max_steps=HybridOptions().max_steps or mdp.max_steps)
     return evaluate_actor(pol.actor, setup.worlds, q.starts, q.goals, workspace=q.workspace,
-                          expert_steps=q.expert_steps, mdp=MDPConfig(**pol.mdp),
+                          expert_steps=None if planner_cap else q.expert_steps, mdp=mdp,
                           images=view_inputs(pol.actor.config, setup.images, obstacles=[w.obstacles for w in setup.worlds])
                           if pol.actor.config.image else None,
-                          goal_configs=q.goal_configs, shield=shield)
+                          goal_configs=q.goal_configs, shield=shield, smoothing=smoothing)
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -169,16 +187,25 @@ def main(argv: list[str] | None = None) -> None:
                     help="roll out through the planner's clearance shield (hybridmp.shield; the planner's default, "
                          "HybridOptions.shield), keeping MARGIN metres from the boxes (default "
                          f"{DEFAULT_MARGIN}); without it: the policy's own directions")
+    ap.add_argument("--smoothing", nargs="?", type=float, const=SMOOTHING, default=0.0, metavar="S",
+                    help="the planner's direction smoothing (HybridOptions.smoothing): each direction blended with "
+                         f"the previous step's, weight S (default {SMOOTHING}); without it: none")
+    ap.add_argument("--planner-cap", action="store_true",
+                    help="cap every rollout at the planner's step cap (HybridOptions.max_steps) instead of the "
+                         "authors' 1.5x the expert path's steps")
     args = ap.parse_args(argv)
+    if not 0.0 <= args.smoothing < 1.0:
+        ap.error(f"--smoothing must be in [0, 1), got {args.smoothing}")
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s", datefmt="%H:%M:%S")
     solved, scenario = [], args.scenario
     for path in args.policy:
         pol = load_policy(path)
         scenario = scenario or pol.scenario
-        ev = evaluate_policy(pol, args.split, scenario=scenario, shield=args.shield)
+        ev = evaluate_policy(pol, args.split, scenario=scenario, shield=args.shield, smoothing=args.smoothing,
+                             planner_cap=args.planner_cap)
         solved.append(ev.solved)
         print(json.dumps({"policy": str(path), "scenario": scenario, "split": args.split, "shield": args.shield,
-                          **ev.summary()}, indent=1))
+                          "smoothing": args.smoothing, "planner_cap": args.planner_cap, **ev.summary()}, indent=1))
     if len(solved) > 1:
         together = np.cumsum(np.array(solved), axis=0) > 0
         print(json.dumps({"together": [{"policies": [str(p) for p in args.policy[: k + 1]],

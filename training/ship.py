@@ -36,6 +36,10 @@ def recorded_command(info: dict) -> str:
     cfg = info.get("config")
     if not cfg:
         return info.get("command", "?")
+    if "teachers" in cfg:
+        from .distill import DistillConfig
+
+        return DistillConfig.command_of(cfg)
     if "method" in cfg:
         from .imitation import ImitationConfig
 

@@ -14,20 +14,22 @@ none of them trained on:
   (:func:`hybridmp.scenarios.vision_workspaces`, a seed per round from ``seed``: never the
   800 training workspaces, never the held-out 800..999, checked), and ``queries_per_round``
   challenging queries among them drawn the authors' way (no planning).
-* **Teacher paths.** The teachers roll out in turn on each query through the shield
-  (:mod:`hybridmp.shield`, ``shield`` metres); the first certified success labels the query:
+* **Teacher paths.** The teachers roll out in turn on each query as the planner rolls them out
+  (through the shield, :mod:`hybridmp.shield`, ``shield`` metres, with the direction
+  ``smoothing``); the first certified success labels the query:
   its path's steps become ``(state, direction)`` rows. A query no teacher solves (~45 % of
   uniform draws have no path within seconds) teaches nothing and costs only rollouts.
-* **DAgger.** The student rolls out (through the shield) on the queries a teacher solved; at
+* **DAgger.** The student rolls out (the same way) on the queries a teacher solved; at
   ``dagger_states`` states of each failed rollout, evenly spaced from its start to where it
   failed, the teachers roll out again and the first success labels that state's path.
 * **Update.** ``steps_per_round`` Adam steps of the paper's imitation loss (the cosine distance
   between the student's direction and the label's, :func:`training.imitation.bc_step`) on
   batches drawn from every row so far (at most ``max_rows``, the oldest dropped).
 
-Every ``test_every`` rounds the student is tested on the 200 vision test queries through the
-shield (the best is kept as ``best_policy.pt``, the ``hybridmp.policy/1`` format), and at the end
-validated on the 1000 validation queries with and without the shield. The run directory (never
+Every ``test_every`` rounds the student is tested on the 200 vision test queries rolled out the
+same way (the best is kept as ``best_policy.pt``, the ``hybridmp.policy/1`` format), and at the
+end validated on the 1000 validation queries as the planner rolls it out, through the shield
+alone, and with its own directions. The run directory (never
 inside the package) holds ``metrics.csv`` (``round, wall_s, name, value``: ``losses/bc``,
 ``charts/teacher_solved``, ``charts/student_fresh`` (the student's success on the round's
 teacher-solved queries in workspaces it never saw, before the round's update),
@@ -59,7 +61,7 @@ from hybridmp.scenarios import vision_workspaces
 from hybridmp.shield import DEFAULT_MARGIN
 
 from .agent import embed_rows
-from .evaluate import _shielded_rollout, evaluate_actor
+from .evaluate import SMOOTHING, _shielded_rollout, evaluate_actor
 from .imitation import bc_step
 from .run_control import (StopRequest, check_run_dir, cli_main, config_command, json_safe, refuse_other_config,
                           refuse_package_dir, resume_command)
@@ -102,6 +104,8 @@ class DistillConfig:
     """Most rows kept (the oldest are dropped first)."""
     shield: float = DEFAULT_MARGIN
     """Clearance shield margin (m) of every rollout, the planner's default (0: the policies' own directions)."""
+    smoothing: float = 0.8
+    """Direction smoothing of every rollout (``HybridOptions.smoothing``, the planner's default; 0: none)."""
     max_steps: int = 400
     """Step cap of the training rollouts (the planner's)."""
     test_every: int = 2
@@ -139,6 +143,8 @@ class DistillConfig:
             raise ValueError(f"shield must be in [0, {MAX_MARGIN}] m, got {self.shield}")
         if not self.max_wall_time >= 0:
             raise ValueError("max_wall_time must be >= 0")
+        if not 0 <= self.smoothing < 1:
+            raise ValueError(f"smoothing must be in [0, 1), got {self.smoothing}")
 
     def resolved(self) -> DistillConfig:
         c = dataclasses.replace(self, teachers=tuple(self.teachers), run_dir=self.run_dir or Path("runs") / (
@@ -243,7 +249,7 @@ class Teacher:
 
 def first_success(teachers: list[Teacher], embeddings: list, worlds: list, workspace: np.ndarray,
                   starts: np.ndarray, goals: np.ndarray, *, mdp: MDPConfig, caps: np.ndarray,
-                  shield: float) -> tuple[list[np.ndarray | None], np.ndarray]:
+                  shield: float, smoothing: float = 0.0) -> tuple[list[np.ndarray | None], np.ndarray]:
     """Each query's path by the first teacher (in order) whose rollout reaches the goal and
     certifies, with ``embeddings[t]`` the teacher's per-workspace embeddings (indexed by
     ``workspace``, local to ``worlds``); and which teacher solved it (-1: none)."""
@@ -256,7 +262,7 @@ def first_success(teachers: list[Teacher], embeddings: list, worlds: list, works
             break
         ws = workspace[left]
         res = _rollouts(teacher.actor, worlds, ws, starts[left], goals[left], mdp, caps[left],
-                        None if emb is None else emb[ws], shield)
+                        None if emb is None else emb[ws], shield, smoothing)
         first = certify(worlds, res, world_index=ws)
         ok = res.reached & (first < 0)
         for k in np.flatnonzero(ok):
@@ -266,12 +272,13 @@ def first_success(teachers: list[Teacher], embeddings: list, worlds: list, works
     return paths, who
 
 
-def _rollouts(actor, worlds, ws, starts, goals, mdp, caps, embedding, shield) -> Rollout:
+def _rollouts(actor, worlds, ws, starts, goals, mdp, caps, embedding, shield, smoothing=0.0) -> Rollout:
     from hybridmp.nmp import rollout
 
     if shield > 0:
-        return _shielded_rollout(NumpyActor(actor), worlds, ws, starts, goals, mdp, caps, embedding, shield)
-    return rollout(NumpyActor(actor), worlds[0].robot, starts, goals, mdp=mdp, max_steps=caps, embedding=embedding)
+        return _shielded_rollout(NumpyActor(actor), worlds, ws, starts, goals, mdp, caps, embedding, shield, smoothing)
+    return rollout(NumpyActor(actor), worlds[0].robot, starts, goals, mdp=mdp, max_steps=caps, embedding=embedding,
+                   smoothing=smoothing)
 
 
 # ================================================================================ the trainer
@@ -347,7 +354,7 @@ class DistillTrainer:
         q: QuerySplitData = local.draw(c.queries_per_round, self.rng_draw)
         caps = np.full(len(q.starts), c.max_steps)
         paths, who = first_success(self.teachers, embeddings, worlds, q.workspace, q.starts, q.goals, mdp=self.mdp,
-                                   caps=caps, shield=c.shield)
+                                   caps=caps, shield=c.shield, smoothing=c.smoothing)
         solved = np.flatnonzero(who >= 0)
         new = path_rows(paths, q.goals, q.workspace + offset, dof=self.robot.dof)
         t1 = time.perf_counter()
@@ -356,7 +363,7 @@ class DistillTrainer:
         with torch.no_grad():
             emb = embed_rows(self.student, torch.as_tensor(self.views), torch.as_tensor(q.workspace[solved] + offset))
         res = _rollouts(self.student, worlds, q.workspace[solved], q.starts[solved], q.goals[solved], self.mdp,
-                        caps[solved], None if emb is None else emb.double().numpy(), c.shield)
+                        caps[solved], None if emb is None else emb.double().numpy(), c.shield, c.smoothing)
         first = certify(worlds, res, world_index=q.workspace[solved])
         ok = res.reached & (first < 0)
         self.student.train()
@@ -366,7 +373,8 @@ class DistillTrainer:
             rows = solved[[i for i, _ in states]]
             s = np.array([x for _, x in states])
             lpaths, lwho = first_success(self.teachers, embeddings, worlds, q.workspace[rows], s, q.goals[rows],
-                                         mdp=self.mdp, caps=np.full(len(s), c.max_steps), shield=c.shield)
+                                         mdp=self.mdp, caps=np.full(len(s), c.max_steps), shield=c.shield,
+                                         smoothing=c.smoothing)
             labelled = int((lwho >= 0).sum())
             new = new.extend(path_rows(lpaths, q.goals[rows], q.workspace[rows] + offset, dof=self.robot.dof),
                              keep=c.max_rows)
@@ -400,12 +408,16 @@ class DistillTrainer:
         return float(np.mean(losses)) if losses else float("nan")
 
     # ------------------------------------------------------------------ testing
-    def evaluate(self, split: QuerySplitData, actor: Actor | None = None, *, shield: float | None = None):
+    def evaluate(self, split: QuerySplitData, actor: Actor | None = None, *, shield: float | None = None,
+                 smoothing: float | None = None):
+        """Success on ``split`` (the authors' step caps) rolled out as the run's rollouts are
+        (its shield and smoothing), or with the ``shield`` margin and ``smoothing`` given (0: none)."""
         actor = actor or self.student
         actor.eval()
         ev = evaluate_actor(actor, self.base.worlds, split.starts, split.goals, workspace=split.workspace,
                             expert_steps=split.expert_steps, mdp=self.mdp, images=self.base_views,
-                            shield=(self.config.shield or None) if shield is None else (shield or None))
+                            shield=(self.config.shield or None) if shield is None else (shield or None),
+                            smoothing=self.config.smoothing if smoothing is None else smoothing)
         self.student.train()
         return ev
 
@@ -483,19 +495,24 @@ class DistillTrainer:
                     dynamic_ncols=True)
 
     def validate(self) -> dict:
-        """The best test policy on the validation queries, through the shield and without it
-        (recorded in its file as ``validation_shield`` and ``validation``)."""
+        """The best test policy on the validation queries: as the planner rolls it out (shield
+        and smoothing), through the shield alone, and with its own directions (recorded in its
+        file as ``validation_planner``, ``validation_shield`` and ``validation``)."""
         pol = load_policy(self.run_dir / "best_policy.pt", robot=self.robot)
         split = self.base.queries("validation", self.config.validation_queries)
-        with_shield = self.evaluate(split, pol.actor, shield=self.config.shield or DEFAULT_MARGIN).summary()
-        own = self.evaluate(split, pol.actor, shield=0.0).summary()
+        margin = self.config.shield or DEFAULT_MARGIN
+        planner = self.evaluate(split, pol.actor, shield=margin, smoothing=SMOOTHING).summary()
+        with_shield = self.evaluate(split, pol.actor, shield=margin, smoothing=0.0).summary()
+        own = self.evaluate(split, pol.actor, shield=0.0, smoothing=0.0).summary()
         self.metrics.scalars(self.counters.round, self.counters.wall, {
+            "eval/validation_success_planner": planner["success"],
             "eval/validation_success_shield": with_shield["success"], "eval/validation_success": own["success"]})
         save_policy(self.run_dir / "best_policy.pt", pol.actor, mdp=pol.mdp, robot=pol.robot, scenario=pol.scenario,
-                    workspace=pol.workspace, info=dict(pol.info, validation=own, validation_shield=with_shield))
-        log.info("validation of the best test policy: %.4f through the shield, %.4f alone (%d queries)",
-                 with_shield["success"], own["success"], with_shield["n"])
-        return {"shield": with_shield, "own": own}
+                    workspace=pol.workspace, info=dict(pol.info, validation=own, validation_shield=with_shield,
+                                                       validation_planner=planner))
+        log.info("validation of the best test policy: %.4f as the planner rolls it out, %.4f through the shield, "
+                 "%.4f alone (%d queries)", planner["success"], with_shield["success"], own["success"], own["n"])
+        return {"planner": planner, "shield": with_shield, "own": own}
 
     # ------------------------------------------------------------------ files
     def save_policy(self, path: Path, test_success: float) -> None:

@@ -38,7 +38,8 @@ def test_failure_states_span_each_failed_rollout_up_to_its_collision():
 
 
 def test_config_refuses_bad_settings():
-    for bad in ({"teachers": ()}, {"rounds": 0}, {"lr": 0.0}, {"shield": 0.02}, {"max_wall_time": -1.0}):
+    for bad in ({"teachers": ()}, {"rounds": 0}, {"lr": 0.0}, {"shield": 0.02}, {"max_wall_time": -1.0},
+                {"smoothing": 1.0}):
         with pytest.raises(ValueError):
             DistillConfig(**bad)
 
@@ -48,7 +49,7 @@ def test_smoke_run_end_to_end_and_the_student_plans_in_hybridmp(tmp_path):
     result = main(["--smoke", "--run-dir", str(run), "--no-progress"])
     assert result["rounds"] == 2 and result["workspaces"] == 8 and result["queries"] == 48
     assert 0 < result["teacher_solved"] <= 48 and result["rows"] > 100 and result["updates"] == 10
-    assert 0.0 <= result["validation"]["shield"]["success"] <= 1.0
+    assert all(0.0 <= result["validation"][k]["success"] <= 1.0 for k in ("planner", "shield", "own"))
     for name in ("metrics.csv", "curve.png", "checkpoint.pt", "compact.pt", "best_policy.pt", "config.json",
                  "result.json"):
         assert (run / name).exists(), name

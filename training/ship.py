@@ -74,6 +74,10 @@ def model_card(name: str, info: dict, scenario: str) -> str:
         *([f"| validation with the planner's clearance shield | {info['validation_shield']['success']} (reached / "
            f"collided {info['validation_shield']['reached']:.3f} / {info['validation_shield']['collided']:.3f}; "
            "`HybridOptions.shield`, the planner's default) |"] if "validation_shield" in info else []),
+        *([f"| validation as the planner rolls it out | {info['validation_planner']['success']} (reached / "
+           f"collided {info['validation_planner']['reached']:.3f} / {info['validation_planner']['collided']:.3f}; "
+           "the clearance shield and the direction smoothing, `HybridOptions.smoothing`; the authors' step caps) |"]
+          if "validation_planner" in info else []),
         *([f"| view swapped | trained reading `{info['view_swap']['trained_view']}`, shipped reading "
            f"`{info['view_swap']['shipped_view']}` (the same networks; with its own view: test "
            f"{info['view_swap'].get('test_success')}, validation "
@@ -92,7 +96,7 @@ def model_card(name: str, info: dict, scenario: str) -> str:
            "(more, larger or off-centre boxes): `python -m training.ood` and the table in training/README.md.", ""]
           if scenario == "vision" else []),
         f"Re-evaluate: `python -m training.evaluate hybridmp/weights/policy_{name}.pt --split validation` "
-        "(`--shield`: through the planner's clearance shield).",
+        "(`--shield`: through the planner's clearance shield; `--shield --smoothing`: as the planner rolls it out).",
         "",
         "Full config:",
         "",
@@ -105,19 +109,23 @@ def model_card(name: str, info: dict, scenario: str) -> str:
 
 
 def validate(policy_path: Path) -> dict:
-    """Success of a policy file on its scenario's validation queries, its own directions and
-    through the planner's clearance shield (and write both into the file's ``info``: the
-    trainer writes the first at the end of a run)."""
+    """Success of a policy file on its scenario's validation queries: its own directions,
+    through the planner's clearance shield, and as the planner rolls it out (the shield and the
+    direction smoothing); all three are written into the file's ``info`` (``validation``,
+    ``validation_shield``, ``validation_planner``; the trainer writes the first at the end of
+    a run)."""
     from hybridmp.shield import DEFAULT_MARGIN
 
-    from .evaluate import evaluate_policy
+    from .evaluate import SMOOTHING, evaluate_policy
 
     pol = load_policy(policy_path)
     ev = evaluate_policy(pol, "validation")
     shielded = evaluate_policy(pol, "validation", shield=DEFAULT_MARGIN)
+    planner = evaluate_policy(pol, "validation", shield=DEFAULT_MARGIN, smoothing=SMOOTHING)
     save_policy(policy_path, pol.actor, mdp=pol.mdp, robot=pol.robot, scenario=pol.scenario,
                 workspace=pol.workspace, info=dict(pol.info, validation=ev.summary(),
-                                                   validation_shield=shielded.summary()))
+                                                   validation_shield=shielded.summary(),
+                                                   validation_planner=planner.summary()))
     return ev.summary()
 
 
@@ -222,7 +230,7 @@ def ship(run_dir: Path, name: str, *, dest: Path = PACKAGE_WEIGHTS, from_checkpo
             raise ValueError(f"--view would write {swapped} into the package's weights: ship from a run directory")
         src = with_view(src, view, swapped)
     pol = load_policy(src)
-    if "validation" not in pol.info or "validation_shield" not in pol.info:
+    if any(k not in pol.info for k in ("validation", "validation_shield", "validation_planner")):
         validate(src)
         pol = load_policy(src)
     dest.mkdir(parents=True, exist_ok=True)

@@ -66,6 +66,7 @@ def test_a_local_view_policy_ships_reading_the_other_view(tmp_path):
     assert pol.info["test_queries"] == 200 and pol.info["validation"]["n"] == 1000  # measured again
     card = (tmp_path / "dest" / "policy_v.md").read_text()
     assert f"shipped reading `{swapped_view}`" in card and "view of the image in training" in card
+    assert {"validation_shield", "validation_planner"} <= set(pol.info) and "as the planner rolls it out" in card
     with pytest.raises(ValueError, match="view must be one of"):
         with_view(run / "best_policy.pt", "encoder", tmp_path / "x.pt")
     with pytest.raises(ValueError, match="into the package's weights"):

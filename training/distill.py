@@ -55,17 +55,17 @@ import torch
 
 from hybridmp.mdp import MDPConfig, observation
 from hybridmp.networks import Actor, load_policy, save_policy, shipped_policy_path, view_inputs
-from hybridmp.nmp import NumpyActor, Rollout, certify
+from hybridmp.nmp import Rollout, certify
 from hybridmp.robot import robot_record
 from hybridmp.scenarios import vision_workspaces
 from hybridmp.shield import DEFAULT_MARGIN
 
 from .agent import embed_rows
-from .evaluate import SMOOTHING, _shielded_rollout, evaluate_actor
+from .evaluate import SMOOTHING, evaluate_actor, policy_rollout
 from .imitation import bc_step
 from .run_control import (StopRequest, check_run_dir, cli_main, config_command, json_safe, refuse_other_config,
                           refuse_package_dir, resume_command)
-from .run_log import MetricsLog
+from .run_log import MetricsLog, optional_bar
 from .scenario import QuerySplitData, Setup
 
 log = logging.getLogger("training.distill")
@@ -261,8 +261,9 @@ def first_success(teachers: list[Teacher], embeddings: list, worlds: list, works
         if len(left) == 0:
             break
         ws = workspace[left]
-        res = _rollouts(teacher.actor, worlds, ws, starts[left], goals[left], mdp, caps[left],
-                        None if emb is None else emb[ws], shield, smoothing)
+        res = policy_rollout(teacher.actor, worlds, ws, starts[left], goals[left], mdp=mdp, caps=caps[left],
+                             embedding=None if emb is None else emb[ws], shield=shield or None,
+                             smoothing=smoothing)
         first = certify(worlds, res, world_index=ws)
         ok = res.reached & (first < 0)
         for k in np.flatnonzero(ok):
@@ -270,15 +271,6 @@ def first_success(teachers: list[Teacher], embeddings: list, worlds: list, works
             who[left[k]] = t
         left = left[~ok]
     return paths, who
-
-
-def _rollouts(actor, worlds, ws, starts, goals, mdp, caps, embedding, shield, smoothing=0.0) -> Rollout:
-    from hybridmp.nmp import rollout
-
-    if shield > 0:
-        return _shielded_rollout(NumpyActor(actor), worlds, ws, starts, goals, mdp, caps, embedding, shield, smoothing)
-    return rollout(NumpyActor(actor), worlds[0].robot, starts, goals, mdp=mdp, max_steps=caps, embedding=embedding,
-                   smoothing=smoothing)
 
 
 # ================================================================================ the trainer
@@ -362,8 +354,9 @@ class DistillTrainer:
         self.student.eval()
         with torch.no_grad():
             emb = embed_rows(self.student, torch.as_tensor(self.views), torch.as_tensor(q.workspace[solved] + offset))
-        res = _rollouts(self.student, worlds, q.workspace[solved], q.starts[solved], q.goals[solved], self.mdp,
-                        caps[solved], None if emb is None else emb.double().numpy(), c.shield, c.smoothing)
+        res = policy_rollout(self.student, worlds, q.workspace[solved], q.starts[solved], q.goals[solved],
+                             mdp=self.mdp, caps=caps[solved], embedding=None if emb is None else emb.double().numpy(),
+                             shield=c.shield or None, smoothing=c.smoothing)
         first = certify(worlds, res, world_index=q.workspace[solved])
         ok = res.reached & (first < 0)
         self.student.train()
@@ -436,7 +429,7 @@ class DistillTrainer:
             k.history.append({"round": 0, "wall": 0.0, "test_success": ev.success})
             self.metrics.scalars(0, 0.0, {"eval/test_success": ev.success, "eval/test_collided": ev.collided})
             log.info("the starting network: test %.3f", ev.success)
-        bar = self._bar()
+        bar = optional_bar(c.progress, total=c.rounds, initial=k.round, unit="round", desc="vision/distill")
         t_start = time.perf_counter() - k.wall
         stop = ""
         with StopRequest() as signals:
@@ -483,16 +476,6 @@ class DistillTrainer:
         self.metrics.close()
         log.info("stopped: %s", stop)
         return result
-
-    def _bar(self):
-        if not self.config.progress:
-            return None
-        try:
-            from tqdm import tqdm
-        except ImportError:
-            return None
-        return tqdm(total=self.config.rounds, initial=self.counters.round, unit="round", desc="vision/distill",
-                    dynamic_ncols=True)
 
     def validate(self) -> dict:
         """The best test policy on the validation queries: as the planner rolls it out (shield

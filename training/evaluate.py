@@ -93,7 +93,6 @@ def evaluate_actor(actor, worlds, starts: np.ndarray, goals: np.ndarray, *, work
     worlds = list(worlds) if isinstance(worlds, (list, tuple)) else [worlds]
     n = len(starts)
     ws = np.zeros(n, int) if workspace is None else np.asarray(workspace, int)
-    robot = worlds[0].robot
     embedding = None
     if actor.encoder is not None:
         uniq, inv = np.unique(ws, return_inverse=True)
@@ -102,12 +101,8 @@ def evaluate_actor(actor, worlds, starts: np.ndarray, goals: np.ndarray, *, work
             emb = actor.embed(torch.as_tensor(images[uniq], dtype=torch.float32, device=dev)).cpu().double().numpy()
         embedding = emb[inv]
     caps = step_caps(expert_steps, n, mdp)
-    if shield is None:
-        result = rollout(NumpyActor(actor), robot, starts, goals, mdp=mdp, max_steps=caps, embedding=embedding,
-                         smoothing=smoothing)
-    else:
-        result = _shielded_rollout(NumpyActor(actor), worlds, ws, starts, goals, mdp, caps, embedding, shield,
-                                   smoothing)
+    result = policy_rollout(actor, worlds, ws, starts, goals, mdp=mdp, caps=caps, embedding=embedding, shield=shield,
+                            smoothing=smoothing)
     first = certify(worlds, result, world_index=ws)
     # the env ends an episode at its first collision: a path that collides anywhere up to its last step failed
     collided = first >= 0
@@ -116,6 +111,18 @@ def evaluate_actor(actor, worlds, starts: np.ndarray, goals: np.ndarray, *, work
     return Evaluation(n, float(solved.mean()) if n else 0.0, float(result.reached.mean()) if n else 0.0,
                       float(collided.mean()) if n else 0.0, float(steps.mean()) if len(steps) else float("nan"),
                       time.perf_counter() - t0, solved)
+
+
+def policy_rollout(actor, worlds, ws: np.ndarray, starts: np.ndarray, goals: np.ndarray, *, mdp: MDPConfig,
+                   caps: np.ndarray, embedding: np.ndarray | None, shield: float | None,
+                   smoothing: float = 0.0) -> Rollout:
+    """:func:`hybridmp.nmp.rollout` of ``actor`` (an :class:`hybridmp.networks.Actor`) on rows in
+    the worlds ``worlds[ws]``: through each world's shield with margin ``shield`` (m; None: the
+    policy's own directions), with the direction ``smoothing``."""
+    if shield is None:
+        return rollout(NumpyActor(actor), worlds[0].robot, starts, goals, mdp=mdp, max_steps=caps, embedding=embedding,
+                       smoothing=smoothing)
+    return _shielded_rollout(NumpyActor(actor), worlds, ws, starts, goals, mdp, caps, embedding, shield, smoothing)
 
 
 def _shielded_rollout(actor, worlds, ws, starts, goals, mdp, caps, embedding, margin, smoothing=0.0) -> Rollout:

@@ -58,7 +58,7 @@ from .evaluate import evaluate_actor, goal_rows
 from .expert_pool import expert_job, expert_pool, share_setup
 from .run_control import (StopRequest, check_run_dir, cli_main, config_command, json_safe, refuse_other_config,
                           refuse_package_dir, resume_command, stop_pool)
-from .run_log import MetricsLog
+from .run_log import MetricsLog, optional_bar
 from .scenario import QuerySplitData, Setup, workspace_records
 
 log = logging.getLogger("training.imitation")
@@ -384,7 +384,8 @@ class ImitationTrainer:
                 {"config": c.to_json(), "command": " ".join(sys.argv)}, indent=1))
         k = self.counters
         self.corpus = self.load_corpus()
-        bar = self._bar()
+        bar = optional_bar(c.progress, total=c.epochs, initial=k.epoch, unit="epoch",
+                           desc=f"{c.scenario}/{c.method}")
         t_start = time.perf_counter() - k.wall
         last_checkpoint = time.perf_counter()
         stop = ""
@@ -441,17 +442,6 @@ class ImitationTrainer:
         self.metrics.close()
         log.info("stopped: %s", stop)
         return result
-
-    def _bar(self):
-        if not self.config.progress:
-            return None
-        try:
-            from tqdm import tqdm
-        except ImportError:
-            return None
-        c = self.config
-        return tqdm(total=c.epochs, initial=self.counters.epoch, unit="epoch", desc=f"{c.scenario}/{c.method}",
-                    dynamic_ncols=True)
 
     def _test_and_keep(self, scalars: dict) -> None:
         k = self.counters

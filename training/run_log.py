@@ -16,15 +16,20 @@ if TYPE_CHECKING:  # pragma: no cover
     from .ddpgmp_config import Config
 
 
-def progress_bar(config: Config, start: int):
-    if not config.progress:
+def optional_bar(enabled: bool, *, total: int, initial: int, unit: str, desc: str):
+    """A tqdm progress bar, or None when ``enabled`` is false or tqdm is not installed."""
+    if not enabled:
         return None
     try:
         from tqdm import tqdm
     except ImportError:
         return None
-    return tqdm(total=config.episodes, initial=start, unit="ep", desc=f"{config.scenario}/{config.variant}",
-                dynamic_ncols=True)
+    return tqdm(total=total, initial=initial, unit=unit, desc=desc, dynamic_ncols=True)
+
+
+def progress_bar(config: Config, start: int):
+    return optional_bar(config.progress, total=config.episodes, initial=start, unit="ep",
+                        desc=f"{config.scenario}/{config.variant}")
 
 
 class MetricsLog:
@@ -103,4 +108,4 @@ class MetricsLog:
             self._csv.close()
 
 
-__all__ = ["MetricsLog", "progress_bar"]
+__all__ = ["MetricsLog", "optional_bar", "progress_bar"]

@@ -95,8 +95,8 @@ class HybridOptions:
     alternates: int = 3
     """Second opinions: when the chosen policy's rollout fails, up to this many other
     candidate policies that know these obstacles (:func:`hybridmp.policy.able`: trained on
-    exactly them, or image policies; with ``policy="auto"`` the shipped ``vision_alt*``
-    policies among a user's boxes, best recorded validation success first) roll out in turn from
+    exactly them, or image policies; with ``policy="auto"`` the other shipped vision policies
+    among a user's boxes, best recorded validation success first) roll out in turn from
     the start, each certified as it goes,
     and the first that succeeds is returned (``source="nmp"``, ``extra["policy"]`` its name,
     ``extra["policies_tried"]`` all that rolled out). A failed rollout costs milliseconds,
@@ -132,9 +132,9 @@ class HybridOptions:
     step would bring the arm within :attr:`shield_margin` of a box or of its own links, its
     direction is turned along the clearance gradient, so the arm slides along the obstacle
     instead of into it. The
-    path is certified as any rollout. On the 1000 vision validation queries the shipped
-    ``"vision"`` policy solves 0.908 with it against 0.786 without (collisions 0.168 -> 0.007),
-    and the four vision policies together 0.971 against 0.902; simple 0.993 -> 0.996, hard
+    path is certified as any rollout. On the 1000 vision validation queries the DDPG-MP
+    ``"vision_ddpgmp"`` policy solves 0.908 with it against 0.786 without (collisions 0.168 -> 0.007),
+    and the four DDPG-MP vision policies together 0.971 against 0.902; simple 0.993 -> 0.996, hard
     0.975 -> 0.980 (``python -m training.evaluate POLICY --split validation --shield``). False:
     the policies' own directions (what ``training.evaluate`` reports without ``--shield``)."""
     shield_margin: float = 1e-3
@@ -145,11 +145,11 @@ class HybridOptions:
     ``normalize((1 - smoothing) pi(s) + smoothing d_prev)``, ``d_prev`` the direction the
     previous step took (after the shield, which then corrects the blend): it damps the policies'
     dithering in free space, their commonest failure. Chosen on 1500 queries drawn in the
-    vision *training* workspaces (the ``"vision"`` policy at the 400-step cap solved 0.579 /
+    vision *training* workspaces (the ``"vision_ddpgmp"`` policy at the 400-step cap solved 0.579 /
     0.586 / 0.591 / 0.589 / 0.594 / 0.597 of them at 0 / 0.5 / 0.65 / 0.75 / 0.8 / 0.9). On the
-    1000 vision validation queries, through the shield: ``"vision"`` 0.908 -> 0.918 at the
+    1000 vision validation queries, through the shield: ``"vision_ddpgmp"`` 0.908 -> 0.918 at the
     authors' step cap, 0.923 -> 0.944 at the planner's 400 steps (``vision_alt3`` 0.901 ->
-    0.926 and 0.920 -> 0.948), the four vision policies together 0.971 -> 0.972 and 0.973 ->
+    0.926 and 0.920 -> 0.948), the four DDPG-MP vision policies together 0.971 -> 0.972 and 0.973 ->
     0.977 (so 77 -> 56 queries need a second opinion, 27 -> 23 go to OMPL); simple 0.996 ->
     0.996, hard 0.980 -> 0.981 (``python -m training.evaluate POLICY --split validation
     --shield --smoothing [--planner-cap]``). 0: the policies' own directions."""

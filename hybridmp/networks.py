@@ -403,6 +403,17 @@ class PolicyFile:
     """Where it was loaded from."""
 
 
+def save_atomically(obj: Any, path: str | os.PathLike) -> Path:
+    """``torch.save(obj)`` to ``path`` through a temporary file beside it, then renamed: a reader
+    never sees a half-written file, and a crash leaves the previous file whole."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(obj, tmp)
+    os.replace(tmp, path)
+    return path
+
+
 def save_policy(path: str | os.PathLike, actor: Actor, *, mdp: dict[str, Any], robot: dict[str, Any],
                 scenario: str, workspace: list[dict[str, Any]] | None = None,
                 info: dict[str, Any] | None = None) -> Path:
@@ -423,10 +434,7 @@ def save_policy(path: str | os.PathLike, actor: Actor, *, mdp: dict[str, Any], r
         "workspace": workspace,
         "info": dict(info or {}),
     }
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save(blob, tmp)
-    os.replace(tmp, path)
-    return path
+    return save_atomically(blob, path)
 
 
 def shipped_policies() -> list[str]:

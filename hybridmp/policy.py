@@ -211,7 +211,7 @@ def _same_box(a: Box, b: Box) -> bool:
 
 
 def load(spec: str | os.PathLike, robot: RobotModel) -> Policy:
-    """A shipped policy by name (``"simple"``, ``"hard"``, ``"vision"`` when it ships) or a
+    """A shipped policy by name (``"simple"``, ``"hard"``, ``"vision"``, ...) or a
     policy file path, checked against ``robot``.
 
     Raises:
@@ -238,9 +238,10 @@ def shipped_for(robot: RobotModel) -> list[Policy]:
     """Every shipped policy trained for ``robot`` (others are skipped): the fixed-workspace ones
     by name, then the image policies best first by their recorded validation success
     (:func:`measured_success`), so that among a user's boxes the best one is chosen and the
-    second opinions roll out in the order most likely to succeed soonest (on the vision
-    validation queries the shipped order tries ``vision_alt3`` first: 42.5k alternate steps
-    instead of 49.0k by name, the same 27 left to OMPL)."""
+    second opinions roll out in the order most likely to succeed soonest: ``vision`` (the
+    distilled network), then ``vision_alt3``, ``vision_ddpgmp``, ``vision_alt2``,
+    ``vision_alt1``. (Ranked, the four DDPG-MP policies took 42.5k alternate steps on the vision
+    validation queries instead of 49.0k by name, the same 27 left to OMPL.)"""
     out = []
     for name in shipped_policies():
         try:
@@ -253,9 +254,11 @@ def shipped_for(robot: RobotModel) -> list[Policy]:
 
 
 def measured_success(policy: Policy) -> float:
-    """A policy file's recorded validation success (``training.ship``'s ``validation_shield``,
-    else ``validation``; 0 when it records neither)."""
-    for key in ("validation_shield", "validation"):
+    """A policy file's recorded validation success as the planner rolls it out
+    (``training.ship``'s ``validation_planner``: the shield and the direction smoothing), else
+    through the shield alone (``validation_shield``), else with its own directions
+    (``validation``); 0 when it records none."""
+    for key in ("validation_planner", "validation_shield", "validation"):
         record = policy.info.get(key)
         if isinstance(record, dict) and isinstance(record.get("success"), (int, float)):
             return float(record["success"])

@@ -1,7 +1,7 @@
 """The clearance shield: a policy's rollout that turns away from the boxes it is about to touch.
 
 A trained policy's failures on unseen workspaces are mostly collisions: on the 1000 vision
-validation queries the shipped ``"vision"`` policy collides in 168 and runs out of steps in 46.
+validation queries the DDPG-MP ``"vision_ddpgmp"`` policy collides in 168 and runs out of steps in 46.
 At planning time the obstacles are known exactly, so each step of a rollout can be checked
 before it is taken. The shield does that with the arm's task-plane rectangles (the geometry of
 the ``"box-local"`` view, :mod:`hybridmp.arm_boxes`): where some clearance (a moving primitive
@@ -10,8 +10,8 @@ are measured, and a direction that would bring a clearance under ``margin`` is c
 that clearance's gradient (:func:`hybridmp.box_kernels.shield_into`): the arm slides along the
 obstacle instead of into it. Far from everything the policy's direction is used unchanged, and
 the evaluations themselves are skipped where the clearances' Lipschitz bounds (the certified
-motion check's rates) show the step cannot come near. With it the shipped ``"vision"`` policy
-solves 0.908 of those queries (collided 0.007), the four vision policies together 0.971.
+motion check's rates) show the step cannot come near. With it that policy solves 0.908 of those
+queries (collided 0.007), the four DDPG-MP vision policies together 0.971.
 
 The shield is a filter on the policy's directions, not a certificate: the path it produces is
 certified segment by segment against the full collision geometry like any rollout

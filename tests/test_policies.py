@@ -27,8 +27,8 @@ def _queries(scenario: str, n: int):
 
 
 def test_the_shipped_policies_have_model_cards():
-    assert set(SHIPPED) | {"vision"} <= set(shipped_policies())
-    for name in (*SHIPPED, "vision"):
+    assert set(SHIPPED) | {"vision", "vision_ddpgmp"} <= set(shipped_policies())
+    for name in shipped_policies():
         card = (WEIGHTS_DIR / f"policy_{name}.md").read_text()
         assert "command" in card and "validation success" in card and "seed" in card
 
@@ -70,6 +70,7 @@ def test_the_vision_policy_plans_among_unseen_boxes_from_hybridmp_alone(widowx):
     from hybridmp import EndEffectorGoal, Planner
     from hybridmp.policy import load
     from hybridmp.scenarios import VISION_WORKSPACE_SEED, vision_workspaces
+    from hybridmp.shield import shield_for
 
     pol = load("vision", widowx)
     assert pol.image and pol.scenario == "vision" and pol.workspace is None
@@ -82,9 +83,12 @@ def test_the_vision_policy_plans_among_unseen_boxes_from_hybridmp_alone(widowx):
     solved = np.zeros(40, bool)
     for i in range(40):
         boxes = family[int(ws[i])].obstacles
-        res = rollout(pol.actor, widowx, starts[i:i + 1], goals[i:i + 1], mdp=mdp,
-                      max_steps=np.array([mdp.episode_cap(int(steps[i]))]), embedding=pol.embedding(boxes))
         world = CollisionWorld(widowx, boxes)
+        # as its recorded test success was measured: through the shield when the file says so
+        shield = shield_for(world, pol.info["test_shield"]) if pol.info.get("test_shield") else None
+        res = rollout(pol.actor, widowx, starts[i:i + 1], goals[i:i + 1], mdp=mdp,
+                      max_steps=np.array([mdp.episode_cap(int(steps[i]))]), embedding=pol.embedding(boxes),
+                      shield=shield)
         solved[i] = bool(res.reached[0] and certify(world, res)[0] < 0)
         if solved[i]:
             p = res.path(0)
@@ -164,3 +168,25 @@ def test_auto_ranks_the_image_policies_by_their_measured_success(widowx):
     assert scores == sorted(scores, reverse=True) and scores[0] > scores[-1] > 0.5
     assert choose(pols, fixed_workspace("hard").obstacles).name == "hard"
     assert choose(pols, [b for b in fixed_workspace("hard").obstacles][:2]) is image[0]
+
+
+def test_save_atomically_replaces_whole_files_only(tmp_path, monkeypatch):
+    """Policy files and training checkpoints are written through ``save_atomically``: the file
+    appears whole, and a write that fails leaves the previous file as it was (and no stray
+    temporary file is read as one)."""
+    import torch
+
+    from hybridmp.networks import save_atomically
+
+    path = save_atomically({"a": torch.arange(3)}, tmp_path / "sub" / "x.pt")
+    assert path == tmp_path / "sub" / "x.pt" and torch.load(path)["a"].tolist() == [0, 1, 2]
+
+    def broken(obj, f):
+        open(f, "wb").write(b"half")
+        raise OSError("disk full")
+
+    monkeypatch.setattr(torch, "save", broken)
+    with pytest.raises(OSError, match="disk full"):
+        save_atomically({"a": torch.arange(5)}, path)
+    monkeypatch.undo()
+    assert torch.load(path)["a"].tolist() == [0, 1, 2]

@@ -7,11 +7,12 @@ from __future__ import annotations
 
 import dataclasses
 import logging
-import os
 from pathlib import Path
 from typing import Any, Protocol
 
 import torch
+
+from hybridmp.networks import save_atomically
 
 from .ddpgmp_config import _RESUMABLE, Config
 from .replay import ReplayBuffer
@@ -48,11 +49,7 @@ def save(self: Checkpointed, *, replay: bool = True) -> Path:
             "rng": {n: getattr(self, n).bit_generator.state for n in ("rng_env", "rng_batch", "rng_expert")},
             "replay": self.buffer.state() if replay else None,
             "learning_starts": self.learning_starts if replay else 0}
-    path = self.run_dir / ("checkpoint.pt" if replay else "compact.pt")
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save(blob, tmp)
-    os.replace(tmp, path)
-    return path
+    return save_atomically(blob, self.run_dir / ("checkpoint.pt" if replay else "compact.pt"))
 
 def load(self: Checkpointed, path: Path | None = None) -> None:
     path = path or self.run_dir / "checkpoint.pt"

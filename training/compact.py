@@ -20,13 +20,13 @@ from __future__ import annotations
 
 import argparse
 import logging
-import os
 from pathlib import Path
 
 import numpy as np
 import torch
 
 from hybridmp._cli import HelpFormatter
+from hybridmp.networks import save_atomically
 
 from .replay import sample_state
 
@@ -48,10 +48,7 @@ def _load(checkpoint: Path, out: Path) -> dict:
 
 def _save(blob: dict, out: Path) -> None:
     """Write ``blob`` to ``out`` atomically (a temporary file, then renamed)."""
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(out.name + ".tmp")
-    torch.save(blob, tmp)
-    os.replace(tmp, out)
+    save_atomically(blob, out)
 
 
 def compact(checkpoint: str | Path, out: str | Path, *, keep_replay: int = 50_000, seed: int = 0) -> Path:

@@ -1,14 +1,15 @@
 """Distil several vision policies into one network by DAgger on freshly generated workspaces,
 readable top to bottom.
 
-    python -m training.distill                      # the shipped vision policies -> one network
+    python -m training.distill                      # the shipped DDPG-MP vision policies -> one network
     python -m training.distill --smoke              # a minute, end to end
 
-Why: the shipped DDPG-MP vision policies (``vision``, ``vision_alt1..3``: snapshots and forks of
-one run) fail on different queries. Alone each solves 0.83-0.91 of the 1000 vision validation
+Why: the shipped DDPG-MP vision policies (``vision_ddpgmp``, ``vision_alt1..3``: snapshots and
+forks of one run) fail on different queries. Alone each solves 0.83-0.91 of the 1000 vision validation
 queries through the planner's clearance shield, the four together 0.971. This trainer teaches
 one student network (initialised from the first teacher) what the four know, on workspaces
-none of them trained on:
+none of them trained on. The shipped ``vision`` policy is such a network (its model card gives
+the command, and the digests of its teachers' networks):
 
 * **Workspaces.** Each round draws ``workspaces_per_round`` new workspaces of the paper's family
   (:func:`hybridmp.scenarios.vision_workspaces`, a seed per round from ``seed``: never the
@@ -42,6 +43,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import hashlib
 import json
 import logging
 import os
@@ -54,8 +56,8 @@ import numpy as np
 import torch
 
 from hybridmp.mdp import MDPConfig, observation
-from hybridmp.networks import Actor, load_policy, save_policy, shipped_policy_path, view_inputs
-from hybridmp.nmp import Rollout, certify
+from hybridmp.networks import Actor, load_policy, save_atomically, save_policy, shipped_policy_path, view_inputs
+from hybridmp.nmp import Rollout, certify, shortcut
 from hybridmp.robot import robot_record
 from hybridmp.scenarios import vision_workspaces
 from hybridmp.shield import DEFAULT_MARGIN
@@ -70,8 +72,9 @@ from .scenario import QuerySplitData, Setup
 
 log = logging.getLogger("training.distill")
 
-SHIPPED_TEACHERS = ("vision", "vision_alt3", "vision_alt2", "vision_alt1")
-"""The shipped vision policies, best validated through the shield first."""
+SHIPPED_TEACHERS = ("vision_ddpgmp", "vision_alt3", "vision_alt2", "vision_alt1")
+"""The shipped DDPG-MP vision policies, best validated through the shield first (``vision`` itself
+is the network this trainer made from them)."""
 
 
 @dataclass(frozen=True)
@@ -108,6 +111,9 @@ class DistillConfig:
     """Direction smoothing of every rollout (``HybridOptions.smoothing``, the planner's default; 0: none)."""
     max_steps: int = 400
     """Step cap of the training rollouts (the planner's)."""
+    shortcut_labels: bool = False
+    """Label with each teacher path shortcut (:func:`hybridmp.nmp.shortcut`: certified straight
+    jumps) and walked again in the MDP's steps, instead of the path as the teacher rolled it."""
     test_every: int = 2
     """Test (and keep the best) every this many rounds."""
     test_queries: int = 200
@@ -218,6 +224,29 @@ def path_rows(paths: list[np.ndarray | None], goals: np.ndarray, workspace: np.n
                 np.concatenate(A).astype(np.float32), np.concatenate(W))
 
 
+def walk(path: np.ndarray, step: float) -> np.ndarray:
+    """``path`` ``(T, dof)`` walked in steps of ``step`` (rad) along its straight segments: each
+    segment's points ``a + k step u`` and its end (a shorter last step). The walk lies on the
+    segments, so a certified path walks certified; consecutive duplicate points are dropped."""
+    out = [path[:1]]
+    for a, b in zip(path[:-1], path[1:]):
+        d = b - a
+        length = float(np.linalg.norm(d))
+        if length <= 1e-12:
+            continue
+        k = np.arange(1, int(np.ceil(length / step - 1e-9)))
+        out.append(a + np.outer(k * step, d / length))
+        out.append(b[None])
+    return np.concatenate(out)
+
+
+def shortened_paths(worlds: list, workspace: np.ndarray, paths: list[np.ndarray | None], step: float
+                    ) -> list[np.ndarray | None]:
+    """Each certified path shortcut in its world (:func:`hybridmp.nmp.shortcut`) and walked in
+    ``step`` (rad) steps (:func:`walk`); ``None`` stays ``None``."""
+    return [None if p is None else walk(shortcut(worlds[int(w)], p), step) for p, w in zip(paths, workspace)]
+
+
 def failure_states(result: Rollout, first_invalid: np.ndarray, count: int) -> list[tuple[int, np.ndarray]]:
     """``(row, joints)`` of ``count`` states evenly spaced along each failed rollout, from its
     start to its last valid state (a collided rollout's states end before the colliding
@@ -273,6 +302,17 @@ def first_success(teachers: list[Teacher], embeddings: list, worlds: list, works
     return paths, who
 
 
+def network_digest(actor: torch.nn.Module) -> str:
+    """SHA-256 of a network's parameters and buffers (names, shapes, dtypes and values, in name
+    order): the same for the same network whatever else its file records."""
+    h = hashlib.sha256()
+    for name, t in sorted(actor.state_dict().items()):
+        t = t.detach().cpu().contiguous()
+        h.update(f"{name}:{tuple(t.shape)}:{t.dtype};".encode())
+        h.update(t.numpy().tobytes())
+    return h.hexdigest()
+
+
 # ================================================================================ the trainer
 @dataclass
 class Counters:
@@ -300,6 +340,8 @@ class DistillTrainer:
         self.base = Setup.create("vision")
         self.robot = self.base.robot
         self.teachers = [Teacher(n, _load(n, self.robot).actor) for n in c.teachers]
+        self.teacher_sha256 = {t.name: network_digest(t.actor) for t in self.teachers}
+        """Each teacher network's digest, recorded in the student's file (shipped names can change)."""
         start = _load(c.student or c.teachers[0], self.robot)
         for t in self.teachers:
             if t.actor.obs_dim != start.actor.obs_dim or t.actor.dof != start.actor.dof:
@@ -348,6 +390,8 @@ class DistillTrainer:
         paths, who = first_success(self.teachers, embeddings, worlds, q.workspace, q.starts, q.goals, mdp=self.mdp,
                                    caps=caps, shield=c.shield, smoothing=c.smoothing)
         solved = np.flatnonzero(who >= 0)
+        if c.shortcut_labels:
+            paths = shortened_paths(worlds, q.workspace, paths, self.mdp.step_size)
         new = path_rows(paths, q.goals, q.workspace + offset, dof=self.robot.dof)
         t1 = time.perf_counter()
         # the student where a teacher showed the way
@@ -369,6 +413,8 @@ class DistillTrainer:
                                          mdp=self.mdp, caps=np.full(len(s), c.max_steps), shield=c.shield,
                                          smoothing=c.smoothing)
             labelled = int((lwho >= 0).sum())
+            if c.shortcut_labels:
+                lpaths = shortened_paths(worlds, q.workspace[rows], lpaths, self.mdp.step_size)
             new = new.extend(path_rows(lpaths, q.goals[rows], q.workspace[rows] + offset, dof=self.robot.dof),
                              keep=c.max_rows)
         self.rows = self.rows.extend(new, keep=c.max_rows)
@@ -505,6 +551,7 @@ class DistillTrainer:
                 "teachers": list(c.teachers), "rounds": k.round, "updates": k.updates, "wall_s": round(k.wall, 1),
                 "workspaces": k.workspaces, "test_success": test_success, "test_queries": len(self.test_set.starts),
                 "test_shield": c.shield, "started_from": str(c.student or c.teachers[0]),
+                "teacher_sha256": self.teacher_sha256,
                 "machine": f"{os.cpu_count()} CPU cores, torch {torch.__version__}, {c.threads} thread(s)"}
         save_policy(path, copy.deepcopy(self.student).cpu().eval(), mdp=dataclasses.asdict(self.mdp),
                     robot=robot_record(self.robot), scenario="vision", workspace=None, info=info)
@@ -517,10 +564,7 @@ class DistillTrainer:
                 "rng": {n: getattr(self, n).bit_generator.state for n in ("rng_draw", "rng_batch")}}
         for name, payload in (("compact.pt", blob), ("checkpoint.pt", dict(blob, rows=dataclasses.asdict(self.rows),
                                                                                  views=self.views))):
-            path = self.run_dir / name
-            tmp = path.with_name(path.name + ".tmp")
-            torch.save(payload, tmp)
-            os.replace(tmp, path)
+            path = save_atomically(payload, self.run_dir / name)
         return path
 
     def load_checkpoint(self) -> None:

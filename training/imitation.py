@@ -47,7 +47,7 @@ import torch
 from torch import nn
 
 from hybridmp.mdp import MDPConfig, observation
-from hybridmp.networks import Actor, load_policy, observation_scaling, save_policy, view_inputs
+from hybridmp.networks import Actor, load_policy, observation_scaling, save_atomically, save_policy, view_inputs
 from hybridmp.nmp import NumpyActor, certify, rollout
 from hybridmp.robot import robot_record
 from hybridmp.scenarios import VISION_SIZE
@@ -486,11 +486,7 @@ class ImitationTrainer:
                 "counters": dataclasses.asdict(k),
                 "rng": {n: getattr(self, n).bit_generator.state for n in ("rng_batch", "rng_dagger")},
                 "labels": dataclasses.asdict(self.labels)}
-        path = self.run_dir / "checkpoint.pt"
-        tmp = path.with_name(path.name + ".tmp")
-        torch.save(blob, tmp)
-        os.replace(tmp, path)
-        return path
+        return save_atomically(blob, self.run_dir / "checkpoint.pt")
 
     def load_checkpoint(self) -> None:
         path = self.run_dir / "checkpoint.pt"

@@ -33,6 +33,8 @@ from hybridmp.mdp import MDPConfig
 from hybridmp.scenarios import vision_workspaces
 from hybridmp.shield import DEFAULT_MARGIN
 
+from .evaluate import SMOOTHING
+
 log = logging.getLogger("training.ood")
 
 VARIANTS: dict[str, dict] = {
@@ -129,10 +131,11 @@ def _key(config: OODConfig, index: int, robot, mdp: MDPConfig) -> str:
 
 
 def measure(policy_path: str | Path, config: OODConfig | None = None, *, out: str | Path = "runs/ood",
-            variants: list[int] | None = None, shield: float | None = None) -> list[dict]:
+            variants: list[int] | None = None, shield: float | None = None,
+            smoothing: float = 0.0) -> list[dict]:
     """Every variant's row: counts, the policy's success, collided and stuck shares (``shield``:
-    rolled out through the planner's clearance shield with that margin, m; see
-    :func:`training.evaluate.evaluate_actor`)."""
+    rolled out through the planner's clearance shield with that margin, m; ``smoothing``: with
+    the planner's direction smoothing; see :func:`training.evaluate.evaluate_actor`)."""
     from hybridmp.collision import CollisionWorld
     from hybridmp.networks import load_policy, view_inputs
     from hybridmp.robot import resolve_robot
@@ -172,7 +175,7 @@ def measure(policy_path: str | Path, config: OODConfig | None = None, *, out: st
         ev = evaluate_actor(pol.actor, worlds, q["starts"], q["goals"], workspace=q["workspace"],
                             expert_steps=q["expert_steps"], mdp=mdp,
                             images=view_inputs(pol.actor.config, images, obstacles=[w.obstacles for w in worlds]),
-                            goal_configs=q["goal_configs"], shield=shield)
+                            goal_configs=q["goal_configs"], shield=shield, smoothing=smoothing)
         n, drawn = len(q["starts"]), int(q["drawn"])
         row = {"variant": name, "options": {k: v for k, v in VARIANTS[name].items()}, "workspaces": len(ws),
                "boxes_mean": float(np.mean([len(w.obstacles) for w in ws])), "workspaces_redrawn": redrawn,
@@ -233,17 +236,25 @@ def main(argv: list[str] | None = None) -> None:
                     help="roll out through the planner's clearance shield (hybridmp.shield, the planner's default), "
                          f"keeping MARGIN metres from the boxes (default {DEFAULT_MARGIN}); without it: the policy's "
                          "own directions")
+    ap.add_argument("--smoothing", nargs="?", type=float, const=SMOOTHING, default=0.0, metavar="S",
+                    help="the planner's direction smoothing (HybridOptions.smoothing): each direction blended with "
+                         f"the previous step's, weight S (default {SMOOTHING}); without it: none")
     args = ap.parse_args(argv)
+    if not 0.0 <= args.smoothing < 1.0:
+        ap.error(f"--smoothing must be in [0, 1), got {args.smoothing}")
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s", datefmt="%H:%M:%S")
     config = OODConfig(**{f.name: getattr(args, f.name) for f in dataclasses.fields(OODConfig)})
     t0 = time.perf_counter()
-    rows = measure(args.policy, config, out=args.out, variants=args.variants, shield=args.shield)
+    rows = measure(args.policy, config, out=args.out, variants=args.variants, shield=args.shield,
+                   smoothing=args.smoothing)
     out = Path(args.out)
-    record = {"policy": str(args.policy), "config": dataclasses.asdict(config), "shield": args.shield, "rows": rows,
+    record = {"policy": str(args.policy), "config": dataclasses.asdict(config), "shield": args.shield,
+              "smoothing": args.smoothing, "rows": rows,
               "wall_s": time.perf_counter() - t0}
     (out / "ood.json").write_text(json.dumps(record, indent=1, default=list))
     (out / "ood.md").write_text(table(rows) + "\n")
     how = "policy alone" if args.shield is None else f"policy with the shield ({args.shield} m)"
+    how += f", smoothing {args.smoothing}" if args.smoothing else ""
     plot(rows, out / "ood.png", title=f"{Path(args.policy).name}: {how} on plannable queries")
     print(table(rows))
     print(f"wrote {out / 'ood.json'}, {out / 'ood.md'}, {out / 'ood.png'} ({record['wall_s']:.0f} s)")

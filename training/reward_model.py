@@ -44,6 +44,7 @@ import torch
 from torch import nn
 
 from hybridmp._cli import HelpFormatter
+from hybridmp.networks import save_atomically
 from hybridmp.robot import RobotModel, resolve_robot
 from hybridmp.scenarios import SCENARIOS, VISION_WORKSPACE_SEED
 
@@ -279,10 +280,8 @@ def save(model: TransitionModel, config: RewardModelConfig, metrics: dict, histo
     """Write ``reward_<scenario>.pt`` (weights + config + metrics) and a JSON metrics file."""
     out_dir.mkdir(parents=True, exist_ok=True)
     path = out_dir / f"reward_{config.scenario}.pt"
-    tmp = path.with_suffix(".pt.tmp")
-    torch.save({"state_dict": model.state_dict(), "config": dataclasses.asdict(config), "metrics": metrics,
-                "robot_urdf": model.robot.urdf_path.name}, tmp)
-    tmp.replace(path)
+    save_atomically({"state_dict": model.state_dict(), "config": dataclasses.asdict(config), "metrics": metrics,
+                     "robot_urdf": model.robot.urdf_path.name}, path)
     (out_dir / f"reward_{config.scenario}.json").write_text(
         json.dumps({"config": dataclasses.asdict(config), "metrics": metrics, "history": history}, indent=1))
     log.info("saved %s", path)

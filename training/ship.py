@@ -18,6 +18,7 @@ near 99 % the 200 test queries separate policies by single queries, while the va
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import shutil
 from pathlib import Path
@@ -49,9 +50,84 @@ def recorded_command(info: dict) -> str:
     return Config.command_of(cfg)
 
 
-def model_card(name: str, info: dict, scenario: str) -> str:
-    """The markdown model card of a shipped policy from its recorded ``info``."""
+def _validation_rows(info: dict) -> list[str]:
+    """The card's validation rows: own directions, through the shield, as the planner rolls it out."""
     val = info.get("validation", {})
+    return [
+        f"| validation success | {val.get('success', 'not validated')} on {val.get('n', '?')} unseen queries |",
+        *([f"| validation: reached / collided | {val['reached']:.3f} / {val['collided']:.3f} (stuck: "
+           f"{max(1 - val['success'] - val['collided'], 0):.3f}) |"] if "reached" in val and "collided" in val else []),
+        *([f"| validation with the planner's clearance shield | {info['validation_shield']['success']} (reached / "
+           f"collided {info['validation_shield']['reached']:.3f} / {info['validation_shield']['collided']:.3f}; "
+           "`HybridOptions.shield`, the planner's default) |"] if "validation_shield" in info else []),
+        *([f"| validation as the planner rolls it out | {info['validation_planner']['success']} (reached / "
+           f"collided {info['validation_planner']['reached']:.3f} / {info['validation_planner']['collided']:.3f}; "
+           "the clearance shield and the direction smoothing, `HybridOptions.smoothing`; the authors' step caps) |"]
+          if "validation_planner" in info else []),
+    ]
+
+
+def image_policy_note(view: str | None) -> str:
+    """The card's paragraph on where ``Planner(policy="auto")`` uses an image policy reading ``view``."""
+    which = (" (at most 8: it reads their exact rectangles; meshes go to the `sdf-local` policies, which render "
+             "them)" if view == "box-local" else " or meshes")
+    return (f"An image policy: `Planner(policy=\"auto\")` uses it for any box obstacles{which} that cross the "
+            "arm's plane inside the image window (x in [-0.5, 0.5] m, z in [0, 0.5] m), and says so in "
+            "`extra[\"policy\"]`; every path it returns is certified, and OMPL takes over where it fails. Where it "
+            "stops working (more, larger or off-centre boxes): `python -m training.ood` and the table in "
+            "training/README.md.")
+
+
+def _footer(name: str, cfg: dict) -> list[str]:
+    return [f"Re-evaluate: `python -m training.evaluate hybridmp/weights/policy_{name}.pt --split validation` "
+            "(`--shield`: through the planner's clearance shield; `--shield --smoothing`: as the planner rolls it out).",
+            "", "Full config:", "", "```json", json.dumps(cfg, indent=1), "```", ""]
+
+
+def distill_card(name: str, info: dict, network: dict | None = None) -> str:
+    """The model card of a network made by ``training.distill`` (DAgger on the shipped DDPG-MP
+    vision policies' paths) from its recorded ``info``; ``network`` is its actor's config."""
+    cfg = info.get("config", {})
+    digests = info.get("teacher_sha256", {})
+    teachers = ", ".join(f"`{t}`" + (f" (network sha256 {digests[t][:12]})" if t in digests else "")
+                         for t in info.get("teachers", []))
+    lines = [
+        f"# policy_{name}.pt: vision policy distilled from the DDPG-MP vision policies",
+        "",
+        "A single network that imitates what the shipped DDPG-MP vision policies know together: it starts "
+        f"from `{info.get('started_from', '?')}` (trained with DDPG-MP, the paper's method) and is fine-tuned "
+        "by DAgger with the DDPG-MP policies as teachers, on freshly generated workspaces of the paper's "
+        "family (none of the paper's 800 training or 200 held-out workspaces), with the paper's imitation "
+        "loss (`python -m training.distill`).",
+        "",
+        "| what | value |",
+        "|---|---|",
+        f"| command | `{recorded_command(info)}` |",
+        "| method | distillation (DAgger, policy teachers, cosine imitation loss) |",
+        f"| teachers, tried in order | {teachers or '?'} |",
+        f"| started from | `{info.get('started_from', '?')}` |",
+        f"| seed | {cfg.get('seed', '?')} |",
+        f"| rounds | {info.get('rounds', '?')} ({info.get('workspaces', '?')} generated workspaces) |",
+        f"| updates | {info.get('updates', '?')} (batch {cfg.get('batch_size', '?')}, Adam {cfg.get('lr', '?')}) |",
+        f"| wall time | {info.get('wall_s', '?')} s |",
+        f"| machine | {info.get('machine', '?')} |",
+        f"| test success | {info.get('test_success', '?')} on {info.get('test_queries', '?')} test queries "
+        f"(through the shield, {info.get('test_shield', '?')} m) |",
+        *_validation_rows(info),
+        *([f"| view of the image | `{network.get('view')}` |"] if network else []),
+        "",
+        image_policy_note((network or {}).get("view")),
+        "",
+        *_footer(name, cfg),
+    ]
+    return "\n".join(lines)
+
+
+def model_card(name: str, info: dict, scenario: str, network: dict | None = None) -> str:
+    """The markdown model card of a shipped policy from its recorded ``info`` (``network``: its
+    actor's config, read by the distillation card)."""
+    if info.get("method") == "distill":
+        return distill_card(name, info, network)
     cfg = info.get("config", {})
     lines = [
         f"# policy_{name}.pt: DDPG-MP policy for the {scenario} scenario",
@@ -68,16 +144,7 @@ def model_card(name: str, info: dict, scenario: str) -> str:
         f"| weights | {info.get('weights', 'actor')} (`actor`: the trained actor; `average`: the moving average of its weights, `--policy-average` per update; `slow average`: the slower one, `--slow-average`) |",
         f"| test success | {info.get('test_success', '?')} on {info.get('test_queries', '?')} test queries |",
         *([f"| written from | `{info['source']}` |"] if "source" in info else []),
-        f"| validation success | {val.get('success', 'not validated')} on {val.get('n', '?')} unseen queries |",
-        *([f"| validation: reached / collided | {val['reached']:.3f} / {val['collided']:.3f} (stuck: "
-           f"{max(1 - val['success'] - val['collided'], 0):.3f}) |"] if "reached" in val and "collided" in val else []),
-        *([f"| validation with the planner's clearance shield | {info['validation_shield']['success']} (reached / "
-           f"collided {info['validation_shield']['reached']:.3f} / {info['validation_shield']['collided']:.3f}; "
-           "`HybridOptions.shield`, the planner's default) |"] if "validation_shield" in info else []),
-        *([f"| validation as the planner rolls it out | {info['validation_planner']['success']} (reached / "
-           f"collided {info['validation_planner']['reached']:.3f} / {info['validation_planner']['collided']:.3f}; "
-           "the clearance shield and the direction smoothing, `HybridOptions.smoothing`; the authors' step caps) |"]
-          if "validation_planner" in info else []),
+        *_validation_rows(info),
         *([f"| view swapped | trained reading `{info['view_swap']['trained_view']}`, shipped reading "
            f"`{info['view_swap']['shipped_view']}` (the same networks; with its own view: test "
            f"{info['view_swap'].get('test_success')}, validation "
@@ -90,20 +157,9 @@ def model_card(name: str, info: dict, scenario: str) -> str:
               f"{'; warm start ' + str(cfg['warm_start']) if cfg.get('warm_start') else ''}") + " |"]
           if scenario == "vision" else []),
         "",
-        *(["An image policy: `Planner(policy=\"auto\")` uses it for any box obstacles that cross the arm's plane "
-           "inside the image window (x in [-0.5, 0.5] m, z in [0, 0.5] m), and says so in `extra[\"policy\"]`; "
-           "every path it returns is certified, and OMPL takes over where it fails. Where it stops working "
-           "(more, larger or off-centre boxes): `python -m training.ood` and the table in training/README.md.", ""]
-          if scenario == "vision" else []),
-        f"Re-evaluate: `python -m training.evaluate hybridmp/weights/policy_{name}.pt --split validation` "
-        "(`--shield`: through the planner's clearance shield; `--shield --smoothing`: as the planner rolls it out).",
-        "",
-        "Full config:",
-        "",
-        "```json",
-        json.dumps(cfg, indent=1),
-        "```",
-        "",
+        *([image_policy_note((network or {}).get("view") or (info.get("view_swap") or {}).get("shipped_view")
+                             or cfg.get("view")), ""] if scenario == "vision" else []),
+        *_footer(name, cfg),
     ]
     return "\n".join(lines)
 
@@ -236,7 +292,8 @@ def ship(run_dir: Path, name: str, *, dest: Path = PACKAGE_WEIGHTS, from_checkpo
     dest.mkdir(parents=True, exist_ok=True)
     out = dest / f"policy_{name}.pt"
     shutil.copyfile(src, out)
-    (dest / f"policy_{name}.md").write_text(model_card(name, pol.info, pol.scenario))
+    (dest / f"policy_{name}.md").write_text(model_card(name, pol.info, pol.scenario,
+                                                       network=dataclasses.asdict(pol.actor.config)))
     return out
 
 

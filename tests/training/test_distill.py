@@ -3,6 +3,7 @@ its pure parts, a smoke run end to end (the student plans in hybridmp), resuming
 
 from __future__ import annotations
 
+import copy
 import json
 
 import numpy as np
@@ -10,9 +11,11 @@ import pytest
 import torch
 
 import hybridmp as hm
+from hybridmp.networks import load_policy, shipped_policy_path
 from hybridmp.nmp import Rollout
 from hybridmp.scenarios import vision_workspaces
-from training.distill import DistillConfig, DistillTrainer, failure_states, main, path_rows
+from training.distill import (SHIPPED_TEACHERS, DistillConfig, DistillTrainer, failure_states, main,
+                              network_digest, path_rows)
 from training.queries import load_shipped
 from training.ship import recorded_command
 
@@ -60,7 +63,10 @@ def test_smoke_run_end_to_end_and_the_student_plans_in_hybridmp(tmp_path):
     json.loads((run / "result.json").read_text(), parse_constant=lambda c: pytest.fail(f"non-JSON {c}"))
     blob = torch.load(run / "best_policy.pt", weights_only=True)
     assert recorded_command(blob["info"]).startswith("python -m training.distill")
-    assert blob["info"]["teachers"] == ["vision", "vision_alt3", "vision_alt2", "vision_alt1"]
+    assert blob["info"]["teachers"] == list(SHIPPED_TEACHERS)
+    assert SHIPPED_TEACHERS == ("vision_ddpgmp", "vision_alt3", "vision_alt2", "vision_alt1")
+    assert blob["info"]["teacher_sha256"] == {  # the teachers' networks, recorded whatever their names
+        t: network_digest(load_policy(shipped_policy_path(t)).actor) for t in SHIPPED_TEACHERS}
     planner = hm.Planner("widowx", policy=run / "best_policy.pt")
     sp = load_shipped("vision", "validation")
     obstacles = vision_workspaces()[int(sp.workspace[0])].obstacles
@@ -87,3 +93,72 @@ def test_generated_workspaces_are_new_and_a_resumed_run_is_the_same_run(tmp_path
     for k in a["student"]:
         torch.testing.assert_close(a["student"][k], b["student"][k], rtol=0, atol=0)
     assert a["counters"]["updates"] == b["counters"]["updates"]
+
+
+def test_a_network_digest_reads_the_network_only():
+    pol = load_policy(shipped_policy_path("vision_alt1"))
+    digest = network_digest(pol.actor)
+    assert len(digest) == 64 and digest == network_digest(copy.deepcopy(pol.actor))
+    other = copy.deepcopy(pol.actor)
+    with torch.no_grad():
+        next(other.parameters()).view(-1)[0] += 1e-6
+    assert network_digest(other) != digest
+    assert network_digest(load_policy(shipped_policy_path("vision_alt2")).actor) != digest
+
+
+def test_the_shipped_distilled_policy_and_its_card():
+    """The shipped ``vision`` network was made by this trainer from the shipped DDPG-MP vision
+    policies (their networks' digests recorded), and its card says how, with no unknowns."""
+    from hybridmp.networks import WEIGHTS_DIR
+
+    pol = load_policy(shipped_policy_path("vision"))
+    info = pol.info
+    assert info["method"] == "distill" and info["started_from"] == info["teachers"][0] == "vision_ddpgmp"
+    assert info["teacher_sha256"] == {t: network_digest(load_policy(shipped_policy_path(t)).actor)
+                                      for t in info["teachers"]}
+    assert recorded_command(info).startswith("python -m training.distill --seed 0")
+    card = (WEIGHTS_DIR / "policy_vision.md").read_text()
+    assert card.startswith("# policy_vision.pt: vision policy distilled from the DDPG-MP vision policies")
+    assert "?" not in card.split("Full config")[0]  # (the card writes "?" for what the file does not record)
+    for row in ("| teachers, tried in order | `vision_ddpgmp` (network sha256", "| rounds |",
+                "| validation as the planner rolls it out |", "| view of the image | `box-local` |"):
+        assert row in card, row
+    assert f"| validation as the planner rolls it out | {info['validation_planner']['success']} " in card
+
+
+def test_shortcut_labels_walk_certified_shorter_paths():
+    """``shortcut_labels``: a teacher's certified path, shortcut and walked again in the MDP's
+    steps, has the same ends, no step longer than the MDP's, a shorter length, and every
+    segment certified; the walk of a straight segment is its evenly spaced points."""
+    from hybridmp.collision import CollisionWorld
+    from hybridmp.nmp import certify, rollout
+    from hybridmp.policy import load
+    from hybridmp.robot import resolve_robot
+    from hybridmp.shield import shield_for
+    from training.distill import shortened_paths, walk
+
+    w = walk(np.array([[0.0, 0.0], [0.1, 0.0]]), 0.025)
+    np.testing.assert_allclose(w, [[0, 0], [0.025, 0], [0.05, 0], [0.075, 0], [0.1, 0]], atol=1e-15)
+    assert len(walk(np.array([[0.0, 0.0], [0.0, 0.0], [0.03, 0.0]]), 0.025)) == 3
+    robot = resolve_robot("widowx")
+    pol = load("vision_alt3", robot)
+    sp = load_shipped("vision", "validation")
+    spaces = vision_workspaces()
+    shorter = 0
+    for i in range(12):
+        obstacles = spaces[int(sp.workspace[i])].obstacles
+        world = CollisionWorld(robot, obstacles)
+        res = rollout(pol.actor, robot, sp.starts[i:i + 1], sp.goals[i:i + 1], mdp=pol.mdp, max_steps=400,
+                      embedding=pol.embedding(obstacles), shield=shield_for(world))
+        if not (res.reached[0] and certify(world, res)[0] < 0):
+            continue
+        path = res.path(0)
+        (short,) = shortened_paths([world], np.zeros(1, int), [path], pol.mdp.step_size)
+        np.testing.assert_array_equal(short[0], path[0])
+        np.testing.assert_array_equal(short[-1], path[-1])
+        steps = np.linalg.norm(np.diff(short, axis=0), axis=1)
+        assert steps.max() <= pol.mdp.step_size + 1e-12 and steps.min() > 0
+        assert world.path_is_valid(short) and robot.within_limits(short).all()
+        shorter += steps.sum() < np.linalg.norm(np.diff(path, axis=0), axis=1).sum() - 1e-9
+    assert shorter >= 5
+    assert shortened_paths([world], np.zeros(1, int), [None], 0.025) == [None]

@@ -38,13 +38,13 @@ def test_several_policies_report_what_they_solve_together(capsys):
 
 
 def test_the_shield_option_rolls_out_through_the_planners_shield(capsys):
-    """``--shield``: the vision policy on its 200 test queries, one workspace at a time through
+    """``--shield``: the DDPG-MP vision policy on its 200 test queries, one workspace at a time through
     each world's clearance shield: fewer collisions, more solved (measured 0.82 -> 0.885)."""
-    pol = load_policy(WEIGHTS / "policy_vision.pt")
+    pol = load_policy(WEIGHTS / "policy_vision_ddpgmp.pt")
     plain = evaluate_policy(pol, "test")
     shielded = evaluate_policy(pol, "test", shield=1e-3)
     assert shielded.n == plain.n == 200
     assert shielded.collided < 0.5 * plain.collided and shielded.success > plain.success + 0.03
-    main([str(WEIGHTS / "policy_vision.pt"), "--split", "test", "--shield"])
+    main([str(WEIGHTS / "policy_vision_ddpgmp.pt"), "--split", "test", "--shield"])
     (out,) = _objects(capsys.readouterr().out)
     assert out["shield"] == 1e-3 and np.isclose(out["success"], shielded.success)

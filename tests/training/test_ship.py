@@ -43,7 +43,7 @@ def test_policy_from_checkpoint_bad_input(run, tmp_path):
 
 
 def test_a_local_view_policy_ships_reading_the_other_view(tmp_path):
-    """--view: the shipped vision policy's networks, read through the box-local view, are shipped
+    """--view: the shipped DDPG-MP vision policy's networks, read through the box-local view, are shipped
     with their figures measured again and the original ones kept; other views are refused."""
     from pathlib import Path
 
@@ -52,7 +52,7 @@ def test_a_local_view_policy_ships_reading_the_other_view(tmp_path):
     weights = Path(__file__).resolve().parents[2] / "hybridmp" / "weights"
     run = tmp_path / "run"
     run.mkdir()
-    shutil.copy(weights / "policy_vision.pt", run / "best_policy.pt")
+    shutil.copy(weights / "policy_vision_ddpgmp.pt", run / "best_policy.pt")
     original = load_policy(run / "best_policy.pt")
     swapped_view = "box-local" if original.network.view == "sdf-local" else "sdf-local"
     out = ship(run, "v", dest=tmp_path / "dest", view=swapped_view)
@@ -70,7 +70,7 @@ def test_a_local_view_policy_ships_reading_the_other_view(tmp_path):
     with pytest.raises(ValueError, match="view must be one of"):
         with_view(run / "best_policy.pt", "encoder", tmp_path / "x.pt")
     with pytest.raises(ValueError, match="into the package's weights"):
-        ship(weights / "policy_vision.pt", "v", dest=weights, view=swapped_view)
+        ship(weights / "policy_vision_ddpgmp.pt", "v", dest=weights, view=swapped_view)
 
 
 def test_only_local_view_policies_swap_views(run, tmp_path):

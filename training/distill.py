@@ -111,6 +111,10 @@ class DistillConfig:
     """Direction smoothing of every rollout (``HybridOptions.smoothing``, the planner's default; 0: none)."""
     max_steps: int = 400
     """Step cap of the training rollouts (the planner's)."""
+    dagger_cap: float = 0.0
+    """Cap the student's DAgger rollouts at this many times the steps of the query's label path
+    (the solving teacher's; rounded up, at most ``max_steps``), so that a slow success is a failure and gets labels, as the
+    authors' step caps (1.5x the expert's steps) count it (0: ``max_steps`` alone)."""
     shortcut_labels: bool = False
     """Label with each teacher path shortcut (:func:`hybridmp.nmp.shortcut`: certified straight
     jumps) and walked again in the MDP's steps, instead of the path as the teacher rolled it."""
@@ -147,6 +151,8 @@ class DistillConfig:
 
         if not 0 <= self.shield <= MAX_MARGIN:
             raise ValueError(f"shield must be in [0, {MAX_MARGIN}] m, got {self.shield}")
+        if not (self.dagger_cap == 0 or self.dagger_cap >= 1):
+            raise ValueError(f"dagger_cap must be 0 (off) or >= 1, got {self.dagger_cap}")
         if not self.max_wall_time >= 0:
             raise ValueError("max_wall_time must be >= 0")
         if not 0 <= self.smoothing < 1:
@@ -175,8 +181,10 @@ class DistillConfig:
 
 
 _RESUMABLE = {"resume", "run_dir", "threads", "progress", "max_wall_time", "rounds", "test_queries",
-              "validation_queries"}
-"""Settings that may change when a run is resumed."""
+              "validation_queries", "test_every", "lr", "shortcut_labels",
+              "dagger_cap"}
+"""Settings that may change when a run is resumed (a changed ``lr``, ``shortcut_labels`` or
+``dagger_cap`` is a fork: logged, and recorded per round in ``metrics.csv`` under ``charts/``)."""
 
 
 # ================================================================================ pure parts
@@ -245,6 +253,16 @@ def shortened_paths(worlds: list, workspace: np.ndarray, paths: list[np.ndarray 
     """Each certified path shortcut in its world (:func:`hybridmp.nmp.shortcut`) and walked in
     ``step`` (rad) steps (:func:`walk`); ``None`` stays ``None``."""
     return [None if p is None else walk(shortcut(worlds[int(w)], p), step) for p, w in zip(paths, workspace)]
+
+
+def student_caps(caps: np.ndarray, label_paths: list[np.ndarray], dagger_cap: float) -> np.ndarray:
+    """Step caps ``(n,)`` of the student's DAgger rollouts: ``caps``, or with ``dagger_cap`` > 0
+    at most ``ceil(dagger_cap x`` the label path's steps``)`` (the authors' caps are 1.5x the
+    expert's steps)."""
+    if dagger_cap <= 0:
+        return caps
+    taught = np.array([len(p) - 1 for p in label_paths], int)
+    return np.minimum(caps, np.ceil(dagger_cap * taught - 1e-9).astype(int))
 
 
 def failure_states(result: Rollout, first_invalid: np.ndarray, count: int) -> list[tuple[int, np.ndarray]]:
@@ -399,7 +417,7 @@ class DistillTrainer:
         with torch.no_grad():
             emb = embed_rows(self.student, torch.as_tensor(self.views), torch.as_tensor(q.workspace[solved] + offset))
         res = policy_rollout(self.student, worlds, q.workspace[solved], q.starts[solved], q.goals[solved],
-                             mdp=self.mdp, caps=caps[solved], embedding=None if emb is None else emb.double().numpy(),
+                             mdp=self.mdp, caps=student_caps(caps[solved], [paths[i] for i in solved], c.dagger_cap), embedding=None if emb is None else emb.double().numpy(),
                              shield=c.shield or None, smoothing=c.smoothing)
         first = certify(worlds, res, world_index=q.workspace[solved])
         ok = res.reached & (first < 0)
@@ -426,6 +444,8 @@ class DistillTrainer:
         k.dagger_labels += labelled
         by = np.bincount(who[who >= 0], minlength=len(self.teachers))
         return {"losses/bc": loss, "charts/teacher_solved": len(solved) / len(q.starts),
+                "charts/lr": self.opt.param_groups[0]["lr"], "charts/shortcut_labels": float(c.shortcut_labels),
+                "charts/dagger_cap": c.dagger_cap,
                 "charts/student_fresh": float(ok.mean()) if len(ok) else float("nan"),
                 "charts/dagger_states": len(states), "charts/dagger_labelled": labelled, "charts/rows": len(self.rows),
                 **{f"charts/solved_by_{t.name}": int(b) for t, b in zip(self.teachers, by)},
@@ -577,6 +597,13 @@ class DistillTrainer:
         refuse_other_config(path, blob["config"], self.config, _RESUMABLE)
         self.student.load_state_dict(blob["student"])
         self.opt.load_state_dict(blob["opt"])
+        for group in self.opt.param_groups:  # (the optimiser's state carries the lr it was saved with)
+            group["lr"] = self.config.lr
+        for name in ("lr", "shortcut_labels", "dagger_cap"):
+            was = blob["config"].get(name, getattr(DistillConfig, name))
+            if was != getattr(self.config, name):
+                log.warning("resumed with %s %r (the checkpoint's run had %r): a fork", name,
+                            getattr(self.config, name), was)
         self.counters = Counters(**blob["counters"])
         for n, st in blob["rng"].items():
             getattr(self, n).bit_generator.state = st

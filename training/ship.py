@@ -102,7 +102,9 @@ def distill_card(name: str, info: dict, network: dict | None = None) -> str:
         "",
         "| what | value |",
         "|---|---|",
-        f"| command | `{recorded_command(info)}` |",
+        *([f"| command | `{recorded_command(info)}` |"] if "lineage" not in info else [
+            "| commands, in turn in one run directory (forks resume its checkpoint with other settings) | "
+            + "; ".join(f"rounds {seg['rounds']}: `{seg['command']}`" for seg in info["lineage"]) + " |"]),
         "| method | distillation (DAgger, policy teachers, cosine imitation loss) |",
         f"| teachers, tried in order | {teachers or '?'} |",
         f"| started from | `{info.get('started_from', '?')}` |",

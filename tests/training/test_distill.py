@@ -15,7 +15,7 @@ from hybridmp.networks import load_policy, shipped_policy_path
 from hybridmp.nmp import Rollout
 from hybridmp.scenarios import vision_workspaces
 from training.distill import (SHIPPED_TEACHERS, DistillConfig, DistillTrainer, failure_states, main,
-                              network_digest, path_rows)
+                              network_digest, path_rows, student_caps)
 from training.queries import load_shipped
 from training.ship import recorded_command
 
@@ -42,7 +42,7 @@ def test_failure_states_span_each_failed_rollout_up_to_its_collision():
 
 def test_config_refuses_bad_settings():
     for bad in ({"teachers": ()}, {"rounds": 0}, {"lr": 0.0}, {"shield": 0.02}, {"max_wall_time": -1.0},
-                {"smoothing": 1.0}):
+                {"smoothing": 1.0}, {"dagger_cap": 0.5}, {"dagger_cap": -1.0}):
         with pytest.raises(ValueError):
             DistillConfig(**bad)
 
@@ -93,6 +93,14 @@ def test_generated_workspaces_are_new_and_a_resumed_run_is_the_same_run(tmp_path
     for k in a["student"]:
         torch.testing.assert_close(a["student"][k], b["student"][k], rtol=0, atol=0)
     assert a["counters"]["updates"] == b["counters"]["updates"]
+    # a fork: resumed with another learning rate and shortcut labels, both take effect
+    fork = DistillTrainer(DistillConfig(smoke=True, run_dir=tmp_path / "twice-smoke", resume=True, lr=5e-5,
+                                        shortcut_labels=True, progress=False))
+    fork.load_checkpoint()
+    assert [g["lr"] for g in fork.opt.param_groups] == [5e-5] and fork.counters.round == 2
+    with pytest.raises(ValueError, match="another config"):
+        DistillTrainer(DistillConfig(smoke=True, run_dir=tmp_path / "twice-smoke", resume=True,
+                                     dagger_states=2, progress=False)).load_checkpoint()
 
 
 def test_a_network_digest_reads_the_network_only():
@@ -162,3 +170,11 @@ def test_shortcut_labels_walk_certified_shorter_paths():
         shorter += steps.sum() < np.linalg.norm(np.diff(path, axis=0), axis=1).sum() - 1e-9
     assert shorter >= 5
     assert shortened_paths([world], np.zeros(1, int), [None], 0.025) == [None]
+
+
+def test_student_caps_follow_the_label_paths():
+    caps = np.array([400, 400, 400])
+    paths = [np.zeros((41, 4)), np.zeros((301, 4)), np.zeros((11, 4))]  # 40, 300 and 10 steps
+    np.testing.assert_array_equal(student_caps(caps, paths, 0.0), caps)
+    np.testing.assert_array_equal(student_caps(caps, paths, 1.5), [60, 400, 15])
+    np.testing.assert_array_equal(student_caps(caps[:1], [np.zeros((3, 4))], 1.5), [3])  # ceil(1.5 x 2)

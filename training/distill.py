@@ -66,7 +66,7 @@ from .agent import embed_rows
 from .evaluate import SMOOTHING, evaluate_actor, policy_rollout
 from .imitation import bc_step
 from .run_control import (StopRequest, check_run_dir, cli_main, config_command, json_safe, refuse_other_config,
-                          refuse_package_dir, resume_command)
+                          resume_command)
 from .run_log import MetricsLog, optional_bar
 from .scenario import QuerySplitData, Setup
 
@@ -180,11 +180,12 @@ class DistillConfig:
         return config_command("training.distill", record, base, first=("seed",))
 
 
+_FORKS = ("lr", "shortcut_labels", "dagger_cap")
+"""Training settings a resumed run may change: a fork, logged at the resume and recorded per
+round in ``metrics.csv`` as ``charts/<name>``."""
 _RESUMABLE = {"resume", "run_dir", "threads", "progress", "max_wall_time", "rounds", "test_queries",
-              "validation_queries", "test_every", "lr", "shortcut_labels",
-              "dagger_cap"}
-"""Settings that may change when a run is resumed (a changed ``lr``, ``shortcut_labels`` or
-``dagger_cap`` is a fork: logged, and recorded per round in ``metrics.csv`` under ``charts/``)."""
+              "validation_queries", "test_every", *_FORKS}
+"""Settings that may change when a run is resumed."""
 
 
 # ================================================================================ pure parts
@@ -352,8 +353,7 @@ class DistillTrainer:
     def __init__(self, config: DistillConfig) -> None:
         self.config = c = config.resolved()
         self.run_dir = Path(c.run_dir)
-        refuse_package_dir(self.run_dir)
-        check_run_dir(c)
+        check_run_dir(c)  # (it refuses the package's weights too)
         torch.set_num_threads(c.threads)
         self.base = Setup.create("vision")
         self.robot = self.base.robot
@@ -444,8 +444,7 @@ class DistillTrainer:
         k.dagger_labels += labelled
         by = np.bincount(who[who >= 0], minlength=len(self.teachers))
         return {"losses/bc": loss, "charts/teacher_solved": len(solved) / len(q.starts),
-                "charts/lr": self.opt.param_groups[0]["lr"], "charts/shortcut_labels": float(c.shortcut_labels),
-                "charts/dagger_cap": c.dagger_cap,
+                **{f"charts/{name}": float(getattr(c, name)) for name in _FORKS},
                 "charts/student_fresh": float(ok.mean()) if len(ok) else float("nan"),
                 "charts/dagger_states": len(states), "charts/dagger_labelled": labelled, "charts/rows": len(self.rows),
                 **{f"charts/solved_by_{t.name}": int(b) for t, b in zip(self.teachers, by)},
@@ -599,7 +598,7 @@ class DistillTrainer:
         self.opt.load_state_dict(blob["opt"])
         for group in self.opt.param_groups:  # (the optimiser's state carries the lr it was saved with)
             group["lr"] = self.config.lr
-        for name in ("lr", "shortcut_labels", "dagger_cap"):
+        for name in _FORKS:
             was = blob["config"].get(name, getattr(DistillConfig, name))
             if was != getattr(self.config, name):
                 log.warning("resumed with %s %r (the checkpoint's run had %r): a fork", name,

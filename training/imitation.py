@@ -57,7 +57,7 @@ from .demo_corpus import Corpus, CorpusConfig, load_or_plan
 from .evaluate import evaluate_actor, goal_rows
 from .expert_pool import expert_job, expert_pool, share_setup
 from .run_control import (StopRequest, check_run_dir, cli_main, config_command, json_safe, refuse_other_config,
-                          refuse_package_dir, resume_command, stop_pool)
+                          resume_command, stop_pool)
 from .run_log import MetricsLog, optional_bar
 from .scenario import QuerySplitData, Setup, workspace_records
 
@@ -252,8 +252,7 @@ class ImitationTrainer:
     def __init__(self, config: ImitationConfig) -> None:
         self.config = config = config.resolved()
         self.run_dir = Path(config.run_dir)
-        refuse_package_dir(self.run_dir)
-        check_run_dir(config)
+        check_run_dir(config)  # (it refuses the package's weights too)
         torch.set_num_threads(config.threads)
         self.vision_size = SMOKE_VISION_SIZE if config.smoke else VISION_SIZE
         self.setup = Setup.create(config.scenario, robot=config.robot, vision_size=self.vision_size)
